@@ -1,0 +1,3 @@
+from utm_gcs.cli import run
+
+run()

@@ -1,0 +1,3 @@
+"""utm_gcs.ansp."""
+
+__all__: list[str] = []

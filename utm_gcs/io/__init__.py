@@ -1,0 +1,3 @@
+"""utm_gcs.io."""
+
+__all__: list[str] = []

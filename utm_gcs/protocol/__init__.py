@@ -1,0 +1,3 @@
+"""utm_gcs.protocol."""
+
+__all__: list[str] = []
