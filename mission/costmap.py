@@ -1,0 +1,244 @@
+"""The RFTT cost map (5): C(t, x) = C_att(x) + C_rep(t, x).
+
+    C_rep(t, x) = Σ_{τ ∈ B_t} Σ_{χ ∈ B_x} γ^{|t−τ|/dt} · k_rep / (|x − χ|² + δ) · κ(τ, χ) / (1 − κ(τ, χ))
+
+Theory of operation
+-------------------
+* (5) is a correlation of the source ``f = κ / (1 − κ)`` with a kernel that separates into a
+  temporal part ``γ^|τ|`` (|τ| ≤ m) and a spatial part ``k_rep / (|χ|² + δ)`` (|χ|² ≤ λ), with
+  B_t and B_x cut to Ω (steps outside T and cells outside X contribute nothing). A full
+  recompute is therefore two ``scipy.ndimage`` correlations.
+* Because C_rep is *linear in f*, an operation that changes the demand of a few (t, x) changes
+  C_rep by the kernel stamped at those cells, scaled by their change of f. The incremental
+  update touches only that influence region (at most |π|·(2m+1)·|B_x| elements) and equals a
+  full recompute up to float rounding.
+* Red cells (the design decision of design.md). With ε2 = 1e-6, κ = tanh((d + ε1)/ε2) is exactly
+  1.0 in float64, so f would be infinite and every cell within √λ of red would cost ∞. We clip κ
+  at ``kappa_clip`` (default 0.995, i.e. f = 199) before taking f: a red cell repels like the most
+  congested cell can (a green cell at d ≈ 3 q), its neighbours stay finite but dear, and red
+  cells themselves are a *hard constraint* of the planners (never entered), not a cost.
+  ``kappa_clip`` = 1 − 1e-9 (f = 1e9) is accepted too, but then proximity to buildings dominates
+  every other term and the congestion awareness of RFTT is lost on city maps.
+* Modes (the paper's "RFTT off" has two readings; design.md):
+  ``rftt`` is (5) as written; ``zones-only`` uses f of the empty airspace (repulsion from zones
+  only, no demand awareness); ``time-collapsed`` uses the demand summed over all steps,
+  D(x) = Σ_t d(t, x), at every step.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+
+from mission.airspace import Airspace, congestion, plan_indices
+from mission.errors import GridError
+from mission.params import CostParams
+
+__all__ = ["Mode", "CostMap", "kernel", "repulsion_source", "full_repulsion", "brute_force_repulsion", "attraction"]
+
+
+class Mode(str, enum.Enum):
+    """How the cost map sees demand."""
+
+    RFTT = "rftt"
+    ZONES_ONLY = "zones-only"
+    TIME_COLLAPSED = "time-collapsed"
+
+
+def kernel(params: CostParams) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The separable kernel of (5).
+
+    Returns
+    -------
+    w_t : (2m + 1,) float ndarray
+        ``γ^|τ|`` for τ = −m … m.
+    w_s : (2r + 1, 2r + 1) float ndarray
+        ``k_rep / (dx² + dy² + δ)`` where ``dx² + dy² <= λ``, else 0; ``r = floor(√λ)``;
+        indexed ``[dx + r, dy + r]``.
+    """
+    m = int(params.m)
+    w_t = params.gamma ** np.abs(np.arange(-m, m + 1, dtype=np.float64))
+    r = int(np.floor(np.sqrt(params.lam) + 1e-12))
+    dx, dy = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
+    d2 = (dx * dx + dy * dy).astype(np.float64)
+    w_s = np.where(d2 <= params.lam, params.k_rep / (d2 + params.delta), 0.0)
+    return w_t, w_s
+
+
+def repulsion_source(d: ArrayLike, q: ArrayLike, params: CostParams) -> NDArray[np.float64]:
+    """f = κ / (1 − κ) with κ of (4) clipped at ``params.kappa_clip`` (see the module notes)."""
+    k = np.minimum(congestion(d, q, params.eps1, params.eps2), params.kappa_clip)
+    return k / (1.0 - k)
+
+
+def full_repulsion(f: NDArray[np.float64], params: CostParams) -> NDArray[np.float64]:
+    """C_rep of (5) for a whole source array ``f`` of shape (n_steps, nx, ny)."""
+    w_t, w_s = kernel(params)
+    tmp = ndimage.correlate1d(f, w_t, axis=0, mode="constant", cval=0.0)
+    return ndimage.correlate(tmp, w_s[None, :, :], mode="constant", cval=0.0)
+
+
+def brute_force_repulsion(f: NDArray[np.float64], params: CostParams) -> NDArray[np.float64]:
+    """(5) as the literal triple sum over (t, x), B_t and B_x. For tests on small grids only."""
+    n_steps, nx, ny = f.shape
+    out = np.zeros_like(f, dtype=np.float64)
+    m = int(params.m)
+    for t in range(n_steps):
+        for i in range(nx):
+            for j in range(ny):
+                total = 0.0
+                for tau in range(max(0, t - m), min(n_steps, t + m + 1)):
+                    for ci in range(nx):
+                        for cj in range(ny):
+                            dist2 = (i - ci) ** 2 + (j - cj) ** 2
+                            if dist2 <= params.lam:
+                                total += (params.gamma ** abs(t - tau)) * params.k_rep / (dist2 + params.delta) * f[tau, ci, cj]
+                out[t, i, j] = total
+    return out
+
+
+def attraction(shape_xy: tuple[int, int], goal: tuple[int, int], k_att: float) -> NDArray[np.float64]:
+    """C_att(x) = k_att · |x − x^g| over the (nx, ny) cells, Euclidean in cells."""
+    i, j = np.meshgrid(np.arange(shape_xy[0]), np.arange(shape_xy[1]), indexing="ij")
+    return k_att * np.hypot(i - goal[0], j - goal[1])
+
+
+class CostMap:
+    """The repulsive part of (5) over an :class:`Airspace`, kept current as plans come and go.
+
+    All demand changes must go through :meth:`add_plan` / :meth:`remove_plan` /
+    :meth:`set_zones` so that C_rep follows. ``c_rep`` has shape (n_steps, nx, ny).
+
+    Parameters
+    ----------
+    airspace : Airspace
+    params : CostParams
+    mode : Mode or str
+    incremental : bool
+        False recomputes C_rep in full after every change (the naive baseline).
+    """
+
+    #: Above this many stamped elements per change, a full recompute is cheaper.
+    _STAMP_LIMIT_FRACTION = 0.25
+
+    def __init__(self, airspace: Airspace, params: CostParams | None = None, *,
+                 mode: Mode | str = Mode.RFTT, incremental: bool = True) -> None:
+        self.airspace = airspace
+        self.params = params or CostParams()
+        if (self.params.eps1, self.params.eps2) != (airspace.eps1, airspace.eps2):
+            raise GridError("cost parameters and airspace disagree on eps1/eps2")
+        self.mode = Mode(mode)
+        self.incremental = incremental
+        self.w_t, self.w_s = kernel(self.params)
+        m, r = int(self.params.m), self.w_s.shape[0] // 2
+        dt, dx, dy = np.meshgrid(np.arange(-m, m + 1), np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
+        w = self.w_t[:, None, None] * self.w_s[None, :, :]
+        keep = w > 0
+        self._off = np.stack([dt[keep], dx[keep], dy[keep]], axis=1)
+        self._w = w[keep]
+        self._collapsed = airspace.d.sum(axis=0, dtype=np.int32) if self.mode is Mode.TIME_COLLAPSED else None
+        self.c_rep = full_repulsion(self._source(), self.params)
+
+    # -- sources -------------------------------------------------------------------------------
+    def _effective_demand(self) -> NDArray[np.integer]:
+        a = self.airspace
+        if self.mode is Mode.RFTT:
+            return a.d
+        if self.mode is Mode.ZONES_ONLY:
+            return np.zeros((1, 1, 1), dtype=np.int16)
+        assert self._collapsed is not None
+        return self._collapsed[None, :, :]
+
+    def _source(self) -> NDArray[np.float64]:
+        return np.broadcast_to(repulsion_source(self._effective_demand(), self.airspace.q, self.params),
+                               self.airspace.grid.shape)
+
+    def _source_at(self, flat: NDArray[np.intp]) -> NDArray[np.float64]:
+        a = self.airspace
+        q = a.q.reshape(-1)[flat]
+        if self.mode is Mode.RFTT:
+            dv = a.d.reshape(-1)[flat]
+        elif self.mode is Mode.ZONES_ONLY:
+            dv = np.zeros(flat.shape, dtype=np.int16)
+        else:
+            assert self._collapsed is not None
+            _, i, j = np.unravel_index(flat, a.grid.shape)
+            dv = self._collapsed[i, j]
+        return repulsion_source(dv, q, self.params)
+
+    # -- the map -------------------------------------------------------------------------------
+    def recompute(self) -> None:
+        """Full recompute of C_rep from the current state."""
+        self.c_rep = full_repulsion(self._source(), self.params)
+
+    def cost_slice(self, k: int, goal: tuple[int, int]) -> NDArray[np.float64]:
+        """C(t_k, ·) of (5) for a goal: an (nx, ny) array."""
+        shape = self.airspace.grid.shape[1:]
+        return attraction(shape, goal, self.params.k_att) + self.c_rep[k]
+
+    def _stamp(self, flat: NDArray[np.intp], delta_f: NDArray[np.float64]) -> None:
+        """C_rep += Σ_c Δf_c · K(· − c): the linear incremental update of (5)."""
+        nz = delta_f != 0
+        flat, delta_f = flat[nz], delta_f[nz]
+        if flat.size == 0:
+            return
+        shape = self.airspace.grid.shape
+        src = np.stack(np.unravel_index(flat, shape), axis=1)
+        tgt = src[:, None, :] + self._off[None, :, :]
+        ok = ((tgt[..., 0] >= 0) & (tgt[..., 0] < shape[0]) & (tgt[..., 1] >= 0) & (tgt[..., 1] < shape[1])
+              & (tgt[..., 2] >= 0) & (tgt[..., 2] < shape[2]))
+        vals = delta_f[:, None] * self._w[None, :]
+        idx = np.ravel_multi_index((tgt[..., 0][ok], tgt[..., 1][ok], tgt[..., 2][ok]), shape)
+        np.add.at(self.c_rep.reshape(-1), idx, vals[ok])
+
+    def _apply(self, changed: NDArray[np.intp], update_state) -> None:
+        if not self.incremental or changed.size * self._w.size > self._STAMP_LIMIT_FRACTION * self.c_rep.size * 50:
+            update_state()
+            self.recompute()
+            return
+        before = self._source_at(changed)
+        update_state()
+        self._stamp(changed, self._source_at(changed) - before)
+
+    def _changed_for_plan(self, cells: ArrayLike) -> NDArray[np.intp]:
+        idx = plan_indices(self.airspace.grid, cells)
+        if self.mode is Mode.RFTT:
+            return idx
+        if self.mode is Mode.ZONES_ONLY:
+            return idx[:0]
+        shape = self.airspace.grid.shape
+        _, i, j = np.unravel_index(idx, shape)
+        cols = np.unique(np.ravel_multi_index((i, j), shape[1:]))
+        ci, cj = np.unravel_index(cols, shape[1:])
+        k = np.arange(shape[0])
+        return np.ravel_multi_index((np.repeat(k, cols.size), np.tile(ci, shape[0]), np.tile(cj, shape[0])), shape)
+
+    def _change_plan(self, cells: ArrayLike, sign: int) -> None:
+        changed = self._changed_for_plan(cells)
+
+        def update_state() -> None:
+            idx = self.airspace.add_plan(cells, sign)
+            if self._collapsed is not None:
+                _, i, j = np.unravel_index(idx, self.airspace.grid.shape)
+                np.add.at(self._collapsed, (i, j), sign)
+
+        self._apply(changed, update_state)
+
+    def add_plan(self, cells: ArrayLike) -> None:
+        """Add a plan's demand (Algorithm 1 line 12) and update C_rep."""
+        self._change_plan(cells, +1)
+
+    def remove_plan(self, cells: ArrayLike) -> None:
+        """Subtract a plan's demand (abort or release, Algorithm 1 line 10) and update C_rep."""
+        self._change_plan(cells, -1)
+
+    def set_zones(self, zones: ArrayLike) -> None:
+        """Apply an SDSP zone update and update C_rep where capacity changed."""
+        a = self.airspace
+        new = a._full_zones(zones)
+        # Every mode's source at (t, x) depends on q(t, x) alone, so the changed cells suffice.
+        changed = np.flatnonzero(new.reshape(-1) != a.zones.reshape(-1))
+        self._apply(changed, lambda: a.set_zones(new))

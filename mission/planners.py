@@ -1,0 +1,384 @@
+"""Path planners on the RFTT cost map: exact (6) and greedy (7), and sequential planning.
+
+Both planners share the feasible moves: from (t_k, x) to (t_{k+1}, y) with ``|y − x| <= l``
+(cells, Euclidean), y not red at t_{k+1}, and, with ``no_corner_cut``, no red cell touched by
+the straight segment x → y at t_k or t_{k+1}. Staying in place is a move. The objective is
+Σ_{j=0}^{g} C(π^j) of (6), including the start cell.
+
+Exact (6): dynamic programming over the time-expanded graph. ``V_k(y)`` is the least cost of a
+feasible path from (t^0, x^0) to (t_k, y); ``V_{k+1}(y) = C(t_{k+1}, y) + min_o V_k(y − o)``.
+Arrival time is free, so the answer is ``min_k V_k(x^g)``. Every C > 0 (κ ≥ tanh(ε1/(q_max+ε2)) > 0),
+which gives an admissible lower bound of the cost still to come from any (t, x) (at least
+⌈|x − x^g| / l⌉ more cells, each costing at least ``c_min`` plus its attraction); cells whose
+``V + bound`` exceeds the cost of a known feasible path (greedy's, when it succeeds) or the best
+arrival so far are pruned. The search ends, exactly, when no cell is left, and only the bounding
+box of the live cells is computed at each step.
+
+Greedy (7): ``x^{j+1} = argmin_{|x − x^j| <= l} C(t^j + dt, x)`` over feasible moves, until the
+goal is reached. It can stall in a local minimum; when the distance to the goal has not reached
+a new minimum for ``stall_steps`` steps it raises :class:`PlannerStalled` instead of looping.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.airspace import Zone, congestion
+from mission.costmap import CostMap, attraction
+from mission.errors import InfeasiblePlan, PlannerStalled, PlanningError
+from mission.params import PlannerParams
+
+__all__ = ["Operation", "Plan", "PlanFailure", "moves", "plan_exact", "plan_greedy", "plan_operation",
+           "plan_sequence", "PLANNERS"]
+
+
+@dataclass(frozen=True)
+class Operation:
+    """One operation to plan: starts at step ``t0`` in cell ``start`` and must reach ``goal``."""
+
+    op_id: str
+    t0: int
+    start: tuple[int, int]
+    goal: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", (int(self.start[0]), int(self.start[1])))
+        object.__setattr__(self, "goal", (int(self.goal[0]), int(self.goal[1])))
+        object.__setattr__(self, "t0", int(self.t0))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned path π: ``cells`` rows ``[step, i, j]`` with consecutive steps, and its cost (6)
+    on the map it was planned on."""
+
+    op_id: str
+    cells: NDArray[np.int64]
+    cost: float
+    planner: str
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.cells.shape[0])
+
+    def to_dict(self) -> dict:
+        return {"id": self.op_id, "status": "planned", "planner": self.planner, "cost": float(self.cost),
+                "cells": self.cells.tolist()}
+
+
+@dataclass(frozen=True)
+class PlanFailure:
+    """An operation that could not be planned, with the error that says why."""
+
+    op_id: str
+    error: PlanningError = field(compare=False)
+
+    @property
+    def reason(self) -> str:
+        cause = getattr(self.error, "cause", None) or type(self.error).__name__
+        return f"{cause}: {self.error}"
+
+    def to_dict(self) -> dict:
+        return {"id": self.op_id, "status": "failed", "reason": self.reason}
+
+
+# -- moves ---------------------------------------------------------------------------------------
+def moves(l: float) -> tuple[NDArray[np.int64], list[NDArray[np.int64]]]:
+    """Feasible move offsets for max move ``l`` (cells) and the cells each segment touches.
+
+    Returns
+    -------
+    offsets : (n_moves, 2) int ndarray
+        Every ``(dx, dy)`` with ``dx² + dy² <= l²``, (0, 0) first.
+    swept : list of (n_k, 2) int ndarrays
+        For each offset, the cells other than its two ends that the closed segment from (0, 0)
+        to (dx, dy) meets (cells are unit squares centred on integer points), corners included.
+
+    Examples
+    --------
+    >>> off, swept = moves(2)
+    >>> len(off), [s.tolist() for o, s in zip(off.tolist(), swept) if o in ([2, 0], [1, 1])]
+    (13, [[[1, 0]], [[0, 1], [1, 0]]])
+    """
+    r = int(math.floor(l + 1e-12))
+    offs = [(dx, dy) for dx in range(-r, r + 1) for dy in range(-r, r + 1) if dx * dx + dy * dy <= l * l + 1e-9]
+    offs.sort(key=lambda o: (o != (0, 0), o))
+    swept = []
+    for dx, dy in offs:
+        cells: set[tuple[int, int]] = set()
+        for s in np.linspace(0.0, 1.0, 8 * (abs(dx) + abs(dy)) + 1):
+            px, py = s * dx, s * dy
+            for ex in (-1e-9, 1e-9):
+                for ey in (-1e-9, 1e-9):
+                    cells.add((int(math.floor(px + 0.5 + ex)), int(math.floor(py + 0.5 + ey))))
+        cells.discard((0, 0))
+        cells.discard((dx, dy))
+        swept.append(np.array(sorted(cells), dtype=np.int64).reshape(-1, 2))
+    return np.array(offs, dtype=np.int64), swept
+
+
+def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list[NDArray[np.int64]],
+             no_corner_cut: bool) -> NDArray[np.bool_]:
+    """(n_moves, nx, ny): True where the move ``offsets[o]`` may *arrive* at cell y.
+
+    ``blocked`` (nx, ny) holds the red cells at the two steps of the move (their union).
+    """
+    nx, ny = blocked.shape
+    r = int(np.abs(offsets).max()) if offsets.size else 0
+    pad = np.pad(blocked, r, constant_values=True)
+    out = np.empty((len(offsets), nx, ny), dtype=bool)
+    for o, (dx, dy) in enumerate(offsets):
+        ok = ~blocked & ~pad[r - dx:r - dx + nx, r - dy:r - dy + ny]  # destination and source
+        if no_corner_cut:
+            for sx, sy in swept[o]:
+                # a swept cell of the segment from y − o to y is at y − o + s
+                ok &= ~pad[r - dx + sx:r - dx + sx + nx, r - dy + sy:r - dy + sy + ny]
+        out[o] = ok
+    return out
+
+
+class _Moves:
+    """Allowed-move masks for one cost map, cached when the zones do not change in time."""
+
+    def __init__(self, cm: CostMap, pp: PlannerParams) -> None:
+        self.cm = cm
+        self.pp = pp
+        self.offsets, self.swept = moves(pp.l)
+        self.r = int(np.abs(self.offsets).max())
+        self._static: NDArray[np.bool_] | None = None
+
+    def at(self, k: int) -> NDArray[np.bool_]:
+        """Masks for moves from step k − 1 to step k."""
+        a = self.cm.airspace
+        if a.static_zones:
+            if self._static is None:
+                self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
+            return self._static
+        blocked = (a.zones[k] == Zone.RED) | (a.zones[k - 1] == Zone.RED)
+        return _allowed(blocked, self.offsets, self.swept, self.pp.no_corner_cut)
+
+
+
+
+# -- checks and diagnosis ------------------------------------------------------------------------
+def _check(cm: CostMap, op: Operation) -> None:
+    g = cm.airspace.grid
+    if not 0 <= op.t0 < g.n_steps:
+        raise InfeasiblePlan(f"{op.op_id}: start step {op.t0} lies outside the grid's steps [0, {g.n_steps})",
+                             cause="start-time")
+    for name, c in (("start", op.start), ("goal", op.goal)):
+        if not bool(g.contains_cell(c[0], c[1])):
+            raise InfeasiblePlan(f"{op.op_id}: {name} cell {c} lies outside the {g.nx}×{g.ny} grid",
+                                 cause=f"{name}-outside")
+    z = cm.airspace.zones
+    if z[op.t0, op.start[0], op.start[1]] == Zone.RED:
+        raise InfeasiblePlan(f"{op.op_id}: start cell {op.start} is red at step {op.t0}", cause="start-red")
+    if np.all(z[op.t0:, op.goal[0], op.goal[1]] == Zone.RED):
+        raise InfeasiblePlan(f"{op.op_id}: goal cell {op.goal} is red from step {op.t0} on", cause="goal-red")
+
+
+def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
+    """Name why no path was found: boxed in by red (no path at any time), or the horizon."""
+    a = cm.airspace
+    never_free = np.all(a.zones[op.t0:] == Zone.RED, axis=0)
+    allowed = _allowed(never_free, mv.offsets, mv.swept, mv.pp.no_corner_cut)
+    nx, ny = never_free.shape
+    r = mv.r
+    reach = np.zeros((nx, ny), dtype=bool)
+    reach[op.start] = True
+    while True:
+        pad = np.pad(reach, r)
+        new = reach.copy()
+        for o, (dx, dy) in enumerate(mv.offsets):
+            new |= allowed[o] & pad[r - dx:r - dx + nx, r - dy:r - dy + ny]
+        if np.array_equal(new, reach):
+            break
+        reach = new
+    if not reach[op.goal]:
+        return InfeasiblePlan(f"{op.op_id}: goal {op.goal} cannot be reached from {op.start}: "
+                              "red cells box one of them in", cause="unreachable")
+    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
+                          f"(horizon or end of grid)", cause="horizon")
+
+
+def _kmax(cm: CostMap, op: Operation, pp: PlannerParams) -> int:
+    last = cm.airspace.grid.n_steps - 1
+    return last if pp.horizon is None else min(last, op.t0 + int(pp.horizon))
+
+
+def _c_min(cm: CostMap) -> float:
+    """A positive lower bound of C_rep anywhere: the centre term of the least congested cell."""
+    p, a = cm.params, cm.airspace
+    k0 = float(congestion(0, a.q_max, p.eps1, p.eps2))
+    return min(k0, p.kappa_clip) / (1.0 - min(k0, p.kappa_clip)) * p.k_rep / p.delta
+
+
+# -- greedy (7) ----------------------------------------------------------------------------------
+def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
+    """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
+    pp = pp or PlannerParams()
+    _check(cm, op)
+    mv = _mv or _Moves(cm, pp)
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    att = attraction((nx, ny), op.goal, cm.params.k_att)
+    kmax = _kmax(cm, op, pp)
+    x = op.start
+    k = op.t0
+    cells = [(k, x[0], x[1])]
+    cost = float(att[x] + cm.c_rep[k][x])
+    gi, gj = op.goal
+    best_d = math.hypot(x[0] - gi, x[1] - gj)
+    since = 0
+    off = mv.offsets
+    while x != op.goal:
+        if k + 1 > kmax:
+            raise _diagnose(cm, op, mv, kmax)
+        ci = x[0] + off[:, 0]
+        cj = x[1] + off[:, 1]
+        inside = (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny)
+        ok = np.flatnonzero(inside)
+        ok = ok[mv.at(k + 1)[ok, ci[ok], cj[ok]]]
+        if ok.size == 0:
+            raise InfeasiblePlan(f"{op.op_id}: boxed in at cell {x} at step {k}: every move leads into red",
+                                 cause="unreachable")
+        c = att[ci[ok], cj[ok]] + cm.c_rep[k + 1][ci[ok], cj[ok]]
+        b = int(np.argmin(c))
+        x = (int(ci[ok][b]), int(cj[ok][b]))
+        k += 1
+        cost += float(c[b])
+        cells.append((k, x[0], x[1]))
+        d = math.hypot(x[0] - gi, x[1] - gj)
+        if d < best_d - 1e-9:
+            best_d, since = d, 0
+        else:
+            since += 1
+            if since >= pp.stall_steps:
+                cause = _diagnose(cm, op, mv, kmax)
+                if cause.cause == "unreachable":
+                    raise cause
+                raise PlannerStalled(f"{op.op_id}: greedy rule (7) made no progress towards {op.goal} for "
+                                     f"{since} steps (stuck near cell {x} at step {k}); use the exact planner",
+                                     steps=since, cell=x, step=k)
+    return Plan(op.op_id, np.array(cells, dtype=np.int64), cost, "greedy")
+
+
+# -- exact (6) -----------------------------------------------------------------------------------
+def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
+    """Plan ``op`` by the exact minimum of (6) over the time-expanded graph. Raises :class:`InfeasiblePlan`."""
+    pp = pp or PlannerParams()
+    _check(cm, op)
+    mv = _mv or _Moves(cm, pp)
+    g = cm.airspace.grid
+    nx, ny = g.nx, g.ny
+    att = attraction((nx, ny), op.goal, cm.params.k_att)
+    kmax = _kmax(cm, op, pp)
+    start_cost = float(att[op.start] + cm.c_rep[op.t0][op.start])
+    if op.start == op.goal:
+        return Plan(op.op_id, np.array([[op.t0, *op.start]], dtype=np.int64), start_cost, "exact")
+
+    # Upper bound from the greedy path, when it exists (it is feasible for (6) too).
+    try:
+        ub = plan_greedy(cm, op, pp, _mv=mv).cost
+    except PlanningError:
+        ub = math.inf
+    # Admissible lower bound of the cost still to come from each cell.
+    dist = np.hypot(*np.meshgrid(np.arange(nx) - op.goal[0], np.arange(ny) - op.goal[1], indexing="ij"))
+    n_more = np.ceil(dist / pp.l - 1e-12)
+    c_min = _c_min(cm)
+    lb = np.zeros((nx, ny))
+    for s in range(1, int(n_more.max()) + 1):
+        lb += np.where(s <= n_more, c_min + cm.params.k_att * np.maximum(0.0, dist - s * pp.l), 0.0)
+    tol = 1e-9
+
+    r = mv.r
+    off = mv.offsets
+    V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
+    V[op.start[0] + r, op.start[1] + r] = start_cost
+    box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
+    back: list[tuple[int, int, NDArray[np.int8]]] = []  # per step: window origin and argmin move
+    best, best_k = math.inf, -1
+    for k in range(op.t0 + 1, kmax + 1):
+        i0, i1 = max(0, box[0] - r), min(nx, box[1] + r)
+        j0, j1 = max(0, box[2] - r), min(ny, box[3] + r)
+        allowed = mv.at(k)
+        stack = np.empty((len(off), i1 - i0, j1 - j0))
+        for o, (dx, dy) in enumerate(off):
+            src = V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r]
+            stack[o] = np.where(allowed[o, i0:i1, j0:j1], src, np.inf)
+        arg = np.argmin(stack, axis=0).astype(np.int8)
+        vmin = np.take_along_axis(stack, arg[None].astype(np.intp), axis=0)[0]
+        vnew = vmin + att[i0:i1, j0:j1] + cm.c_rep[k, i0:i1, j0:j1]
+        bound = min(best, ub)
+        vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
+        back.append((i0, j0, arg))
+        gi, gj = op.goal[0] - i0, op.goal[1] - j0
+        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0 and vnew[gi, gj] < best:
+            best, best_k = float(vnew[gi, gj]), k
+            vnew[gi, gj] = np.inf  # a path through the goal only arrives later at a higher cost
+        V = np.full_like(V, np.inf)
+        V[i0 + r:i1 + r, j0 + r:j1 + r] = vnew
+        live = np.isfinite(vnew)
+        if not live.any():
+            break
+        li = np.flatnonzero(live.any(axis=1))
+        lj = np.flatnonzero(live.any(axis=0))
+        box = (i0 + int(li[0]), i0 + int(li[-1]) + 1, j0 + int(lj[0]), j0 + int(lj[-1]) + 1)
+    if best_k < 0:
+        raise _diagnose(cm, op, mv, kmax)
+    # Backtrack from the goal at best_k.
+    path = [(best_k, op.goal[0], op.goal[1])]
+    x = op.goal
+    for k in range(best_k, op.t0, -1):
+        i0, j0, arg = back[k - op.t0 - 1]
+        o = int(arg[x[0] - i0, x[1] - j0])
+        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
+        path.append((k - 1, x[0], x[1]))
+    path.reverse()
+    if (path[0][1], path[0][2]) != op.start:
+        raise PlanningError(f"{op.op_id}: internal error: backtracking ended at {path[0]} instead of the start")
+    return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+PLANNERS: dict[str, Callable[..., Plan]] = {"exact": plan_exact, "greedy": plan_greedy}
+
+
+def plan_operation(cm: CostMap, op: Operation, planner: str = "exact", pp: PlannerParams | None = None) -> Plan:
+    """Plan one operation with the named planner (``"exact"`` or ``"greedy"``)."""
+    try:
+        fn = PLANNERS[planner]
+    except KeyError:
+        raise ValueError(f"unknown planner {planner!r}; choose from {sorted(PLANNERS)}") from None
+    return fn(cm, op, pp)
+
+
+def plan_sequence(cm: CostMap, ops: Iterable[Operation], *, planner: str = "exact",
+                  pp: PlannerParams | None = None,
+                  on_result: Callable[[Plan | PlanFailure], None] | None = None) -> list[Plan | PlanFailure]:
+    """Plan operations one after another on the recursively updated map (Section III-C).
+
+    Each plan is added to the demand (and C_rep) before the next is planned. An operation that
+    cannot be planned is recorded as a :class:`PlanFailure` and adds no demand.
+    """
+    pp = pp or PlannerParams()
+    try:
+        fn = PLANNERS[planner]
+    except KeyError:
+        raise ValueError(f"unknown planner {planner!r}; choose from {sorted(PLANNERS)}") from None
+    mv = _Moves(cm, pp)
+    out: list[Plan | PlanFailure] = []
+    for op in ops:
+        result: Plan | PlanFailure
+        try:
+            result = fn(cm, op, pp, _mv=mv)
+            cm.add_plan(result.cells)
+        except PlanningError as exc:
+            result = PlanFailure(op.op_id, exc)
+        out.append(result)
+        if on_result is not None:
+            on_result(result)
+    return out
