@@ -69,9 +69,11 @@ def kernel(params: CostParams) -> tuple[NDArray[np.float64], NDArray[np.float64]
 
 
 def repulsion_source(d: ArrayLike, q: ArrayLike, params: CostParams) -> NDArray[np.float64]:
-    """f = κ / (1 − κ) with κ of (4) clipped at ``params.kappa_clip`` (see the module notes)."""
-    k = np.minimum(congestion(d, q, params.eps1, params.eps2), params.kappa_clip)
-    return k / (1.0 - k)
+    """The source f of (5): κ / (1 − κ) where q > 0 (κ clipped at ``kappa_clip``), and
+    ``red_repulsion`` where q = 0 (see the module notes)."""
+    qa = np.asarray(q)
+    k = np.minimum(congestion(d, qa, params.eps1, params.eps2), params.kappa_clip)
+    return np.where(qa == 0, params.red_repulsion, k / (1.0 - k))
 
 
 def full_repulsion(f: NDArray[np.float64], params: CostParams) -> NDArray[np.float64]:
@@ -140,7 +142,7 @@ class CostMap:
         self._off = np.stack([dt[keep], dx[keep], dy[keep]], axis=1)
         self._w = w[keep]
         self._collapsed = airspace.d.sum(axis=0, dtype=np.int32) if self.mode is Mode.TIME_COLLAPSED else None
-        self.c_rep = full_repulsion(self._source(), self.params)
+        self.recompute()
 
     # -- sources -------------------------------------------------------------------------------
     def _effective_demand(self) -> NDArray[np.integer]:
@@ -172,7 +174,22 @@ class CostMap:
     # -- the map -------------------------------------------------------------------------------
     def recompute(self) -> None:
         """Full recompute of C_rep from the current state."""
-        self.c_rep = full_repulsion(self._source(), self.params)
+        a = self.airspace
+        if self.mode is not Mode.RFTT and a.static_zones:
+            # The source is the same at every step: C_rep(t, x) = w_T(t) · S(f)(x), with S the
+            # spatial correlation and w_T the temporal weights that fall inside T at step t.
+            f2 = np.broadcast_to(self._source(), a.grid.shape)[0]
+            spatial = ndimage.correlate(f2, self.w_s, mode="constant", cval=0.0)
+            w_T = ndimage.correlate1d(np.ones(a.grid.n_steps), self.w_t, mode="constant", cval=0.0)
+            self.c_rep = w_T[:, None, None] * spatial[None, :, :]
+        else:
+            self.c_rep = full_repulsion(self._source(), self.params)
+        self.floor = self.c_rep.min(axis=(1, 2))
+
+    #: ``floor[k] <= min C_rep[k]`` at all times: adding demand only raises C_rep (f grows with
+    #: d), so the floor is refreshed only for the steps where C_rep went down. Planners use it
+    #: as the cheapest a cell can cost.
+    floor: NDArray[np.float64]
 
     def cost_slice(self, k: int, goal: tuple[int, int]) -> NDArray[np.float64]:
         """C(t_k, ·) of (5) for a goal: an (nx, ny) array."""
@@ -193,9 +210,17 @@ class CostMap:
         vals = delta_f[:, None] * self._w[None, :]
         idx = np.ravel_multi_index((tgt[..., 0][ok], tgt[..., 1][ok], tgt[..., 2][ok]), shape)
         np.add.at(self.c_rep.reshape(-1), idx, vals[ok])
+        if np.any(delta_f < 0):
+            steps = np.unique(tgt[..., 0][ok & (delta_f < 0)[:, None]])
+            self.floor[steps] = self.c_rep[steps].min(axis=(1, 2))
 
     def _apply(self, changed: NDArray[np.intp], update_state) -> None:
-        if not self.incremental or changed.size * self._w.size > self._STAMP_LIMIT_FRACTION * self.c_rep.size * 50:
+        if changed.size == 0:
+            update_state()
+            return
+        fast_full = self.mode is not Mode.RFTT and self.airspace.static_zones
+        if (not self.incremental or fast_full
+                or changed.size * self._w.size > self._STAMP_LIMIT_FRACTION * self.c_rep.size * 50):
             update_state()
             self.recompute()
             return

@@ -33,9 +33,12 @@ class CostParams:
         Temporal discount γ in (0, 1).
     m : int
         Temporal half-width of B_t, in steps.
+    red_repulsion : float
+        The source strength f of a zero-capacity (red) cell in (5), in place of
+        ``κ / (1 − κ) = ∞``; see :mod:`mission.costmap`.
     kappa_clip : float
-        κ is clipped to at most this value before ``κ / (1 − κ)`` is taken, so a red cell
-        (κ == 1.0 in float64) repels with the finite strength ``kappa_clip / (1 - kappa_clip)``.
+        κ of cells with capacity is clipped to at most this value before ``κ / (1 − κ)`` is
+        taken, so that even ``d >> q`` (where tanh rounds to 1.0) stays finite.
     """
 
     eps1: float = 0.1
@@ -46,7 +49,8 @@ class CostParams:
     delta: float = 1.0
     gamma: float = 0.8
     m: int = 3
-    kappa_clip: float = 0.995
+    red_repulsion: float = 1.0
+    kappa_clip: float = 1.0 - 1e-9
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -63,6 +67,8 @@ class CostParams:
             raise ScenarioError("gamma must lie in (0, 1)", where="params.gamma")
         if int(self.m) != self.m or self.m < 0:
             raise ScenarioError("m must be a non-negative integer", where="params.m")
+        if self.red_repulsion < 0:
+            raise ScenarioError("red_repulsion must be >= 0", where="params.red_repulsion")
         if not 0 < self.kappa_clip < 1:
             raise ScenarioError("kappa_clip must lie in (0, 1)", where="params.kappa_clip")
 

@@ -7,15 +7,16 @@ the straight segment x → y at t_k or t_{k+1}. Staying in place is a move. The 
 
 Exact (6): dynamic programming over the time-expanded graph. ``V_k(y)`` is the least cost of a
 feasible path from (t^0, x^0) to (t_k, y); ``V_{k+1}(y) = C(t_{k+1}, y) + min_o V_k(y − o)``.
-Arrival time is free, so the answer is ``min_k V_k(x^g)``. Every C > 0 (κ ≥ tanh(ε1/(q_max+ε2)) > 0),
-which gives an admissible lower bound of the cost still to come from any (t, x) (at least
+Arrival time is free, so the answer is ``min_k V_k(x^g)``. Every C > 0 (κ ≥ tanh(ε1/(q_max+ε2)) > 0, and the cost map keeps a
+per-step floor of C_rep), which gives an admissible lower bound of the cost still to come from any (t, x) (at least
 ⌈|x − x^g| / l⌉ more cells, each costing at least ``c_min`` plus its attraction); cells whose
 ``V + bound`` exceeds the cost of a known feasible path (greedy's, when it succeeds) or the best
 arrival so far are pruned. The search ends, exactly, when no cell is left, and only the bounding
 box of the live cells is computed at each step.
 
 Greedy (7): ``x^{j+1} = argmin_{|x − x^j| <= l} C(t^j + dt, x)`` over feasible moves, until the
-goal is reached. It can stall in a local minimum; when the distance to the goal has not reached
+goal is reached; when the goal is one feasible move away it is taken (the terminal condition
+π^g = (t^g, x^g) of (6) comes first; (7) alone may circle a goal that lies next to red). It can stall in a local minimum; when the distance to the goal has not reached
 a new minimum for ``stall_steps`` steps it raises :class:`PlannerStalled` instead of looping.
 """
 
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from mission.airspace import Zone, congestion
+from mission.airspace import Zone
 from mission.costmap import CostMap, attraction
 from mission.errors import InfeasiblePlan, PlannerStalled, PlanningError
 from mission.params import PlannerParams
@@ -211,11 +212,9 @@ def _kmax(cm: CostMap, op: Operation, pp: PlannerParams) -> int:
     return last if pp.horizon is None else min(last, op.t0 + int(pp.horizon))
 
 
-def _c_min(cm: CostMap) -> float:
-    """A positive lower bound of C_rep anywhere: the centre term of the least congested cell."""
-    p, a = cm.params, cm.airspace
-    k0 = float(congestion(0, a.q_max, p.eps1, p.eps2))
-    return min(k0, p.kappa_clip) / (1.0 - min(k0, p.kappa_clip)) * p.k_rep / p.delta
+def _c_min(cm: CostMap, k0: int, kmax: int) -> float:
+    """A positive lower bound of C_rep over steps k0..kmax (the cost map's per-step floor)."""
+    return float(cm.floor[k0:kmax + 1].min())
 
 
 # -- greedy (7) ----------------------------------------------------------------------------------
@@ -247,7 +246,8 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
             raise InfeasiblePlan(f"{op.op_id}: boxed in at cell {x} at step {k}: every move leads into red",
                                  cause="unreachable")
         c = att[ci[ok], cj[ok]] + cm.c_rep[k + 1][ci[ok], cj[ok]]
-        b = int(np.argmin(c))
+        at_goal = np.flatnonzero((ci[ok] == gi) & (cj[ok] == gj))
+        b = int(at_goal[0]) if at_goal.size else int(np.argmin(c))
         x = (int(ci[ok][b]), int(cj[ok][b]))
         k += 1
         cost += float(c[b])
@@ -289,7 +289,7 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     # Admissible lower bound of the cost still to come from each cell.
     dist = np.hypot(*np.meshgrid(np.arange(nx) - op.goal[0], np.arange(ny) - op.goal[1], indexing="ij"))
     n_more = np.ceil(dist / pp.l - 1e-12)
-    c_min = _c_min(cm)
+    c_min = _c_min(cm, op.t0, kmax)
     lb = np.zeros((nx, ny))
     for s in range(1, int(n_more.max()) + 1):
         lb += np.where(s <= n_more, c_min + cm.params.k_att * np.maximum(0.0, dist - s * pp.l), 0.0)
@@ -357,24 +357,30 @@ def plan_operation(cm: CostMap, op: Operation, planner: str = "exact", pp: Plann
 
 
 def plan_sequence(cm: CostMap, ops: Iterable[Operation], *, planner: str = "exact",
-                  pp: PlannerParams | None = None,
+                  pp: PlannerParams | None = None, fallback: str | None = None,
                   on_result: Callable[[Plan | PlanFailure], None] | None = None) -> list[Plan | PlanFailure]:
     """Plan operations one after another on the recursively updated map (Section III-C).
 
-    Each plan is added to the demand (and C_rep) before the next is planned. An operation that
-    cannot be planned is recorded as a :class:`PlanFailure` and adds no demand.
+    Each plan is added to the demand (and C_rep) before the next is planned. When ``planner``
+    stalls and ``fallback`` names another planner, that one plans the operation on the same map
+    (the plan's ``planner`` field says which did). An operation that cannot be planned is
+    recorded as a :class:`PlanFailure` and adds no demand.
     """
     pp = pp or PlannerParams()
-    try:
-        fn = PLANNERS[planner]
-    except KeyError:
-        raise ValueError(f"unknown planner {planner!r}; choose from {sorted(PLANNERS)}") from None
+    for name in (planner, fallback):
+        if name is not None and name not in PLANNERS:
+            raise ValueError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}")
     mv = _Moves(cm, pp)
     out: list[Plan | PlanFailure] = []
     for op in ops:
         result: Plan | PlanFailure
         try:
-            result = fn(cm, op, pp, _mv=mv)
+            try:
+                result = PLANNERS[planner](cm, op, pp, _mv=mv)
+            except PlannerStalled:
+                if fallback is None:
+                    raise
+                result = PLANNERS[fallback](cm, op, pp, _mv=mv)
             cm.add_plan(result.cells)
         except PlanningError as exc:
             result = PlanFailure(op.op_id, exc)

@@ -96,18 +96,24 @@ def test_full_repulsion_equals_brute_force_triple_sum(seed: int) -> None:
     np.testing.assert_allclose(CostMap(a, p).c_rep, bf, rtol=1e-12)
 
 
-def test_red_cell_repulsion_is_bounded_by_kappa_clip() -> None:
-    p = CostParams()
+def test_red_cell_repulsion_is_bounded() -> None:
+    p = CostParams(red_repulsion=3.0)
     f = repulsion_source(np.zeros((1, 1, 2)), np.array([[[0, 2]]]), p)
-    assert f[0, 0, 0] == pytest.approx(p.kappa_clip / (1 - p.kappa_clip))
-    assert np.isfinite(f).all()
+    assert f[0, 0, 0] == 3.0  # red: the documented bound instead of κ/(1-κ) = ∞
+    assert f[0, 0, 1] == pytest.approx(math.tanh(0.1 / 2.000001) / (1 - math.tanh(0.1 / 2.000001)))
+    # a non-red cell whose κ rounds to 1.0 (d >> q) stays finite through kappa_clip
+    big = repulsion_source(np.array([[[1000]]]), np.array([[[1]]]), p)
+    assert np.isfinite(big).all() and big[0, 0, 0] == pytest.approx(p.kappa_clip / (1 - p.kappa_clip))
     g = Grid(9, 9, 3)
     zones = np.zeros((9, 9), np.uint8)
     zones[4, 4] = R
     c = CostMap(Airspace(g, zones, rho=1, q_max=2), p).c_rep
+    c_green = CostMap(Airspace(g, np.zeros((9, 9), np.uint8), rho=1, q_max=2), p).c_rep
     assert np.isfinite(c).all()
-    # the neighbour of red is dear: more than 50× an empty green cell out of its reach
-    assert c[1, 4, 5] > 50 * c[1, 0, 0]
+    # by hand: the red cell adds (3 - f_green) · k_rep/(1 + δ) · (γ + 1 + γ) at its neighbour, mid-step
+    f_green = math.tanh(0.1 / 2.000001) / (1 - math.tanh(0.1 / 2.000001))
+    assert c[1, 4, 5] - c_green[1, 4, 5] == pytest.approx((3.0 - f_green) * 1.0 * 2.6, rel=1e-12)
+    assert c[1, 0, 0] == c_green[1, 0, 0]  # out of reach (|x - χ|² = 32 > λ)
     # and with the literal κ (no clip) it would be infinite
     with np.errstate(divide="ignore"):
         k = congestion(0, 0)
@@ -117,6 +123,8 @@ def test_red_cell_repulsion_is_bounded_by_kappa_clip() -> None:
 def test_kappa_clip_must_be_below_one() -> None:
     with pytest.raises(ScenarioError, match="kappa_clip"):
         CostParams(kappa_clip=1.0)
+    with pytest.raises(ScenarioError, match="red_repulsion"):
+        CostParams(red_repulsion=-1.0)
 
 
 @pytest.mark.parametrize("mode", list(Mode))

@@ -223,5 +223,8 @@ def test_time_varying_red_zone_is_waited_out() -> None:
     cm = CostMap(Airspace(g, zones, rho=1, q_max=2), CostParams())
     op = Operation("tv", 0, (0, 1), (8, 1))
     plan = plan_exact(cm, op)
-    crossing = plan.cells[plan.cells[:, 1] == 4]
-    assert crossing[:, 0].min() >= 12
+    on_red_column = plan.cells[plan.cells[:, 1] == 4]
+    assert np.all(on_red_column[:, 0] >= 12)
+    beyond = plan.cells[plan.cells[:, 1] >= 5]
+    assert beyond[0, 0] >= 13  # a jump over column 4 must start at step 12 or later
+    assert plan.cells[11, 1] <= 3  # it waited before the column opened
