@@ -12,6 +12,7 @@ import enum
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TextIO
 
 __all__ = ["Environment", "ExitStatus", "main", "run"]
@@ -69,6 +70,128 @@ def build_parser() -> argparse.ArgumentParser:
 
 # -- sub-commands ---------------------------------------------------------------------------------
 # Each registers itself with @_command; handlers import their modules lazily so `--help` is fast.
+
+
+class _Progress:
+    """A rich progress bar on stderr (a plain final line when stderr is not a terminal)."""
+
+    def __init__(self, env: Environment, description: str) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                  TimeElapsedColumn(), console=Console(file=env.stderr), transient=False,
+                                  disable=not env.stderr_isatty)
+        self._task = self._progress.add_task(description, total=None)
+
+    def __enter__(self) -> "_Progress":
+        self._progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._progress.__exit__(*exc)
+
+    def update(self, label: str, done: int, total: int) -> None:
+        self._progress.update(self._task, description=label, completed=done, total=total)
+
+
+@_command
+def _add_plan(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="plan every operation of a scenario in order on the RFTT cost map",
+                       description="Plan every operation of SCENARIO in order, each on the map updated with the "
+                                   "plans before it, and write the plans as JSON.")
+    p.add_argument("scenario", help="a shipped scenario (fig1, fig2, fig2-dense) or a .toml/.json file")
+    p.add_argument("--planner", choices=("exact", "greedy"), default="exact", help="(6) exact or (7) greedy")
+    p.add_argument("--mode", choices=("rftt", "zones-only", "time-collapsed"), default="rftt",
+                   help="cost-map mode: RFTT (5) as written, or one of the two RFTT-off baselines")
+    p.add_argument("--fallback", choices=("exact", "none"), default="none",
+                   help="plan with the exact planner when the greedy rule stalls (default: report the stall)")
+    p.add_argument("--seed", type=int, default=None, help="re-seed the scenario's random operations")
+    p.add_argument("--out", type=Path, required=True, help="plans.json to write")
+    p.add_argument("--maps", type=Path, default=None, help="also write the final q, d, kappa, c_rep arrays (.npz)")
+    p.set_defaults(handler=_plan)
+
+
+def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    import json
+
+    import numpy as np
+
+    from mission.planners import Plan, plan_sequence
+    from mission.scenario import load_scenario
+
+    sc = load_scenario(args.scenario, seed=args.seed)
+    cm = sc.costmap(args.mode)
+    ops = sc.operations
+    with _Progress(env, f"planning {sc.name}") as bar:
+        results = plan_sequence(cm, ops, planner=args.planner, pp=sc.planner,
+                                fallback=None if args.fallback == "none" else args.fallback,
+                                on_result=lambda _r, n=[0]: (n.__setitem__(0, n[0] + 1),
+                                                             bar.update(f"planning {sc.name}", n[0], len(ops))))
+    entries = []
+    for op, r in zip(ops, results):
+        entry = {"id": op.op_id, "t0": op.t0, "start": list(op.start), "goal": list(op.goal)}
+        entry.update(r.to_dict())
+        entries.append(entry)
+    doc = {"scenario": sc.name, "planner": args.planner, "mode": args.mode, "seed": args.seed,
+           "grid": sc.to_dict()["grid"], "operations": entries}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=1))
+    if args.maps is not None:
+        a = cm.airspace
+        args.maps.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(args.maps, q=a.q, d=a.d, kappa=a.kappa(), c_rep=cm.c_rep, zones=a.zones)
+    failed = [r for r in results if not isinstance(r, Plan)]
+    planned = len(results) - len(failed)
+    print(f"planned {planned} of {len(results)} operations of {sc.name} ({args.planner}, {args.mode}) -> {args.out}",
+          file=env.stdout)
+    if failed:
+        print(f"utm-gcs: {len(failed)} operation(s) could not be planned; first: {failed[0].op_id}: "
+              f"{failed[0].reason}", file=env.stderr)
+        return ExitStatus.INFEASIBLE
+    return ExitStatus.SUCCESS
+
+
+@_command
+def _add_experiment(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="run one of the paper's experiments and write summary.json and figures",
+                       description="fig1, fig2, fig2-dense (or a scenario file): every planner × cost-map mode × "
+                                   "seed, with the congestion metrics, in OUT/summary.json and PNG figures.")
+    p.add_argument("name", help="fig1, fig2, fig2-dense, or a scenario .toml/.json")
+    p.add_argument("--seeds", type=int, default=1, help="number of seeds of the random operations (default 1)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME)")
+    p.add_argument("--planner", choices=("exact", "greedy", "both"), default="both")
+    p.add_argument("--no-fallback", action="store_true",
+                   help="with greedy, report stalls instead of planning them with the exact planner")
+    p.set_defaults(handler=_experiment)
+
+
+def _experiment(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    from utm_gcs.experiments.paper import PLANNERS, run_paper_experiment
+
+    if args.seeds < 1:
+        raise UsageError("utm-gcs experiment: --seeds must be at least 1")
+    out = args.out or Path("out") / Path(args.name).stem
+    planners = PLANNERS if args.planner == "both" else (args.planner,)
+    with _Progress(env, f"experiment {args.name}") as bar:
+        result = run_paper_experiment(args.name, seeds=args.seeds, out_dir=out, planners=planners,
+                                      fallback=None if args.no_fallback else "exact", on_progress=bar.update)
+    print(_means_table(result.summary["means"]), file=env.stdout)
+    for name, verdict in result.summary["checks"].items():
+        print(f"{name}: " + ", ".join(f"{k}={'yes' if v else 'no'}" for k, v in verdict.items()), file=env.stdout)
+    print(f"wrote {out / 'summary.json'} and {len(result.figures)} figures", file=env.stdout)
+    return ExitStatus.SUCCESS
+
+
+def _means_table(means: list[dict]) -> str:
+    head = f"{'planner':8} {'mode':15} {'seeds':>5} {'cumulative':>11} {'maximum':>8} {'overload':>9} " \
+           f"{'path(m)':>8} {'plan(s)':>8} {'failed':>6} {'fallback':>8}"
+    lines = [head]
+    for m in means:
+        lines.append(f"{m['planner']:8} {m['mode']:15} {m['seeds']:5d} {m['cumulative']:11.1f} {m['maximum']:8.3f} "
+                     f"{m['overload']:9.1f} {m['mean_path_m']:8.0f} {m['planning_s']:8.2f} {m['failed']:6.1f} "
+                     f"{m['fallbacks']:8.1f}")
+    return "\n".join(lines)
 
 
 def _program(argv: Sequence[str], env: Environment) -> ExitStatus:
