@@ -82,6 +82,9 @@ def plan_indices(grid: Grid, cells: ArrayLike) -> NDArray[np.intp]:
         if not np.all(c == np.round(c)):
             raise GridError("plan cells must be integers [step, i, j]")
         c = c.astype(np.int64)
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    if lo.min() >= 0 and hi[0] < grid.n_steps and hi[1] < grid.nx and hi[2] < grid.ny:
+        return np.ravel_multi_index((c[:, 0], c[:, 1], c[:, 2]), grid.shape)
     bad = ~(grid.contains_step(c[:, 0]) & grid.contains_cell(c[:, 1], c[:, 2]))
     if bad.any():
         row = int(np.argmax(bad))
@@ -156,8 +159,13 @@ class Airspace:
         if sign not in (1, -1):
             raise ValueError("sign must be +1 or -1")
         idx = plan_indices(self.grid, cells)
-        if np.unique(idx).size != idx.size:
+        steps = np.asarray(cells)[:, 0]
+        # strictly increasing steps cannot repeat a (step, cell); otherwise check for repeats
+        if not np.all(steps[1:] > steps[:-1]) and np.unique(idx).size != idx.size:
             raise GridError("a plan holds the same (step, cell) twice")
+        return self._add_indices(idx, sign)
+
+    def _add_indices(self, idx: NDArray[np.intp], sign: int) -> NDArray[np.intp]:
         flat = self.d.reshape(-1)
         if sign < 0 and np.any(flat[idx] < 1):
             raise GridError("cannot subtract a plan whose cells have no demand")

@@ -13,12 +13,14 @@ Theory of operation
   update touches only that influence region (at most |π|·(2m+1)·|B_x| elements) and equals a
   full recompute up to float rounding.
 * Red cells (the design decision of design.md). With ε2 = 1e-6, κ = tanh((d + ε1)/ε2) is exactly
-  1.0 in float64, so f would be infinite and every cell within √λ of red would cost ∞. We clip κ
-  at ``kappa_clip`` (default 0.995, i.e. f = 199) before taking f: a red cell repels like the most
-  congested cell can (a green cell at d ≈ 3 q), its neighbours stay finite but dear, and red
-  cells themselves are a *hard constraint* of the planners (never entered), not a cost.
-  ``kappa_clip`` = 1 − 1e-9 (f = 1e9) is accepted too, but then proximity to buildings dominates
-  every other term and the congestion awareness of RFTT is lost on city maps.
+  1.0 in float64 in a zero-capacity cell, so f would be infinite and every cell within √λ of red
+  would cost ∞. Red cells are instead a *hard constraint* of the planners (never entered, nor
+  touched by a move's segment), and in (5) a zero-capacity cell is a source of finite strength
+  ``red_repulsion`` (default 0.5, the f of a yellow fig2-dense cell at d ≈ 0.4 q): its neighbours
+  are dearer, not forbidden. We measured why it must stay small: with f = 199 (κ clipped at
+  0.995) the greedy rule (7) stalled for 93 of the 100 fig2 operations next to buildings, with
+  f = 3 for 71, with f = 0.5 for 9 of 100. Cells with capacity keep κ/(1 − κ), with κ clipped
+  at ``kappa_clip`` = 1 − 1e-9 only so that d >> q (where tanh rounds to 1.0) stays finite.
 * Modes (the paper's "RFTT off" has two readings; design.md):
   ``rftt`` is (5) as written; ``zones-only`` uses f of the empty airspace (repulsion from zones
   only, no demand awareness); ``time-collapsed`` uses the demand summed over all steps,
@@ -136,11 +138,14 @@ class CostMap:
         self.incremental = incremental
         self.w_t, self.w_s = kernel(self.params)
         m, r = int(self.params.m), self.w_s.shape[0] // 2
-        dt, dx, dy = np.meshgrid(np.arange(-m, m + 1), np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
-        w = self.w_t[:, None, None] * self.w_s[None, :, :]
-        keep = w > 0
-        self._off = np.stack([dt[keep], dx[keep], dy[keep]], axis=1)
-        self._w = w[keep]
+        self._m, self._r = m, r
+        self._kernel3 = self.w_t[:, None, None] * self.w_s[None, :, :]  # (2m+1, 2r+1, 2r+1)
+        self._kernel_size = int(np.count_nonzero(self._kernel3))
+        # C_rep lives inside a buffer padded by the kernel's half-widths, so that stamping a cell
+        # near an edge of Ω is one slice addition; what lands in the pad is outside Ω and unused.
+        n_steps, nx, ny = airspace.grid.shape
+        self._padded = np.zeros((n_steps + 2 * m, nx + 2 * r, ny + 2 * r))
+        self.c_rep = self._padded[m:m + n_steps, r:r + nx, r:r + ny]
         self._collapsed = airspace.d.sum(axis=0, dtype=np.int32) if self.mode is Mode.TIME_COLLAPSED else None
         self.recompute()
 
@@ -175,15 +180,15 @@ class CostMap:
     def recompute(self) -> None:
         """Full recompute of C_rep from the current state."""
         a = self.airspace
-        if self.mode is not Mode.RFTT and a.static_zones:
+        if a.static_zones and (self.mode is not Mode.RFTT or not a.d.any()):
             # The source is the same at every step: C_rep(t, x) = w_T(t) · S(f)(x), with S the
             # spatial correlation and w_T the temporal weights that fall inside T at step t.
             f2 = np.broadcast_to(self._source(), a.grid.shape)[0]
             spatial = ndimage.correlate(f2, self.w_s, mode="constant", cval=0.0)
             w_T = ndimage.correlate1d(np.ones(a.grid.n_steps), self.w_t, mode="constant", cval=0.0)
-            self.c_rep = w_T[:, None, None] * spatial[None, :, :]
+            self.c_rep[...] = w_T[:, None, None] * spatial[None, :, :]
         else:
-            self.c_rep = full_repulsion(self._source(), self.params)
+            self.c_rep[...] = full_repulsion(self._source(), self.params)
         self.floor = self.c_rep.min(axis=(1, 2))
 
     #: ``floor[k] <= min C_rep[k]`` at all times: adding demand only raises C_rep (f grows with
@@ -202,16 +207,17 @@ class CostMap:
         flat, delta_f = flat[nz], delta_f[nz]
         if flat.size == 0:
             return
-        shape = self.airspace.grid.shape
-        src = np.stack(np.unravel_index(flat, shape), axis=1)
-        tgt = src[:, None, :] + self._off[None, :, :]
-        ok = ((tgt[..., 0] >= 0) & (tgt[..., 0] < shape[0]) & (tgt[..., 1] >= 0) & (tgt[..., 1] < shape[1])
-              & (tgt[..., 2] >= 0) & (tgt[..., 2] < shape[2]))
-        vals = delta_f[:, None] * self._w[None, :]
-        idx = np.ravel_multi_index((tgt[..., 0][ok], tgt[..., 1][ok], tgt[..., 2][ok]), shape)
-        np.add.at(self.c_rep.reshape(-1), idx, vals[ok])
+        k, i, j = np.unravel_index(flat, self.airspace.grid.shape)
+        h, w = 2 * self._m + 1, 2 * self._r + 1
+        pad, kern = self._padded, self._kernel3
+        scratch = np.empty_like(kern)
+        for kk, ii, jj, df in zip(k.tolist(), i.tolist(), j.tolist(), delta_f.tolist()):
+            block = pad[kk:kk + h, ii:ii + w, jj:jj + w]
+            np.multiply(kern, df, out=scratch)
+            block += scratch
         if np.any(delta_f < 0):
-            steps = np.unique(tgt[..., 0][ok & (delta_f < 0)[:, None]])
+            lowered = k[delta_f < 0]
+            steps = np.unique(np.clip(lowered[:, None] + np.arange(-self._m, self._m + 1), 0, len(self.floor) - 1))
             self.floor[steps] = self.c_rep[steps].min(axis=(1, 2))
 
     def _apply(self, changed: NDArray[np.intp], update_state) -> None:
@@ -220,7 +226,7 @@ class CostMap:
             return
         fast_full = self.mode is not Mode.RFTT and self.airspace.static_zones
         if (not self.incremental or fast_full
-                or changed.size * self._w.size > self._STAMP_LIMIT_FRACTION * self.c_rep.size * 50):
+                or changed.size * self._kernel_size > self._STAMP_LIMIT_FRACTION * self.c_rep.size * 50):
             update_state()
             self.recompute()
             return
@@ -228,8 +234,7 @@ class CostMap:
         update_state()
         self._stamp(changed, self._source_at(changed) - before)
 
-    def _changed_for_plan(self, cells: ArrayLike) -> NDArray[np.intp]:
-        idx = plan_indices(self.airspace.grid, cells)
+    def _changed_for_plan(self, idx: NDArray[np.intp]) -> NDArray[np.intp]:
         if self.mode is Mode.RFTT:
             return idx
         if self.mode is Mode.ZONES_ONLY:
@@ -242,15 +247,22 @@ class CostMap:
         return np.ravel_multi_index((np.repeat(k, cols.size), np.tile(ci, shape[0]), np.tile(cj, shape[0])), shape)
 
     def _change_plan(self, cells: ArrayLike, sign: int) -> None:
-        changed = self._changed_for_plan(cells)
+        a = self.airspace
+        cells = np.asarray(cells)
+        idx = plan_indices(a.grid, cells)
+        steps = cells[:, 0]
+        if not np.all(steps[1:] > steps[:-1]) and np.unique(idx).size != idx.size:
+            raise GridError("a plan holds the same (step, cell) twice")
+        if sign < 0 and np.any(a.d.reshape(-1)[idx] < 1):
+            raise GridError("cannot subtract a plan whose cells have no demand")
 
         def update_state() -> None:
-            idx = self.airspace.add_plan(cells, sign)
+            a._add_indices(idx, sign)
             if self._collapsed is not None:
-                _, i, j = np.unravel_index(idx, self.airspace.grid.shape)
+                _, i, j = np.unravel_index(idx, a.grid.shape)
                 np.add.at(self._collapsed, (i, j), sign)
 
-        self._apply(changed, update_state)
+        self._apply(self._changed_for_plan(idx), update_state)
 
     def add_plan(self, cells: ArrayLike) -> None:
         """Add a plan's demand (Algorithm 1 line 12) and update C_rep."""

@@ -15,9 +15,10 @@ __all__ = ["CostParams", "PlannerParams"]
 class CostParams:
     """Parameters of congestion (4) and of the RFTT cost map (5).
 
-    Defaults are Table I of the paper; ``m`` is not given there (we take 3, where
-    ``gamma**m`` ≈ 0.51) and ``kappa_clip`` is our decision on red cells (see
-    :mod:`mission.costmap`).
+    Defaults are Table I of the paper. ``m`` is not given there: we take 1, which on the
+    fig2 maps left the greedy rule (7) with the fewest stalls (m = 1: 0-1 of 600 operations of
+    fig2-dense, m = 2: 7-14, m = 3: up to 67) while RFTT kept its effect. ``red_repulsion`` and
+    ``kappa_clip`` are our decisions on red cells (see :mod:`mission.costmap`).
 
     Attributes
     ----------
@@ -48,8 +49,8 @@ class CostParams:
     lam: float = 10.0
     delta: float = 1.0
     gamma: float = 0.8
-    m: int = 3
-    red_repulsion: float = 1.0
+    m: int = 1
+    red_repulsion: float = 0.5
     kappa_clip: float = 1.0 - 1e-9
 
     def __post_init__(self) -> None:

@@ -144,26 +144,59 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
 
 
 class _Moves:
-    """Allowed-move masks for one cost map, cached when the zones do not change in time."""
+    """Allowed-move masks for one cost map, cached while the zone map does not change."""
 
     def __init__(self, cm: CostMap, pp: PlannerParams) -> None:
         self.cm = cm
         self.pp = pp
         self.offsets, self.swept = moves(pp.l)
         self.r = int(np.abs(self.offsets).max())
+        self._zones: NDArray[np.uint8] | None = None
         self._static: NDArray[np.bool_] | None = None
+        self._penalty: NDArray[np.float64] | None = None
+        self._labels: NDArray[np.int32] | None = None
+
+    def _refresh(self) -> None:
+        a = self.cm.airspace
+        if self._zones is not a.zones:
+            self._zones = a.zones
+            self._static = self._penalty = self._labels = None
+            if a.static_zones:
+                self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
+                self._penalty = np.where(self._static, 0.0, np.inf)
 
     def at(self, k: int) -> NDArray[np.bool_]:
         """Masks for moves from step k − 1 to step k."""
-        a = self.cm.airspace
-        if a.static_zones:
-            if self._static is None:
-                self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
+        self._refresh()
+        if self._static is not None:
             return self._static
+        a = self.cm.airspace
         blocked = (a.zones[k] == Zone.RED) | (a.zones[k - 1] == Zone.RED)
         return _allowed(blocked, self.offsets, self.swept, self.pp.no_corner_cut)
 
+    def penalty(self, k: int) -> NDArray[np.float64]:
+        """0 where a move may arrive at step k, +inf where it may not (same layout as :meth:`at`)."""
+        self._refresh()
+        if self._penalty is not None:
+            return self._penalty
+        return np.where(self.at(k), 0.0, np.inf)
 
+    def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
+        """Whether two cells are connected by feasible moves on a static map (None: not known).
+
+        With ``no_corner_cut`` every feasible move decomposes into 4-connected steps through
+        free cells and vice versa, so the components are the 4-connected free regions.
+        """
+        self._refresh()
+        a = self.cm.airspace
+        if not (a.static_zones and self.pp.no_corner_cut):
+            return None
+        if self._labels is None:
+            from scipy.ndimage import label
+
+            self._labels = label(a.zones[0] != Zone.RED)[0]
+        la, lb = self._labels[a_cell], self._labels[b_cell]
+        return bool(la != 0 and la == lb)
 
 
 # -- checks and diagnosis ------------------------------------------------------------------------
@@ -181,6 +214,16 @@ def _check(cm: CostMap, op: Operation) -> None:
         raise InfeasiblePlan(f"{op.op_id}: start cell {op.start} is red at step {op.t0}", cause="start-red")
     if np.all(z[op.t0:, op.goal[0], op.goal[1]] == Zone.RED):
         raise InfeasiblePlan(f"{op.op_id}: goal cell {op.goal} is red from step {op.t0} on", cause="goal-red")
+
+
+def _unreachable(op: Operation) -> InfeasiblePlan:
+    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} cannot be reached from {op.start}: "
+                          "red cells box one of them in", cause="unreachable")
+
+
+def _check_reachable(op: Operation, mv: _Moves) -> None:
+    if mv.same_component(op.start, op.goal) is False:
+        raise _unreachable(op)
 
 
 def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
@@ -201,8 +244,7 @@ def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePl
             break
         reach = new
     if not reach[op.goal]:
-        return InfeasiblePlan(f"{op.op_id}: goal {op.goal} cannot be reached from {op.start}: "
-                              "red cells box one of them in", cause="unreachable")
+        return _unreachable(op)
     return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
                           f"(horizon or end of grid)", cause="horizon")
 
@@ -223,6 +265,7 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
     pp = pp or PlannerParams()
     _check(cm, op)
     mv = _mv or _Moves(cm, pp)
+    _check_reachable(op, mv)
     nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
     att = attraction((nx, ny), op.goal, cm.params.k_att)
     kmax = _kmax(cm, op, pp)
@@ -258,9 +301,10 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
         else:
             since += 1
             if since >= pp.stall_steps:
-                cause = _diagnose(cm, op, mv, kmax)
-                if cause.cause == "unreachable":
-                    raise cause
+                if mv.same_component(op.start, op.goal) is None:  # not known in advance: find out
+                    cause = _diagnose(cm, op, mv, kmax)
+                    if cause.cause == "unreachable":
+                        raise cause
                 raise PlannerStalled(f"{op.op_id}: greedy rule (7) made no progress towards {op.goal} for "
                                      f"{since} steps (stuck near cell {x} at step {k}); use the exact planner",
                                      steps=since, cell=x, step=k)
@@ -273,6 +317,7 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     pp = pp or PlannerParams()
     _check(cm, op)
     mv = _mv or _Moves(cm, pp)
+    _check_reachable(op, mv)
     g = cm.airspace.grid
     nx, ny = g.nx, g.ny
     att = attraction((nx, ny), op.goal, cm.params.k_att)
@@ -300,27 +345,32 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
     V[op.start[0] + r, op.start[1] + r] = start_cost
     box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
-    back: list[tuple[int, int, NDArray[np.int8]]] = []  # per step: window origin and argmin move
+    # V_k over its window, per step, for backtracking (predecessors are re-derived from V_{k-1})
+    history: list[tuple[int, int, NDArray[np.float64]]] = [(op.start[0], op.start[1],
+                                                           np.array([[start_cost]]))]
     best, best_k = math.inf, -1
     for k in range(op.t0 + 1, kmax + 1):
         i0, i1 = max(0, box[0] - r), min(nx, box[1] + r)
         j0, j1 = max(0, box[2] - r), min(ny, box[3] + r)
-        allowed = mv.at(k)
-        stack = np.empty((len(off), i1 - i0, j1 - j0))
-        for o, (dx, dy) in enumerate(off):
-            src = V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r]
-            stack[o] = np.where(allowed[o, i0:i1, j0:j1], src, np.inf)
-        arg = np.argmin(stack, axis=0).astype(np.int8)
-        vmin = np.take_along_axis(stack, arg[None].astype(np.intp), axis=0)[0]
-        vnew = vmin + att[i0:i1, j0:j1] + cm.c_rep[k, i0:i1, j0:j1]
+        pen = mv.penalty(k)
+        vmin = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
+        tmp = np.empty_like(vmin)
+        for o in range(1, len(off)):
+            dx, dy = int(off[o, 0]), int(off[o, 1])
+            np.add(V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r], pen[o, i0:i1, j0:j1], out=tmp)
+            np.minimum(vmin, tmp, out=vmin)
+        vnew = vmin
+        vnew += att[i0:i1, j0:j1]
+        vnew += cm.c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
         vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
-        back.append((i0, j0, arg))
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
         if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0 and vnew[gi, gj] < best:
             best, best_k = float(vnew[gi, gj]), k
+        history.append((i0, j0, vnew.copy()))
+        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0:
             vnew[gi, gj] = np.inf  # a path through the goal only arrives later at a higher cost
-        V = np.full_like(V, np.inf)
+        V[:] = np.inf
         V[i0 + r:i1 + r, j0 + r:j1 + r] = vnew
         live = np.isfinite(vnew)
         if not live.any():
@@ -330,13 +380,25 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         box = (i0 + int(li[0]), i0 + int(li[-1]) + 1, j0 + int(lj[0]), j0 + int(lj[-1]) + 1)
     if best_k < 0:
         raise _diagnose(cm, op, mv, kmax)
-    # Backtrack from the goal at best_k.
+
+    def v_at(k: int, cell: tuple[int, int]) -> float:
+        i0, j0, win = history[k - op.t0]
+        a, b = cell[0] - i0, cell[1] - j0
+        return float(win[a, b]) if 0 <= a < win.shape[0] and 0 <= b < win.shape[1] else math.inf
+
+    # Backtrack from the goal at best_k: the predecessor is an allowed source of least V_{k-1}.
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
     for k in range(best_k, op.t0, -1):
-        i0, j0, arg = back[k - op.t0 - 1]
-        o = int(arg[x[0] - i0, x[1] - j0])
-        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
+        allowed = mv.at(k)
+        cand = []
+        for o, (dx, dy) in enumerate(off.tolist()):
+            y = (x[0] - dx, x[1] - dy)
+            if 0 <= y[0] < nx and 0 <= y[1] < ny and allowed[o, x[0], x[1]]:
+                cand.append((v_at(k - 1, y), o, y))
+        value, _, x = min(cand)
+        if not math.isfinite(value):
+            raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:

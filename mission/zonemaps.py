@@ -7,7 +7,10 @@ Sources:
 * a colour-coded image (PNG): red, yellow and green pixels as in the paper's Fig. 3, north up;
   the image must be ``(k·ny) × (k·nx)`` pixels for an integer k ≥ 1;
 * GeoJSON polygons (WGS84 lon/lat) with a ``zone`` property (``red``/``yellow``/``green`` or
-  ``R``/``Y``/``G``).
+  ``R``/``Y``/``G``);
+* MovingAI street maps (``type octile`` grids, ``@`` buildings, ``.`` free): buildings are red,
+  free cells within ``street_radius`` cells (Chebyshev) of a building are yellow (streets next
+  to buildings), other free cells green (squares, parks, open space). Map row 0 is north.
 
 Rule for partly covered cells (image blocks and polygons alike): the **most restrictive class
 present wins** — a cell is red if any of its pixels (or any of its 4 × 4 sample points) is red,
@@ -30,7 +33,7 @@ from mission.errors import ScenarioError
 from mission.grid import Grid
 
 __all__ = ["zones_from_rows", "zones_from_image", "zones_from_geojson", "zones_to_rows", "rasterise_polygons",
-           "ZONE_NAMES"]
+           "zones_from_movingai", "ZONE_NAMES"]
 
 ZONE_NAMES = {"g": Zone.GREEN, "green": Zone.GREEN, ".": Zone.GREEN, "y": Zone.YELLOW, "yellow": Zone.YELLOW,
               "r": Zone.RED, "red": Zone.RED}
@@ -178,3 +181,43 @@ def zones_from_geojson(path_or_obj: str | Path | dict, grid: Grid, *, default: i
             polygons.append((int(zone), rings))
             names.append(name)
     return rasterise_polygons(grid, polygons, default=default, names=names)
+
+
+def zones_from_movingai(path: str | Path, *, street_radius: int = 1,
+                        window: tuple[int, int, int, int] | None = None) -> NDArray[np.uint8]:
+    """(nx, ny) zone codes from a MovingAI ``.map`` file (module notes give the rule).
+
+    ``window = (i0, j0, nx, ny)`` cuts a part of the map (in zone-map cells, south-west origin).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read map: {exc.strerror or exc}", where=str(path)) from exc
+    try:
+        if lines[0].strip() != "type octile" or lines[3].strip() != "map":
+            raise ValueError
+        height = int(lines[1].split()[1])
+        width = int(lines[2].split()[1])
+    except (IndexError, ValueError):
+        raise ScenarioError("not a MovingAI map (header type octile / height / width / map)", where=str(path)) from None
+    rows = lines[4:4 + height]
+    if len(rows) != height or any(len(r) != width for r in rows):
+        raise ScenarioError(f"expected {height} rows of {width} characters", where=str(path))
+    grid = np.array([list(r) for r in rows])
+    bad = ~np.isin(grid, list(".@GSTOW"))
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise ScenarioError(f"unknown map character {grid[r, c]!r} at row {r}, column {c}", where=str(path))
+    blocked = np.isin(grid, list("@OTW"))[::-1, :].T  # (x = column, y = north)
+    from scipy.ndimage import maximum_filter
+
+    near = maximum_filter(blocked, size=2 * street_radius + 1, mode="constant", cval=False)
+    zones = np.where(blocked, Zone.RED, np.where(near, Zone.YELLOW, Zone.GREEN)).astype(np.uint8)
+    if window is not None:
+        i0, j0, nx, ny = window
+        if not (0 <= i0 and 0 <= j0 and i0 + nx <= zones.shape[0] and j0 + ny <= zones.shape[1]):
+            raise ScenarioError(f"window {window} does not fit the {zones.shape[0]}×{zones.shape[1]} map",
+                                where=str(path))
+        zones = zones[i0:i0 + nx, j0:j0 + ny]
+    return np.ascontiguousarray(zones)

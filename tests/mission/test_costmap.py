@@ -60,8 +60,9 @@ def test_airspace_add_and_abort_restore_demand() -> None:
 
 
 def test_kernel_shape_for_table_1() -> None:
-    w_t, w_s = kernel(CostParams())
+    w_t, w_s = kernel(CostParams(m=3))
     assert w_t.tolist() == pytest.approx([0.512, 0.64, 0.8, 1.0, 0.8, 0.64, 0.512])
+    assert kernel(CostParams())[0].tolist() == pytest.approx([0.8, 1.0, 0.8])  # our default m = 1
     assert w_s.shape == (7, 7)
     assert np.count_nonzero(w_s) == 37  # offsets with dx² + dy² <= 10
     assert w_s[3, 3] == 2.0 and w_s[4, 3] == 1.0 and w_s[6, 4] == pytest.approx(2 / 11)
@@ -153,7 +154,7 @@ def test_incremental_stamp_touches_only_the_influence_region() -> None:
     before = cm.c_rep.copy()
     cm.add_plan(np.array([[10, 5, 5], [11, 6, 6]]))
     changed = np.argwhere(cm.c_rep != before)
-    assert changed[:, 0].min() == 10 - 3 and changed[:, 0].max() == 11 + 3  # m = 3
+    assert changed[:, 0].min() == 10 - 1 and changed[:, 0].max() == 11 + 1  # m = 1
     assert changed[:, 1].min() == 5 - 3 and changed[:, 1].max() == 6 + 3  # r = floor(√10)
 
 
