@@ -208,7 +208,7 @@ def zones_from_movingai(path: str | Path, *, street_radius: int = 1,
     bad = ~np.isin(grid, list(".@GSTOW"))
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise ScenarioError(f"unknown map character {grid[r, c]!r} at row {r}, column {c}", where=str(path))
+        raise ScenarioError(f"unknown map character {str(grid[r, c])!r} at row {r}, column {c}", where=str(path))
     blocked = np.isin(grid, list("@OTW"))[::-1, :].T  # (x = column, y = north)
     from scipy.ndimage import maximum_filter
 

@@ -228,3 +228,29 @@ def test_time_varying_red_zone_is_waited_out() -> None:
     beyond = plan.cells[plan.cells[:, 1] >= 5]
     assert beyond[0, 0] >= 13  # a jump over column 4 must start at step 12 or later
     assert plan.cells[11, 1] <= 3  # it waited before the column opened
+
+
+def test_sequence_falls_back_to_exact_when_greedy_stalls() -> None:
+    zones = np.zeros((15, 15), np.uint8)
+    zones[9, 3:12] = R
+    zones[5:10, 3] = R
+    zones[5:10, 11] = R
+    cm = _costmap(zones, 200)
+    op = Operation("u", 0, (6, 7), (13, 7))
+    raw = plan_sequence(cm, [op], planner="greedy", pp=PlannerParams(stall_steps=8))
+    assert isinstance(raw[0], PlanFailure) and "PlannerStalled" in raw[0].reason
+    assert cm.airspace.d.sum() == 0  # a failure adds no demand
+    rescued = plan_sequence(cm, [op], planner="greedy", pp=PlannerParams(stall_steps=8), fallback="exact")
+    assert isinstance(rescued[0], Plan) and rescued[0].planner == "exact"
+    assert cm.airspace.d.sum() == rescued[0].n_steps
+
+
+def test_unreachable_goal_is_known_before_planning() -> None:
+    zones = np.zeros((12, 12), np.uint8)
+    zones[6, :] = R  # two halves
+    cm = _costmap(zones, 100)
+    op = Operation("x", 0, (2, 2), (10, 2))
+    for planner in (plan_exact, plan_greedy):
+        with pytest.raises(InfeasiblePlan) as info:
+            planner(cm, op)
+        assert info.value.cause == "unreachable"

@@ -158,3 +158,38 @@ def test_scenario_files_toml_and_json(tmp_path: Path) -> None:
         load_scenario("no-such-scenario")
     with pytest.raises(ScenarioError, match="cannot read scenario"):
         load_scenario(tmp_path / "missing.toml")
+
+
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "mapf"
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="shared/data is laid beside the clone in CI and sessions")
+@pytest.mark.parametrize(("name", "obstacles"), [("Berlin_1_256.map", 17996), ("Boston_0_256.map", 17768),
+                                                 ("Paris_1_256.map", 18296)])
+def test_movingai_city_maps_become_zones(name: str, obstacles: int) -> None:
+    from mission.zonemaps import zones_from_movingai
+
+    z = zones_from_movingai(SHARED / name)
+    assert z.shape == (256, 256)
+    assert int((z == Zone.RED).sum()) == obstacles  # the data README's obstacle count
+    # streets next to buildings are yellow, open space away from them green
+    from scipy.ndimage import binary_dilation
+
+    near = binary_dilation(z == Zone.RED, structure=np.ones((3, 3), bool))
+    assert np.all(z[near & (z != Zone.RED)] == Zone.YELLOW)
+    assert np.all(z[~near] == Zone.GREEN)
+    # map row 0 is north: the first text row is the top row j = 255
+    rows = (SHARED / name).read_text().splitlines()[4:]
+    assert [z[i, 255] == Zone.RED for i in range(256)] == [c == "@" for c in rows[0]]
+
+
+def test_movingai_bad_file_is_named(tmp_path: Path) -> None:
+    from mission.zonemaps import zones_from_movingai
+
+    p = tmp_path / "x.map"
+    p.write_text("type octile\nheight 2\nwidth 2\nmap\n..\n.#\n")
+    with pytest.raises(ScenarioError, match=r"x.map: unknown map character '#' at row 1, column 1"):
+        zones_from_movingai(p)
+    p.write_text("hello")
+    with pytest.raises(ScenarioError, match="not a MovingAI map"):
+        zones_from_movingai(p)
