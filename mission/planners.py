@@ -155,12 +155,14 @@ class _Moves:
         self._static: NDArray[np.bool_] | None = None
         self._penalty: NDArray[np.float64] | None = None
         self._labels: NDArray[np.int32] | None = None
+        self._graph = None
+        self.last_predecessors: NDArray[np.int32] | None = None
 
     def _refresh(self) -> None:
         a = self.cm.airspace
         if self._zones is not a.zones:
             self._zones = a.zones
-            self._static = self._penalty = self._labels = None
+            self._static = self._penalty = self._labels = self._graph = None
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
                 self._penalty = np.where(self._static, 0.0, np.inf)
@@ -180,6 +182,35 @@ class _Moves:
         if self._penalty is not None:
             return self._penalty
         return np.where(self.at(k), 0.0, np.inf)
+
+    def hops_to(self, goal: tuple[int, int]) -> NDArray[np.float64] | None:
+        """(nx, ny) fewest feasible moves from each cell to ``goal`` (inf where unreachable), on a
+        static map; None when the zones change in time. Moves are symmetric, so this is a
+        breadth-first search from the goal; ``self.last_predecessors`` keeps its tree."""
+        self._refresh()
+        if self._static is None:
+            return None
+        from scipy.sparse.csgraph import shortest_path
+
+        a = self.cm.airspace
+        nx, ny = a.grid.nx, a.grid.ny
+        if self._graph is None:
+            from scipy.sparse import csr_matrix
+
+            rows, cols = [], []
+            for o, (dx, dy) in enumerate(self.offsets.tolist()):
+                if dx == 0 and dy == 0:
+                    continue
+                yi, yj = np.nonzero(self._static[o])
+                xi, xj = yi - dx, yj - dy
+                rows.append(xi * ny + xj)
+                cols.append(yi * ny + yj)
+            r, c = np.concatenate(rows), np.concatenate(cols)
+            self._graph = csr_matrix((np.ones(r.size), (r, c)), shape=(nx * ny, nx * ny))
+        dist, pred = shortest_path(self._graph, unweighted=True, directed=False, indices=goal[0] * ny + goal[1],
+                                   return_predecessors=True)
+        self.last_predecessors = pred
+        return dist.reshape(nx, ny)
 
     def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
         """Whether two cells are connected by feasible moves on a static map (None: not known).
@@ -259,6 +290,28 @@ def _c_min(cm: CostMap, k0: int, kmax: int) -> float:
     return float(cm.floor[k0:kmax + 1].min())
 
 
+def _hop_path_cost(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float64], kmax: int) -> float:
+    """Cost (6) of flying the fewest-moves path (the tree of :meth:`_Moves.hops_to`) without
+    waiting: a feasible path, hence an upper bound of the optimum (inf if it ends past kmax)."""
+    pred = mv.last_predecessors
+    assert pred is not None
+    ny = cm.airspace.grid.ny
+    node = op.start[0] * ny + op.start[1]
+    goal = op.goal[0] * ny + op.goal[1]
+    nodes = [node]
+    while node != goal:
+        node = int(pred[node])
+        if node < 0:
+            return math.inf
+        nodes.append(node)
+    if op.t0 + len(nodes) - 1 > kmax:
+        return math.inf
+    idx = np.array(nodes)
+    i, j = idx // ny, idx % ny
+    k = op.t0 + np.arange(len(nodes))
+    return float((att[i, j] + cm.c_rep[k, i, j]).sum())
+
+
 # -- greedy (7) ----------------------------------------------------------------------------------
 def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
@@ -331,13 +384,22 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         ub = plan_greedy(cm, op, pp, _mv=mv).cost
     except PlanningError:
         ub = math.inf
-    # Admissible lower bound of the cost still to come from each cell.
+    # Admissible lower bound of the cost still to come from each cell: at least n_more more
+    # cells (the fewest moves to the goal), each costing c_min plus its attraction, which is at
+    # least k_att · max(0, |x − x^g| − s·l) at the s-th of them.
     dist = np.hypot(*np.meshgrid(np.arange(nx) - op.goal[0], np.arange(ny) - op.goal[1], indexing="ij"))
-    n_more = np.ceil(dist / pp.l - 1e-12)
+    hops = mv.hops_to(op.goal)
+    if hops is None:
+        n_more = np.ceil(dist / pp.l - 1e-12)
+    else:
+        n_more = hops
+        ub = min(ub, _hop_path_cost(cm, op, mv, att, kmax))
     c_min = _c_min(cm, op.t0, kmax)
-    lb = np.zeros((nx, ny))
-    for s in range(1, int(n_more.max()) + 1):
-        lb += np.where(s <= n_more, c_min + cm.params.k_att * np.maximum(0.0, dist - s * pp.l), 0.0)
+    finite = np.isfinite(n_more)
+    n = np.where(finite, n_more, 0.0)
+    s_star = np.minimum(n, np.floor(dist / pp.l))
+    lb = n * c_min + cm.params.k_att * (s_star * dist - pp.l * s_star * (s_star + 1) / 2)
+    lb[~finite] = np.inf
     tol = 1e-9
 
     r = mv.r
@@ -345,6 +407,7 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
     V[op.start[0] + r, op.start[1] + r] = start_cost
     box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
+    prev = box
     # V_k over its window, per step, for backtracking (predecessors are re-derived from V_{k-1})
     history: list[tuple[int, int, NDArray[np.float64]]] = [(op.start[0], op.start[1],
                                                            np.array([[start_cost]]))]
@@ -367,12 +430,13 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
         if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0 and vnew[gi, gj] < best:
             best, best_k = float(vnew[gi, gj]), k
-        history.append((i0, j0, vnew.copy()))
-        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0:
-            vnew[gi, gj] = np.inf  # a path through the goal only arrives later at a higher cost
-        V[:] = np.inf
+        history.append((i0, j0, vnew))
+        V[prev[0] + r:prev[1] + r, prev[2] + r:prev[3] + r] = np.inf
         V[i0 + r:i1 + r, j0 + r:j1 + r] = vnew
-        live = np.isfinite(vnew)
+        prev = (i0, i1, j0, j1)
+        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0:
+            V[op.goal[0] + r, op.goal[1] + r] = np.inf  # a path through the goal only arrives later, dearer
+        live = np.isfinite(V[i0 + r:i1 + r, j0 + r:j1 + r])
         if not live.any():
             break
         li = np.flatnonzero(live.any(axis=1))

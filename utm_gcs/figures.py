@@ -6,6 +6,7 @@ returns its path.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -61,7 +62,7 @@ def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapp
     if flown:
         handles.append(plt.Line2D([], [], color="k", ls="--", label="flown track"))
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.suptitle(title)
+    fig.suptitle(textwrap.fill(title, 40 * n), fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -94,7 +95,7 @@ def plot_congestion_curves(path: Path, dt_s: float, curves: Mapping[str, Mapping
     for a in (a1, a2):
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.suptitle(title)
+    fig.suptitle(textwrap.fill(title, 90), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
