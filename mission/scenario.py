@@ -12,11 +12,15 @@ A scenario file has these tables (every key not listed here is an error)::
     origin = [37.5072, -122.2605, 0.0] # optional: lat, lon, alt of the SW corner of cell (0, 0)
     alt_m = 30.0                       # optional: flight layer above the origin
 
-    [zones]                            # exactly one of rows / image / geojson
+    [zones]                            # exactly one of rows / image / geojson / ed269 / ed318
     rows = ["GGYY…", …]                # ny strings of nx chars G/Y/R, NORTH ROW FIRST
     image = "map.png"                  # colour-coded PNG (path relative to the file)
     geojson = "zones.geojson"          # polygons with a "zone" property
-    default = "G"                      # geojson only: class of cells no polygon covers
+    ed269 = "zones.json"               # EUROCAE ED-269 UAS geographical zones (mission.geozones)
+    ed318 = "zones.geojson"            # EUROCAE ED-318 GeoZones (mission.geozones)
+    default = "G"                      # geojson/ed269/ed318: class of cells no zone covers
+    at = "2023-01-07T18:00:00Z"        # ed269/ed318 only, optional: apply only the zones active
+                                       # at this UTC instant (default: every zone, whatever its schedule)
     [[zones.changes]]                  # optional time-bounded changes (e.g. a temporary red zone)
     steps = [100, 200]                 # from step 100 up to, not including, 200
     zone = "R"
@@ -34,6 +38,11 @@ A scenario file has these tables (every key not listed here is an error)::
     id = "op1"; t0 = 0; start = [2, 3]; goal = [27, 25]
     [random]                           # … and/or random ones exactly as in Section IV
     n = 100; seed = 0; t0_max = 50     # t0 ~ U{0..t0_max}; start, goal ~ U(X) resampled out of R
+
+Zone sources are exclusive: one file or table gives the whole base map, so what a cell is
+never depends on the order of overlays; time-bounded ``changes`` then apply on top. ED-269 and
+ED-318 zones apply to the flight layer ``grid.alt_m`` (vertical limits compared as
+:mod:`mission.geozones` documents, with ``grid.origin`` altitude as the ground elevation).
 
 The random generator follows Section IV: t0 uniform over the integer steps 0..t0_max, start and
 goal uniform over the cells and resampled while red (at t0); we also resample a goal equal to its
@@ -56,6 +65,7 @@ from numpy.typing import NDArray
 from mission.airspace import Airspace, Zone
 from mission.costmap import CostMap, Mode
 from mission.errors import MissionError, ScenarioError
+from mission.geozones import utc_instant, zones_from_ed269, zones_from_ed318
 from mission.grid import Grid
 from mission.params import CostParams, PlannerParams
 from mission.planners import Operation
@@ -197,7 +207,8 @@ def random_operations(sc: Scenario, spec: RandomOperations) -> tuple[Operation, 
 # -- parsing --------------------------------------------------------------------------------------
 _TOP = {"name", "description", "grid", "zones", "capacity", "params", "planner", "vehicle", "operations", "random"}
 _GRID = {"nx", "ny", "n_steps", "cell_m", "dt_s", "epoch_s", "origin", "alt_m"}
-_ZONES = {"rows", "image", "geojson", "default", "changes"}
+_ZONES = {"rows", "image", "geojson", "ed269", "ed318", "default", "at", "changes"}
+_ZONE_SOURCES = ("rows", "image", "geojson", "ed269", "ed318")
 _CHANGE = {"steps", "zone", "cells"}
 _CAP = {"rho", "q_max"}
 _OP = {"id", "t0", "start", "goal"}
@@ -250,6 +261,32 @@ def _params(cls, doc: Any, where: str):
         raise ScenarioError(str(exc), where=where) from exc
 
 
+def _base_zones(zd: dict[str, Any], grid: Grid, alt_m: float, base_dir: Path) -> NDArray[np.uint8]:
+    """The (nx, ny) base map from the one source of ``[zones]`` (module notes)."""
+    sources = [k for k in _ZONE_SOURCES if k in zd]
+    if len(sources) != 1:
+        raise ScenarioError(f"give exactly one of {', '.join(_ZONE_SOURCES)}"
+                            + (f" (got {', '.join(sources)})" if sources else ""), where="zones")
+    src = sources[0]
+    for key, allowed in (("default", ("geojson", "ed269", "ed318")), ("at", ("ed269", "ed318"))):
+        if key in zd and src not in allowed:
+            raise ScenarioError(f"applies only to {' / '.join(allowed)} zones, not {src}", where=f"zones.{key}")
+    if src == "rows":
+        if not isinstance(zd["rows"], list):
+            raise ScenarioError("must be a list of strings", where="zones.rows")
+        return zones_from_rows(zd["rows"], grid.nx, grid.ny)
+    if src == "image":
+        return zones_from_image(base_dir / str(zd["image"]), grid.nx, grid.ny)
+    default = ZONE_NAMES.get(str(zd.get("default", "G")).lower())
+    if default is None:
+        raise ScenarioError("must be G, Y or R", where="zones.default")
+    if src == "geojson":
+        return zones_from_geojson(base_dir / str(zd["geojson"]), grid, default=default)
+    at = utc_instant(zd["at"], "zones", "at") if "at" in zd else None
+    reader = zones_from_ed269 if src == "ed269" else zones_from_ed318
+    return reader(base_dir / str(zd[src]), grid, alt_m=alt_m, default=default, at=at)
+
+
 def parse_scenario(doc: dict[str, Any], *, base_dir: Path | None = None, name: str = "scenario") -> Scenario:
     """Build a :class:`Scenario` from a parsed TOML/JSON document; raises :class:`ScenarioError`."""
     _table(doc, "scenario", _TOP, {"grid", "zones", "capacity"})
@@ -268,22 +305,8 @@ def parse_scenario(doc: dict[str, Any], *, base_dir: Path | None = None, name: s
         raise ScenarioError(str(exc), where="grid") from exc
 
     zd = _table(doc["zones"], "zones", _ZONES)
-    sources = [k for k in ("rows", "image", "geojson") if k in zd]
-    if len(sources) != 1:
-        raise ScenarioError("give exactly one of rows, image, geojson", where="zones")
-    src = sources[0]
-    base_dir = base_dir or Path.cwd()
-    if src == "rows":
-        if not isinstance(zd["rows"], list):
-            raise ScenarioError("must be a list of strings", where="zones.rows")
-        zones2 = zones_from_rows(zd["rows"], grid.nx, grid.ny)
-    elif src == "image":
-        zones2 = zones_from_image(base_dir / str(zd["image"]), grid.nx, grid.ny)
-    else:
-        default = ZONE_NAMES.get(str(zd.get("default", "G")).lower())
-        if default is None:
-            raise ScenarioError("must be G, Y or R", where="zones.default")
-        zones2 = zones_from_geojson(base_dir / str(zd["geojson"]), grid, default=default)
+    alt_m = _num(gd.get("alt_m", 30.0), "grid.alt_m")
+    zones2 = _base_zones(zd, grid, alt_m, base_dir or Path.cwd())
     zones = np.ascontiguousarray(np.broadcast_to(zones2, grid.shape))
     for n, ch in enumerate(zd.get("changes", [])):
         where = f"zones.changes[{n}]"
@@ -347,8 +370,7 @@ def parse_scenario(doc: dict[str, Any], *, base_dir: Path | None = None, name: s
         raise ScenarioError("has no operations: give [[operations]] or [random]", where="scenario")
     return Scenario(name=str(doc.get("name", name)), description=str(doc.get("description", "")), grid=grid,
                     zones=zones, rho=rho, q_max=q_max, cost=cost, planner=planner, vehicle=vehicle,
-                    explicit_operations=tuple(ops), random=random,
-                    alt_m=_num(gd.get("alt_m", 30.0), "grid.alt_m"))
+                    explicit_operations=tuple(ops), random=random, alt_m=alt_m)
 
 
 def builtin_scenarios() -> list[str]:

@@ -110,12 +110,72 @@ def zones_from_image(path: str | Path, nx: int, ny: int) -> NDArray[np.uint8]:
 
 
 def _ring_path(ring: Any, where: str):
+    """A matplotlib path of one ``[[lon, lat], …]`` ring; bad positions raise :class:`ScenarioError`."""
     from matplotlib.path import Path as MplPath
 
-    pts = np.asarray(ring, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[0] < 4 or pts.shape[1] < 2:
-        raise ScenarioError("a polygon ring needs at least 4 [lon, lat] positions", where=where)
-    return MplPath(pts[:, :2])
+    if not isinstance(ring, list) or any(not isinstance(p, list) for p in ring):
+        raise ScenarioError("a polygon ring must be a list of [lon, lat] positions", where=where)
+    if len(ring) < 4:
+        raise ScenarioError(f"a polygon ring needs at least 4 [lon, lat] positions, got {len(ring)}", where=where)
+    for n, p in enumerate(ring):
+        if len(p) < 2 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in p[:2]):
+            raise ScenarioError(f"position {n} must be [lon, lat] numbers, got {p!r}", where=where)
+    pts = np.asarray([p[:2] for p in ring], dtype=np.float64)
+    check_lonlat(pts, where)
+    return MplPath(pts)
+
+
+def check_lonlat(pts: NDArray[np.float64], where: str) -> None:
+    """Raise :class:`ScenarioError` unless every ``(lon, lat)`` row of ``pts`` (n, 2) is finite and in range."""
+    bad = ~np.isfinite(pts).all(axis=1) | (np.abs(pts[:, 0]) > 180.0) | (np.abs(pts[:, 1]) > 90.0)
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise ScenarioError(f"position {n} {pts[n].tolist()} is not a [lon, lat] in degrees "
+                            "(lon within ±180, lat within ±90)", where=where)
+
+
+def grid_span(grid: Grid) -> str:
+    """``"the grid spans lat a…b, lon c…d"``, for messages about shapes that miss the grid."""
+    b = grid.bounds_geodetic()
+    return (f"the grid spans lat {b[:, 0].min():.5f}…{b[:, 0].max():.5f}, "
+            f"lon {b[:, 1].min():.5f}…{b[:, 1].max():.5f}")
+
+
+def cell_samples(grid: Grid, samples: int = 4) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The ``samples × samples`` lattice of every cell, as ENU metres and WGS84 lon/lat.
+
+    Returns
+    -------
+    enu : (nx * ny * samples², 2) float ndarray
+        East, north in metres from the grid origin, cell-major in ``(i, j)`` C order.
+    lonlat : (nx * ny * samples², 2) float ndarray
+        The same points as longitude, latitude in degrees.
+    """
+    s = (np.arange(samples) + 0.5) / samples
+    ii, jj, si, sj = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), s, s, indexing="ij")
+    enu = np.stack([(ii + si) * grid.cell_m, (jj + sj) * grid.cell_m], axis=-1).reshape(-1, 2)
+    lla = grid.enu_to_geodetic(enu)
+    return enu, lla[:, [1, 0]]
+
+
+def polygon_cover(rings: list, lonlat: NDArray[np.float64], where: str) -> NDArray[np.bool_]:
+    """True for the points of ``lonlat`` (n, 2) inside the polygon ``[outer_ring, hole, …]``."""
+    if not isinstance(rings, list) or not rings:
+        raise ScenarioError("polygon has no rings", where=where)
+    inside = _ring_path(rings[0], where).contains_points(lonlat)
+    for hole in rings[1:]:
+        inside &= ~_ring_path(hole, where).contains_points(lonlat)
+    return inside
+
+
+def combine_covers(grid: Grid, covers: Sequence[tuple[int, NDArray[np.bool_]]], *, default: int,
+                   samples: int = 4) -> NDArray[np.uint8]:
+    """(nx, ny) zone codes from ``(zone_code, sample_mask)`` pairs: most restrictive sample wins, else ``default``."""
+    out = np.full(grid.nx * grid.ny * samples * samples, -1, dtype=np.int16)
+    for code, inside in covers:
+        out[inside] = np.maximum(out[inside], int(code))
+    per_cell = out.reshape(grid.nx, grid.ny, samples * samples).max(axis=-1)
+    return np.where(per_cell < 0, int(default), per_cell).astype(np.uint8)
 
 
 def rasterise_polygons(grid: Grid, polygons: Sequence[tuple[int, list]], *, default: int = Zone.GREEN,
@@ -127,21 +187,15 @@ def rasterise_polygons(grid: Grid, polygons: Sequence[tuple[int, list]], *, defa
     :class:`ScenarioError` naming it (it lies outside the grid or is smaller than a cell).
     """
     names = names or [f"polygon {n}" for n in range(len(polygons))]
-    s = (np.arange(samples) + 0.5) / samples
-    ii, jj, si, sj = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), s, s, indexing="ij")
-    enu = np.stack([(ii + si) * grid.cell_m, (jj + sj) * grid.cell_m], axis=-1)
-    lla = grid.enu_to_geodetic(enu.reshape(-1, 2))
-    lonlat = lla[:, [1, 0]]
-    out = np.full(grid.nx * grid.ny * samples * samples, -1, dtype=np.int16)
+    _, lonlat = cell_samples(grid, samples)
+    covers = []
     for (code, rings), name in zip(polygons, names):
-        inside = _ring_path(rings[0], name).contains_points(lonlat)
-        for hole in rings[1:]:
-            inside &= ~_ring_path(hole, name).contains_points(lonlat)
+        inside = polygon_cover(rings, lonlat, name)
         if not inside.any():
-            raise ScenarioError("covers no cell of the grid (outside it, or smaller than a cell)", where=name)
-        out[inside] = np.maximum(out[inside], int(code))
-    per_cell = out.reshape(grid.nx, grid.ny, samples * samples).max(axis=-1)
-    return np.where(per_cell < 0, int(default), per_cell).astype(np.uint8)
+            raise ScenarioError(f"covers no cell of the grid (outside it, or smaller than a cell); {grid_span(grid)}",
+                                where=name)
+        covers.append((int(code), inside))
+    return combine_covers(grid, covers, default=default, samples=samples)
 
 
 def zones_from_geojson(path_or_obj: str | Path | dict, grid: Grid, *, default: int = Zone.GREEN,
@@ -160,13 +214,15 @@ def zones_from_geojson(path_or_obj: str | Path | dict, grid: Grid, *, default: i
     polygons: list[tuple[int, list]] = []
     names: list[str] = []
     for n, feat in enumerate(doc["features"]):
+        if not isinstance(feat, dict) or not isinstance(feat.get("properties") or {}, dict):
+            raise ScenarioError("must be a GeoJSON Feature with a 'properties' object", where=f"{where}: feature {n}")
         props = feat.get("properties") or {}
         name = f"{where}: feature {n}" + (f" ({props['name']})" if "name" in props else "")
         zone = ZONE_NAMES.get(str(props.get(property_name, "")).lower())
         if zone is None:
             raise ScenarioError(f"property {property_name!r} must be red, yellow or green, got "
                                 f"{props.get(property_name)!r}", where=name)
-        geom = feat.get("geometry") or {}
+        geom = feat.get("geometry") if isinstance(feat.get("geometry"), dict) else {}
         if geom.get("type") == "Polygon":
             parts = [geom.get("coordinates")]
         elif geom.get("type") == "MultiPolygon":

@@ -193,3 +193,27 @@ def test_movingai_bad_file_is_named(tmp_path: Path) -> None:
     p.write_text("hello")
     with pytest.raises(ScenarioError, match="not a MovingAI map"):
         zones_from_movingai(p)
+
+
+@pytest.mark.parametrize(("feature", "message"), [
+    ("not a feature", r"feature 0: must be a GeoJSON Feature"),
+    ({"properties": {"zone": "red"}, "geometry": "square"}, "geometry must be Polygon or MultiPolygon"),
+    ({"properties": {"zone": "red", "name": "park"},
+      "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], ["x", 1], [0, 0]]]}},
+     r"feature 0 \(park\): position 2 must be \[lon, lat\] numbers"),
+    ({"properties": {"zone": "red"}, "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 91],
+                                                                                      [0, 0]]]}},
+     r"position 2 \[1.0, 91.0\] is not a \[lon, lat\]"),
+])
+def test_bad_geojson_names_the_feature(feature, message) -> None:
+    doc = {"type": "FeatureCollection", "features": [feature]}
+    with pytest.raises(ScenarioError, match=message):
+        zones_from_geojson(doc, Grid(4, 4, 1))
+
+
+def test_polygon_outside_the_grid_says_where_the_grid_is() -> None:
+    g = Grid(4, 4, 1)  # origin 37.5072 N, -122.2605 E
+    doc = {"type": "FeatureCollection", "features": [{"properties": {"zone": "Y", "name": "far"}, "geometry": {
+        "type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [0, 0]]]}}]}
+    with pytest.raises(ScenarioError, match=r"\(far\): covers no cell .* lat 37.50720…37.50756, lon -122.26050"):
+        zones_from_geojson(doc, g)
