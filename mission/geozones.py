@@ -38,10 +38,11 @@ Rules (each a decision; README repeats them):
 * **Zones outside the grid** are skipped silently, since a national file covers far more than
   one grid; a file none of whose zones reaches the grid (at any altitude) is an error, because
   that is almost always a wrong grid origin.
-* **Time applicability** is kept as metadata (:class:`Applicability`: permanent flag, start and
-  end, weekly schedule in UTC) and can select the zones active at one UTC instant ``at``; with
-  ``at=None`` every zone applies whatever its schedule (conservative). Zones are not turned
-  into time-bounded changes on the plan clock, which has no UTC anchor.
+* **Time applicability** is parsed into :class:`Applicability` (start and end, weekly schedule
+  in UTC) and used in one of three ways: ``at=None`` applies every zone whatever its schedule
+  (conservative, the default); ``at`` applies the zones active at one UTC instant; ``utc_epoch``
+  anchors the plan clock (step k at ``utc_epoch + epoch_s + k·dt_s``) and gives a
+  ``(n_steps, nx, ny)`` map in which each zone holds only at the steps it is active.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from datetime import time as daytime
 from pathlib import Path
 from typing import Any
@@ -64,7 +65,8 @@ from mission.grid import Grid
 from mission.zonemaps import cell_samples, check_lonlat, combine_covers, grid_span, polygon_cover
 
 __all__ = ["GeoZone", "Volume", "VerticalLimits", "Applicability", "DailyPeriod", "RESTRICTION_ZONES",
-           "read_ed269", "read_ed318", "rasterise_geozones", "utc_instant", "zones_from_ed269", "zones_from_ed318"]
+           "read_ed269", "read_ed318", "rasterise_geozones", "rasterise_geozones_over_time", "utc_instant",
+           "zones_from_ed269", "zones_from_ed318"]
 
 RESTRICTION_ZONES = {"PROHIBITED": Zone.RED, "REQ_AUTHORISATION": Zone.YELLOW, "REQ_AUTHORIZATION": Zone.YELLOW,
                      "CONDITIONAL": Zone.YELLOW, "NO_RESTRICTION": Zone.GREEN}
@@ -325,8 +327,8 @@ def read_ed269(source: str | Path | dict) -> tuple[GeoZone, ...]:
             if kind == "Polygon":
                 volumes.append(Volume(limits, rings=_rings(_get(hp, "coordinates", wh, list), wh)))
             elif kind == "Circle":
-                volumes.append(Volume(limits, circle=_circle(_get(hp, "center", wh, list), _get(hp, "radius", wh, object),
-                                                             wh)))
+                centre, radius = _get(hp, "center", wh, list), _get(hp, "radius", wh, object)
+                volumes.append(Volume(limits, circle=_circle(centre, radius, wh)))
             else:
                 raise ScenarioError(f"key 'type' must be Polygon or Circle, got {kind!r}", where=wh)
         zones.append(GeoZone(n, ident, name, restriction, code, tuple(volumes),
@@ -376,8 +378,10 @@ def _ed318_volumes(geom: Any, where: str, inherited: Any = None) -> list[Volume]
 def read_ed318(source: str | Path | dict) -> tuple[GeoZone, ...]:
     """The zones of an ED-318 GeoJSON FeatureCollection (module notes); schema errors raise :class:`ScenarioError`."""
     doc, where = _load(source)
-    if not (isinstance(doc, dict) and doc.get("type") == "FeatureCollection" and isinstance(doc.get("features"), list)):
-        raise ScenarioError("not an ED-318 document: expected a GeoJSON FeatureCollection with 'features'", where=where)
+    if not (isinstance(doc, dict) and doc.get("type") == "FeatureCollection"
+            and isinstance(doc.get("features"), list)):
+        raise ScenarioError("not an ED-318 document: expected a GeoJSON FeatureCollection with 'features'",
+                            where=where)
     zones = []
     for n, feat in enumerate(doc["features"]):
         wf = f"{where}: feature {n}"
@@ -394,6 +398,33 @@ def read_ed318(source: str | Path | dict) -> tuple[GeoZone, ...]:
 
 
 # -- rasterising ------------------------------------------------------------------------------------
+def _applicable_covers(zones: Sequence[GeoZone], grid: Grid, alt_m: float, samples: int,
+                       where: str) -> list[tuple[GeoZone, NDArray[np.bool_]]]:
+    """Per zone volume that applies at ``alt_m``, its sample mask; raises if no zone reaches the grid."""
+    alt = float(alt_m)
+    if not math.isfinite(alt):
+        raise ValueError(f"alt_m must be finite, got {alt_m!r}")
+    enu, lonlat = cell_samples(grid, samples)
+    covers = []
+    reached = False
+    for z in zones:
+        for v in z.volumes:
+            if v.circle is not None:
+                lon, lat, r = v.circle
+                c = grid.geodetic_to_enu([lat, lon, grid.origin_alt_m])[:2]
+                inside = np.hypot(enu[:, 0] - c[0], enu[:, 1] - c[1]) <= r
+            else:
+                inside = polygon_cover(v.rings, lonlat, where)
+            if inside.any():
+                reached = True
+                if v.limits.contains(alt, grid.origin_alt_m):
+                    covers.append((z, inside))
+    if zones and not reached:
+        raise ScenarioError(f"none of its {len(zones)} zones reaches the grid ({grid_span(grid)}; check grid.origin)",
+                            where=where)
+    return covers
+
+
 def rasterise_geozones(zones: Sequence[GeoZone], grid: Grid, *, alt_m: float, default: int = Zone.GREEN,
                        at: datetime | None = None, samples: int = 4, where: str = "geozones") -> NDArray[np.uint8]:
     """(nx, ny) zone codes of the zones that apply to the flight layer ``alt_m`` above the grid origin.
@@ -421,42 +452,60 @@ def rasterise_geozones(zones: Sequence[GeoZone], grid: Grid, *, alt_m: float, de
     ScenarioError
         When no zone of the file reaches the grid at any altitude (``where`` names the file).
     """
-    alt = float(alt_m)
-    if not math.isfinite(alt):
-        raise ValueError(f"alt_m must be finite, got {alt_m!r}")
     if at is not None and at.tzinfo is None:
         raise ValueError("at must be timezone-aware")
-    enu, lonlat = cell_samples(grid, samples)
-    covers = []
-    reached = False
-    for z in zones:
-        active = at is None or z.active_at(at)
-        for v in z.volumes:
-            if v.circle is not None:
-                lon, lat, r = v.circle
-                c = grid.geodetic_to_enu([lat, lon, grid.origin_alt_m])[:2]
-                inside = np.hypot(enu[:, 0] - c[0], enu[:, 1] - c[1]) <= r
-            else:
-                inside = polygon_cover(v.rings, lonlat, where)
-            if inside.any():
-                reached = True
-                if active and v.limits.contains(alt, grid.origin_alt_m):
-                    covers.append((int(z.zone), inside))
-    if zones and not reached:
-        raise ScenarioError(f"none of its {len(zones)} zones reaches the grid ({grid_span(grid)}; check grid.origin)",
-                            where=where)
-    return combine_covers(grid, covers, default=default, samples=samples)
+    covers = _applicable_covers(zones, grid, alt_m, samples, where)
+    return combine_covers(grid, [(int(z.zone), m) for z, m in covers if at is None or z.active_at(at)],
+                          default=default, samples=samples)
+
+
+def rasterise_geozones_over_time(zones: Sequence[GeoZone], grid: Grid, *, alt_m: float, utc_epoch: datetime,
+                                 default: int = Zone.GREEN, samples: int = 4,
+                                 where: str = "geozones") -> NDArray[np.uint8]:
+    """(n_steps, nx, ny) zone codes with each zone applied only at the steps it is active.
+
+    Step ``k`` is at UTC ``utc_epoch + grid.epoch_s + k · grid.dt_s`` seconds: ``utc_epoch`` anchors
+    the plan clock to UTC. Other parameters and the rules are those of :func:`rasterise_geozones`.
+    """
+    if utc_epoch.tzinfo is None:
+        raise ValueError("utc_epoch must be timezone-aware")
+    covers = _applicable_covers(zones, grid, alt_m, samples, where)
+    if not covers:
+        return np.full(grid.shape, default, dtype=np.uint8)
+    times = [utc_epoch + timedelta(seconds=float(t)) for t in grid.step_time_s(np.arange(grid.n_steps))]
+    active = np.array([[z.active_at(t) for t in times] for z, _ in covers], dtype=bool)  # (n_covers, n_steps)
+    out = np.empty(grid.shape, dtype=np.uint8)
+    patterns, which = np.unique(active.T, axis=0, return_inverse=True)  # steps with the same active zones
+    for n, pattern in enumerate(patterns):
+        on = [(int(z.zone), m) for (z, m), active_now in zip(covers, pattern) if active_now]
+        out[which.ravel() == n] = combine_covers(grid, on, default=default, samples=samples)
+    return out
+
+
+def _zones_from(zones: tuple[GeoZone, ...], source: str | Path | dict, grid: Grid, alt_m: float, default: int,
+                at: datetime | None, utc_epoch: datetime | None) -> NDArray[np.uint8]:
+    where = "geozones" if isinstance(source, dict) else str(source)
+    if utc_epoch is not None:
+        if at is not None:
+            raise ValueError("give at or utc_epoch, not both")
+        return rasterise_geozones_over_time(zones, grid, alt_m=alt_m, utc_epoch=utc_epoch, default=default,
+                                            where=where)
+    return rasterise_geozones(zones, grid, alt_m=alt_m, default=default, at=at, where=where)
 
 
 def zones_from_ed269(source: str | Path | dict, grid: Grid, *, alt_m: float, default: int = Zone.GREEN,
-                     at: datetime | None = None) -> NDArray[np.uint8]:
-    """(nx, ny) zone codes of an ED-269 file: :func:`read_ed269` then :func:`rasterise_geozones`."""
-    where = "geozones" if isinstance(source, dict) else str(source)
-    return rasterise_geozones(read_ed269(source), grid, alt_m=alt_m, default=default, at=at, where=where)
+                     at: datetime | None = None, utc_epoch: datetime | None = None) -> NDArray[np.uint8]:
+    """Zone codes of an ED-269 file: (nx, ny), or (n_steps, nx, ny) on the plan clock when ``utc_epoch`` is given.
+
+    :func:`read_ed269`, then :func:`rasterise_geozones` or :func:`rasterise_geozones_over_time`.
+    """
+    return _zones_from(read_ed269(source), source, grid, alt_m, default, at, utc_epoch)
 
 
 def zones_from_ed318(source: str | Path | dict, grid: Grid, *, alt_m: float, default: int = Zone.GREEN,
-                     at: datetime | None = None) -> NDArray[np.uint8]:
-    """(nx, ny) zone codes of an ED-318 file: :func:`read_ed318` then :func:`rasterise_geozones`."""
-    where = "geozones" if isinstance(source, dict) else str(source)
-    return rasterise_geozones(read_ed318(source), grid, alt_m=alt_m, default=default, at=at, where=where)
+                     at: datetime | None = None, utc_epoch: datetime | None = None) -> NDArray[np.uint8]:
+    """Zone codes of an ED-318 file: (nx, ny), or (n_steps, nx, ny) on the plan clock when ``utc_epoch`` is given.
+
+    :func:`read_ed318`, then :func:`rasterise_geozones` or :func:`rasterise_geozones_over_time`.
+    """
+    return _zones_from(read_ed318(source), source, grid, alt_m, default, at, utc_epoch)

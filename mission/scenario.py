@@ -21,6 +21,8 @@ A scenario file has these tables (every key not listed here is an error)::
     default = "G"                      # geojson/ed269/ed318: class of cells no zone covers
     at = "2023-01-07T18:00:00Z"        # ed269/ed318 only, optional: apply only the zones active
                                        # at this UTC instant (default: every zone, whatever its schedule)
+    utc_epoch = "2023-01-07T17:00:00Z" # … or: the UTC instant of plan-clock 0; each zone then holds
+                                       # only at the steps its schedule is active (not with at)
     [[zones.changes]]                  # optional time-bounded changes (e.g. a temporary red zone)
     steps = [100, 200]                 # from step 100 up to, not including, 200
     zone = "R"
@@ -207,7 +209,7 @@ def random_operations(sc: Scenario, spec: RandomOperations) -> tuple[Operation, 
 # -- parsing --------------------------------------------------------------------------------------
 _TOP = {"name", "description", "grid", "zones", "capacity", "params", "planner", "vehicle", "operations", "random"}
 _GRID = {"nx", "ny", "n_steps", "cell_m", "dt_s", "epoch_s", "origin", "alt_m"}
-_ZONES = {"rows", "image", "geojson", "ed269", "ed318", "default", "at", "changes"}
+_ZONES = {"rows", "image", "geojson", "ed269", "ed318", "default", "at", "utc_epoch", "changes"}
 _ZONE_SOURCES = ("rows", "image", "geojson", "ed269", "ed318")
 _CHANGE = {"steps", "zone", "cells"}
 _CAP = {"rho", "q_max"}
@@ -262,13 +264,14 @@ def _params(cls, doc: Any, where: str):
 
 
 def _base_zones(zd: dict[str, Any], grid: Grid, alt_m: float, base_dir: Path) -> NDArray[np.uint8]:
-    """The (nx, ny) base map from the one source of ``[zones]`` (module notes)."""
+    """The (nx, ny) or (n_steps, nx, ny) base map from the one source of ``[zones]`` (module notes)."""
     sources = [k for k in _ZONE_SOURCES if k in zd]
     if len(sources) != 1:
         raise ScenarioError(f"give exactly one of {', '.join(_ZONE_SOURCES)}"
                             + (f" (got {', '.join(sources)})" if sources else ""), where="zones")
     src = sources[0]
-    for key, allowed in (("default", ("geojson", "ed269", "ed318")), ("at", ("ed269", "ed318"))):
+    for key, allowed in (("default", ("geojson", "ed269", "ed318")), ("at", ("ed269", "ed318")),
+                         ("utc_epoch", ("ed269", "ed318"))):
         if key in zd and src not in allowed:
             raise ScenarioError(f"applies only to {' / '.join(allowed)} zones, not {src}", where=f"zones.{key}")
     if src == "rows":
@@ -282,9 +285,12 @@ def _base_zones(zd: dict[str, Any], grid: Grid, alt_m: float, base_dir: Path) ->
         raise ScenarioError("must be G, Y or R", where="zones.default")
     if src == "geojson":
         return zones_from_geojson(base_dir / str(zd["geojson"]), grid, default=default)
-    at = utc_instant(zd["at"], "zones", "at") if "at" in zd else None
+    if "at" in zd and "utc_epoch" in zd:
+        raise ScenarioError("give at (one instant) or utc_epoch (schedules on the plan clock), not both",
+                            where="zones")
+    at, epoch = (utc_instant(zd[k], "zones", k) if k in zd else None for k in ("at", "utc_epoch"))
     reader = zones_from_ed269 if src == "ed269" else zones_from_ed318
-    return reader(base_dir / str(zd[src]), grid, alt_m=alt_m, default=default, at=at)
+    return reader(base_dir / str(zd[src]), grid, alt_m=alt_m, default=default, at=at, utc_epoch=epoch)
 
 
 def parse_scenario(doc: dict[str, Any], *, base_dir: Path | None = None, name: str = "scenario") -> Scenario:
@@ -307,7 +313,7 @@ def parse_scenario(doc: dict[str, Any], *, base_dir: Path | None = None, name: s
     zd = _table(doc["zones"], "zones", _ZONES)
     alt_m = _num(gd.get("alt_m", 30.0), "grid.alt_m")
     zones2 = _base_zones(zd, grid, alt_m, base_dir or Path.cwd())
-    zones = np.ascontiguousarray(np.broadcast_to(zones2, grid.shape))
+    zones = np.array(np.broadcast_to(zones2, grid.shape))  # a writable copy: changes apply on top
     for n, ch in enumerate(zd.get("changes", [])):
         where = f"zones.changes[{n}]"
         ch = _table(ch, where, _CHANGE, _CHANGE)

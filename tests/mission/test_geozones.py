@@ -19,8 +19,8 @@ import pytest
 
 from mission.airspace import Zone
 from mission.errors import ScenarioError
-from mission.geozones import (rasterise_geozones, read_ed269, read_ed318, zones_from_ed269,
-                              zones_from_ed318)
+from mission.geozones import (rasterise_geozones, rasterise_geozones_over_time, read_ed269, read_ed318,
+                              zones_from_ed269, zones_from_ed318)
 from mission.grid import Grid
 from mission.scenario import parse_scenario
 
@@ -154,6 +154,32 @@ def test_schedules_select_zones_at_a_utc_instant() -> None:
 
 
 @needs_data
+def test_schedules_become_time_bounded_zones_on_the_plan_clock() -> None:
+    che = read_ed269(CHE1)
+    lon, lat, r = che[0].volumes[0].circle  # active Saturdays and Sundays from 17:00:00 to 23:59:59 UTC
+    g0 = _grid(lat, lon, 3500.0, 100.0)
+    g = Grid(g0.nx, g0.ny, 120, cell_m=100.0, dt_s=60.0, epoch_s=30.0, origin_lat_deg=g0.origin_lat_deg,
+             origin_lon_deg=g0.origin_lon_deg)
+    # plan-clock 0 is Saturday 16:00:00 UTC; step k is at 16:00:30 + k minutes
+    z = rasterise_geozones_over_time(che[:1], g, alt_m=30.0, utc_epoch=datetime(2022, 6, 18, 16, 0, tzinfo=timezone.utc))
+    red = (z == Zone.RED).any(axis=(1, 2))
+    assert not red[:60].any() and red[60:].all()  # step 59 is 16:59:30, step 60 is 17:00:30
+    _check_disc(z[60], g, lat, lon, r, Zone.RED)
+    # Sunday 23:00 onwards: active until 23:59:59, then Monday is free
+    z = rasterise_geozones_over_time(che[:1], g, alt_m=30.0, utc_epoch=datetime(2022, 6, 19, 23, 0, tzinfo=timezone.utc))
+    red = (z == Zone.RED).any(axis=(1, 2))
+    assert red[:59].all() and not red[60:].any()  # step 59 is 23:59:30, step 60 is 00:00:30 on Monday
+    # the permanent wildlife preserve next to it holds at every step
+    z = rasterise_geozones_over_time(che[3:4], g, alt_m=30.0, utc_epoch=datetime(2022, 6, 18, 16, 0,
+                                                                                tzinfo=timezone.utc))
+    assert z.shape == g.shape and (z[0] == Zone.YELLOW).any() and np.all(z == z[0])
+    # above its 120 m ceiling no volume applies: all default, at every step
+    z = rasterise_geozones_over_time(che[3:4], g, alt_m=130.0, default=Zone.YELLOW,
+                                     utc_epoch=datetime(2022, 6, 18, 16, 0, tzinfo=timezone.utc))
+    assert np.all(z == Zone.YELLOW)
+
+
+@needs_data
 def test_gantrisch_feet_ceiling_and_most_restrictive_zone() -> None:
     che = read_ed269(CHE1)
     g = _grid(46.77, 7.40, 9000.0, 300.0)
@@ -226,6 +252,19 @@ def test_scenario_takes_ed269_and_ed318_sources(tmp_path: Path) -> None:
     assert not (parse_scenario(doc).zones == Zone.YELLOW).any()
     doc["zones"]["at"] = "2019-06-02T11:00:00Z"  # a Sunday, 10:00–12:00 window
     assert (parse_scenario(doc).zones == Zone.YELLOW).any()
+    # on the plan clock: 10 steps of 50 s from Sunday 11:55:00, the window closes at 12:00:00;
+    # a time-bounded change still applies on top
+    del doc["zones"]["at"]
+    doc["zones"]["utc_epoch"] = "2019-06-02T11:55:00Z"
+    doc["zones"]["changes"] = [{"steps": [8, 10], "zone": "R", "cells": [[0, 0], [0, 0]]}]
+    sc = parse_scenario(doc)
+    yellow = (sc.zones == Zone.YELLOW).any(axis=(1, 2))
+    assert yellow[:7].all() and not yellow[7:].any()  # step 6 is 12:00:00 (ends are inclusive), 7 is 12:00:50
+    assert sc.zones[8, 0, 0] == Zone.RED and sc.zones[7, 0, 0] == Zone.GREEN
+    doc["zones"]["at"] = "2019-06-02T11:00:00Z"
+    with pytest.raises(ScenarioError, match="give at .* or utc_epoch .*, not both"):
+        parse_scenario(doc)
+    del doc["zones"]["changes"]
     for zones, message in (({"ed318": str(EXAMPLE318), "ed269": str(CHE1)}, "exactly one of .*got ed269, ed318"),
                            ({"rows": ["G" * g.nx] * g.ny, "at": "2020-01-01T00:00:00Z"}, "zones.at: applies only"),
                            ({"ed318": str(EXAMPLE318), "at": "soon"}, "zones: key 'at' must be an ISO 8601"),
