@@ -110,12 +110,18 @@ class DailyPeriod:
     end: daytime | None = None
 
     def contains(self, when: datetime) -> bool:
-        if self.days and "ANY" not in self.days and _DAYS[when.weekday()] not in self.days:
+        """True when ``when`` (timezone-aware) is on one of the days, between start and end inclusive.
+
+        ``days`` are matched against the UTC date of ``when``; a period whose end is before its
+        start runs overnight (22:00–06:00 on FRI holds Friday 00:00–06:00 and 22:00–24:00).
+        """
+        w = when.astimezone(timezone.utc)
+        if self.days and "ANY" not in self.days and _DAYS[w.weekday()] not in self.days:
             return False
-        t = when.timetz().replace(tzinfo=timezone.utc)
+        t = w.timetz()
         lo = self.start or daytime(0, 0, tzinfo=timezone.utc)
         hi = self.end or daytime(23, 59, 59, 999999, tzinfo=timezone.utc)
-        return lo <= t <= hi
+        return lo <= t <= hi if lo <= hi else (t >= lo or t <= hi)
 
 
 @dataclass(frozen=True)
@@ -251,6 +257,8 @@ def _iso(v: Any, where: str, key: str, kind: type = datetime) -> Any:
 
 def utc_instant(v: Any, where: str, key: str) -> datetime:
     """``v`` as a timezone-aware datetime (ISO 8601, UTC when no offset is given); raises :class:`ScenarioError`."""
+    if isinstance(v, datetime):  # TOML parses an unquoted date-time itself
+        return v if v.tzinfo else v.replace(tzinfo=timezone.utc)
     if not isinstance(v, str):
         raise ScenarioError(f"key {key!r} must be an ISO 8601 date-time, got {v!r}", where=where)
     return _iso(v, where, key)
@@ -308,7 +316,7 @@ def read_ed269(source: str | Path | dict) -> tuple[GeoZone, ...]:
         if not isinstance(feat, dict):
             raise ScenarioError("must be an object", where=f"{where}: feature {n}")
         ident = _get(feat, "identifier", f"{where}: feature {n}", str)
-        name = _get(feat, "name", f"{where}: feature {n} ({ident})", str, required=False) or ""
+        name = _get(feat, "name", f"{where}: feature {n} ({ident})", (str, type(None)), required=False) or ""
         label = _label(where, n, ident, name)
         restriction, code = _restriction(_get(feat, "restriction", label, str), label, "restriction")
         geoms = _get(feat, "geometry", label, list)

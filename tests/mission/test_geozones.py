@@ -147,6 +147,9 @@ def test_schedules_select_zones_at_a_utc_instant() -> None:
                  datetime(2024, 6, 15, 18, 0, tzinfo=timezone.utc)):  # a Saturday after endDateTime
         assert not che[0].active_at(when)
         assert np.all(rasterise_geozones(che[:1], g, alt_m=30.0, at=when) == Zone.GREEN)
+    # an instant given in another time zone is the same instant (18:00 UTC = 20:00 at +02:00)
+    assert che[0].active_at(datetime.fromisoformat("2022-06-18T20:00:00+02:00"))
+    assert not che[0].active_at(datetime.fromisoformat("2022-06-18T18:30:00+02:00"))  # 16:30 UTC
     # the AMSL ceiling of 6259 m is compared with ground (origin altitude) + flight layer
     high_ground = _grid(lat, lon, 3500.0, 100.0, alt0_m=6240.0)
     assert (rasterise_geozones(che[:1], high_ground, alt_m=19.0) == Zone.RED).any()
@@ -361,3 +364,19 @@ def test_ed318_without_layer_applies_at_every_altitude() -> None:
     for alt in (0.0, 5000.0):
         z = zones_from_ed318(copy.deepcopy(doc), g, alt_m=alt)
         assert int((z == Zone.RED).sum()) == 16  # cells 2..5 × 2..5, edges on cell boundaries
+
+
+def test_overnight_schedule_and_toml_date_times(tmp_path: Path) -> None:
+    from mission.geozones import DailyPeriod, utc_instant
+
+    night = DailyPeriod(frozenset({"FRI"}), *(datetime.fromisoformat(f"2000-01-01T{t}+00:00").timetz()
+                                              for t in ("22:00:00", "06:00:00")))
+    assert night.contains(datetime(2022, 6, 17, 23, 0, tzinfo=timezone.utc))  # Friday 23:00
+    assert night.contains(datetime(2022, 6, 17, 5, 0, tzinfo=timezone.utc))  # Friday 05:00
+    assert not night.contains(datetime(2022, 6, 17, 12, 0, tzinfo=timezone.utc))
+    import tomllib
+
+    at = tomllib.loads("at = 2019-06-02T11:00:00Z")["at"]  # TOML's own date-time type
+    assert utc_instant(at, "zones", "at") == datetime(2019, 6, 2, 11, 0, tzinfo=timezone.utc)
+    with pytest.raises(ScenarioError, match="zones: key 'at' must be an ISO 8601 date-time, got 5"):
+        utc_instant(5, "zones", "at")
