@@ -11,7 +11,7 @@ Formats read (both are JSON; the real files in ``shared/data/geozones/`` are the
 * **ED-318** — a GeoJSON ``FeatureCollection``; ``properties`` carry ``identifier``, ``type`` (the
   restriction) and ``name`` (a string or a list of ``{text, lang}``). Geometries are ``Polygon``,
   ``MultiPolygon``, ``GeometryCollection`` of those, or ``Point`` with ``extent`` ``{subType:
-  "Circle", radius}``; each carries its own ``layer`` ``{lower, lowerReference, upper,
+  "Circle", radius}`` (metres); each carries its own ``layer`` ``{lower, lowerReference, upper,
   upperReference, uom}`` (``m``/``ft``; references ``AGL``/``AMSL``/``WGS84``).
 
 Rules (each a decision; README repeats them):
@@ -169,7 +169,7 @@ def _load(source: str | Path | dict) -> tuple[Any, str]:
         return json.loads(Path(source).read_text()), str(source)
     except OSError as exc:
         raise ScenarioError(f"cannot read zone file: {exc.strerror or exc}", where=str(source)) from exc
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"not valid JSON: {exc}", where=str(source)) from exc
 
 
@@ -219,6 +219,8 @@ def _limits(doc: dict, where: str, keys: tuple[str, str, str, str, str]) -> Vert
             raise ScenarioError(f"key {key!r} must be one of {', '.join(_REFERENCES)}, got {ref!r}", where=where)
         refs.append(ref.upper())
     lo, hi = _number(lower, where, keys[0]), _number(upper, where, keys[2])
+    if lo is not None and hi is not None and refs[0] == refs[1] and lo > hi:
+        raise ScenarioError(f"key {keys[0]!r} = {lo:g} is above {keys[2]!r} = {hi:g} ({refs[0]})", where=where)
     return VerticalLimits(lower_m=-math.inf if lo is None else lo * scale, lower_ref=refs[0],
                           upper_m=math.inf if hi is None else hi * scale, upper_ref=refs[1])
 

@@ -309,6 +309,8 @@ ED269_BAD = [
     (_set(["features", 1, "geometry", 0, "uomDimensions"], "KM"), r"geometry\[0\]: key 'uomDimensions' must be M or FT"),
     (_set(["features", 1, "geometry", 0, "upperVerticalReference"], "MSL"), r"'upperVerticalReference' must be one of"),
     (_set(["features", 1, "geometry", 0, "lowerLimit"], "low"), r"geometry\[0\]: key 'lowerLimit' must be a number"),
+    (_set(["features", 1, "geometry", 1, "lowerLimit"], 130),
+     r"geometry\[1\]: key 'lowerLimit' = 130 is above 'upperLimit' = 120 \(AGL\)"),
     (_set(["features", 1, "geometry", 0, "horizontalProjection", "radius"], -5),
      r"horizontalProjection: key 'radius' must be a positive number"),
     (_set(["features", 0, "geometry", 0, "horizontalProjection", "center"], [200.0, 46.4]),
