@@ -13,6 +13,10 @@ __all__ = [
     "PlanningError",
     "InfeasiblePlan",
     "PlannerStalled",
+    "BezierError",
+    "TrajectoryError",
+    "InfeasibleTrajectory",
+    "ControlError",
 ]
 
 
@@ -60,3 +64,42 @@ class PlannerStalled(PlanningError):
         self.cell = cell
         self.step = step
         super().__init__(message)
+
+
+class BezierError(MissionError, ValueError):
+    """Control points or parameters of a Bézier curve have the wrong shape or are not finite."""
+
+
+class TrajectoryError(MissionError, ValueError):
+    """A plan, limit or sampling request given to :mod:`mission.trajectory` is malformed."""
+
+
+class InfeasibleTrajectory(TrajectoryError):
+    """No trajectory through the plan respects the limits (8) and the red zones (Remark 3).
+
+    ``segment`` is the index ``j`` of the plan segment from row ``j`` to row ``j + 1`` at fault,
+    ``step`` its starting time step, ``cause`` one of ``"speed"``, ``"accel"``, ``"jerk"``,
+    ``"red"``; ``value`` and ``limit`` are the certified bound and the design limit (SI units),
+    ``None`` for ``"red"``.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        segment: int,
+        step: int,
+        cause: str,
+        value: float | None = None,
+        limit: float | None = None,
+    ) -> None:
+        self.segment = segment
+        self.step = step
+        self.cause = cause
+        self.value = value
+        self.limit = limit
+        super().__init__(message)
+
+
+class ControlError(MissionError, ValueError):
+    """Bad input to the time-critical controller or the fleet model (shapes, gains, state)."""
