@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mission._checks import check_count, check_fields
 from mission.bezier import _de_casteljau, _hodograph, _split
 from mission.errors import InfeasibleTrajectory, TrajectoryError
 from mission.grid import Grid
@@ -129,10 +130,7 @@ class DesignLimits:
     jerk_m_s3: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("speed_m_s", "accel_m_s2"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise TrajectoryError(f"{name} must be a positive finite number, got {value!r}")
+        check_fields(self, ("speed_m_s", "accel_m_s2"), TrajectoryError, positive=True)
         if self.jerk_m_s3 is not None and not (np.isfinite(self.jerk_m_s3) and self.jerk_m_s3 > 0):
             raise TrajectoryError(f"jerk_m_s3 must be None or positive finite, got {self.jerk_m_s3!r}")
 
@@ -590,9 +588,8 @@ def build_trajectory(
         raise TrajectoryError(f"tolerance_m must lie in [0, cell_m/2 = {grid.cell_m / 2:g}], got {tolerance_m!r}")
     if not (np.isfinite(tension) and 0.0 <= tension <= 1.0):
         raise TrajectoryError(f"tension must lie in [0, 1], got {tension!r}")
-    for name, value in (("max_detour_cells", max_detour_cells), ("certify_depth", certify_depth)):
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
-            raise TrajectoryError(f"{name} must be a non-negative integer, got {value!r}")
+    check_count("max_detour_cells", max_detour_cells, TrajectoryError)
+    check_count("certify_depth", certify_depth, TrajectoryError)
 
     g = plan.shape[0] - 1
     steps = plan[:, 0]

@@ -1,0 +1,91 @@
+"""The kinematic fleet: noise statistics, limits, hold, wind, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from mission.errors import ControlError
+from mission.fleet_model import FleetParams, FleetState, KinematicFleet
+from mission.trajectory import VehicleLimits
+
+
+def fleet(seed=0, **kw) -> KinematicFleet:
+    return KinematicFleet(FleetParams(**kw), np.random.default_rng(seed))
+
+
+def hover(f: KinematicFleet, state: FleetState, steps: int, dt: float = 0.1, **kw) -> FleetState:
+    for _ in range(steps):
+        state = f.step(state, ref_position_m=np.zeros(2), ref_velocity_m_s=np.zeros(2),
+                       ref_accel_m_s2=np.zeros(2), dt_s=dt, **kw)
+    return state
+
+
+def test_noise_has_the_papers_variance_per_channel():
+    # One step from rest on the setpoint: Δv = ω·dt, so Var(Δv / dt) = noise_var = 0.1 in each channel.
+    f = fleet(seed=3, noise_var=0.1)
+    s = f.step(FleetState.at_rest(np.zeros((20000, 2))), ref_position_m=np.zeros(2), ref_velocity_m_s=np.zeros(2),
+               ref_accel_m_s2=np.zeros(2), dt_s=0.5)
+    w = s.velocity_m_s / 0.5
+    assert_allclose(w.var(axis=0), [0.1, 0.1], rtol=0.05)
+    assert abs(np.corrcoef(w.T)[0, 1]) < 0.03  # independent channels
+
+
+def test_same_seed_same_flight_and_different_seed_differs():
+    a = hover(fleet(seed=7), FleetState.at_rest(np.zeros((3, 2))), 50)
+    b = hover(fleet(seed=7), FleetState.at_rest(np.zeros((3, 2))), 50)
+    c = hover(fleet(seed=8), FleetState.at_rest(np.zeros((3, 2))), 50)
+    assert np.array_equal(a.position_m, b.position_m)
+    assert not np.array_equal(a.position_m, c.position_m)
+
+
+def test_wind_leaves_the_hand_computed_steady_offset():
+    # drag 0.1 /s × wind 5 m/s = 0.5 m/s² disturbance; a PD tracker with k_p = 1 settles 0.5 m downwind.
+    s = hover(fleet(noise_var=0.0, drag_per_s=0.1), FleetState.at_rest([[0.0, 0.0]]), 600, wind_m_s=[5.0, 0.0])
+    assert_allclose(s.position_m, [[0.5, 0.0]], atol=1e-3)
+
+
+def test_speed_and_acceleration_limits():
+    f = fleet(noise_var=0.0, speed_max_m_s=3.0, accel_max_m_s2=1.0)
+    s = FleetState.at_rest([[0.0, 0.0]])
+    far = np.array([[1000.0, 0.0]])
+    v_prev = 0.0
+    for _ in range(100):
+        s = f.step(s, ref_position_m=far, ref_velocity_m_s=np.zeros(2), ref_accel_m_s2=np.zeros(2), dt_s=0.1)
+        speed = np.linalg.norm(s.velocity_m_s)
+        assert speed <= 3.0 + 1e-12
+        assert speed - v_prev <= 1.0 * 0.1 + 1e-12
+        v_prev = speed
+    assert speed == pytest.approx(3.0)
+
+
+def test_a_held_vehicle_does_not_move():
+    f = fleet(noise_var=0.1)
+    s = FleetState(np.array([[0.0, 0.0], [1.0, 1.0]]), np.array([[2.0, 0.0], [2.0, 0.0]]))
+    s2 = f.step(s, ref_position_m=[[5.0, 0.0], [5.0, 1.0]], ref_velocity_m_s=[2.0, 0.0], ref_accel_m_s2=[0.0, 0.0],
+                dt_s=0.5, held=[True, False])
+    assert_allclose(s2.position_m[0], [0.0, 0.0])
+    assert_allclose(s2.velocity_m_s[0], [0.0, 0.0])
+    assert s2.position_m[1, 0] > 1.0
+
+
+def test_tracks_a_moving_setpoint_with_feedforward_exactly_without_noise():
+    f = fleet(noise_var=0.0)
+    s = FleetState(np.array([[0.0, 0.0]]), np.array([[2.0, 0.0]]))
+    for k in range(1, 50):
+        s = f.step(s, ref_position_m=[[2.0 * 0.1 * (k - 1), 0.0]], ref_velocity_m_s=[2.0, 0.0],
+                   ref_accel_m_s2=[0.0, 0.0], dt_s=0.1)
+    assert_allclose(s.position_m, [[2.0 * 0.1 * 49, 0.0]], atol=1e-9)
+
+
+def test_limits_from_the_vehicle_and_validation():
+    p = FleetParams.from_vehicle(VehicleLimits(wpnav_speed_cm_s=1200, wpnav_accel_cm_s2=400))
+    assert (p.speed_max_m_s, p.accel_max_m_s2) == (12.0, 4.0)
+    with pytest.raises(ControlError, match="noise_var"):
+        FleetParams(noise_var=-1.0)
+    with pytest.raises(ControlError, match="Generator"):
+        KinematicFleet(FleetParams(), 42)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"ref_position_m must be finite with shape \(1, 2\)"):
+        fleet().step(FleetState.at_rest([[0.0, 0.0]]), ref_position_m=[[0.0, 0.0, 0.0]], ref_velocity_m_s=[0, 0],
+                     ref_accel_m_s2=[0, 0], dt_s=0.1)
