@@ -12,10 +12,12 @@ Bézier pieces on that clock:
    ``p(t_j) = c_j`` exactly: at every step the vehicle is half a cell (``cell_m / 2``) from the
    edge of its reserved cell, the most margin a cell offers. ``tolerance_m`` states the margin a
    caller requires and is verified after construction.
-2. **Continuous velocity.** The velocity at ``c_j`` is shared by the pieces either side:
-   Catmull-Rom ``v_j = tension (c_{j+1} - c_{j-1}) / (t_{j+1} - t_{j-1})`` inside, zero at both
-   ends (take-off from and arrival at a hover). Control points of a Hermite piece of duration T are
-   ``c_j, c_j + v_j T/3, c_{j+1} - v_{j+1} T/3, c_{j+1}``.
+2. **Continuous velocity.** The velocity ``v_j`` at ``c_j`` is shared by the pieces either side
+   (control points of a Hermite piece of duration T: ``c_j, c_j + v_j T/3, c_{j+1} − v_{j+1} T/3,
+   c_{j+1}``), zero at both ends (take-off from and arrival at a hover). By default the ``v_j``
+   minimise the acceleration energy ``∫‖p''‖²``: the clamped C² cubic spline through the centres
+   (one tridiagonal solve); ``tangents="catmull-rom"`` takes the local
+   ``v_j = (c_{j+1} − c_{j−1}) / (t_{j+1} − t_{j−1})`` instead. ``tension`` scales either.
 3. **Certified, not sampled.** Every piece is checked with the convex-hull property:
    speed ≤ max ‖hodograph control point‖ / T (after uniform subdivision, exact in the limit),
    acceleration is linear on a cubic so its maximum norm is at an end (exact), jerk constant
@@ -25,9 +27,9 @@ Bézier pieces on that clock:
    The prohibited cells of segment ``j`` are those red at step_j *or* step_{j+1}, and
    everything outside the grid.
 4. **Repair, or a clear error.** A segment that fails gets zero velocity at both its ends (a
-   stop, like an ArduPilot stopping waypoint; its neighbours are re-checked). A straight
-   stop-to-stop segment lies on the line between the two centres, inside the convex hull of the
-   plan's points. If that line still cuts red (a plan may jump over a red cell when l ≥ 2) the
+   stop, like an ArduPilot stopping waypoint; the velocities are re-solved and all segments
+   re-checked). A straight stop-to-stop segment lies on the line between the two centres, inside
+   the convex hull of the plan's points. If that line still cuts red (a plan may jump over a red cell when l ≥ 2) the
    segment is re-routed through the centres of a 4-connected chain of free cells
    (Remark 3: intermediate destinations), within ``max_detour_cells`` of the two cells, with
    stops at the turns; time is shared between the legs to keep speed and acceleration lowest.
@@ -38,8 +40,9 @@ Bézier pieces on that clock:
 Limits (8) are conservative design values ``v_μ < v_max`` and ``a_μ < a_max`` derived from the
 vehicle's ArduPilot parameters (:class:`VehicleLimits` → :class:`DesignLimits`). The head-room
 between them is what the time-critical controller may spend speeding a mission up
-(actual speed is ``ζ̇ ‖p'(ζ)‖``). Acceleration is continuous within a piece but may jump at a
-knot (the chain is C¹, not C²), so jerk is only checked within pieces and only when
+(actual speed is ``ζ̇ ‖p'(ζ)‖``). The spline is C² between stops, but acceleration may jump at
+a stop or a detour turn (the chain is only guaranteed C¹), so jerk is only checked within pieces
+and only when
 ``DesignLimits.jerk_m_s3`` is set; ArduPilot's own jerk-limited position controller smooths the
 setpoints it receives.
 """
@@ -51,6 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_banded
 
 from mission._checks import check_count, check_fields
 from mission.bezier import _de_casteljau, _hodograph, _split
@@ -525,6 +529,69 @@ def _stop_to_stop(points: NDArray[np.float64], t0: float, t1: float, limits: Des
     return knots, ctrl
 
 
+def _failure(
+    knots: NDArray[np.float64], ctrl: NDArray[np.float64], sat: NDArray[np.int64], cap: NDArray[np.float64],
+    cell_m: float, depth: int,
+) -> tuple[str, float | None, float | None]:
+    """First broken guarantee of a segment's pieces: (cause, certified value, limit), or ``("", None, None)``."""
+    bounds = _piece_bounds(ctrl, np.diff(knots)).max(axis=0)
+    over = np.flatnonzero(bounds > cap * (1 + _REL))
+    if over.size:
+        k = int(over[0])
+        return ("speed", "accel", "jerk")[k], float(bounds[k]), float(cap[k])
+    if not _clear_of_red(ctrl, sat, cell_m, depth):
+        return "red", None, None
+    return "", None, None
+
+
+def _infeasible(
+    plan: NDArray[np.int64], j: int, cause: str, value: float | None, limit: float | None, *, detoured: bool, detour: int
+) -> InfeasibleTrajectory:
+    a, b = tuple(plan[j, 1:].tolist()), tuple(plan[j + 1, 1:].tolist())
+    where = f"segment {j} (rows {j}->{j + 1}, steps {plan[j, 0]}->{plan[j + 1, 0]}, cells {a}->{b})"
+    if cause == "red":
+        detail = f"crosses a red cell and no free 4-connected route within {detour} cells of detour avoids it"
+    else:
+        how = "on its detour around red cells" if detoured else "even with stops at both ends"
+        detail = f"needs {cause} {value:.4g} > design limit {limit:.4g} (SI units) {how}"
+    return InfeasibleTrajectory(f"{where} {detail}", segment=j, step=int(plan[j, 0]), cause=cause, value=value,
+                                limit=limit)
+
+
+def _catmull_rom(t: NDArray[np.float64], c: NDArray[np.float64], stopped: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``v_j = (c_{j+1} − c_{j−1}) / (t_{j+1} − t_{j−1})``, zero where stopped."""
+    v = np.zeros_like(c)
+    v[1:-1] = (c[2:] - c[:-2]) / (t[2:] - t[:-2])[:, None]
+    v[stopped] = 0.0
+    return v
+
+
+def _spline(t: NDArray[np.float64], c: NDArray[np.float64], stopped: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Tangents minimising ``∫‖p''‖²`` over the Hermite chain with zero velocity where stopped.
+
+    Stationarity in a free ``v_j`` is the C² condition at knot j,
+    ``v_{j−1}/h_{j−1} + 2 (1/h_{j−1} + 1/h_j) v_j + v_{j+1}/h_j = 3 ((c_j − c_{j−1})/h_{j−1}² + (c_{j+1} − c_j)/h_j²)``,
+    so the result is the clamped C² cubic spline between stops: one tridiagonal solve.
+    """
+    n = c.shape[0]
+    h = np.diff(t)
+    w = 1.0 / h
+    ab = np.zeros((3, n))  # banded: upper, diagonal, lower
+    rhs = np.zeros_like(c)
+    free = ~stopped
+    inner = np.flatnonzero(free[1:-1]) + 1
+    ab[1] = 1.0
+    ab[1, inner] = 2.0 * (w[inner - 1] + w[inner])
+    ab[0, inner + 1] = np.where(free[inner + 1], w[inner], 0.0)
+    ab[2, inner - 1] = np.where(free[inner - 1], w[inner - 1], 0.0)
+    d = np.diff(c, axis=0) * (w**2)[:, None]
+    rhs[inner] = 3.0 * (d[inner - 1] + d[inner])
+    return solve_banded((1, 1), ab, rhs)
+
+
+_TANGENTS = {"spline": _spline, "catmull-rom": _catmull_rom}
+
+
 def build_trajectory(
     cells: ArrayLike,
     grid: Grid,
@@ -533,6 +600,7 @@ def build_trajectory(
     limits: DesignLimits,
     tolerance_m: float = 0.0,
     tension: float = 1.0,
+    tangents: str = "spline",
     max_detour_cells: int = 2,
     certify_depth: int = 12,
 ) -> Trajectory:
@@ -551,8 +619,12 @@ def build_trajectory(
         Required margin, metres, between ``p(t_j)`` and the edge of cell ``x_j``; in
         ``[0, cell_m / 2]``.
     tension : float
-        Scale of the Catmull-Rom velocities in ``[0, 1]``; 0 stops at every cell (every piece
+        Scale of the velocities at the cells in ``[0, 1]``; 0 stops at every cell (every piece
         is then the straight line between two centres, inside the plan's convex hull).
+    tangents : {"spline", "catmull-rom"}
+        How the velocities at the cells are chosen: ``"spline"`` minimises ``∫‖p''‖²`` (the
+        clamped C² cubic spline between stops, the gentlest acceleration), ``"catmull-rom"``
+        uses the local central difference (C¹ only, but a change stays local).
     max_detour_cells : int
         How far beyond the two cells an intermediate route may go.
     certify_depth : int
@@ -588,6 +660,8 @@ def build_trajectory(
         raise TrajectoryError(f"tolerance_m must lie in [0, cell_m/2 = {grid.cell_m / 2:g}], got {tolerance_m!r}")
     if not (np.isfinite(tension) and 0.0 <= tension <= 1.0):
         raise TrajectoryError(f"tension must lie in [0, 1], got {tension!r}")
+    if tangents not in _TANGENTS:
+        raise TrajectoryError(f"tangents must be one of {sorted(_TANGENTS)}, got {tangents!r}")
     check_count("max_detour_cells", max_detour_cells, TrajectoryError)
     check_count("certify_depth", certify_depth, TrajectoryError)
 
@@ -595,69 +669,35 @@ def build_trajectory(
     steps = plan[:, 0]
     centre = grid.cell_center_enu(plan[:, 1:])
     t = grid.step_time_s(steps)
-    vel = np.zeros_like(centre)
-    vel[1:-1] = tension * (centre[2:] - centre[:-2]) / (t[2:] - t[:-2])[:, None]
     cap = np.array([limits.speed_m_s, limits.accel_m_s2, np.inf if limits.jerk_m_s3 is None else limits.jerk_m_s3])
-    names = ("speed", "accel", "jerk")
-    tables: dict[int, NDArray[np.int64]] = {}
-    pieces: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = [None] * g  # type: ignore[list-item]
-    routed = np.zeros(g, dtype=bool)
+    sats = [_forbidden_table(mask[steps[j]] | mask[steps[j + 1]]) for j in range(g)]
+    stopped = np.zeros(g + 1, dtype=bool)
+    stopped[[0, -1]] = True  # take off from and arrive at a hover
+    detours: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
 
-    def forbidden_sat(j: int) -> NDArray[np.int64]:
-        if j not in tables:
-            tables[j] = _forbidden_table(mask[steps[j]] | mask[steps[j + 1]])
-        return tables[j]
-
-    def build(j: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if routed[j]:
-            return pieces[j]
-        return np.array([t[j], t[j + 1]]), _hermite(centre[j], centre[j + 1], vel[j], vel[j + 1], t[j + 1] - t[j])[None]
-
-    def failure(knots: NDArray[np.float64], ctrl: NDArray[np.float64], j: int) -> tuple[str, float | None, float | None]:
-        bounds = _piece_bounds(ctrl, np.diff(knots)).max(axis=0)
-        over = np.flatnonzero(bounds > cap * (1 + _REL))
-        if over.size:
-            k = over[0]
-            return names[k], float(bounds[k]), float(cap[k])
-        if not _clear_of_red(ctrl, forbidden_sat(j), grid.cell_m, certify_depth):
-            return "red", None, None
-        return "", None, None
-
-    work = deque(range(g))
-    queued = set(work)
-    while work:
-        j = work.popleft()
-        queued.discard(j)
-        knots, ctrl = build(j)
-        cause, value, limit = failure(knots, ctrl, j)
-        if not cause:
-            pieces[j] = (knots, ctrl)
-            continue
-        if not routed[j] and (np.any(vel[j] != 0) or np.any(vel[j + 1] != 0)):
-            vel[j] = 0.0
-            vel[j + 1] = 0.0
-            for k in (j - 1, j, j + 1):
-                if 0 <= k < g and k not in queued:
-                    work.append(k)
-                    queued.add(k)
-            continue
-        if cause == "red" and not routed[j]:
-            a, b = (int(plan[j, 1]), int(plan[j, 2])), (int(plan[j + 1, 1]), int(plan[j + 1, 2]))
-            free = ~(mask[steps[j]] | mask[steps[j + 1]])
-            chain = _route(a, b, ~free, int(max_detour_cells))
-            if chain is not None:
-                routed[j] = True
-                pieces[j] = _stop_to_stop(grid.cell_center_enu(np.array(chain)), t[j], t[j + 1], limits)
-                work.appendleft(j)
-                queued.add(j)
+    while True:  # each pass only adds stops or detours, so this ends after at most 2 g passes
+        vel = tension * _TANGENTS[tangents](t, centre, stopped)
+        pieces = [
+            detours.get(j)
+            or (t[j : j + 2].copy(), _hermite(centre[j], centre[j + 1], vel[j], vel[j + 1], t[j + 1] - t[j])[None])
+            for j in range(g)
+        ]
+        failures = [(j, *_failure(*pieces[j], sats[j], cap, grid.cell_m, certify_depth)) for j in range(g)]
+        failures = [f for f in failures if f[1]]
+        if not failures:
+            break
+        for j, cause, value, limit in failures:
+            if j not in detours and not (stopped[j] and stopped[j + 1]):
+                stopped[j] = stopped[j + 1] = True  # first repair: stop at both ends
                 continue
-        where = f"segment {j} (rows {j}->{j + 1}, steps {steps[j]}->{steps[j + 1]}, cells {tuple(plan[j, 1:].tolist())}->{tuple(plan[j + 1, 1:].tolist())})"
-        if cause == "red":
-            detail = f"crosses a red cell and no free 4-connected route within {max_detour_cells} cells of detour avoids it"
-        else:
-            how = "on its detour around red cells" if routed[j] else "even with stops at both ends"
-            detail = f"needs {cause} {value:.4g} > design limit {limit:.4g} (SI units) {how}"
-        raise InfeasibleTrajectory(f"{where} {detail}", segment=j, step=int(steps[j]), cause=cause, value=value, limit=limit)
+            if cause == "red" and j not in detours:
+                blocked = mask[steps[j]] | mask[steps[j + 1]]
+                chain = _route(tuple(plan[j, 1:].tolist()), tuple(plan[j + 1, 1:].tolist()), blocked, max_detour_cells)
+                if chain is not None:  # second repair: intermediate destinations (Remark 3)
+                    detours[j] = _stop_to_stop(grid.cell_center_enu(np.array(chain)), t[j], t[j + 1], limits)
+                    continue
+            # A stopped or detoured segment no longer depends on its neighbours: this is final.
+            raise _infeasible(plan, j, cause, value, limit, detoured=j in detours, detour=max_detour_cells)
 
     knots_all = np.concatenate([pieces[0][0]] + [p[0][1:] for p in pieces[1:]])
     ctrl_all = np.concatenate([p[1] for p in pieces])

@@ -52,10 +52,28 @@ def test_passes_through_cell_centres_at_plan_steps():
 
 def test_catmull_rom_velocity_at_knots_and_rest_at_the_ends():
     plan = [[0, 0, 0], [1, 1, 0], [2, 2, 1], [3, 2, 2]]
-    traj = build_trajectory(plan, GRID, no_red(), limits=EASY)
+    traj = build_trajectory(plan, GRID, no_red(), limits=EASY, tangents="catmull-rom")
     # v_1 = (c_2 - c_0) / (t_2 - t_0) = ((25, 15) - (5, 5)) / 20 s = (1, 0.5) m/s
     assert_allclose(traj.velocity([10.0]), [[1.0, 0.5]])
     assert_allclose(traj.velocity([0.0, 30.0]), 0.0, atol=1e-12)
+
+
+def test_spline_velocity_by_hand_and_continuous_acceleration():
+    # Three collinear centres 10 m apart, h = 10 s, rest at both ends. The C² condition at the middle
+    # knot, 2 (1/h + 1/h) v_1 = 3 (Δ/h² + Δ/h²), gives v_1 = 1.5 Δ / h = 1.5 m/s (Catmull-Rom: 1.0).
+    plan = [[0, 0, 0], [1, 1, 0], [2, 2, 0]]
+    traj = build_trajectory(plan, GRID, no_red(), limits=EASY)
+    assert_allclose(traj.velocity([10.0]), [[1.5, 0.0]])
+    wiggly = [[0, 0, 0], [1, 1, 1], [2, 3, 1], [3, 3, 3], [4, 2, 4], [5, 2, 4]]
+    lim = DesignLimits(speed_m_s=8.0, accel_m_s2=3.0)
+    traj = build_trajectory(wiggly, GRID, no_red(), limits=lim)
+    inner = traj.knots_s[1:-1]
+    assert_allclose(traj.acceleration(inner - 1e-7), traj.acceleration(inner + 1e-7), atol=1e-5)
+    # and it is the gentlest: less acceleration energy than Catmull-Rom through the same centres
+    cr = build_trajectory(wiggly, GRID, no_red(), limits=lim, tangents="catmull-rom")
+    z = dense(traj)
+    energy = [np.sum(np.linalg.norm(tr.acceleration(z), axis=1) ** 2) for tr in (traj, cr)]
+    assert energy[0] < energy[1]
 
 
 def test_velocity_is_continuous_across_knots():
@@ -278,19 +296,19 @@ def check_guarantees(traj, grid, plan, red, limits):
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(plans_and_red(with_red=False))
-def test_random_plans_without_red_always_build_and_obey_limits(case):
+@given(plans_and_red(with_red=False), st.sampled_from(["spline", "catmull-rom"]))
+def test_random_plans_without_red_always_build_and_obey_limits(case, tangents):
     grid, plan, red = case
-    traj = build_trajectory(plan, grid, red, limits=LIMITS)
+    traj = build_trajectory(plan, grid, red, limits=LIMITS, tangents=tangents)
     check_guarantees(traj, grid, plan, red, LIMITS)
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(plans_and_red(with_red=True))
-def test_random_plans_with_red_never_enter_red_or_break_limits(case):
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(plans_and_red(with_red=True), st.sampled_from(["spline", "catmull-rom"]))
+def test_random_plans_with_red_never_enter_red_or_break_limits(case, tangents):
     grid, plan, red = case
     try:
-        traj = build_trajectory(plan, grid, red, limits=LIMITS)
+        traj = build_trajectory(plan, grid, red, limits=LIMITS, tangents=tangents)
     except InfeasibleTrajectory as err:
         assert 0 <= err.segment < len(plan) - 1 and err.cause in {"red", "speed", "accel"}
         assert err.step == plan[err.segment, 0]
