@@ -6,7 +6,9 @@ Every vehicle is a planar double integrator ``ÿ = u + ω + w_a`` with
 
 - an autopilot that tracks the setpoint it is given (position ``r``, velocity ``ṙ``, acceleration
   ``r̈``, as a GUIDED position+velocity+acceleration target would be):
-  ``u = r̈ + k_p (r − y) + k_d (ṙ − ẏ)``, clipped to ``‖u‖ ≤ accel_max`` (WPNAV_ACCEL);
+  ``u = r̈ + k_p (r − y) + k_d (ṙ − ẏ) + k_i ∫(r − y)``, clipped to ``‖u‖ ≤ accel_max``
+  (WPNAV_ACCEL); the integral (ArduPilot's position controller has one, PSC_VELXY_I) removes the
+  steady offset a wind leaves, is clamped to ``‖k_i ∫‖ ≤ imax_m_s2`` and frozen while held;
 - control noise ``ω ~ N(0, noise_var)`` drawn independently for each control channel (east,
   north) at every step, as in Section IV of the paper ("ω ~ N(0, 0.1) in each control
   channel"; we read the 0.1 as the variance, (m/s²)², i.e. a standard deviation of 0.316 m/s²);
@@ -15,8 +17,15 @@ Every vehicle is a planar double integrator ``ÿ = u + ω + w_a`` with
 - a *hold*: a held vehicle stays where it is with zero velocity (a delay injected from outside,
   e.g. a pilot pause or a slow take-off).
 
-Integration is semi-implicit Euler with the caller's ``dt``. The noise comes from a
-``numpy.random.Generator`` the caller injects (seeded), never from a global RNG.
+One call of :meth:`KinematicFleet.step` is one command interval ``dt`` of the ground station. The
+autopilot runs ``substeps`` inner loops in it (semi-implicit Euler), carrying the position target
+forward with the given velocity and acceleration as ArduPilot's GUIDED PosVelAccel sub-mode does,
+so tracking errors are those of the vehicle and not of a coarse outer step. The noise is drawn once
+per command interval and channel and held over it (a disturbance at the command rate). It comes
+from a ``numpy.random.Generator`` the caller injects (seeded), never from a global RNG.
+
+:func:`ardupilot_clock_rate` is the other half of an AUTO mission without a ground-station outer
+loop: how ArduPilot's waypoint navigator advances its own clock along the S-curve.
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ from mission._checks import check_fields
 from mission.errors import ControlError
 from mission.trajectory import VehicleLimits
 
-__all__ = ["FleetParams", "FleetState", "KinematicFleet"]
+__all__ = ["FleetParams", "FleetState", "KinematicFleet", "ardupilot_clock_rate"]
 
 
 @dataclass(frozen=True)
@@ -41,8 +50,13 @@ class FleetParams:
     ----------
     speed_max_m_s, accel_max_m_s2 : float
         Physical limits (WPNAV_SPEED and WPNAV_ACCEL of the vehicle).
-    kp_per_s2, kd_per_s : float
-        Tracker gains; the defaults (1, 2) are critically damped at 1 rad/s.
+    kp_per_s2, kd_per_s, ki_per_s3 : float
+        Tracker gains; (1, 2) alone is critically damped at 1 rad/s, and ``k_i = 0.25`` keeps the
+        PID well inside its stability bound ``k_i < k_p k_d``.
+    imax_m_s2 : float
+        Clamp on the integral's contribution to the acceleration command.
+    substeps : int
+        Inner autopilot loops per command interval.
     noise_var : float
         Variance of ω per channel, (m/s²)².
     drag_per_s : float
@@ -53,12 +67,19 @@ class FleetParams:
     accel_max_m_s2: float = 2.5
     kp_per_s2: float = 1.0
     kd_per_s: float = 2.0
+    ki_per_s3: float = 0.25
+    imax_m_s2: float = 1.0
     noise_var: float = 0.1
     drag_per_s: float = 0.1
+    substeps: int = 10
 
     def __post_init__(self) -> None:
         check_fields(self, ("speed_max_m_s", "accel_max_m_s2", "kp_per_s2", "kd_per_s"), ControlError, positive=True)
-        check_fields(self, ("noise_var", "drag_per_s"), ControlError, positive=False)
+        check_fields(self, ("noise_var", "drag_per_s", "ki_per_s3", "imax_m_s2"), ControlError, positive=False)
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ControlError(f"substeps must be a positive integer, got {self.substeps!r}")
+        if self.ki_per_s3 >= self.kp_per_s2 * self.kd_per_s:
+            raise ControlError(f"ki_per_s3 must be below kp·kd = {self.kp_per_s2 * self.kd_per_s:g} for a stable tracker")
 
     @classmethod
     def from_vehicle(cls, vehicle: VehicleLimits, **kwargs: float) -> FleetParams:
@@ -74,16 +95,20 @@ class FleetParams:
 
 @dataclass(frozen=True, eq=False)
 class FleetState:
-    """Positions and velocities, ``(n, 2)`` each, local ENU metres and m/s."""
+    """Positions, velocities and tracker integrals, ``(n, 2)`` each (m, m/s, m·s)."""
 
     position_m: NDArray[np.float64]
     velocity_m_s: NDArray[np.float64]
+    integral_m_s: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
-        if self.position_m.ndim != 2 or self.position_m.shape[1] != 2 or self.velocity_m_s.shape != self.position_m.shape:
+        if self.integral_m_s is None:
+            object.__setattr__(self, "integral_m_s", np.zeros_like(self.position_m))
+        shape = self.position_m.shape
+        if len(shape) != 2 or shape[1] != 2 or self.velocity_m_s.shape != shape or self.integral_m_s.shape != shape:
             raise ControlError(
-                f"position_m and velocity_m_s must both have shape (n, 2), got {self.position_m.shape}"
-                f" and {self.velocity_m_s.shape}"
+                f"position_m, velocity_m_s and integral_m_s must all have shape (n, 2), got {shape},"
+                f" {self.velocity_m_s.shape} and {self.integral_m_s.shape}"
             )
 
     @classmethod
@@ -175,9 +200,64 @@ class KinematicFleet:
         if hold.shape != (n,):
             raise ControlError(f"held must have shape ({n},), got {hold.shape}")
         p = self.params
-        y, v = state.position_m, state.velocity_m_s
-        u = _clip_norm(rdd + p.kp_per_s2 * (r - y) + p.kd_per_s * (rd - v), p.accel_max_m_s2)
-        omega = self.rng.normal(0.0, np.sqrt(p.noise_var), size=(n, 2)) if p.noise_var > 0 else 0.0
-        v_new = _clip_norm(v + (u + omega + p.drag_per_s * wind) * dt_s, p.speed_max_m_s)
-        v_new = np.where(hold[:, None], 0.0, v_new)
-        return FleetState(y + v_new * dt_s, v_new)
+        y, v, integral = state.position_m, state.velocity_m_s, state.integral_m_s
+        omega = self.rng.normal(0.0, np.sqrt(p.noise_var), size=(n, 2)) if p.noise_var > 0 else np.zeros((n, 2))
+        disturbance = omega + p.drag_per_s * wind
+        h = dt_s / p.substeps
+        free = ~hold[:, None]
+        for k in range(p.substeps):
+            tau = k * h
+            err = r + rd * tau + 0.5 * rdd * tau**2 - y
+            integral = integral + np.where(free, err, 0.0) * h
+            if p.ki_per_s3 > 0:
+                integral = _clip_norm(integral, p.imax_m_s2 / p.ki_per_s3)
+            u = rdd + p.kp_per_s2 * err + p.kd_per_s * (rd + rdd * tau - v) + p.ki_per_s3 * integral
+            v = _clip_norm(v + (_clip_norm(u, p.accel_max_m_s2) + disturbance) * h, p.speed_max_m_s)
+            v = np.where(free, v, 0.0)
+            y = y + v * h
+        return FleetState(y, v, integral)
+
+
+def ardupilot_clock_rate(
+    dp_dzeta_m_s: ArrayLike, position_error_m: ArrayLike, velocity_m_s: ArrayLike, *, kp_per_s: float = 1.0
+) -> NDArray[np.float64]:
+    """Rate of ArduPilot's own mission clock along its path (AUTO, no outer loop).
+
+    AC_WPNav::advance_wp_target_along_track scales the S-curve's time step by
+    ``clamp(0.05 + (v·τ − k_p e·τ) / ‖ṗ‖, 0, 1)`` with ``τ`` the unit direction of the target's
+    velocity ``ṗ``, ``e`` the position error (target − vehicle) and ``k_p`` PSC_POSXY_P: the clock
+    never runs faster than planned, keeps a 5 % buffer, and waits for a vehicle that falls behind.
+
+    Parameters
+    ----------
+    dp_dzeta_m_s : (n, 2) float array-like
+        Path velocity ``p'(ζ)`` at the vehicle's clock, m/s.
+    position_error_m : (n, 2) float array-like
+        ``p(ζ) − y``, metres.
+    velocity_m_s : (n, 2) float array-like
+        Vehicle velocity, m/s.
+    kp_per_s : float
+        PSC_POSXY_P.
+
+    Returns
+    -------
+    (n,) float ndarray in [0, 1]
+        1 where the path is at rest.
+
+    Examples
+    --------
+    >>> ardupilot_clock_rate([[4.0, 0.0], [4.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [2.0, 0.0], [5.0, 0.0]],
+    ...                      [[4.0, 0.0], [3.0, 0.0], [0.0, 0.0]]).tolist()
+    [1.0, 0.3, 1.0]
+    """
+    dp = np.asarray(dp_dzeta_m_s, dtype=np.float64)
+    e = np.asarray(position_error_m, dtype=np.float64)
+    v = np.asarray(velocity_m_s, dtype=np.float64)
+    if dp.ndim != 2 or dp.shape[1] != 2 or e.shape != dp.shape or v.shape != dp.shape:
+        raise ControlError(f"inputs must share one (n, 2) shape, got {dp.shape}, {e.shape}, {v.shape}")
+    speed = np.linalg.norm(dp, axis=1)
+    moving = speed > 1e-9
+    tau = np.where(moving[:, None], dp / np.where(moving, speed, 1.0)[:, None], 0.0)
+    along = np.einsum("nd,nd->n", v, tau) - kp_per_s * np.einsum("nd,nd->n", e, tau)
+    rate = np.clip(0.05 + along / np.where(moving, speed, 1.0), 0.0, 1.0)
+    return np.where(moving, rate, 1.0)

@@ -96,6 +96,11 @@ class ControllerParams:
         Bounds on ``ζ̇`` (dimensionless), ``0 <= rate_min < 1 < rate_max``.
     zeta_accel_max : float
         Bound on ``|ζ̈|``, 1/s (``inf`` = none).
+    speed_max_m_s, accel_max_m_s2 : float or None
+        The vehicle's own limits (WPNAV_SPEED, WPNAV_ACCEL in SI). When given, the rate is also
+        capped where the path needs it: ``ζ̇ ≤ speed_max / ‖p'(ζ)‖`` and
+        ``ζ̇ ≤ sqrt(accel_max / ‖p''(ζ)‖)``, so a late operation may catch up fast on gentle
+        stretches without asking more of the vehicle than it has.
 
     Examples
     --------
@@ -111,6 +116,8 @@ class ControllerParams:
     rate_min: float = 0.0
     rate_max: float = 1.25
     zeta_accel_max: float = np.inf
+    speed_max_m_s: float | None = None
+    accel_max_m_s2: float | None = None
 
     def __post_init__(self) -> None:
         check_fields(self, ("a", "b", "delta_v", "c"), ControlError, positive=False)
@@ -119,6 +126,25 @@ class ControllerParams:
             raise ControlError(f"need 0 <= rate_min <= 1 <= rate_max < inf, got {self.rate_min!r}, {self.rate_max!r}")
         if not self.zeta_accel_max > 0:
             raise ControlError(f"zeta_accel_max must be positive, got {self.zeta_accel_max!r}")
+        check_fields(self, [n for n in ("speed_max_m_s", "accel_max_m_s2") if getattr(self, n) is not None],
+                     ControlError, positive=True)
+
+    def rate_cap(self, dp_dzeta_m_s: NDArray[np.float64], d2p_dzeta2_m_s2: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(n,)`` upper bound on ζ̇ where the paths have derivatives ``(n, 2)`` p' and p''.
+
+        Examples
+        --------
+        >>> prm = ControllerParams(rate_max=3.0, speed_max_m_s=10.0, accel_max_m_s2=4.0)
+        >>> prm.rate_cap(np.array([[4.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 0.0]])).tolist()
+        [2.5, 2.0]
+        """
+        cap = np.full(dp_dzeta_m_s.shape[0], self.rate_max)
+        with np.errstate(divide="ignore"):
+            if self.speed_max_m_s is not None:
+                cap = np.minimum(cap, self.speed_max_m_s / np.linalg.norm(dp_dzeta_m_s, axis=1))
+            if self.accel_max_m_s2 is not None:
+                cap = np.minimum(cap, np.sqrt(self.accel_max_m_s2 / np.linalg.norm(d2p_dzeta2_m_s2, axis=1)))
+        return np.maximum(cap, 1.0)  # the plan itself (ζ̇ = 1) is always allowed
 
 
 @dataclass(frozen=True)
@@ -331,14 +357,15 @@ class Abort:
 
 @dataclass(frozen=True, eq=False)
 class Command:
-    """What the ground station sends for the next interval, per operation (``(n_ops, ...)`` arrays).
+    """The setpoints to fly from the measurement time on, per operation (``(n_ops, ...)`` arrays).
 
     Attributes
     ----------
     t_s : float
-        Plan-clock time these setpoints are for (the input time plus ``dt_s``).
+        Plan-clock time of the measurement these setpoints answer (hold them until the next step).
     zeta_s, rate, zeta_accel : (n_ops,) float ndarrays
-        ζ, the commanded virtual-time rate ζ̇ and ζ̈ (after clipping).
+        ζ(t), the virtual-time rate ζ̇(t) and the ζ̈ applied until the next step (after clipping);
+        rate and ζ̈ are 0 for operations that are not active.
     position_m, velocity_m_s, accel_m_s2 : (n_ops, 2) float ndarrays
         Desired ``p(ζ)``, ``p'(ζ) ζ̇`` and ``p''(ζ) ζ̇² + p'(ζ) ζ̈``, local ENU. For pending
         operations the start point, for done or aborted ones the point where ζ stopped, with
@@ -384,8 +411,8 @@ class TimeCriticalController:
     >>> state = ctl.initial_state()
     >>> state, cmd = ctl.step(state, t_s=0.0, dt_s=0.5, positions_m=traj.position([0.0]))
     >>> state, cmd = ctl.step(state, t_s=0.5, dt_s=0.5, positions_m=traj.position([0.5]))
-    >>> float(cmd.zeta_s[0]), float(cmd.rate[0]), float(cmd.zeta_accel[0])
-    (1.0, 1.0, 0.0)
+    >>> float(cmd.zeta_s[0]), float(cmd.rate[0]), float(cmd.zeta_accel[0]), float(state.zeta_s[0])
+    (0.5, 1.0, 0.0, 1.0)
     """
 
     def __init__(self, trajectories: TrajectoryBundle, adjacency: ArrayLike, params: ControllerParams) -> None:
@@ -434,7 +461,10 @@ class TimeCriticalController:
         Returns
         -------
         (ControllerState, Command)
-            The state valid at ``t_s + dt_s`` and the setpoints for that time.
+            The state valid at ``t_s + dt_s``, and the setpoints for now: ``p(ζ(t))``,
+            ``p'(ζ) ζ̇`` and ``p''(ζ) ζ̇² + p'(ζ) ζ̈`` (a zero-order hold over the next ``dt_s``).
+            Sending the next state's point instead would lead the vehicle, and through ᾱ the
+            lead feeds back into ζ (a positive loop), so the setpoint is deliberately the present one.
         """
         n = self.n_ops
         if not (np.isfinite(t_s) and np.isfinite(dt_s) and dt_s > 0):
@@ -461,26 +491,24 @@ class TimeCriticalController:
         status[over] = OpStatus.ABORTED
         active &= ~over
 
-        zc = np.where(active, zeta, self.trajectories.start_s)
-        dp = self.trajectories.velocity(zc)
-        err = self.trajectories.position(zc) - np.where(active[:, None], y, 0.0)
+        # Non-active operations sit at their own ζ: the start (pending), the end (done) or where they
+        # stopped (aborted); their setpoint is that point with zero velocity.
+        pos = self.trajectories.position(zeta)
+        dp = self.trajectories.velocity(zeta)
+        ddp = self.trajectories.acceleration(zeta)
+        err = pos - np.where(active[:, None], y, 0.0)
         u = _law_terms(zeta, rate, float(t_s), dp, err, self.adjacency, active, prm).total
         u = np.clip(u, -prm.zeta_accel_max, prm.zeta_accel_max)
-        new_rate = np.clip(rate + u * dt_s, prm.rate_min, prm.rate_max)
+        new_rate = np.clip(rate + u * dt_s, prm.rate_min, prm.rate_cap(dp, ddp))
         u = np.where(active, (new_rate - rate) / dt_s, 0.0)
+        rate_now = np.where(active, rate, 0.0)
+        command = Command(
+            float(t_s), zeta.copy(), rate_now, u, pos, dp * rate_now[:, None],
+            ddp * rate_now[:, None] ** 2 + dp * u[:, None], status.copy(), aborts,
+        )
         rate = np.where(active, new_rate, rate)
         zeta = np.where(active, zeta + rate * dt_s, zeta)
         done = active & (zeta >= self.trajectories.end_s)
         zeta[done] = self.trajectories.end_s[done]
         status[done] = OpStatus.DONE
-        moving = status == OpStatus.ACTIVE
-
-        pos = self.trajectories.position(zeta)
-        dp = self.trajectories.velocity(zeta)
-        ddp = self.trajectories.acceleration(zeta)
-        rate_out = np.where(moving, rate, 0.0)
-        u_out = np.where(moving, u, 0.0)
-        vel = dp * rate_out[:, None]
-        acc = ddp * rate_out[:, None] ** 2 + dp * u_out[:, None]
-        new_state = ControllerState(zeta, rate, status)
-        return new_state, Command(float(t_s + dt_s), zeta.copy(), rate_out, u_out, pos, vel, acc, status.copy(), aborts)
+        return ControllerState(zeta, rate, status), command

@@ -148,7 +148,8 @@ def test_fixed_point_on_schedule_gives_no_correction():
         active = cmd.status == OpStatus.ACTIVE
         assert_allclose(cmd.zeta_accel, 0.0, atol=1e-12)
         assert_allclose(cmd.rate[active], 1.0)
-        assert_allclose(cmd.zeta_s[active], t + dt, atol=1e-9)
+        assert_allclose(cmd.zeta_s[active], t, atol=1e-9)
+        assert_allclose(cmd.position_m[active], y[active])
         assert not cmd.aborts
     assert np.all(state.status == OpStatus.DONE)
 
@@ -161,7 +162,7 @@ def test_life_cycle_pending_active_done():
     assert cmd.status[0] == OpStatus.PENDING
     assert_allclose(cmd.position_m, [[5.0, 25.0]])  # the start point, to hover at
     state, cmd = ctl.step(state, t_s=10.0, dt_s=1.0, positions_m=[[5.0, 25.0]])
-    assert cmd.status[0] == OpStatus.ACTIVE and cmd.zeta_s[0] == pytest.approx(11.0)
+    assert cmd.status[0] == OpStatus.ACTIVE and cmd.zeta_s[0] == 10.0 and state.zeta_s[0] == pytest.approx(11.0)
     with pytest.raises(ControlError, match="operation 0 is active"):
         ctl.step(state, t_s=11.0, dt_s=1.0, positions_m=[[np.nan, 0.0]])
 
@@ -172,16 +173,16 @@ def run_with_hold(params: ControllerParams, hold=(12.0, 20.0), dt=0.25, t_end=40
     bundle = TrajectoryBundle([build_trajectory(p, GRID, RED, limits=LIMITS) for p in plans])
     ctl = TimeCriticalController(bundle, neighbour_matrix(plans, r_cells=2, m_steps=1), params)
     state = ctl.initial_state()
-    y = ctl.trajectories.position(ctl.trajectories.start_s)
+    y = ctl.trajectories.position(state.zeta_s)
     lag = []
     for k in range(int(t_end / dt)):
         t = k * dt
         state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=y)
-        y = cmd.position_m.copy()
+        lag.append(np.where(cmd.status == OpStatus.ACTIVE, t - cmd.zeta_s, np.nan))
+        frozen = y[0].copy()
+        y = ctl.trajectories.position(state.zeta_s)  # where a perfect tracker is at t + dt
         if hold[0] <= t < hold[1]:
-            y[0] = prev0
-        prev0 = y[0].copy()
-        lag.append(np.where(cmd.status == OpStatus.ACTIVE, t + dt - cmd.zeta_s, np.nan))
+            y[0] = frozen
     return np.array(lag)
 
 
