@@ -234,10 +234,12 @@ def law_terms(
 
 
 def _law_terms(z, r, t, v, e, adj, act, params: ControllerParams) -> LawTerms:
+    """Kernel of (10); ``adj`` is a dense bool array or a scipy.sparse matrix (O(edges) either way)."""
     on = np.where(act, 1.0, 0.0)
     za = np.where(act, z, 0.0)
-    links = adj & act[None, :] & act[:, None]
-    consensus = -params.a * (links.sum(axis=1) * za - links.astype(np.float64) @ za)
+    # Σ_{η ∈ N_i, active} (ζ_i − ζ_η) = deg_active(i) ζ_i − Σ_{η active} ζ_η, only for active i
+    degree = np.asarray(adj @ on).ravel()
+    consensus = -params.a * on * (degree * za - np.asarray(adj @ za).ravel())
     va = np.where(act[:, None], v, 0.0)
     ea = np.where(act[:, None], e, 0.0)
     alpha = np.einsum("nd,nd->n", va, ea) / (np.linalg.norm(va, axis=1) + params.delta_v)
@@ -428,6 +430,7 @@ class TimeCriticalController:
             raise ControlError("adjacency must be symmetric (η ∈ N_i exactly when i ∈ N_η)")
         self.trajectories = trajectories
         self.adjacency = adj & ~np.eye(n, dtype=bool)
+        self._links = sp.csr_matrix(self.adjacency, dtype=np.float64)  # the law needs O(edges), not O(n²)
         self.params = params
 
     @property
@@ -497,7 +500,7 @@ class TimeCriticalController:
         dp = self.trajectories.velocity(zeta)
         ddp = self.trajectories.acceleration(zeta)
         err = pos - np.where(active[:, None], y, 0.0)
-        u = _law_terms(zeta, rate, float(t_s), dp, err, self.adjacency, active, prm).total
+        u = _law_terms(zeta, rate, float(t_s), dp, err, self._links, active, prm).total
         u = np.clip(u, -prm.zeta_accel_max, prm.zeta_accel_max)
         new_rate = np.clip(rate + u * dt_s, prm.rate_min, prm.rate_cap(dp, ddp))
         u = np.where(active, (new_rate - rate) / dt_s, 0.0)
