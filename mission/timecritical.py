@@ -387,6 +387,12 @@ class Command:
     status: NDArray[np.int8]
     aborts: tuple[Abort, ...]
 
+    @property
+    def speed_m_s(self) -> NDArray[np.float64]:
+        """``(n_ops,)`` ground speed of the setpoints, ``ζ̇ ‖p'(ζ)‖``: the value a ground station flying
+        AUTO sends as DO_CHANGE_SPEED (param2, m/s), where GUIDED would stream the velocity itself."""
+        return np.linalg.norm(self.velocity_m_s, axis=1)
+
 
 class TimeCriticalController:
     """The fleet's time-critical outer loop: pure, stepped by the caller.
@@ -415,6 +421,8 @@ class TimeCriticalController:
     >>> state, cmd = ctl.step(state, t_s=0.5, dt_s=0.5, positions_m=traj.position([0.5]))
     >>> float(cmd.zeta_s[0]), float(cmd.rate[0]), float(cmd.zeta_accel[0]), float(state.zeta_s[0])
     (0.5, 1.0, 0.0, 1.0)
+    >>> bool(np.isclose(cmd.speed_m_s[0], np.linalg.norm(traj.velocity([0.5])[0])))
+    True
     """
 
     def __init__(self, trajectories: TrajectoryBundle, adjacency: ArrayLike, params: ControllerParams) -> None:

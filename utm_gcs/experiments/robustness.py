@@ -509,18 +509,19 @@ def run_robustness(*, seeds: int, out_dir: str | Path, progress: Callable[[str, 
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
-    """The README table of the summary rows."""
-    head = ("| arm | delay | conformance mean (min) | flown / planned cumulative κ | flown max κ (planned) "
-            "| max \\|ζ−t\\| s | held / neighbours max lag s | aborts | red vehicle·s |")
-    lines = [head, "|" + "---|" * 9]
+    """The README table of the summary rows (ζ columns are n/a for open-clock, where ζ ≡ t)."""
+    head = ("| arm | delay | conformance mean (min) | flown / planned Σκ | flown max κ (planned) "
+            "| max \\|ζ−t\\| s | held / neighbours max lag s | aborts | max path deviation m | red vehicle·s "
+            "| max speed m/s |")
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
+        clock = r["arm"] == "open-clock"
+        lag = "n/a" if clock else f"{r['max_abs_lag_s_mean']:.2f}"
+        held = "n/a" if clock else f"{r['delayed_max_lag_s_mean']:.2f} / {r['neighbours_max_lag_s_mean']:.2f}"
         lines.append(
             f"| {r['arm']} | {r['delay']} | {r['conformance_mean']:.4f} ({r['conformance_min']:.4f}) "
-            f"| {r['flown_cumulative_mean']:.1f} / {r['planned_cumulative']:.1f} "
-            f"| {r['flown_maximum_max']:.3f} ({r['planned_maximum']:.3f}) | {r['max_abs_lag_s_mean']:.2f} "
-            f"| {r['delayed_max_lag_s_mean']:.2f} / {r['neighbours_max_lag_s_mean']:.2f} | {r['aborts_total']} "
-            f"| {r['red_vehicle_s_mean']:.1f} |"
+            f"| {r['flown_cumulative_mean']:.2f} / {r['planned_cumulative']:.2f} "
+            f"| {r['flown_maximum_max']:.3f} ({r['planned_maximum']:.3f}) | {lag} | {held} | {r['aborts_total']} "
+            f"| {r['max_path_deviation_m_mean']:.2f} | {r['red_vehicle_s_mean']:.1f} | {r['max_speed_m_s_max']:.1f} |"
         )
     return "\n".join(lines)
-
-
