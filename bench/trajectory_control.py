@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mission.fleet_model import FleetParams, FleetState, KinematicFleet  # noqa: E402
-from mission.timecritical import ControllerParams, TimeCriticalController  # noqa: E402
+from mission.timecritical import TimeCriticalController  # noqa: E402
 from mission.trajectory import TrajectoryBundle, build_trajectory  # noqa: E402
 from utm_gcs.experiments.robustness import RobustnessConfig, prepare  # noqa: E402
 
