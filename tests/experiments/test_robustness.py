@@ -45,6 +45,13 @@ def test_controller_conforms_with_noise_and_delay_better_than_open_loop(summary)
 
 
 @pytest.mark.slow
+def test_schedule_term_is_what_recovers_the_delay(summary):
+    # (10) as printed (c = 0) keeps the held vehicle late for the rest of its operation
+    paper, ours = row(summary, "tc-paper", "delay"), row(summary, "tc-a0", "delay")
+    assert ours["conformance_mean"] > paper["conformance_mean"]
+
+
+@pytest.mark.slow
 def test_consensus_spreads_the_delay_to_neighbours(summary):
     a0, a = row(summary, "tc-a0", "delay"), row(summary, "tc-a", "delay")
     assert a["neighbours_max_lag_s_mean"] > a0["neighbours_max_lag_s_mean"]
@@ -55,7 +62,7 @@ def test_consensus_spreads_the_delay_to_neighbours(summary):
 def test_aborts_fire_exactly_when_the_lag_exceeds_theta(summary):
     theta = summary["config"]["theta_s"]
     for r in summary["runs"]:
-        if r["arm"] not in ("tc-a0", "tc-a"):
+        if not r["arm"].startswith("tc-"):
             continue
         # no operation is ever active with |ζ − t| > θ, and every abort happened with |ζ − t| > θ
         assert r["max_abs_lag_s"] <= theta

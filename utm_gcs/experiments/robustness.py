@@ -13,9 +13,12 @@ and a steady wind, in four *arms*:
 ``open-clock``
     Open-loop timing with setpoints streamed on the plan clock: the reference is ``p(t)``
     whatever the vehicle does (GUIDED without feedback on the timing).
+``tc-paper``
+    The time-critical controller exactly as (10) is printed, with Table I gains (a = 0, b = 1,
+    δ_v = 0.1) and no schedule term (c = 0), the abort rule (9) with θ, and the path-dependent rate
+    cap from the vehicle's limits.
 ``tc-a0``
-    The time-critical controller with Table I gains (a = 0, b = 1, δ_v = 0.1), our schedule gain
-    c, the abort rule (9) with θ, and the path-dependent rate cap from the vehicle's limits.
+    The same with our schedule gain c > 0 (the plan clock as a virtual-leader neighbour).
 ``tc-a``
     The same with the consensus term on (a > 0) over the neighbour sets N_i.
 
@@ -59,7 +62,7 @@ from mission.trajectory import DesignLimits, Trajectory, TrajectoryBundle, Vehic
 
 __all__ = ["ARMS", "DELAYS", "RobustnessConfig", "run_robustness", "simulate"]
 
-ARMS = ("open-auto", "open-clock", "tc-a0", "tc-a")
+ARMS = ("open-auto", "open-clock", "tc-paper", "tc-a0", "tc-a")
 DELAYS = ("none", "delay", "long")
 
 
@@ -102,10 +105,11 @@ class RobustnessConfig:
         """Controller parameters of an arm (``None`` for the two open-loop arms)."""
         if arm in ("open-clock", "open-auto"):
             return None
-        if arm not in ("tc-a0", "tc-a"):
+        if arm not in ("tc-paper", "tc-a0", "tc-a"):
             raise ValueError(f"unknown arm {arm!r}; choose from {ARMS}")
         return ControllerParams(
-            a=self.a if arm == "tc-a" else 0.0, b=self.b, delta_v=self.delta_v, c=self.c, theta_s=self.theta_s,
+            a=self.a if arm == "tc-a" else 0.0, b=self.b, delta_v=self.delta_v,
+            c=0.0 if arm == "tc-paper" else self.c, theta_s=self.theta_s,
             rate_max=self.rate_max, speed_max_m_s=self.vehicle.speed_m_s, accel_max_m_s2=self.vehicle.accel_m_s2,
         )
 
@@ -421,9 +425,10 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
     fig.savefig(out_dir / "congestion.png", dpi=120)
     names.append("congestion.png")
 
-    fig = Figure(figsize=(10, 4), layout="constrained")
-    axes = fig.subplots(1, 3, sharey=True)
-    for ax, arm in zip(axes, ("open-auto", "tc-a0", "tc-a")):
+    fig = Figure(figsize=(13, 4), layout="constrained")
+    shown = ("open-auto", "tc-paper", "tc-a0", "tc-a")
+    axes = fig.subplots(1, len(shown), sharey=True)
+    for ax, arm in zip(axes, shown):
         rec = recorded.get(arm)
         if rec is None:
             continue
