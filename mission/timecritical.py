@@ -74,6 +74,7 @@ class OpStatus(enum.IntEnum):
     ACTIVE = 1
     DONE = 2
     ABORTED = 3
+    REMOTE = 4  # flown by another ground station; only its reported ζ is used here
 
 
 @dataclass(frozen=True)
@@ -233,13 +234,19 @@ def law_terms(
     return _law_terms(z, r, float(t_s), v, e, adj, act, params)
 
 
-def _law_terms(z, r, t, v, e, adj, act, params: ControllerParams) -> LawTerms:
-    """Kernel of (10); ``adj`` is a dense bool array or a scipy.sparse matrix (O(edges) either way)."""
+def _law_terms(z, r, t, v, e, adj, act, params: ControllerParams, present=None) -> LawTerms:
+    """Kernel of (10); ``adj`` is a dense bool array or a scipy.sparse matrix (O(edges) either way).
+
+    ``act`` marks the operations that get terms; ``present`` (default ``act``) those that count as
+    neighbours, which also includes operations flown elsewhere that reported their ζ.
+    """
     on = np.where(act, 1.0, 0.0)
     za = np.where(act, z, 0.0)
-    # Σ_{η ∈ N_i, active} (ζ_i − ζ_η) = deg_active(i) ζ_i − Σ_{η active} ζ_η, only for active i
-    degree = np.asarray(adj @ on).ravel()
-    consensus = -params.a * on * (degree * za - np.asarray(adj @ za).ravel())
+    here = on if present is None else np.where(present, 1.0, 0.0)
+    zp = za if present is None else np.where(present, z, 0.0)
+    # Σ_{η ∈ N_i, present} (ζ_i − ζ_η) = deg_present(i) ζ_i − Σ_{η present} ζ_η, only for active i
+    degree = np.asarray(adj @ here).ravel()
+    consensus = -params.a * on * (degree * za - np.asarray(adj @ zp).ravel())
     va = np.where(act[:, None], v, 0.0)
     ea = np.where(act[:, None], e, 0.0)
     alpha = np.einsum("nd,nd->n", va, ea) / (np.linalg.norm(va, axis=1) + params.delta_v)
@@ -404,6 +411,10 @@ class TimeCriticalController:
     adjacency : (n_ops, n_ops) bool array-like
         Neighbour sets N_i (e.g. from :func:`neighbour_matrix`); must be symmetric.
     params : ControllerParams
+    remote : (n_ops,) bool array-like, optional
+        Operations flown by other ground stations. They are neighbours like any other, through
+        the ζ they report (``remote_zeta_s`` of :meth:`step`), but this controller neither
+        integrates, monitors nor commands them; their status is ``REMOTE``.
 
     Examples
     --------
@@ -425,7 +436,10 @@ class TimeCriticalController:
     True
     """
 
-    def __init__(self, trajectories: TrajectoryBundle, adjacency: ArrayLike, params: ControllerParams) -> None:
+    def __init__(
+        self, trajectories: TrajectoryBundle, adjacency: ArrayLike, params: ControllerParams, *,
+        remote: ArrayLike | None = None,
+    ) -> None:
         if not isinstance(trajectories, TrajectoryBundle):
             raise ControlError(f"trajectories must be a TrajectoryBundle, got {type(trajectories).__name__}")
         if not isinstance(params, ControllerParams):
@@ -440,20 +454,23 @@ class TimeCriticalController:
         self.adjacency = adj & ~np.eye(n, dtype=bool)
         self._links = sp.csr_matrix(self.adjacency, dtype=np.float64)  # the law needs O(edges), not O(n²)
         self.params = params
+        self.remote = np.zeros(n, dtype=bool) if remote is None else np.asarray(remote, dtype=bool)
+        if self.remote.shape != (n,):
+            raise ControlError(f"remote must have shape ({n},), got {self.remote.shape}")
 
     @property
     def n_ops(self) -> int:
         return len(self.trajectories)
 
     def initial_state(self) -> ControllerState:
-        """Every operation pending, ``ζ_i = t_i^0``, ``ζ̇_i = 1``."""
+        """Every local operation pending, ``ζ_i = t_i^0``, ``ζ̇_i = 1``; remote ones ``REMOTE``."""
         n = self.n_ops
-        return ControllerState(
-            self.trajectories.start_s.copy(), np.ones(n), np.full(n, OpStatus.PENDING, dtype=np.int8)
-        )
+        status = np.where(self.remote, OpStatus.REMOTE, OpStatus.PENDING).astype(np.int8)
+        return ControllerState(self.trajectories.start_s.copy(), np.ones(n), status)
 
     def step(
-        self, state: ControllerState, *, t_s: float, dt_s: float, positions_m: ArrayLike
+        self, state: ControllerState, *, t_s: float, dt_s: float, positions_m: ArrayLike,
+        remote_zeta_s: ArrayLike | None = None,
     ) -> tuple[ControllerState, Command]:
         """Advance every operation by ``dt_s`` from the measurements at plan time ``t_s``.
 
@@ -467,7 +484,10 @@ class TimeCriticalController:
             Integration step, seconds (> 0).
         positions_m : (n_ops, 2) float array-like
             Measured vehicle positions, local ENU metres; rows of operations that are not
-            active may be NaN.
+            active (or are remote) may be NaN.
+        remote_zeta_s : (n_ops,) float array-like, optional
+            The latest ζ reported by each remote operation's own ground station at ``t_s``, NaN
+            when it is not flying (not started, done, aborted, or silent); ignored for local rows.
 
         Returns
         -------
@@ -487,6 +507,11 @@ class TimeCriticalController:
             raise ControlError(f"state arrays must have shape ({n},)")
         prm = self.params
         zeta, rate, status = state.zeta_s.copy(), state.rate.copy(), state.status.copy()
+        present = np.zeros(n, dtype=bool)  # remote operations that reported a ζ
+        if remote_zeta_s is not None:
+            reported = _as_vector("remote_zeta_s", remote_zeta_s, n)
+            present = self.remote & np.isfinite(reported)
+            zeta[present] = reported[present]
 
         starting = (status == OpStatus.PENDING) & (t_s >= self.trajectories.start_s)
         zeta[starting] = t_s
@@ -508,7 +533,7 @@ class TimeCriticalController:
         dp = self.trajectories.velocity(zeta)
         ddp = self.trajectories.acceleration(zeta)
         err = pos - np.where(active[:, None], y, 0.0)
-        u = _law_terms(zeta, rate, float(t_s), dp, err, self._links, active, prm).total
+        u = _law_terms(zeta, rate, float(t_s), dp, err, self._links, active, prm, present=active | present).total
         u = np.clip(u, -prm.zeta_accel_max, prm.zeta_accel_max)
         new_rate = np.clip(rate + u * dt_s, prm.rate_min, prm.rate_cap(dp, ddp))
         u = np.where(active, (new_rate - rate) / dt_s, 0.0)

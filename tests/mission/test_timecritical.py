@@ -259,3 +259,48 @@ plan_st = st.lists(
 @given(st.lists(plan_st, min_size=1, max_size=5), st.integers(0, 2), st.integers(0, 2))
 def test_neighbours_match_brute_force(plans, r, m):
     assert np.array_equal(neighbour_matrix(plans, r_cells=r, m_steps=m), brute_neighbours(plans, r, m))
+
+
+def test_two_ground_stations_exchanging_zeta_equal_one_controller():
+    # Ops 0 and 1 flown by station A, op 2 by station B; each learns the other's ζ(t) every step.
+    plans = [PLANS[0], PLANS[1], [[0, 0, 2], [1, 1, 2], [2, 2, 2], [3, 3, 2], [4, 4, 2], [5, 5, 2]]]
+    bundle = TrajectoryBundle([build_trajectory(p, GRID, RED, limits=LIMITS) for p in plans])
+    adj = neighbour_matrix(plans, r_cells=2, m_steps=1)
+    prm = ControllerParams(a=0.5, c=0.25, theta_s=100.0)
+    one = TimeCriticalController(bundle, adj, prm)
+    a = TimeCriticalController(bundle, adj, prm, remote=[False, False, True])
+    b = TimeCriticalController(bundle, adj, prm, remote=[True, True, False])
+    s1, sa, sb = one.initial_state(), a.initial_state(), b.initial_state()
+    assert sa.status.tolist() == [OpStatus.PENDING, OpStatus.PENDING, OpStatus.REMOTE]
+    dt = 0.25
+    y = bundle.position(s1.zeta_s)
+
+    def report(state):
+        return np.where(state.status == OpStatus.ACTIVE, state.zeta_s, np.nan)
+
+    for k in range(int(45 / dt)):
+        t = k * dt
+        ra, rb = report(sb), report(sa)  # what each station hears from the other
+        s1, c1 = one.step(s1, t_s=t, dt_s=dt, positions_m=y)
+        sa, ca = a.step(sa, t_s=t, dt_s=dt, positions_m=np.where([[1], [1], [0]], y, np.nan), remote_zeta_s=ra)
+        sb, cb = b.step(sb, t_s=t, dt_s=dt, positions_m=np.where([[0], [0], [1]], y, np.nan), remote_zeta_s=rb)
+        assert_allclose(ca.zeta_s[:2], c1.zeta_s[:2], atol=1e-12)
+        assert_allclose(cb.zeta_s[2], c1.zeta_s[2], atol=1e-12)
+        assert_allclose(ca.velocity_m_s[:2], c1.velocity_m_s[:2], atol=1e-12)
+        assert cb.status[0] == OpStatus.REMOTE and cb.rate[0] == 0.0
+        frozen = y[0].copy()
+        y = bundle.position(s1.zeta_s)
+        if 12.0 <= t < 20.0:
+            y[0] = frozen
+    assert np.nanmax(np.abs(t - c1.zeta_s)) > 0  # the hold really perturbed the schedule
+
+
+def test_a_silent_remote_neighbour_does_not_count():
+    ctl = controller(ControllerParams(a=0.1, c=0.0, theta_s=100.0), PLANS[:2])
+    remote = TimeCriticalController(ctl.trajectories, ctl.adjacency, ctl.params, remote=[False, True])
+    state = remote.initial_state()
+    y = ctl.trajectories.position([0.0, 0.0])
+    _, cmd = remote.step(state, t_s=0.0, dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, -3.0])
+    assert cmd.zeta_accel[0] == pytest.approx(-0.1 * (0.0 - (-3.0)))  # −a (ζ_0 − ζ_1) with ζ_1 = −3
+    _, cmd = remote.step(state, t_s=0.0, dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, np.nan])
+    assert cmd.zeta_accel[0] == 0.0
