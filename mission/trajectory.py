@@ -29,9 +29,9 @@ Bézier pieces on that clock:
 4. **Repair, or a clear error.** A segment that fails gets zero velocity at both its ends (a
    stop, like an ArduPilot stopping waypoint; the velocities are re-solved and all segments
    re-checked). A straight stop-to-stop segment lies on the line between the two centres, inside
-   the convex hull of the plan's points. If that line still cuts red (a plan may jump over a red cell when l ≥ 2) the
-   segment is re-routed through the centres of a 4-connected chain of free cells
-   (Remark 3: intermediate destinations), within ``max_detour_cells`` of the two cells, with
+   the convex hull of the plan's points. If that line still cuts red (a plan may jump over a red
+   cell when l ≥ 2) the segment is re-routed through the centres of a 4-connected chain of free
+   cells (Remark 3: intermediate destinations), within ``max_detour_cells`` of the two cells, with
    stops at the turns; time is shared between the legs to keep speed and acceleration lowest.
    When nothing works, :class:`~mission.errors.InfeasibleTrajectory` names the segment, its
    step, the cause and the certified value against the limit. A returned trajectory therefore

@@ -314,5 +314,5 @@ def test_random_plans_with_red_never_enter_red_or_break_limits(case, tangents):
         assert err.step == plan[err.segment, 0]
         event(f"infeasible: {err.cause}")
         return
-    event("built")
+    event("built with a detour" if len(traj.segment) > len(plan) - 1 else "built")
     check_guarantees(traj, grid, plan, red, LIMITS)

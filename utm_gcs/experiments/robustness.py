@@ -284,7 +284,8 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
             c = grid.enu_to_cell(at_step[k][op])
             hits += int(c[0] == i and c[1] == j)
     d_plan = demand(grid, setup.plans)
-    d_flown = demand(grid, [np.array(flown_rows, dtype=np.int64).reshape(-1, 3)]) if flown_rows else np.zeros_like(d_plan)
+    flown = np.array(flown_rows, dtype=np.int64).reshape(-1, 3)
+    d_flown = demand(grid, [flown]) if flown_rows else np.zeros_like(d_plan)
     eps = setup.scenario.cost
     m_plan = congestion_metrics(d_plan, setup.q, setup.zones, eps1=eps.eps1, eps2=eps.eps2)
     m_flown = congestion_metrics(d_flown, setup.q, setup.zones, eps1=eps.eps1, eps2=eps.eps2)
@@ -295,9 +296,11 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
         "planned": m_plan.scalars(), "flown": m_flown.scalars(),
         "max_abs_lag_s": float(max_lag.max()), "delayed_max_lag_s": float(max_lag[held_op]),
         "neighbours_max_lag_s": float(max_lag[watch[1:]].max()) if watch.size > 1 else 0.0,
-        "aborts": int(np.isfinite(abort_t).sum()), "abort_lags_s": abort_lags, "aborted_ops": [setup.op_ids[i] for i in np.flatnonzero(np.isfinite(abort_t))],
+        "aborts": int(np.isfinite(abort_t).sum()), "abort_lags_s": abort_lags,
+        "aborted_ops": [setup.op_ids[i] for i in np.flatnonzero(np.isfinite(abort_t))],
         "red_vehicle_s": red_s, "max_path_deviation_m": float(max_dev.max()),
-        "delayed_path_deviation_m": float(max_dev[held_op]), "max_speed_m_s": max_speed, "unfinished": int(np.sum(~(arrived | np.isfinite(abort_t)))),
+        "delayed_path_deviation_m": float(max_dev[held_op]), "max_speed_m_s": max_speed,
+        "unfinished": int(np.sum(~(arrived | np.isfinite(abort_t)))),
         "sim_s": (it + 1) * dt,
     }
     if record:
