@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mission._checks import check_count, check_fields
 from mission.errors import ControlError
-from mission.trajectory import TrajectoryBundle
+from mission.trajectory import TrajectoryBundle, VehicleLimits
 
 __all__ = [
     "Abort",
@@ -129,6 +129,18 @@ class ControllerParams:
             raise ControlError(f"zeta_accel_max must be positive, got {self.zeta_accel_max!r}")
         check_fields(self, [n for n in ("speed_max_m_s", "accel_max_m_s2") if getattr(self, n) is not None],
                      ControlError, positive=True)
+
+    @classmethod
+    def for_vehicle(cls, vehicle: VehicleLimits, **gains: float) -> ControllerParams:
+        """Parameters whose path-dependent rate cap uses the vehicle's WPNAV_SPEED and WPNAV_ACCEL.
+
+        Examples
+        --------
+        >>> prm = ControllerParams.for_vehicle(VehicleLimits(wpnav_speed_cm_s=1200), rate_max=2.0)
+        >>> prm.speed_max_m_s, prm.accel_max_m_s2, prm.rate_max
+        (12.0, 2.5, 2.0)
+        """
+        return cls(speed_max_m_s=vehicle.speed_m_s, accel_max_m_s2=vehicle.accel_m_s2, **gains)
 
     def rate_cap(self, dp_dzeta_m_s: NDArray[np.float64], d2p_dzeta2_m_s2: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(n,)`` upper bound on ζ̇ where the paths have derivatives ``(n, 2)`` p' and p''.

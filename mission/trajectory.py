@@ -475,7 +475,10 @@ def _clear_of_red(control: NDArray[np.float64], sat: NDArray[np.int64], cell_m: 
 
 
 # -- construction -------------------------------------------------------------------------------
-def _hermite(p0, p1, v0, v1, dur: float) -> NDArray[np.float64]:
+def _hermite(
+    p0: NDArray[np.float64], p1: NDArray[np.float64], v0: NDArray[np.float64], v1: NDArray[np.float64], dur: float
+) -> NDArray[np.float64]:
+    """``(4, 2)`` Bézier control points of the cubic Hermite piece from (p0, v0) to (p1, v1) in ``dur``."""
     return np.array([p0, p0 + v0 * dur / 3.0, p1 - v1 * dur / 3.0, p1], dtype=np.float64)
 
 
@@ -512,7 +515,9 @@ def _route(
     return None
 
 
-def _stop_to_stop(points: NDArray[np.float64], t0: float, t1: float, limits: DesignLimits):
+def _stop_to_stop(
+    points: NDArray[np.float64], t0: float, t1: float, limits: DesignLimits
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Straight legs between ``points`` (k, 2) stopping at each, over [t0, t1]: knots, controls."""
     lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
     best = None

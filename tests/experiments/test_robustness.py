@@ -6,14 +6,15 @@ import json
 
 import pytest
 
-from utm_gcs.experiments.robustness import ARMS, DELAYS, run_robustness
+from utm_gcs.experiments.robustness import ARMS, DELAYS, RobustnessConfig, run_robustness
 
 
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory):
     out = tmp_path_factory.mktemp("robustness")
-    s = run_robustness(seeds=1, out_dir=out)
-    s["_out"] = out
+    calls = []
+    s = run_robustness(seeds=1, out_dir=out, progress=lambda label, done, total: calls.append((label, done, total)))
+    s["_out"], s["_calls"] = out, calls
     return s
 
 
@@ -30,6 +31,17 @@ def test_writes_summary_and_figures(summary):
     for name in ("conformance.png", "congestion.png", "max_lag.png", "aborts.png", "zeta_delayed.png"):
         assert (out / name).stat().st_size > 10_000
     assert on_disk["operations"] + len(on_disk["unflyable"]) + len(on_disk["unplanned"]) == 100
+    calls = summary["_calls"]
+    assert calls[0][1] == 0 and calls[-1][1] == calls[-1][2] == len(ARMS) * len(DELAYS)
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="control_dt_s"):
+        RobustnessConfig(control_dt_s=0.0)
+    with pytest.raises(ValueError, match="strictly"):
+        RobustnessConfig(accel_fraction=1.0)
+    with pytest.raises(ValueError, match="seeds"):
+        run_robustness(seeds=0, out_dir="unused")
 
 
 @pytest.mark.slow

@@ -97,6 +97,17 @@ class RobustnessConfig:
     max_ops: int | None = None
     tail_s: float = 120.0
 
+    def __post_init__(self) -> None:
+        if self.planner not in ("exact", "greedy"):
+            raise ValueError(f"planner must be 'exact' or 'greedy', got {self.planner!r}")
+        for name in ("control_dt_s", "theta_s", "delay_s", "long_delay_s", "tail_s"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be positive and finite, got {getattr(self, name)!r}")
+        if self.max_ops is not None and self.max_ops < 1:
+            raise ValueError(f"max_ops must be None or at least 1, got {self.max_ops!r}")
+        self.design()  # the fractions are checked there
+        self.params("tc-a")  # and the gains there
+
     def design(self) -> DesignLimits:
         return DesignLimits.from_vehicle(self.vehicle, speed_fraction=self.speed_fraction,
                                          accel_fraction=self.accel_fraction)
@@ -107,10 +118,9 @@ class RobustnessConfig:
             return None
         if arm not in ("tc-paper", "tc-a0", "tc-a"):
             raise ValueError(f"unknown arm {arm!r}; choose from {ARMS}")
-        return ControllerParams(
-            a=self.a if arm == "tc-a" else 0.0, b=self.b, delta_v=self.delta_v,
-            c=0.0 if arm == "tc-paper" else self.c, theta_s=self.theta_s,
-            rate_max=self.rate_max, speed_max_m_s=self.vehicle.speed_m_s, accel_max_m_s2=self.vehicle.accel_m_s2,
+        return ControllerParams.for_vehicle(
+            self.vehicle, a=self.a if arm == "tc-a" else 0.0, b=self.b, delta_v=self.delta_v,
+            c=0.0 if arm == "tc-paper" else self.c, theta_s=self.theta_s, rate_max=self.rate_max,
         )
 
     def delay_of(self, level: str) -> float:
@@ -322,7 +332,7 @@ def _path_samples(bundle: TrajectoryBundle, *, per_step: int, dt_s: float) -> ND
 
 
 def _open_loop(arm: str, bundle: TrajectoryBundle, own: NDArray[np.float64], t: float, dt: float,
-               y: NDArray[np.float64], v: NDArray[np.float64]):
+               y: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
     """Setpoints without the outer loop: the plan clock (open-clock) or ArduPilot's own clock (open-auto)."""
     if arm == "open-clock":
         zeta = np.clip(np.full(len(bundle), t), bundle.start_s, bundle.end_s)
