@@ -304,3 +304,22 @@ def test_a_silent_remote_neighbour_does_not_count():
     assert cmd.zeta_accel[0] == pytest.approx(-0.1 * (0.0 - (-3.0)))  # −a (ζ_0 − ζ_1) with ζ_1 = −3
     _, cmd = remote.step(state, t_s=0.0, dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, np.nan])
     assert cmd.zeta_accel[0] == 0.0
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(2, 8).flatmap(lambda n: st.tuples(
+    st.lists(st.floats(-50, 50), min_size=n, max_size=n),
+    st.lists(st.booleans(), min_size=n * n, max_size=n * n),
+    st.lists(st.booleans(), min_size=n, max_size=n),
+)))
+def test_consensus_moves_no_mean_virtual_time(case):
+    # With a symmetric N_i the terms −a Σ (ζ_i − ζ_η) cancel in pairs: consensus shifts delays between
+    # neighbours but never advances or delays the fleet as a whole.
+    zeta, links, active = case
+    n = len(zeta)
+    adj = np.array(links).reshape(n, n)
+    adj = (adj | adj.T) & ~np.eye(n, dtype=bool)
+    t = terms(zeta_s=zeta, rate=np.ones(n), dp_dzeta_m_s=np.zeros((n, 2)), position_error_m=np.zeros((n, 2)),
+              adjacency=adj, active=active)
+    assert abs(t.consensus.sum()) <= 1e-9 * (1 + np.abs(zeta).sum())
+    assert np.all(t.consensus[~np.array(active)] == 0)
