@@ -350,6 +350,18 @@ def _open_loop(arm: str, bundle: TrajectoryBundle, own: NDArray[np.float64], t: 
     return zeta, status, bundle.position(zeta), dp * rate[:, None], ddp * rate[:, None] ** 2
 
 
+def _count_flyable(setup: Setup, limits: DesignLimits) -> int:
+    """How many of the planned operations would have a trajectory under other design limits."""
+    count = 0
+    for plan in setup.plans:
+        try:
+            build_trajectory(plan, setup.grid, setup.red, limits=limits)
+        except InfeasibleTrajectory:
+            continue
+        count += 1
+    return count
+
+
 def _mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
@@ -512,11 +524,15 @@ def run_robustness(*, seeds: int, out_dir: str | Path, progress: Callable[[str, 
                     f"({time.perf_counter() - t_run:.1f} s)", len(runs), total)
     rows = summarise(runs)
     cfg_dict = asdict(cfg)
+    default = DesignLimits.from_vehicle(VehicleLimits(), speed_fraction=cfg.speed_fraction,
+                                        accel_fraction=cfg.accel_fraction)
     summary = {
         "experiment": "robustness", "scenario": setup.scenario.name, "planner": cfg.planner, "seeds": seeds,
         "config": cfg_dict, "operations": len(setup.plans), "unflyable": setup.unflyable,
         "unplanned": setup.unplanned, "neighbour_pairs": int(setup.adjacency.sum() // 2),
         "design_limits": asdict(cfg.design()), "rows": rows, "runs": runs,
+        "peak_accel_m_s2": max(t.accel_bound_m_s2 for t in setup.bundle.trajectories),
+        "flyable_with_default_wpnav": _count_flyable(setup, default),
         "curves_seed0_delay": {arm: rec["curves"] for arm, rec in recorded.items()},
         "wall_s": time.perf_counter() - started,
     }
