@@ -25,7 +25,10 @@ where ``y_i`` is the vehicle's measured position. The terms, and their signs:
 
 The rate is kept in ``[rate_min, rate_max]`` and ``|ζ̈| ≤ zeta_accel_max``: the actual speed is
 ``ζ̇ ‖p'(ζ)‖ ≤ rate_max · v_μ``, so ``rate_max = v_max / v_μ`` keeps the vehicle within its
-own limit (the rewritten constraints after (8)).
+own limit (the rewritten constraints after (8)). Given the vehicle's limits
+(:meth:`ControllerParams.for_vehicle`) the cap follows the path instead:
+``ζ̇ ≤ min(v_max / ‖p'(ζ)‖, sqrt(a_max / ‖p''(ζ)‖))``, so a late operation may catch up faster
+where the path is gentle.
 
 Abort rule (9): an active operation with ``|ζ_i − t| > θ`` is aborted; the controller stops
 integrating it, reports an :class:`Abort` with the reason, and drops it from its neighbours'
@@ -33,7 +36,8 @@ sums (Algorithm 1 then releases its reservation).
 
 Life cycle of an operation: ``PENDING`` until ``t ≥ t_i^0``, then ``ACTIVE`` with
 ``ζ_i = t`` (on schedule, ``ζ_i(t_i^0) = t_i^0``) and ``ζ̇_i = 1``; ``DONE`` once ``ζ_i`` reaches the
-trajectory's end; or ``ABORTED``. Only active operations count as neighbours.
+trajectory's end; or ``ABORTED``. Only active operations count as neighbours. Operations flown
+by another ground station are ``REMOTE``: neighbours through the ζ they report, nothing more.
 
 The controller reads no clock: the caller passes the time (the vehicle's time mapped to the
 plan clock) and ``dt`` with every step.
