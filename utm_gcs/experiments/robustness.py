@@ -285,14 +285,18 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
 
     # conformance over reserved (step, cell) pairs not released by an abort
     hits = total = 0
+    missed: list[tuple[str, int, int]] = []  # (operation, plan row, step) where the vehicle was elsewhere
     for op, plan in enumerate(setup.plans):
-        for k, i, j in plan:
+        for row, (k, i, j) in enumerate(plan):
             tk = float(grid.step_time_s(k))
             if tk > abort_t[op] or k not in at_step:
                 continue
             total += 1
             c = grid.enu_to_cell(at_step[k][op])
-            hits += int(c[0] == i and c[1] == j)
+            if c[0] == i and c[1] == j:
+                hits += 1
+            else:
+                missed.append((setup.op_ids[op], row, int(k)))
     d_plan = demand(grid, setup.plans)
     flown = np.array(flown_rows, dtype=np.int64).reshape(-1, 3)
     d_flown = demand(grid, [flown]) if flown_rows else np.zeros_like(d_plan)
@@ -302,7 +306,7 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
     out: dict[str, Any] = {
         "arm": arm, "delay": delay, "seed": seed, "held_op": setup.op_ids[held_op], "hold_start_s": hold_t0,
         "hold_s": cfg.delay_of(delay),
-        "conformance": hits / total if total else float("nan"), "reserved_pairs": total,
+        "conformance": hits / total if total else float("nan"), "reserved_pairs": total, "missed": missed,
         "planned": m_plan.scalars(), "flown": m_flown.scalars(),
         "max_abs_lag_s": float(max_lag.max()), "delayed_max_lag_s": float(max_lag[held_op]),
         "neighbours_max_lag_s": float(max_lag[watch[1:]].max()) if watch.size > 1 else 0.0,
