@@ -100,8 +100,18 @@ def _bernstein(c: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.flo
 def bernstein(control: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
     """Evaluate Bézier curves in Bernstein form ``Σ_k C(n,k) t^k (1-t)^(n-k) P_k``.
 
-    Same parameters and result as :func:`de_casteljau`; kept as an independent reference
-    (numerically less stable at high degree, which is why evaluation uses de Casteljau).
+    Kept as an independent reference (numerically less stable at high degree, which is why
+    evaluation uses de Casteljau).
+
+    Parameters
+    ----------
+    control : (..., n+1, d) float array-like
+        Control points, as for :func:`de_casteljau`.
+    t : float array-like broadcastable with the batch shape
+
+    Returns
+    -------
+    (broadcast(batch, t.shape), d) float ndarray
 
     Examples
     --------

@@ -95,7 +95,8 @@ class FleetParams:
 
 @dataclass(frozen=True, eq=False)
 class FleetState:
-    """Positions, velocities and tracker integrals, ``(n, 2)`` each (m, m/s, m·s)."""
+    """``position_m``, ``velocity_m_s`` and tracker integrals ``integral_m_s`` (None = zero),
+    ``(n, 2)`` each, in m, m/s and m·s."""
 
     position_m: NDArray[np.float64]
     velocity_m_s: NDArray[np.float64]

@@ -147,7 +147,14 @@ class ControllerParams:
         return cls(speed_max_m_s=vehicle.speed_m_s, accel_max_m_s2=vehicle.accel_m_s2, **gains)
 
     def rate_cap(self, dp_dzeta_m_s: NDArray[np.float64], d2p_dzeta2_m_s2: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``(n,)`` upper bound on ζ̇ where the paths have derivatives ``(n, 2)`` p' and p''.
+        """``(n,)`` upper bound on ζ̇ where the paths have derivatives p' and p''.
+
+        Parameters
+        ----------
+        dp_dzeta_m_s : (n, 2) float ndarray
+            ``p'(ζ)``, m/s.
+        d2p_dzeta2_m_s2 : (n, 2) float ndarray
+            ``p''(ζ)``, m/s².
 
         Examples
         --------
@@ -166,7 +173,11 @@ class ControllerParams:
 
 @dataclass(frozen=True)
 class LawTerms:
-    """The four terms of (10), each ``(n_ops,)`` in 1/s; ``total`` is ζ̈ before clipping."""
+    """The four terms of (10), each ``(n_ops,)``; ``total`` is ζ̈ before clipping.
+
+    ``rate`` is ``−b(ζ̇ − 1)``, ``schedule`` ``−c(ζ − t)``, ``consensus`` ``−a Σ (ζ_i − ζ_η)`` and
+    ``position`` ``−ᾱ``.
+    """
 
     rate: NDArray[np.float64]
     schedule: NDArray[np.float64]
@@ -277,6 +288,20 @@ def _law_terms(z, r, t, v, e, adj, act, params: ControllerParams, present=None) 
 def abort_exceeded(zeta_s: ArrayLike, t_s: float, theta_s: float) -> NDArray[np.bool_]:
     """Abort rule (9): ``|ζ_i − ζ_μ(t)| > θ`` with ``ζ_μ(t) = t``.
 
+    Parameters
+    ----------
+    zeta_s : float array-like
+        Virtual times ζ_i, plan seconds.
+    t_s : float
+        Plan-clock time t.
+    theta_s : float
+        Threshold θ, seconds.
+
+    Returns
+    -------
+    bool ndarray, the shape of ``zeta_s``
+        True where the rule fires (strictly beyond θ).
+
     Examples
     --------
     >>> abort_exceeded([95.0, 94.999, 105.0, 105.001], 100.0, 5.0).tolist()
@@ -350,7 +375,8 @@ def neighbour_matrix(plans: Sequence[ArrayLike], *, r_cells: int, m_steps: int) 
 
 @dataclass(frozen=True, eq=False)
 class ControllerState:
-    """Virtual times, rates and life-cycle states of all operations, ``(n_ops,)`` each."""
+    """Virtual times ``zeta_s`` (plan seconds), rates ``rate`` and :class:`OpStatus` codes ``status``,
+    ``(n_ops,)`` each."""
 
     zeta_s: NDArray[np.float64]
     rate: NDArray[np.float64]
@@ -359,7 +385,7 @@ class ControllerState:
 
 @dataclass(frozen=True)
 class Abort:
-    """An abort decision by (9): operation ``op`` at plan time ``t_s`` with ``ζ = zeta_s``."""
+    """An abort decision by (9): operation ``op`` at plan time ``t_s`` with ``ζ = zeta_s``, past ``theta_s``."""
 
     op: int
     t_s: float

@@ -127,6 +127,15 @@ class DesignLimits:
 
     Build them from a vehicle with :meth:`from_vehicle`; (8) demands ``v_μ < v_max`` and
     ``a_μ < a_max`` strictly.
+
+    Parameters
+    ----------
+    speed_m_s : float
+        ``v_μ``, m/s.
+    accel_m_s2 : float
+        ``a_μ``, m/s².
+    jerk_m_s3 : float or None
+        Jerk bound checked within pieces, m/s³; None leaves jerk unchecked.
     """
 
     speed_m_s: float
@@ -408,11 +417,11 @@ class TrajectoryBundle:
         return self._sample(zeta, 0)
 
     def velocity(self, zeta: ArrayLike) -> NDArray[np.float64]:
-        """``(n_ops, 2)`` ``dp/dζ`` in m/s."""
+        """``(n_ops, 2)`` ``dp/dζ`` in m/s, operation ``n`` at ``zeta[n]``."""
         return self._sample(zeta, 1)
 
     def acceleration(self, zeta: ArrayLike) -> NDArray[np.float64]:
-        """``(n_ops, 2)`` ``d²p/dζ²`` in m/s²."""
+        """``(n_ops, 2)`` ``d²p/dζ²`` in m/s², operation ``n`` at ``zeta[n]``."""
         return self._sample(zeta, 2)
 
 

@@ -1,9 +1,11 @@
-"""The examples in the docstrings of the trajectory and control modules are tests too."""
+"""The docstrings of the trajectory and control modules: their examples run, and they name every argument."""
 
 from __future__ import annotations
 
 import doctest
+import enum
 import importlib
+import inspect
 
 import pytest
 
@@ -16,3 +18,37 @@ def test_docstring_examples(name):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0, f"{name} has no examples"
     assert result.failed == 0
+
+
+def _undocumented(module) -> list[str]:
+    missing = []
+    for attr in module.__all__:
+        obj = getattr(module, attr)
+        if inspect.isclass(obj) and issubclass(obj, enum.Enum):
+            continue
+        targets = [(attr, obj)]
+        if inspect.isclass(obj):
+            targets += [(f"{attr}.{k}", v) for k, v in vars(obj).items() if callable(v) and not k.startswith("_")]
+        for label, fn in targets:
+            try:
+                params = inspect.signature(fn).parameters
+            except (TypeError, ValueError):
+                continue
+            doc = inspect.getdoc(fn) or ""
+            missing += [f"{label}({p})" for p in params if p not in ("self", "cls") and p not in doc]
+    return missing
+
+
+@pytest.mark.parametrize("name", [*MODULES, "utm_gcs.experiments.robustness"])
+def test_docstrings_mention_every_argument(name):
+    assert _undocumented(importlib.import_module(name)) == []
+
+
+def test_the_check_catches_an_undocumented_argument():
+    import types
+
+    def f(documented, forgotten):
+        """Uses ``documented``."""
+
+    fake = types.SimpleNamespace(__all__=["f"], f=f)
+    assert _undocumented(fake) == ["f(forgotten)"]

@@ -70,6 +70,13 @@ DELAYS = ("none", "delay", "long")
 class RobustnessConfig:
     """Everything the experiment depends on besides the seeds (all recorded in summary.json).
 
+    ``scenario`` and ``planner`` name what is planned; ``vehicle``, ``speed_fraction`` and
+    ``accel_fraction`` give the design limits (8); ``control_dt_s`` is the command interval; ``a``,
+    ``b``, ``delta_v``, ``c``, ``theta_s`` and ``rate_max`` the controller; ``r_cells`` and
+    ``m_steps`` the neighbour sets; ``delay_s`` and ``long_delay_s`` the two holds; ``wind_m_s``
+    and ``noise_var`` the disturbances; ``max_ops`` keeps only the first operations (None = all);
+    ``tail_s`` is how long the simulation may run past the last planned step.
+
     The vehicle is an ArduCopter with WPNAV_SPEED 10 m/s and WPNAV_ACCEL 5 m/s² (the top of its
     range): the fig2 plans move up to 2 cells (20 m) per 5 s step straight from a hover, which needs
     a peak acceleration of about 3.75 m/s² through the cell centres; with the default 2.5 m/s² no
@@ -124,6 +131,7 @@ class RobustnessConfig:
         )
 
     def delay_of(self, level: str) -> float:
+        """Seconds of hold for a delay ``level`` of :data:`DELAYS`."""
         return {"none": 0.0, "delay": self.delay_s, "long": self.long_delay_s}[level]
 
 
@@ -187,7 +195,12 @@ def pick_delay(setup: Setup, seed: int) -> tuple[int, float]:
 
 def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed: int,
              record: bool = False) -> dict[str, Any]:
-    """Fly one run and return its metrics (and, with ``record``, the ζ − t curves)."""
+    """Fly one run and return its metrics (and, with ``record``, the ζ − t curves).
+
+    ``setup`` is the planned fleet from :func:`prepare`, ``cfg`` the configuration, ``arm`` one of
+    :data:`ARMS`, ``delay`` one of :data:`DELAYS` and ``seed`` seeds the noise, the wind direction and
+    the choice of the held vehicle.
+    """
     grid, bundle = setup.grid, setup.bundle
     n = len(bundle)
     dt = cfg.control_dt_s
