@@ -100,7 +100,7 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan every operation of a scenario in order on the RFTT cost map",
                        description="Plan every operation of SCENARIO in order, each on the map updated with the "
                                    "plans before it, and write the plans as JSON.")
-    p.add_argument("scenario", help="a shipped scenario (fig1, fig2, fig2-dense) or a .toml/.json file")
+    p.add_argument("scenario", help="a shipped scenario (fig1, fig2, fig2-dense, city) or a .toml/.json file")
     p.add_argument("--planner", choices=("exact", "greedy"), default="exact", help="(6) exact or (7) greedy")
     p.add_argument("--mode", choices=("rftt", "zones-only", "time-collapsed"), default="rftt",
                    help="cost-map mode: RFTT (5) as written, or one of the two RFTT-off baselines")
@@ -155,9 +155,10 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
 @_command
 def _add_experiment(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run one of the paper's experiments and write summary.json and figures",
-                       description="fig1, fig2, fig2-dense (or a scenario file): every planner × cost-map mode × "
-                                   "seed, with the congestion metrics, in OUT/summary.json and PNG figures.")
-    p.add_argument("name", help="fig1, fig2, fig2-dense, or a scenario .toml/.json")
+                       description="fig1, fig2, fig2-dense, city (or a scenario file): every planner × cost-map "
+                                   "mode × seed, with the congestion metrics, in OUT/summary.json and PNG figures. "
+                                   "robustness: the closed-loop time-critical control experiment on the fig2 plans.")
+    p.add_argument("name", help="fig1, fig2, fig2-dense, city, robustness, or a scenario .toml/.json")
     p.add_argument("--seeds", type=int, default=1, help="number of seeds of the random operations (default 1)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME)")
     p.add_argument("--planner", choices=("exact", "greedy", "both"), default="both")
@@ -172,6 +173,14 @@ def _experiment(args: argparse.Namespace, env: Environment) -> ExitStatus:
     if args.seeds < 1:
         raise UsageError("utm-gcs experiment: --seeds must be at least 1")
     out = args.out or Path("out") / Path(args.name).stem
+    if args.name == "robustness":
+        from utm_gcs.experiments.robustness import markdown_table, run_robustness
+
+        with _Progress(env, "robustness") as bar:
+            summary = run_robustness(seeds=args.seeds, out_dir=out, progress=bar.update)
+        print(markdown_table(summary["rows"]), file=env.stdout)
+        print(f"wrote {out / 'summary.json'} and figures", file=env.stdout)
+        return ExitStatus.SUCCESS
     planners = PLANNERS if args.planner == "both" else (args.planner,)
     with _Progress(env, f"experiment {args.name}") as bar:
         result = run_paper_experiment(args.name, seeds=args.seeds, out_dir=out, planners=planners,
