@@ -1,0 +1,3 @@
+from vehicle_sim.cli import run
+
+run()

@@ -1,0 +1,1000 @@
+"""ArduCopter-like autopilot logic for one vehicle: pure code, stepped by the clock it is given.
+
+A :class:`Vehicle` owns row ``index`` of the shared :class:`~vehicle_sim.dynamics.Fleet`. It takes
+decoded MAVLink messages with ``receive(msg, now)``, advances its modes and failsafes with
+``update(now)``, and queues outgoing pymavlink messages in ``outbox``. It never reads a clock or
+touches a socket; ``now`` is simulated seconds since boot. Behaviour follows
+``../shared/ardupilot-behaviour.md`` (section numbers in comments refer to it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from utm_gcs.protocol import MissionCleared, MissionItem, MissionServer, MissionStored, mavlink
+from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
+from vehicle_sim.geo import Geo
+from vehicle_sim.mission_exec import AutoMixin
+from vehicle_sim.modes import MODE_RULES, Mode
+from vehicle_sim.params import ParamStore
+from vehicle_sim.telemetry import STREAM_GROUPS, Streams, build_message
+
+__all__ = ["MAV_CMD_SIM_HOLD", "Vehicle", "VehicleConfig"]
+
+MAV_CMD_SIM_HOLD = 31010  # MAV_CMD_USER_1: param1 = seconds to hold the vehicle stuck (0 releases)
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6
+_FORCE_ARM, _FORCE_DISARM = 2989, 21196
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """Settings of one simulated vehicle that are not ArduPilot parameters."""
+
+    boot_s: float = 10.0  # simulated seconds until EKF/GPS are ready (SITL: about 40 s)
+    naming: str = "classic"  # parameter names: "classic" (4.6) or "2026" (master, SI units)
+    capacity: int = 650  # mission items including home
+    firmware: str = "ArduCopter V4.6.2 (5ee0b3a3)"
+    unix_epoch_s: float = 1_767_225_600.0  # UTC time at boot, for SYSTEM_TIME
+
+
+@dataclass(slots=True)
+class _Guided:
+    submode: str = "none"  # none, takeoff, pos, velaccel, posvel, accel
+    last_target_s: float = 0.0
+    vel_enu: NDArray[np.float64] | None = None
+    acc_enu: NDArray[np.float64] | None = None
+    pos_enu: NDArray[np.float64] | None = None
+    speed_xy: float | None = None  # DO_CHANGE_SPEED in GUIDED, reset at every sub-mode switch
+    speed_up: float | None = None
+    speed_dn: float | None = None
+    takeoff_alt_enu: float = 0.0
+
+
+class Vehicle(AutoMixin):
+    """One simulated ArduCopter (system id ``index + 1``)."""
+
+    def __init__(self, index: int, fleet: Fleet, geo: Geo, spawn_enu: NDArray[np.float64],
+                 config: VehicleConfig | None = None) -> None:
+        self.index = index
+        self.sysid = index + 1
+        self.fleet = fleet
+        self.geo = geo
+        self.config = config or VehicleConfig()
+        self.params = ParamStore(self.config.naming)
+        self.params.set_internal("SYSID_THISMAV", self.sysid)
+        self.unix_epoch_s = self.config.unix_epoch_s
+        self.outbox: list[Any] = []
+        self._deferred: list[Any] = []
+        fleet.pos[index] = spawn_enu
+        fleet.tpos[index] = spawn_enu
+        fleet.set_ground(index)
+        self.origin_enu = np.asarray(spawn_enu, dtype=float).copy()
+        self.lla = geo.to_lla(self.origin_enu)
+        self.home_enu = self.origin_enu.copy()
+        self.home_lla: NDArray[np.float64] | None = None
+        self.ekf_ready = False
+        self.mode = Mode.STABILIZE
+        self.armed = False
+        self.land_complete = True
+        self.auto_armed = False
+        self.streams = Streams()
+        self.mission = MissionServer(self.sysid, 1, home=self._home_item(), capacity=self.config.capacity,
+                                     statustext=self.text)
+        self.guided = _Guided()
+        self._init_auto()
+        self._next_heartbeat_s = 0.0
+        self._next_timesync_s = 10.0
+        self._next_prearm_text_s = 0.0
+        self._armed_at_s = 0.0
+        self._landed_since_s: float | None = 0.0
+        self._low_since_s: float | None = None
+        self._rtl_stage = ""
+        self._rtl_until_s = 0.0
+        self._land_after_s = 0.0
+        self._land_target_alt = 0.0
+        self._param_queue: list[int] = []
+        self._gcs_last_s: float | None = None
+        self.failsafe_gcs = False
+        self.failsafe_battery = False
+        self.hold_until_s = 0.0
+        self.battery_consumed_mah = 0.0
+        self.battery_voltage_v = 12.6
+        self.battery_current_a = 0.5
+        self._booted_texts = False
+        self._apply_params()
+
+    # ------------------------------------------------------------------ helpers
+
+    def text(self, severity: int, text: str) -> None:
+        self.outbox.append(mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    def _p(self, name: str) -> float:
+        return self.params[name]
+
+    @property
+    def rel_alt_m(self) -> float:
+        return float(self.fleet.pos[self.index, 2] - self.home_enu[2])
+
+    @property
+    def battery_remaining_pct(self) -> int:
+        cap = max(self._p("BATT_CAPACITY"), 1.0)
+        return int(max(0.0, min(100.0, 100.0 * (1.0 - self.battery_consumed_mah / cap))))
+
+    def _home_item(self) -> MissionItem:
+        lat, lon, alt = (self.home_lla if self.home_lla is not None else (0.0, 0.0, 0.0))
+        return MissionItem.at(16, float(lat), float(lon), float(alt), frame=0)
+
+    def speeds(self) -> tuple[float, float, float, float, float, float, float]:
+        """(speed_xy, up, dn m/s; accel_xy, accel_z m/s²; jerk m/s³; radius m) from WPNAV_*."""
+        p = self._p
+        acc = p("WPNAV_ACCEL") / 100.0 if p("WPNAV_ACCEL") > 0 else 2.5
+        jerk = p("WPNAV_JERK") if p("WPNAV_JERK") > 0 else acc
+        return (max(p("WPNAV_SPEED"), 10.0) / 100.0, p("WPNAV_SPEED_UP") / 100.0, abs(p("WPNAV_SPEED_DN")) / 100.0,
+                acc, p("WPNAV_ACCEL_Z") / 100.0, jerk, max(p("WPNAV_RADIUS"), 5.0) / 100.0)
+
+    def _apply_params(self) -> None:
+        self.fleet.angle_max_rad[self.index] = math.radians(self._p("ANGLE_MAX") / 100.0)
+
+    def attitude_rad(self) -> tuple[float, float, float]:
+        acc = self.fleet.acc[self.index]
+        yaw = float(self.fleet.yaw_rad[self.index])
+        fwd = acc[0] * math.sin(yaw) + acc[1] * math.cos(yaw)
+        right = acc[0] * math.cos(yaw) - acc[1] * math.sin(yaw)
+        return math.atan2(right, 9.80665), -math.atan2(fwd, 9.80665), yaw
+
+    def target_lla(self) -> NDArray[np.float64]:
+        f, i = self.fleet, self.index
+        if f.kind[i] == Guidance.PATH:
+            dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
+        else:
+            dest = f.tpos[i]
+        return self.geo.to_lla(dest)
+
+    def nav_errors(self) -> tuple[float, float, float, float]:
+        f, i = self.fleet, self.index
+        dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i] if f.kind[i] == Guidance.PATH else f.tpos[i]
+        d = dest - f.pos[i]
+        bearing = math.degrees(math.atan2(d[0], d[1])) % 360.0
+        return float(np.hypot(d[0], d[1])), bearing, float(d[2]), 0.0
+
+    def landed_state(self) -> int:
+        if not self.armed or self.land_complete:
+            return 1  # ON_GROUND
+        if self.mode is Mode.LAND or self._rtl_stage == "land":
+            return 4  # LANDING
+        return 2  # IN_AIR
+
+    def _heartbeat(self) -> Any:
+        rule = MODE_RULES[self.mode]
+        base = 1 | 16 | 64
+        if self.armed:
+            base |= 128
+            if rule.position_controlled and not self.land_complete:
+                base |= 8
+        if self.failsafe_gcs or self.failsafe_battery:
+            status = 5
+        elif not self.armed or self.land_complete:
+            status = 3
+        elif not self.ekf_ready:
+            status = 1
+        else:
+            status = 4
+        if not self.ekf_ready and not self.armed:
+            status = 1 if not self._booted_texts else 3
+        return mavlink.MAVLink_heartbeat_message(2, 3, base, int(self.mode), status, 3)
+
+    # ------------------------------------------------------------------ input
+
+    def receive(self, msg: Any, now: float) -> None:
+        """Handle one decoded message addressed to anyone (routing is checked here)."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" or kind in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"):
+            if msg.get_srcSystem() == int(self._p("SYSID_MYGCS")):
+                self._gcs_last_s = now
+            return
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.sysid) or tc not in (0, 1):
+            return
+        handler = self._HANDLERS.get(kind)
+        if kind.startswith("MISSION_"):
+            self.mission.clear_locked = self.armed and self.mode is Mode.AUTO and self.mission_active
+            self.mission.receive(msg, now)
+            if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(getattr(msg, "current", 0)) in (2, 3):
+                self._guided_fly_to(msg, now)
+            self._drain_mission(now)
+        if handler is not None:
+            getattr(self, handler)(msg, now)
+
+    _HANDLERS: dict[str, str] = {
+        "COMMAND_LONG": "_on_command_long",
+        "COMMAND_INT": "_on_command_int",
+        "SET_MODE": "_on_set_mode",
+        "PARAM_REQUEST_LIST": "_on_param_request_list",
+        "PARAM_REQUEST_READ": "_on_param_request_read",
+        "PARAM_SET": "_on_param_set",
+        "REQUEST_DATA_STREAM": "_on_request_data_stream",
+        "SET_POSITION_TARGET_LOCAL_NED": "_on_position_target_local",
+        "SET_POSITION_TARGET_GLOBAL_INT": "_on_position_target_global",
+        "TIMESYNC": "_on_timesync",
+        "MISSION_SET_CURRENT": "_on_mission_set_current",
+        "AUTOPILOT_VERSION_REQUEST": "_on_autopilot_version_request",
+    }
+
+    def _drain_mission(self, now: float) -> None:
+        self.outbox.extend(self.mission.pop_outgoing())
+        for event in self.mission.pop_events():
+            if isinstance(event, (MissionStored, MissionCleared)):
+                self.params.set_internal("MIS_TOTAL", len(self.mission.items))
+                self._mission_changed(now)
+
+    # ------------------------------------------------------------------ commands
+
+    def _ack(self, msg: Any, command: int, result: int) -> None:
+        self.outbox.append(mavlink.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
+                                                               msg.get_srcComponent()))
+
+    def _on_command_long(self, msg: Any, now: float) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._ack(msg, msg.command, self._command(msg.command, p, 3, False, msg, now))
+
+    def _on_command_int(self, msg: Any, now: float) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._ack(msg, msg.command, self._command(msg.command, p, msg.frame, True, msg, now))
+
+    def _command(self, command: int, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        handler: Callable[..., int] | None = self._COMMANDS.get(command)  # type: ignore[assignment]
+        if handler is None:
+            return UNSUPPORTED
+        return handler(self, p, frame, is_int, msg, now)
+
+    def _cmd_arm(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if p[0] == 1.0:
+            return self.arm(now, force=int(p[1]) in (_FORCE_ARM, _FORCE_DISARM))
+        if p[0] == 0.0:
+            if not self.armed:
+                return ACCEPTED
+            if not self.land_complete and int(p[1]) != _FORCE_DISARM:
+                return FAILED
+            self.disarm(now)
+            return ACCEPTED
+        return DENIED
+
+    def _cmd_set_mode(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not int(p[0]) & 1:
+            return DENIED
+        return ACCEPTED if self.set_mode(int(p[1]), now) else FAILED
+
+    def _cmd_takeoff(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if is_int and frame != 3:
+            return DENIED
+        alt_enu = self.home_enu[2] + float(p[6])
+        allowed = self.mode is Mode.GUIDED or (self.mode in (Mode.LOITER, Mode.ALT_HOLD, Mode.POSHOLD) and p[2] != 0)
+        if (not self.armed or not self.land_complete or not allowed or not math.isfinite(alt_enu)
+                or alt_enu <= self.fleet.pos[self.index, 2]):
+            return FAILED
+        self._start_takeoff(alt_enu, now)
+        self.guided = _Guided(submode="takeoff", takeoff_alt_enu=alt_enu)
+        return ACCEPTED
+
+    def _cmd_rtl(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_mode(Mode.RTL, now) else FAILED
+
+    def _cmd_land(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_mode(Mode.LAND, now) else FAILED
+
+    def _cmd_loiter(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_mode(Mode.LOITER, now) else FAILED
+
+    def _cmd_mission_start(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if p[0] != 0 or p[1] != 0:
+            return DENIED
+        if self.mode is not Mode.AUTO and not self.set_mode(Mode.AUTO, now):
+            return FAILED
+        self.auto_armed = True
+        if not self.mission_active:
+            self.start_or_resume_mission(now)
+        return ACCEPTED
+
+    def _cmd_change_speed(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if self.mode not in (Mode.AUTO, Mode.GUIDED, Mode.RTL):
+            return FAILED
+        kind = int(p[0])
+        if p[1] <= 0 or kind > 3 or not math.isfinite(p[1]):
+            return DENIED
+        self.change_speed(kind, float(p[1]), now, from_mission=False)
+        return ACCEPTED
+
+    def _cmd_reposition(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not is_int:
+            return UNSUPPORTED
+        if self.mode is not Mode.GUIDED:
+            if not int(p[1]) & 1:
+                return DENIED
+            if not self.set_mode(Mode.GUIDED, now):
+                return FAILED
+        dest = self._global_to_enu(int(p[4]), int(p[5]), float(p[6]), frame)
+        if dest is None:
+            return FAILED
+        self._guided_pos(dest, now)
+        return ACCEPTED
+
+    def _cmd_set_mission_current(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_current(int(p[0]), now, resume=int(p[1]) == 1) else DENIED
+
+    def _cmd_pause_continue(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if self.mode not in (Mode.AUTO, Mode.GUIDED):
+            return FAILED
+        return ACCEPTED if self.pause_continue(int(p[0]) == 1, now) else FAILED
+
+    def _cmd_set_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        msg_id, interval_us = int(p[0]), p[1]
+        if p[2] != 0 or not Streams.known(msg_id):
+            return DENIED
+        if interval_us == -1:
+            self.streams.set_interval(msg_id, None, now)
+        elif interval_us == 0:
+            self.streams.set_interval(msg_id, None, now)  # default rate of every stream is 0 in Copter
+        else:
+            self.streams.set_interval(msg_id, min(max(interval_us, 1000.0), 60e6) / 1e6, now)
+        return ACCEPTED
+
+    def _cmd_get_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        msg_id = int(p[0])
+        interval = self.streams.interval_s.get(msg_id)
+        us = 1_000_000 if msg_id == 0 else (int(interval * 1e6) if interval else 0)
+        self.outbox.append(mavlink.MAVLink_message_interval_message(msg_id, us))
+        return ACCEPTED
+
+    def _cmd_request_message(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        msg_id = int(p[0])
+        if msg_id == 0:
+            self.outbox.append(self._heartbeat())
+            return ACCEPTED
+        if msg_id == 22:
+            self._queue_param_list()
+            return ACCEPTED
+        if msg_id == 242 and self.home_lla is None:
+            return FAILED
+        built = build_message(self, msg_id, now)
+        if built is None:
+            return FAILED
+        self._deferred.append(built)  # ArduPilot: the ACK usually arrives before the message
+        return ACCEPTED
+
+    def _cmd_capabilities(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if int(p[0]) != 1:
+            return FAILED
+        self._deferred.append(build_message(self, 148, now))
+        return ACCEPTED
+
+    def _cmd_get_home(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if self.home_lla is None:
+            return FAILED
+        self._deferred.append(build_message(self, 242, now))
+        return ACCEPTED
+
+    def _cmd_set_home(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if int(p[0]) == 1:
+            self._set_home(self.fleet.pos[self.index].copy(), now)
+            return ACCEPTED
+        lat, lon = (p[4] / 1e7, p[5] / 1e7) if is_int else (p[4], p[5])
+        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(p[6])):
+            return FAILED
+        self._set_home(self.geo.to_enu(lat, lon, p[6]), now)
+        return ACCEPTED
+
+    def _cmd_sim_hold(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not math.isfinite(p[0]) or p[0] < 0:
+            return DENIED
+        self.inject_hold(float(p[0]), now)
+        return ACCEPTED
+
+    _COMMANDS: dict[int, Callable[..., int]] = {
+        400: _cmd_arm, 176: _cmd_set_mode, 22: _cmd_takeoff, 20: _cmd_rtl, 21: _cmd_land, 17: _cmd_loiter,
+        300: _cmd_mission_start, 178: _cmd_change_speed, 192: _cmd_reposition, 224: _cmd_set_mission_current,
+        193: _cmd_pause_continue, 511: _cmd_set_message_interval, 510: _cmd_get_message_interval,
+        512: _cmd_request_message, 520: _cmd_capabilities, 410: _cmd_get_home, 179: _cmd_set_home,
+        MAV_CMD_SIM_HOLD: _cmd_sim_hold,
+    }
+
+    # ------------------------------------------------------------------ fault injection
+
+    def inject_hold(self, duration_s: float, now: float) -> None:
+        """Freeze this vehicle (body and guidance target) for ``duration_s`` simulated seconds; 0 releases."""
+        self.hold_until_s = now + duration_s
+        self.fleet.stuck[self.index] = duration_s > 0
+
+    # ------------------------------------------------------------------ arming
+
+    def prearm_failure(self) -> str | None:
+        if not self.ekf_ready and MODE_RULES[self.mode].needs_position:
+            return "Need Position Estimate"
+        if int(self._p("FS_GCS_ENABLE")) == 2:
+            return "FS_GCS_ENABLE=2 removed, see FS_OPTIONS"
+        if self.failsafe_gcs:
+            return "GCS failsafe on"
+        return None
+
+    def arm(self, now: float, *, force: bool = False) -> int:
+        if self.armed:
+            return ACCEPTED
+        if not self.ekf_ready and MODE_RULES[self.mode].needs_position:
+            self.text(SEV_CRITICAL, "PreArm: Need Position Estimate")
+            return FAILED
+        if not force:
+            reason = self.prearm_failure()
+            if reason is not None:
+                self.text(SEV_CRITICAL, f"PreArm: {reason}")
+                return FAILED
+            armable = MODE_RULES[self.mode].armable or (self.mode is Mode.AUTO and int(self._p("AUTO_OPTIONS")) & 1)
+            if not armable:
+                self.text(SEV_CRITICAL, f"Arm: {self.mode.name} mode not armable")
+                return FAILED
+        self.armed = True
+        self.auto_armed = self.mode is not Mode.AUTO or bool(int(self._p("AUTO_OPTIONS")) & 2)
+        self._armed_at_s = now
+        self._landed_since_s = now
+        self.land_complete = True
+        self.battery_current_a = 1.5
+        self._set_home(self.fleet.pos[self.index].copy(), now)
+        if self.mode is Mode.AUTO and self.auto_armed:
+            self.start_or_resume_mission(now)
+        return ACCEPTED
+
+    def disarm(self, now: float) -> None:
+        if not self.armed:
+            return
+        self.armed = False
+        self.auto_armed = False
+        self.fleet.set_ground(self.index)
+        self.land_complete = True
+        self.battery_current_a = 0.5
+        self.text(SEV_INFO, "Disarming motors")
+
+    def _set_home(self, enu: NDArray[np.float64], now: float) -> None:
+        self.home_enu = np.asarray(enu, dtype=float).copy()
+        self.home_lla = self.geo.to_lla(self.home_enu)
+        self.mission.set_home(self._home_item())
+        self.outbox.append(build_message(self, 242, now))
+
+    # ------------------------------------------------------------------ modes
+
+    def set_mode(self, number: int, now: float) -> bool:
+        """Change mode as ArduCopter's Copter::set_mode does; False (with STATUSTEXT) on failure."""
+        try:
+            mode = Mode(number)
+        except ValueError:
+            self.text(SEV_WARNING, f"No such mode {number}")
+            return False
+        if mode is self.mode and mode is not Mode.GUIDED:
+            return True
+        rule = MODE_RULES[mode]
+        reason: str | None = None
+        if not rule.implemented:
+            reason = "init failed"
+        elif rule.needs_position and not self.ekf_ready:
+            reason = "requires position"
+        elif mode is Mode.AUTO:
+            reason = self._auto_init_failure()
+        if reason is not None:
+            self.text(SEV_WARNING, f"Mode change to {mode.name} failed: {reason}")
+            return False
+        previous = self.mode
+        self.mode = mode
+        self._enter_mode(mode, previous, now)
+        self.outbox.append(self._heartbeat())
+        return True
+
+    def _enter_mode(self, mode: Mode, previous: Mode, now: float) -> None:
+        f, i = self.fleet, self.index
+        if previous is Mode.AUTO:
+            self._exit_auto()
+        self._rtl_stage = ""
+        self.guided = _Guided()
+        flying = self.armed and not self.land_complete
+        if mode is Mode.AUTO:
+            self._enter_auto(now)
+        elif mode is Mode.RTL:
+            if flying:
+                self._rtl_begin(now)
+        elif mode is Mode.LAND:
+            if flying:
+                self._land_begin(now, delay_s=0.0)
+        elif flying:
+            self._hold(now)  # GUIDED, LOITER, BRAKE, STABILIZE, ALT_HOLD, POSHOLD: stop and hold
+        elif f.kind[i] != Guidance.GROUND and not self.armed:
+            f.set_ground(i)
+
+    def _hold(self, now: float) -> None:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=acc, amax_z=acc_z, jerk=self._p("PSC_JERK_XY"))
+
+    # ------------------------------------------------------------------ takeoff / land / RTL
+
+    def _leave_ground(self) -> None:
+        f, i = self.fleet, self.index
+        f.tpos[i] = f.pos[i]
+        f.tvel[i] = 0.0
+        f.tacc[i] = 0.0
+        f.kind[i] = Guidance.PATH
+        self.land_complete = False
+        self._landed_since_s = None
+
+    def _start_takeoff(self, alt_enu: float, now: float) -> None:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        if self.land_complete:
+            self._leave_ground()
+        dest = self.fleet.pos[self.index].copy()
+        dest[2] = alt_enu
+        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self._p("PSC_JERK_Z"))
+
+    def _takeoff_done(self) -> bool:
+        return self.fleet.leg_finished(self.index) or (
+            self.fleet.leg_remaining_m(self.index) < 0.1 and self.fleet.kind[self.index] == Guidance.PATH)
+
+    def _land_begin(self, now: float, delay_s: float) -> None:
+        self._land_after_s = now + delay_s
+        self._hold(now)
+
+    def _land_run(self, now: float) -> None:
+        if now < self._land_after_s or self.land_complete:
+            return
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        high = self._p("LAND_SPEED_HIGH") / 100.0 or dn
+        speed = high if self.rel_alt_m > self._p("LAND_ALT_LOW") / 100.0 else max(self._p("LAND_SPEED"), 30) / 100.0
+        self.fleet.set_velocity(self.index, np.array([0.0, 0.0, -speed]), amax_xy=acc, amax_z=acc_z, jerk=5.0)
+
+    def _rtl_begin(self, now: float) -> None:
+        climb_to = max(self._p("RTL_ALT") / 100.0, self.rel_alt_m + self._p("RTL_CLIMB_MIN") / 100.0)
+        self._rtl_alt_enu = self.home_enu[2] + climb_to
+        self._rtl_speed = (self._p("RTL_SPEED") or self._p("WPNAV_SPEED")) / 100.0
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        if self.fleet.pos[self.index, 2] < self._rtl_alt_enu - 0.5:
+            self._rtl_stage = "climb"
+            dest = self.fleet.tpos[self.index].copy()
+            dest[2] = self._rtl_alt_enu
+            self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=jerk)
+        else:
+            self._rtl_alt_enu = float(self.fleet.pos[self.index, 2])
+            self._rtl_return(now)
+
+    def _rtl_return(self, now: float) -> None:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        self._rtl_stage = "return"
+        dest = self.home_enu.copy()
+        dest[2] = self._rtl_alt_enu
+        u = dest - self.fleet.tpos[self.index]
+        n = float(np.linalg.norm(u))
+        u = u / n if n > 1e-9 else u
+        self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, self._rtl_speed, up, dn),
+                             amax=leg_limit(u, acc, acc_z, acc_z), jerk=jerk)
+
+    def _rtl_run(self, now: float) -> None:
+        f, i = self.fleet, self.index
+        if self._rtl_stage == "climb" and f.leg_finished(i):
+            self._rtl_return(now)
+        elif self._rtl_stage == "return" and f.leg_finished(i):
+            self._rtl_stage = "loiter"
+            self._rtl_until_s = now + self._p("RTL_LOIT_TIME") / 1000.0
+        elif self._rtl_stage == "loiter" and now >= self._rtl_until_s:
+            final = self._p("RTL_ALT_FINAL") / 100.0
+            if final > 0:
+                self._rtl_stage = "final"
+                spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+                dest = f.tpos[i].copy()
+                dest[2] = self.home_enu[2] + final
+                f.start_leg(i, dest, vmax=dn, amax=acc_z, jerk=jerk)
+            else:
+                self._rtl_stage = "land"
+                self._land_begin(now, 0.0)
+        elif self._rtl_stage == "land":
+            self._land_run(now)
+
+    def _landing(self) -> bool:
+        return self.mode is Mode.LAND or self._rtl_stage == "land" or self.auto_landing()
+
+    # ------------------------------------------------------------------ GUIDED
+
+    def _guided_accepts_targets(self) -> bool:
+        return self.mode is Mode.GUIDED and self.armed and not self.land_complete
+
+    def _guided_limits(self) -> tuple[float, float, float, float, float]:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        g = self.guided
+        return (g.speed_xy or spd, g.speed_up or up, g.speed_dn or dn, acc, acc_z)
+
+    def _guided_switch(self, submode: str) -> None:
+        if self.guided.submode != submode:
+            self.guided = _Guided(submode=submode)
+
+    def _guided_pos(self, dest: NDArray[np.float64], now: float) -> None:
+        if self.land_complete:
+            return
+        self._guided_switch("pos")
+        spd, up, dn, acc, acc_z = self._guided_limits()
+        u = dest - self.fleet.tpos[self.index]
+        n = float(np.linalg.norm(u))
+        u = u / n if n > 1e-9 else np.zeros(3)
+        self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, spd, up, dn), amax=leg_limit(u, acc, acc_z, acc_z),
+                             jerk=self._p("PSC_JERK_XY"))
+        self.guided.pos_enu = np.asarray(dest, dtype=float)
+
+    def _guided_stop(self, now: float) -> None:
+        self._guided_switch("velaccel")
+        self.guided.vel_enu = np.zeros(3)
+        self.guided.last_target_s = now
+        self._hold(now)
+
+    def _guided_velocity(self, vel: NDArray[np.float64], acc: NDArray[np.float64] | None, pos: NDArray[np.float64] | None,
+                         now: float) -> None:
+        submode = "velaccel" if pos is None else "posvel"
+        if vel is None:
+            submode = "accel"
+        self._guided_switch(submode)
+        g = self.guided
+        g.vel_enu, g.acc_enu, g.pos_enu, g.last_target_s = vel, acc, pos, now
+        self._guided_apply_velocity(now)
+
+    def _guided_apply_velocity(self, now: float) -> None:
+        g = self.guided
+        spd, up, dn, acc, acc_z = self._guided_limits()
+        f, i = self.fleet, self.index
+        if g.submode == "accel":
+            goal = f.tvel[i] + (g.acc_enu if g.acc_enu is not None else 0.0) * 0.5
+        else:
+            goal = np.array(g.vel_enu, dtype=float)
+            if g.submode == "posvel" and g.pos_enu is not None:
+                carried = g.pos_enu + goal * (now - g.last_target_s)
+                goal = goal + 1.0 * (carried - f.tpos[i])
+            if g.speed_xy is not None:
+                h = math.hypot(goal[0], goal[1])
+                if h > g.speed_xy:
+                    goal[:2] *= g.speed_xy / h
+        f.set_velocity(i, goal, amax_xy=acc, amax_z=acc_z, jerk=self._p("PSC_JERK_XY"))
+
+    def _guided_run(self, now: float) -> None:
+        g = self.guided
+        if g.submode == "takeoff":
+            if self._takeoff_done():
+                g.submode = "none"
+            return
+        if g.submode in ("velaccel", "posvel", "accel"):
+            timeout = self._p("GUID_TIMEOUT")
+            if now - g.last_target_s > timeout:
+                if g.submode == "posvel" and g.pos_enu is not None and g.vel_enu is not None:
+                    carried = g.pos_enu + g.vel_enu * timeout
+                    self._guided_pos(carried, now)
+                else:
+                    g.vel_enu = np.zeros(3)
+                    g.acc_enu = None
+                    g.submode = "velaccel"
+                    g.last_target_s = math.inf
+                    self._hold(now)
+            elif math.isfinite(g.last_target_s):
+                self._guided_apply_velocity(now)
+
+    def _on_position_target_local(self, msg: Any, now: float) -> None:
+        if not self._guided_accepts_targets():
+            return
+        mask, frame = int(msg.type_mask), int(msg.coordinate_frame)
+        f, i = self.fleet, self.index
+        yaw = float(f.yaw_rad[i])
+        pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+        vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        acc_ned = np.array([msg.afx, msg.afy, msg.afz], dtype=float)
+        if frame in (8, 9):  # BODY_NED, BODY_OFFSET_NED: rotate by heading, position relative to the vehicle
+            c, s = math.cos(yaw), math.sin(yaw)
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            pos_ned, vel_ned, acc_ned = rot @ pos_ned, rot @ vel_ned, rot @ acc_ned
+        if frame == 1:
+            base = self.origin_enu
+        elif frame in (7, 8, 9):
+            base = f.pos[i]
+        else:
+            self._guided_stop(now)
+            return
+        ned_to_enu = lambda v: np.array([v[1], v[0], -v[2]])  # noqa: E731
+        self._guided_target(mask, base + ned_to_enu(pos_ned), ned_to_enu(vel_ned), ned_to_enu(acc_ned), now)
+
+    def _on_position_target_global(self, msg: Any, now: float) -> None:
+        if not self._guided_accepts_targets():
+            return
+        mask = int(msg.type_mask)
+        pos = None
+        if not mask & 7:
+            pos = self._global_to_enu(int(msg.lat_int), int(msg.lon_int), float(msg.alt), int(msg.coordinate_frame))
+            if pos is None:
+                self._guided_stop(now)
+                return
+        elif int(msg.coordinate_frame) not in (0, 3, 5, 6, 10, 11):
+            self._guided_stop(now)
+            return
+        vel = np.array([msg.vy, msg.vx, -msg.vz], dtype=float)
+        acc = np.array([msg.afy, msg.afx, -msg.afz], dtype=float)
+        if pos is not None and not mask & 0x38:
+            mask |= 0x1C0  # GLOBAL_INT ignores acceleration with pos+vel
+        self._guided_target(mask, pos, vel, acc, now)
+
+    def _guided_target(self, mask: int, pos: NDArray[np.float64] | None, vel: NDArray[np.float64],
+                       acc: NDArray[np.float64], now: float) -> None:
+        use_pos, use_vel, use_acc = not mask & 0x7, not mask & 0x38, not mask & 0x1C0
+        if mask & 512 and use_acc:
+            use_acc = False
+            use_pos = use_vel = False  # force with accel: invalid
+        bad_vel = use_vel and (not np.all(np.isfinite(vel)) or np.any(np.abs(vel) > 1000.0))
+        bad_pos = use_pos and (pos is None or not np.all(np.isfinite(pos)))
+        bad_acc = use_acc and not np.all(np.isfinite(acc))
+        if bad_vel or bad_pos or bad_acc:
+            self._guided_stop(now)
+        elif use_pos and not use_vel and not use_acc:
+            self._guided_pos(pos, now)  # type: ignore[arg-type]
+        elif use_vel and not use_pos:
+            self._guided_velocity(vel, acc if use_acc else None, None, now)
+        elif use_pos and use_vel:
+            self._guided_velocity(vel, acc if use_acc else None, pos, now)
+        elif use_acc and not use_pos and not use_vel:
+            self._guided_velocity(None, acc, None, now)  # type: ignore[arg-type]
+        else:
+            self._guided_stop(now)
+
+    def _guided_fly_to(self, msg: Any, now: float) -> None:
+        if self.mode is not Mode.GUIDED:
+            self.outbox.append(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), 1, 0))
+            return
+        item = MissionItem.from_message(msg)
+        dest = self._global_to_enu(item.x, item.y, item.z, item.frame)
+        ok = dest is not None and self._guided_accepts_targets()
+        if ok:
+            if int(msg.current) == 3:
+                dest = self.fleet.tpos[self.index].copy()
+                dest[2] = self._global_to_enu(item.x, item.y, item.z, item.frame)[2]  # type: ignore[index]
+            self._guided_pos(dest, now)  # type: ignore[arg-type]
+        self.outbox.append(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                               0 if ok else 1, 0))
+
+    def _global_to_enu(self, lat_e7: int, lon_e7: int, alt_m: float, frame: int) -> NDArray[np.float64] | None:
+        """ENU position of a global target in a MAV_FRAME; None if the frame or values are invalid."""
+        if abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000 or not math.isfinite(alt_m):
+            return None
+        if frame in (0, 5, 2):
+            alt_amsl = alt_m
+        elif frame in (3, 6, 10, 11):  # terrain is flat at home altitude in the simulator
+            alt_amsl = float(self.geo.alt_m + self.home_enu[2] + alt_m)
+        else:
+            return None
+        if lat_e7 == 0 and lon_e7 == 0:
+            enu = self.fleet.pos[self.index].copy()
+            enu[2] = alt_amsl - self.geo.alt_m
+            return enu
+        return self.geo.to_enu(lat_e7 / 1e7, lon_e7 / 1e7, alt_amsl)
+
+    # ------------------------------------------------------------------ parameters
+
+    def _param_value(self, name: str, index: int) -> Any | None:
+        found = self.params.exposed(name)
+        if found is None:
+            return None
+        value, ptype = found
+        return mavlink.MAVLink_param_value_message(name.encode(), float(value), ptype, len(self.params), index)
+
+    def _queue_param_list(self) -> None:
+        self._param_queue = list(range(len(self.params)))
+
+    def _on_param_request_list(self, msg: Any, now: float) -> None:
+        self.text(SEV_INFO, self.config.firmware)
+        self.text(SEV_INFO, "SIM vehicle_sim")
+        self.text(SEV_INFO, "Frame: QUAD/X")
+        self._queue_param_list()
+
+    def _on_param_request_read(self, msg: Any, now: float) -> None:
+        index = int(msg.param_index)
+        name = self.params.by_index(index) if index >= 0 else _param_name(msg.param_id)
+        if name is None:
+            return
+        out = self._param_value(name, self.params.index_of(name) if name in self.params._by_exposed else index)
+        if out is not None:
+            self.outbox.append(out)
+
+    def _on_param_set(self, msg: Any, now: float) -> None:
+        name = _param_name(msg.param_id)
+        result = self.params.set_exposed(name, float(msg.param_value))
+        if result is None:
+            return
+        if result is False:
+            self.text(SEV_WARNING, "Param write denied")
+        self._apply_param_changes(now)
+        out = self._param_value(name, 65535)
+        if out is not None:
+            self.outbox.append(out)
+
+    def _apply_param_changes(self, now: float) -> None:
+        for name in self.params.changed:
+            if name.startswith("SR0_"):
+                group = next((g for g, (n, _) in STREAM_GROUPS.items() if name == f"SR0_{n}"), None)
+                if group is not None:
+                    self.streams.set_group_rate(group, self._p(name), now)
+            elif name.startswith("WPNAV_"):
+                self.wpnav_changed(name, now)
+        self.params.changed.clear()
+        self._apply_params()
+
+    def _on_request_data_stream(self, msg: Any, now: float) -> None:
+        rate = float(msg.req_message_rate) if int(msg.start_stop) else 0.0
+        self.streams.set_group_rate(int(msg.req_stream_id), rate, now)
+
+    def _on_timesync(self, msg: Any, now: float) -> None:
+        if int(msg.tc1) == 0:
+            self.outbox.append(mavlink.MAVLink_timesync_message(int(now * 1e9), int(msg.ts1)))
+
+    def _on_autopilot_version_request(self, msg: Any, now: float) -> None:
+        self._deferred.append(build_message(self, 148, now))
+
+    # ------------------------------------------------------------------ periodic update
+
+    _deferred: list[Any]
+
+    def update(self, now: float) -> None:
+        """Advance modes, failsafes and timers to ``now`` (simulated seconds since boot)."""
+        f, i = self.fleet, self.index
+        if self.outbox_deferred():
+            pass
+        if self.hold_until_s and now >= self.hold_until_s:
+            self.hold_until_s = 0.0
+            f.stuck[i] = False
+        if not self.ekf_ready:
+            self._boot(now)
+        if self.armed:
+            self._check_landing(now)
+            if self.mode is Mode.GUIDED:
+                self._guided_run(now)
+            elif self.mode is Mode.AUTO:
+                self.auto_run(now)
+            elif self.mode is Mode.RTL:
+                self._rtl_run(now)
+            elif self.mode is Mode.LAND:
+                self._land_run(now)
+        elif now >= self._next_prearm_text_s and self._booted_texts:
+            reason = self.prearm_failure()
+            if reason is not None:
+                self.text(SEV_CRITICAL, f"PreArm: {reason}")
+            self._next_prearm_text_s = now + 30.0
+        self._failsafe_gcs(now)
+        self._battery(now)
+        self.mission.handle_timeout(now)
+        self._drain_mission(now)
+        if self._param_queue:
+            batch, self._param_queue = self._param_queue[:40], self._param_queue[40:]
+            for k in batch:
+                name = self.params.by_index(k)
+                if name is not None:
+                    self.outbox.append(self._param_value(name, k))
+
+    def outbox_deferred(self) -> bool:
+        if self._deferred:
+            self.outbox.extend(m for m in self._deferred if m is not None)
+            self._deferred.clear()
+            return True
+        return False
+
+    def periodic(self, now: float) -> None:
+        """Queue HEARTBEAT (1 Hz), TIMESYNC (every 10 s) and every telemetry message that is due."""
+        if now >= self._next_heartbeat_s:
+            self.outbox.append(self._heartbeat())
+            self._next_heartbeat_s = now + 1.0
+        if now >= self._next_timesync_s:
+            self.outbox.append(mavlink.MAVLink_timesync_message(0, int(now * 1e9) + self.sysid))
+            self._next_timesync_s = now + 10.0
+        for msg_id in self.streams.due(now):
+            built = build_message(self, msg_id, now)
+            if built is not None:
+                self.outbox.append(built)
+
+    def _boot(self, now: float) -> None:
+        if not self._booted_texts and now >= 0.5:
+            self._booted_texts = True
+            self.text(SEV_INFO, "EKF3 IMU0 tilt alignment complete")
+            self.text(SEV_INFO, "EKF3 IMU0 MAG0 initial yaw alignment complete")
+            self._next_prearm_text_s = now
+        if now >= self.config.boot_s:
+            self.ekf_ready = True
+            self.text(SEV_INFO, "EKF3 IMU0 origin set")
+            self.text(SEV_INFO, "EKF3 IMU0 is using GPS")
+            olat, olon, oalt = self.geo.to_lla(self.origin_enu)
+            self.outbox.append(mavlink.MAVLink_gps_global_origin_message(
+                int(round(olat * 1e7)), int(round(olon * 1e7)), int(round(oalt * 1000)), int(now * 1e6)))
+            self._set_home(self.fleet.pos[self.index].copy(), now)
+
+    def _check_landing(self, now: float) -> None:
+        f, i = self.fleet, self.index
+        on_ground = f.pos[i, 2] <= 0.02 and abs(f.vel[i, 2]) < 0.3
+        if self.land_complete:
+            if (now - (self._landed_since_s or now) >= self._p("DISARM_DELAY") > 0
+                    and f.kind[i] == Guidance.GROUND):
+                self.text(SEV_INFO, "Auto disarm")
+                self.disarm(now)
+            return
+        if on_ground and (f.kind[i] == Guidance.VEL and f.vgoal[i, 2] < 0 or self._landing()):
+            if self._landed_since_s is None:
+                self._landed_since_s = now
+            elif now - self._landed_since_s >= 1.0:
+                self.land_complete = True
+                f.set_ground(i)
+                if self._landing():
+                    self.disarm(now)
+                self._landed_since_s = now
+        else:
+            self._landed_since_s = None
+
+    # ------------------------------------------------------------------ failsafes
+
+    def _failsafe_gcs(self, now: float) -> None:
+        enabled = int(self._p("FS_GCS_ENABLE"))
+        if self._gcs_last_s is None or enabled == 0:
+            return
+        lost = now - self._gcs_last_s > self._p("FS_GCS_TIMEOUT")
+        if lost and not self.failsafe_gcs:
+            self.failsafe_gcs = True
+            self.text(SEV_CRITICAL, "GCS Failsafe")
+            if not self.armed:
+                return
+            if self.land_complete:
+                self.disarm(now)
+            elif self.mode is Mode.AUTO and int(self._p("FS_OPTIONS")) & 2:
+                pass
+            elif enabled in (5, 4):
+                self.set_mode(Mode.LAND, now)
+                self._land_after_s = now + 4.0
+            elif enabled == 7:
+                self.set_mode(Mode.BRAKE, now)
+            else:
+                self.set_mode(Mode.RTL, now)
+        elif not lost and self.failsafe_gcs:
+            self.failsafe_gcs = False
+            self.text(SEV_CRITICAL, "GCS Failsafe Cleared")
+
+    def _battery(self, now: float) -> None:
+        dt = now - getattr(self, "_batt_last_s", now)
+        self._batt_last_s = now
+        flying = self.armed and not self.land_complete
+        self.battery_current_a = 15.0 if flying else (1.5 if self.armed else 0.5)
+        self.battery_consumed_mah += self.battery_current_a * dt / 3.6
+        frac = min(self.battery_consumed_mah / max(self._p("BATT_CAPACITY"), 1.0), 1.2)
+        self.battery_voltage_v = 12.6 - 2.4 * frac - 0.01 * self.battery_current_a
+        low_v = self._p("BATT_LOW_VOLT")
+        low = (low_v > 0 and self.battery_voltage_v < low_v) or (
+            0 < self._p("BATT_LOW_MAH") and self.battery_consumed_mah > self._p("BATT_CAPACITY") - self._p("BATT_LOW_MAH"))
+        if not low:
+            self._low_since_s = None
+            return
+        if self._low_since_s is None:
+            self._low_since_s = now
+        if not self.failsafe_battery and now - self._low_since_s >= self._p("BATT_LOW_TIMER"):
+            self.failsafe_battery = True
+            self.text(SEV_CRITICAL, f"Battery 1 is low {self.battery_voltage_v:.2f}V used "
+                                    f"{self.battery_consumed_mah:.0f} mAh")
+            action = int(self._p("BATT_FS_LOW_ACT"))
+            if self.armed and not self.land_complete:
+                if action == 1:
+                    self.set_mode(Mode.LAND, now)
+                elif action in (2, 3, 6):
+                    self.set_mode(Mode.RTL, now)
+                elif action == 7:
+                    self.set_mode(Mode.BRAKE, now)
+
+    def _on_set_mode(self, msg: Any, now: float) -> None:
+        if int(msg.base_mode) & 1:
+            self.set_mode(int(msg.custom_mode), now)
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]

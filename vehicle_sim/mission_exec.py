@@ -1,0 +1,432 @@
+"""AUTO mode: running the stored mission the way ArduCopter's mode_auto and AP_Mission do.
+
+Rules followed (ardupilot-behaviour.md §2-§4): a NAV item starts, then the DO items after it run
+at once (DO_CHANGE_SPEED completes immediately); a WAYPOINT with no delay whose next NAV item is a
+WAYPOINT/SPLINE/LOITER in the same altitude frame gets a *next leg* (pass-through, blended corner),
+otherwise the vehicle stops there and the waypoint counts once the profile has finished and the
+vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
+item the mission is COMPLETE and the vehicle holds in AUTO (or disarms if landed).
+SPLINE_WAYPOINT is flown as a blended straight waypoint (no Hermite spline), LOITER_TURNS as a
+LOITER_TIME of 0 s; both are documented deviations.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from utm_gcs.protocol import MissionItem, mavlink
+from vehicle_sim.dynamics import leg_limit
+from vehicle_sim.modes import Mode
+
+if TYPE_CHECKING:
+    from vehicle_sim.autopilot import Vehicle
+
+__all__ = ["AutoMixin", "NAV_COMMANDS"]
+
+NAV_COMMANDS = frozenset({16, 17, 18, 19, 20, 21, 22, 31, 82, 92, 93, 94})
+_PASS_THROUGH_NEXT = frozenset({16, 82, 17, 19, 94})
+_NAMES = {16: "WP", 17: "LoitUnlim", 18: "LoitTurns", 19: "LoitTime", 20: "RTL", 21: "Land", 22: "Takeoff",
+          31: "LoitAltitude", 82: "SplineWP", 93: "Delay", 94: "PayloadPlace", 112: "CondDelay", 113: "CondChangeAlt",
+          114: "CondDist", 115: "CondYaw", 177: "Jump", 178: "ChangeSpeed", 179: "SetHome", 201: "SetROI",
+          189: "LandStart", 183: "SetServo", 181: "SetRelay", 206: "SetCamTriggDst", 92: "GuidedEnable"}
+NOT_STARTED, ACTIVE, COMPLETE = 2, 3, 5
+
+
+def _alt_frame_class(frame: int) -> int:
+    return {0: 0, 5: 0, 2: 0, 3: 1, 6: 1, 10: 2, 11: 2}.get(frame, -1)
+
+
+class AutoMixin:
+    """The AUTO-mode part of :class:`~vehicle_sim.autopilot.Vehicle`."""
+
+    def _init_auto(self: Vehicle) -> None:
+        self.nav_seq = 0
+        self.mission_state = NOT_STARTED
+        self._resume_seq = 1
+        self._nav: MissionItem | None = None
+        self._nav_stage = ""
+        self._nav_dest: NDArray[np.float64] | None = None
+        self._nav_arrived_s: float | None = None
+        self._nav_pass_through = False
+        self._preloaded_seq = 0
+        self._jump_counts: dict[int, int] = {}
+        self.speed_override: dict[int, float] = {}
+        self._pending_speed: dict[int, float] = {}
+        self._paused = False
+
+    @property
+    def mission_active(self: Vehicle) -> bool:
+        return self.mission_state == ACTIVE
+
+    def mission_state_code(self: Vehicle) -> int:
+        if not self.mission.items:
+            return 1
+        return self.mission_state
+
+    def auto_landing(self: Vehicle) -> bool:
+        return self.mode is Mode.AUTO and self.mission_active and self._nav_stage in ("land", "rtl_land")
+
+    def _auto_init_failure(self: Vehicle) -> str | None:
+        if not self.armed:
+            return None
+        if not self.mission.items:
+            return "init failed"
+        if self.land_complete and not self._starts_with_takeoff():
+            self.text(2, "Auto: Missing Takeoff Cmd")
+            return "init failed"
+        return None
+
+    def _starts_with_takeoff(self: Vehicle) -> bool:
+        for item in self.mission.items:
+            if item.command == 22:
+                return True
+            if item.command in NAV_COMMANDS and item.command != 93:
+                return False
+        return False
+
+    def _enter_auto(self: Vehicle, now: float) -> None:
+        self.speed_override = {}
+        self._pending_speed = {}
+        self._paused = False
+        if not self.armed:
+            return
+        if self.land_complete:
+            self.auto_armed = self.auto_armed and bool(int(self._p("AUTO_OPTIONS")) & 2)
+            if not self.auto_armed:
+                return  # waits for MISSION_START (or pilot throttle)
+        self.start_or_resume_mission(now)
+
+    def _exit_auto(self: Vehicle) -> None:
+        if self.mission_state == ACTIVE:
+            self._resume_seq = max(self.nav_seq, 1)
+            self.mission_state = NOT_STARTED
+        self.fleet.clear_next_leg(self.index)
+
+    def start_or_resume_mission(self: Vehicle, now: float) -> None:
+        if not self.mission.items:
+            return
+        restart = int(self._p("MIS_RESTART")) == 1 or self.mission_state == COMPLETE
+        seq = 1 if restart else min(max(self._resume_seq, 1), len(self.mission.items))
+        self._jump_counts = {}
+        self.mission_state = ACTIVE
+        self._begin_at(seq, now)
+
+    def _item(self: Vehicle, seq: int) -> MissionItem:
+        return self.mission.items[seq - 1]
+
+    def _begin_at(self: Vehicle, seq: int, now: float) -> None:
+        """Run DO items from ``seq`` up to the first NAV item, then start that NAV item."""
+        n = len(self.mission.items)
+        while seq <= n and self._item(seq).command not in NAV_COMMANDS:
+            seq = self._run_do(seq, now)
+        if seq > n:
+            self._complete(now)
+            return
+        self._start_nav(seq, now)
+
+    def _run_do(self: Vehicle, seq: int, now: float) -> int:
+        """Execute the DO/CONDITION item ``seq``; return the seq to look at next."""
+        item = self._item(seq)
+        if item.command == 177:  # DO_JUMP
+            target, repeat = int(item.param1), int(item.param2)
+            done = self._jump_counts.get(seq, 0)
+            if 1 <= target <= len(self.mission.items) and (repeat < 0 or done < repeat):
+                self._jump_counts[seq] = done + 1
+                return target
+            return seq + 1
+        self.text(6, f"Mission: {seq} {_NAMES.get(item.command, 'Cmd')}")
+        if item.command == 178:
+            if item.param2 > 0:
+                self.change_speed(int(item.param1), float(item.param2), now, from_mission=True)
+        self._reached(seq, announce=False)
+        return seq + 1
+
+    def _reached(self: Vehicle, seq: int, *, announce: bool = True) -> None:
+        if announce:
+            self.text(6, f"Reached command #{seq}")
+        self.outbox.append(mavlink.MAVLink_mission_item_reached_message(seq))
+
+    def _next_nav(self: Vehicle, seq: int, *, peek: bool) -> int | None:
+        """The seq of the NAV item after ``seq`` (following DO_JUMPs); DO items passed are not run."""
+        n = len(self.mission.items)
+        counts = dict(self._jump_counts)
+        j, hops = seq + 1, 0
+        while j <= n and hops < 1000:
+            hops += 1
+            item = self._item(j)
+            if item.command in NAV_COMMANDS:
+                if not peek:
+                    self._jump_counts = counts
+                return j
+            if item.command == 177:
+                target, repeat = int(item.param1), int(item.param2)
+                if 1 <= target <= n and (repeat < 0 or counts.get(j, 0) < repeat):
+                    counts[j] = counts.get(j, 0) + 1
+                    j = target
+                    continue
+            j += 1
+        return None
+
+    def _loc(self: Vehicle, item: MissionItem) -> NDArray[np.float64]:
+        """ENU destination of a positional item (lat = lon = 0: current/previous; alt = 0: previous alt)."""
+        prev = self._nav_dest if self._nav_dest is not None else self.fleet.pos[self.index].copy()
+        if item.x == 0 and item.y == 0:
+            dest = prev.copy()
+        else:
+            enu = self._global_to_enu(item.x, item.y, item.z if item.z != 0 else 0.0, item.frame)
+            dest = enu if enu is not None else prev.copy()
+        if item.z == 0:
+            dest[2] = prev[2]
+        else:
+            enu = self._global_to_enu(0, 0, item.z, item.frame)
+            if enu is not None:
+                dest[2] = enu[2]
+        return dest
+
+    def _limits_to(self: Vehicle, start: NDArray[np.float64], dest: NDArray[np.float64]) -> tuple[float, float, float]:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        spd = self.speed_override.get(0, spd)
+        up = self.speed_override.get(2, up)
+        dn = self.speed_override.get(3, dn)
+        u = dest - start
+        n = float(np.linalg.norm(u))
+        u = u / n if n > 1e-9 else np.zeros(3)
+        return leg_limit(u, spd, up, dn), leg_limit(u, acc, acc_z, acc_z), jerk
+
+    def _start_nav(self: Vehicle, seq: int, now: float) -> None:
+        f, i = self.fleet, self.index
+        item = self._item(seq)
+        self.nav_seq = seq
+        self._nav = item
+        self._nav_arrived_s = None
+        self._nav_pass_through = False
+        self.text(6, f"Mission: {seq} {_NAMES.get(item.command, 'Cmd')}")
+        cmd = item.command
+        if cmd == 22:  # TAKEOFF: vertical climb to the item's altitude (lat/lon ignored)
+            alt = self._loc(MissionItem(16, frame=item.frame, z=item.z or 1.0))[2]
+            if self.land_complete:
+                alt = max(alt, f.pos[i, 2] + 1.0)
+            self._nav_stage = "takeoff"
+            dest = f.pos[i].copy()
+            dest[2] = alt
+            self._nav_dest = dest
+            if f.pos[i, 2] >= alt - 0.1 and not self.land_complete:
+                self._nav_done(now)
+                return
+            self._start_takeoff(alt, now)
+        elif cmd in (16, 82, 17, 18, 19, 31, 94):
+            dest = self._loc(item)
+            self._nav_stage = "wp"
+            if self._preloaded_seq != seq:
+                vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk)
+            self._preloaded_seq = 0
+            self._nav_dest = dest
+            self._attach_next_leg(seq, item, dest)
+        elif cmd == 21:  # LAND
+            self._nav_dest = self._loc(item) if (item.x or item.y) else f.pos[i].copy()
+            if item.x or item.y:
+                dest = self._nav_dest.copy()
+                dest[2] = f.tpos[i, 2]
+                vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk)
+                self._nav_stage = "land_approach"
+            else:
+                self._nav_stage = "land"
+                self._land_begin(now, 0.0)
+        elif cmd == 20:
+            self._nav_stage = "rtl"
+            self._rtl_begin(now)
+        elif cmd == 93:  # NAV_DELAY: param1 seconds
+            self._nav_stage = "delay"
+            self._nav_arrived_s = now
+            self._hold(now)
+        else:  # NAV_GUIDED_ENABLE and anything else: skipped
+            self.text(4, f"Skipping invalid cmd #{cmd}")
+            self._nav_done(now)
+            return
+        # DO items after this NAV item run now
+        j = seq + 1
+        while j <= len(self.mission.items) and self._item(j).command not in NAV_COMMANDS:
+            if self._item(j).command == 177:
+                break
+            j = self._run_do(j, now)
+
+    def _attach_next_leg(self: Vehicle, seq: int, item: MissionItem, dest: NDArray[np.float64]) -> None:
+        f, i = self.fleet, self.index
+        nxt = self._next_nav(seq, peek=True)
+        if (item.command not in (16, 82) or int(item.param1) > 0 or nxt is None
+                or self._item(nxt).command not in _PASS_THROUGH_NEXT
+                or _alt_frame_class(self._item(nxt).frame) != _alt_frame_class(item.frame)):
+            f.clear_next_leg(i)
+            return
+        saved = self._nav_dest
+        self._nav_dest = dest
+        nxt_dest = self._loc(self._item(nxt))
+        self._nav_dest = saved
+        vmax, amax, _ = self._limits_to(dest, nxt_dest)
+        f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self.speeds()[6])
+        self._nav_pass_through = bool(f.has_next[i])
+
+    def auto_run(self: Vehicle, now: float) -> None:
+        """Check the current NAV item for completion (called every autopilot step while armed in AUTO)."""
+        if not self.mission_active or self._nav is None:
+            return
+        f, i = self.fleet, self.index
+        stage = self._nav_stage
+        if stage == "takeoff":
+            if self._takeoff_done():
+                self._nav_done(now)
+        elif stage == "wp":
+            if self._nav_pass_through and f.promoted[i]:
+                f.promoted[i] = False
+                nxt = self._next_nav(self.nav_seq, peek=True)
+                self._preloaded_seq = nxt or 0
+                self._nav_done(now)
+                return
+            if not self._nav_pass_through and f.leg_finished(i):
+                if self._nav_arrived_s is None:
+                    assert self._nav_dest is not None
+                    if np.linalg.norm(f.pos[i] - self._nav_dest) > self.speeds()[6]:
+                        return
+                    self._nav_arrived_s = now
+                cmd = self._nav.command
+                delay = int(self._nav.param1) if cmd in (16, 82, 19) else 0
+                if cmd == 17:
+                    return  # LOITER_UNLIM: forever
+                if math.floor(now - self._nav_arrived_s) >= delay:
+                    self._nav_done(now)
+        elif stage == "land_approach":
+            if f.leg_finished(i):
+                self._nav_stage = "land"
+                self._land_begin(now, 0.0)
+        elif stage == "land":
+            self._land_run(now)
+        elif stage == "rtl":
+            self._rtl_run(now)
+        elif stage == "delay":
+            if now - (self._nav_arrived_s or now) >= self._nav.param1:
+                self._nav_done(now)
+
+    def _nav_done(self: Vehicle, now: float) -> None:
+        seq = self.nav_seq
+        self._reached(seq)
+        nxt = self._next_nav(seq, peek=False)
+        if nxt is None:
+            self._complete(now)
+            return
+        if self._preloaded_seq and self._preloaded_seq != nxt:
+            self._preloaded_seq = 0
+        self._start_nav(nxt, now)
+
+    def _complete(self: Vehicle, now: float) -> None:
+        self.mission_state = COMPLETE
+        self._nav_stage = "complete"
+        self.text(6, "Mission complete")  # *unverified* wording; ArduPilot logs the completion
+        if self.armed and self.land_complete:
+            self.disarm(now)
+        elif self.armed and self.fleet.kind[self.index] != 1:
+            self._hold(now)
+
+    def _mission_changed(self: Vehicle, now: float) -> None:
+        if not self.mission.items:
+            self.mission_state = NOT_STARTED
+            self._resume_seq = 1
+            return
+        if self.mode is Mode.AUTO and self.mission_active and self._nav_stage == "wp":
+            self.text(6, "Auto mission changed, restarted command")
+            self._preloaded_seq = 0
+            self._begin_at(min(self.nav_seq, len(self.mission.items)), now)
+        elif self.mission_state == COMPLETE:
+            self.mission_state = NOT_STARTED
+
+    def set_current(self: Vehicle, seq: int, now: float, *, resume: bool = False) -> bool:
+        n = len(self.mission.items)
+        if seq < 0 or seq > n or n == 0:
+            return False
+        seq = max(seq, 1)
+        if self.mode is Mode.AUTO and self.mission_active:
+            self._preloaded_seq = 0
+            self._begin_at(seq, now)
+        else:
+            self._resume_seq = seq
+            self.nav_seq = seq
+            if resume and self.mission_state == COMPLETE:
+                self.mission_state = NOT_STARTED
+        return True
+
+    def _on_mission_set_current(self: Vehicle, msg: Any, now: float) -> None:
+        seq = int(msg.seq)
+        if self.set_current(seq, now):
+            self.outbox.append(mavlink.MAVLink_mission_current_message(
+                seq, len(self.mission.items), self.mission_state_code(), 1 if self.mode is Mode.AUTO else 0))
+
+    def pause_continue(self: Vehicle, resume: bool, now: float) -> bool:
+        f, i = self.fleet, self.index
+        if not resume:
+            if self.mode is Mode.AUTO and self._nav_stage != "wp":
+                return False
+            self._paused = True
+            self._pause_dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
+            self._hold(now)
+            return True
+        if not self._paused:
+            return True
+        self._paused = False
+        if self.mode is Mode.AUTO and self._nav_dest is not None:
+            vmax, amax, jerk = self._limits_to(f.tpos[i], self._nav_dest)
+            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk)
+            self._attach_next_leg(self.nav_seq, self._nav, self._nav_dest)  # type: ignore[arg-type]
+        return True
+
+    def change_speed(self: Vehicle, kind: int, speed_m_s: float, now: float, *, from_mission: bool) -> None:
+        """DO_CHANGE_SPEED: kind 0/1 horizontal, 2 climb, 3 descent (§4)."""
+        axis = 0 if kind in (0, 1) else kind
+        f, i = self.fleet, self.index
+        if self.mode is Mode.GUIDED:
+            g = self.guided
+            if axis == 0:
+                g.speed_xy = speed_m_s
+            elif axis == 2:
+                g.speed_up = speed_m_s
+            else:
+                g.speed_dn = speed_m_s
+            if g.submode == "pos" and g.pos_enu is not None:
+                self._guided_pos(g.pos_enu, now)
+                self.guided.speed_xy, self.guided.speed_up, self.guided.speed_dn = g.speed_xy, g.speed_up, g.speed_dn
+            return
+        if self.mode is Mode.RTL or (self.mode is Mode.AUTO and self._nav_stage == "rtl"):
+            if axis == 0 and speed_m_s >= 0.1:
+                self._rtl_speed = speed_m_s
+                self._retarget_current_leg(axis)
+            return
+        self.speed_override[axis] = speed_m_s
+        if axis == 0 and speed_m_s < 0.1:
+            return  # accepted but not applied to the legs (§4 clamps)
+        self._retarget_current_leg(axis)
+
+    def _retarget_current_leg(self: Vehicle, axis: int) -> None:
+        """Push the new maximum into the current and next legs, unless braking into a stop (§4)."""
+        f, i = self.fleet, self.index
+        if f.kind[i] != 1 or self._nav_stage not in ("wp", "land_approach", "rtl"):
+            return
+        u = f.leg_u[i]
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        xy = self._rtl_speed if self._nav_stage == "rtl" or self.mode is Mode.RTL else self.speed_override.get(0, spd)
+        vmax = leg_limit(u, xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
+        stopping = not f.has_next[i]
+        if not (stopping and f.braking(i)):
+            f.vmax[i] = vmax
+        if f.has_next[i]:
+            f.vmax2[i] = leg_limit(f.nxt_u[i], xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
+
+    def wpnav_changed(self: Vehicle, name: str, now: float) -> None:
+        """A live WPNAV_* change: SPEED applies when no override is active; SPEED_UP/DN always."""
+        if name == "WPNAV_SPEED" and 0 in self.speed_override:
+            return
+        if self.mode is Mode.AUTO and self.mission_active:
+            self._retarget_current_leg(0)

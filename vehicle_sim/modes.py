@@ -1,0 +1,80 @@
+"""ArduCopter flight modes: numbers, names and the rules the simulator applies to each.
+
+The table is data: ``MODE_RULES[mode]`` says whether the mode can be armed in (from a GCS), whether
+it needs a position estimate, whether the simulator flies it, and whether its horizontal position
+controller runs (HEARTBEAT's GUIDED_ENABLED bit). Numbers are ArduCopter/mode.h.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+__all__ = ["MODE_RULES", "Mode", "ModeRule"]
+
+
+class Mode(enum.IntEnum):
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    CIRCLE = 7
+    LAND = 9
+    DRIFT = 11
+    SPORT = 13
+    FLIP = 14
+    AUTOTUNE = 15
+    POSHOLD = 16
+    BRAKE = 17
+    THROW = 18
+    AVOID_ADSB = 19
+    GUIDED_NOGPS = 20
+    SMART_RTL = 21
+    FLOWHOLD = 22
+    FOLLOW = 23
+    ZIGZAG = 24
+    SYSTEMID = 25
+    AUTOROTATE = 26
+    AUTO_RTL = 27
+    TURTLE = 28
+
+
+@dataclass(frozen=True, slots=True)
+class ModeRule:
+    armable: bool
+    needs_position: bool
+    implemented: bool
+    position_controlled: bool
+
+
+MODE_RULES: dict[Mode, ModeRule] = {
+    Mode.STABILIZE: ModeRule(True, False, True, False),
+    Mode.ACRO: ModeRule(True, False, False, False),
+    Mode.ALT_HOLD: ModeRule(True, False, True, False),
+    Mode.AUTO: ModeRule(False, True, True, True),
+    Mode.GUIDED: ModeRule(True, True, True, True),
+    Mode.LOITER: ModeRule(True, True, True, True),
+    Mode.RTL: ModeRule(False, True, True, True),
+    Mode.CIRCLE: ModeRule(False, True, False, True),
+    Mode.LAND: ModeRule(False, False, True, True),
+    Mode.DRIFT: ModeRule(True, True, False, False),
+    Mode.SPORT: ModeRule(True, False, False, False),
+    Mode.FLIP: ModeRule(False, False, False, False),
+    Mode.AUTOTUNE: ModeRule(False, False, False, False),
+    Mode.POSHOLD: ModeRule(True, True, True, True),
+    Mode.BRAKE: ModeRule(False, True, True, True),
+    Mode.THROW: ModeRule(True, True, False, True),
+    Mode.AVOID_ADSB: ModeRule(False, True, False, True),
+    Mode.GUIDED_NOGPS: ModeRule(True, False, False, False),
+    Mode.SMART_RTL: ModeRule(False, True, False, True),
+    Mode.FLOWHOLD: ModeRule(True, False, False, False),
+    Mode.FOLLOW: ModeRule(False, True, False, True),
+    Mode.ZIGZAG: ModeRule(True, True, False, True),
+    Mode.SYSTEMID: ModeRule(False, False, False, False),
+    Mode.AUTOROTATE: ModeRule(False, False, False, False),
+    Mode.AUTO_RTL: ModeRule(False, True, False, True),
+    Mode.TURTLE: ModeRule(False, False, False, False),
+}

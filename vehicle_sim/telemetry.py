@@ -1,0 +1,220 @@
+"""Telemetry streams of one simulated vehicle: stream groups, message intervals, message builders.
+
+ArduCopter's defaults are 0 Hz for every group, so nothing but HEARTBEAT (1 Hz) and event messages
+flows until a GCS asks (REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, SRn_* parameters, REQUEST_MESSAGE).
+A REQUEST_DATA_STREAM overwrites the intervals of every message in its group. The simulator keeps
+one set of rates per vehicle (ArduPilot keeps one per link); see README.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from utm_gcs.protocol import mavlink
+
+if TYPE_CHECKING:
+    from vehicle_sim.autopilot import Vehicle
+
+__all__ = ["STREAM_GROUPS", "Streams", "build_message"]
+
+# MAV_DATA_STREAM id -> (SRn suffix, message ids)
+STREAM_GROUPS: dict[int, tuple[str, tuple[int, ...]]] = {
+    1: ("RAW_SENS", ()),
+    2: ("EXT_STAT", (1, 42, 24, 62, 87)),
+    3: ("RC_CHAN", ()),
+    4: ("RAW_CTRL", ()),
+    6: ("POSITION", (33, 32)),
+    10: ("EXTRA1", (30,)),
+    11: ("EXTRA2", (74,)),
+    12: ("EXTRA3", (2, 147, 193)),
+}
+_EXTRA_INTERVAL_IDS = (31, 242, 245, 85, 230, 148)  # accepted by SET_MESSAGE_INTERVAL only
+G = 9.80665
+
+
+class Streams:
+    """Per-message intervals (seconds of simulated time) and their next due times."""
+
+    def __init__(self) -> None:
+        self.interval_s: dict[int, float] = {}
+        self.next_due_s: dict[int, float] = {}
+        self.earliest_s = math.inf
+
+    @staticmethod
+    def known(msg_id: int) -> bool:
+        return any(msg_id in ids for _, ids in STREAM_GROUPS.values()) or msg_id in _EXTRA_INTERVAL_IDS
+
+    def set_interval(self, msg_id: int, interval_s: float | None, now: float) -> None:
+        if interval_s is None or interval_s <= 0:
+            self.interval_s.pop(msg_id, None)
+            self.next_due_s.pop(msg_id, None)
+        else:
+            self.interval_s[msg_id] = interval_s
+            self.next_due_s[msg_id] = now
+        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
+
+    def set_group_rate(self, stream_id: int, rate_hz: float, now: float) -> None:
+        groups = [g for g in STREAM_GROUPS if g != 0] if stream_id == 0 else [stream_id]
+        for group in groups:
+            if group not in STREAM_GROUPS:
+                continue
+            for msg_id in STREAM_GROUPS[group][1]:
+                self.set_interval(msg_id, 1.0 / rate_hz if rate_hz > 0 else None, now)
+
+    def due(self, now: float) -> list[int]:
+        if now < self.earliest_s:
+            return []
+        out = []
+        for msg_id, t in self.next_due_s.items():
+            if now >= t:
+                out.append(msg_id)
+                interval = self.interval_s[msg_id]
+                self.next_due_s[msg_id] = t + interval if now - t < interval else now + interval
+        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
+        return out
+
+
+def build_message(v: Vehicle, msg_id: int, now: float) -> Any | None:
+    """The message ``msg_id`` describing vehicle ``v`` at ``now``, or None if it has none to give."""
+    builder = _BUILDERS.get(msg_id)
+    return None if builder is None else builder(v, now)
+
+
+def _boot_ms(now: float) -> int:
+    return int(now * 1000.0) & 0xFFFFFFFF
+
+
+def _global_position_int(v: Vehicle, now: float) -> Any:
+    lat, lon, alt = v.lla
+    vel = v.fleet.vel[v.index]
+    hdg = int(math.degrees(v.fleet.yaw_rad[v.index]) * 100) % 36000
+    return mavlink.MAVLink_global_position_int_message(
+        _boot_ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+        int(round(v.rel_alt_m * 1000)), _i16(vel[1] * 100), _i16(vel[0] * 100), _i16(-vel[2] * 100), hdg)
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x))))
+
+
+def _local_position_ned(v: Vehicle, now: float) -> Any | None:
+    if not v.ekf_ready:
+        return None
+    p = v.fleet.pos[v.index] - v.origin_enu
+    vel = v.fleet.vel[v.index]
+    return mavlink.MAVLink_local_position_ned_message(_boot_ms(now), p[1], p[0], -p[2], vel[1], vel[0], -vel[2])
+
+
+def _attitude(v: Vehicle, now: float) -> Any:
+    roll, pitch, yaw = v.attitude_rad()
+    return mavlink.MAVLink_attitude_message(_boot_ms(now), roll, pitch, yaw, 0.0, 0.0, 0.0)
+
+
+def _attitude_quaternion(v: Vehicle, now: float) -> Any:
+    roll, pitch, yaw = v.attitude_rad()
+    cr, sr, cp, sp, cy, sy = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2),
+                              math.cos(yaw / 2), math.sin(yaw / 2))
+    return mavlink.MAVLink_attitude_quaternion_message(
+        _boot_ms(now), cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
+
+
+def _vfr_hud(v: Vehicle, now: float) -> Any:
+    vel = v.fleet.vel[v.index]
+    gs = float(np.hypot(vel[0], vel[1]))
+    hdg = int(math.degrees(v.fleet.yaw_rad[v.index])) % 360
+    throttle = 0 if not v.armed else int(min(100, 40 + 5 * v.fleet.acc[v.index][2]))
+    return mavlink.MAVLink_vfr_hud_message(gs, gs, hdg, throttle, float(v.lla[2]), float(vel[2]))
+
+
+_SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 65536 | 0x200000 | 0x2000000 | 0x10000000
+
+
+def _sys_status(v: Vehicle, now: float) -> Any:
+    health = _SENSORS
+    if not v.ekf_ready:
+        health &= ~(32 | 0x200000)
+    if v.prearm_failure() is not None:
+        health &= ~0x10000000
+    return mavlink.MAVLink_sys_status_message(
+        _SENSORS, _SENSORS, health, 200, int(v.battery_voltage_v * 1000), int(v.battery_current_a * 100),
+        v.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def _gps_raw_int(v: Vehicle, now: float) -> Any:
+    lat, lon, alt = v.lla
+    vel = v.fleet.vel[v.index]
+    fix = 3 if v.ekf_ready else 1
+    cog = int(math.degrees(math.atan2(vel[0], vel[1])) * 100) % 36000
+    return mavlink.MAVLink_gps_raw_int_message(
+        int(now * 1e6), fix, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), 121, 200,
+        int(np.hypot(vel[0], vel[1]) * 100), cog, 10 if v.ekf_ready else 0, 0, 300, 500, 40, 0, 0)
+
+
+def _mission_current(v: Vehicle, now: float) -> Any:
+    return mavlink.MAVLink_mission_current_message(v.nav_seq, len(v.mission.items), v.mission_state_code(),
+                                                   1 if v.mode.name == "AUTO" else 0)
+
+
+def _nav_controller_output(v: Vehicle, now: float) -> Any:
+    dist, bearing, alt_err, xtrack = v.nav_errors()
+    roll, pitch, yaw = v.attitude_rad()
+    return mavlink.MAVLink_nav_controller_output_message(
+        math.degrees(roll), math.degrees(pitch), int(math.degrees(yaw)), int(bearing), min(int(dist), 65535),
+        alt_err, 0.0, xtrack)
+
+
+def _position_target_global_int(v: Vehicle, now: float) -> Any:
+    lat, lon, alt = v.target_lla()
+    return mavlink.MAVLink_position_target_global_int_message(
+        _boot_ms(now), 0, 0xFF8, int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def _system_time(v: Vehicle, now: float) -> Any:
+    unix_us = int((v.unix_epoch_s + now) * 1e6) if v.ekf_ready else 0
+    return mavlink.MAVLink_system_time_message(unix_us, _boot_ms(now))
+
+
+def _battery_status(v: Vehicle, now: float) -> Any:
+    cells = [int(v.battery_voltage_v * 1000)] + [65535] * 9
+    return mavlink.MAVLink_battery_status_message(
+        0, 1, 3, 2500, cells, int(v.battery_current_a * 100), int(v.battery_consumed_mah), -1,
+        v.battery_remaining_pct, 0, 0, [0, 0, 0, 0], 0, 0)
+
+
+def _ekf_status_report(v: Vehicle, now: float) -> Any:
+    flags = 831 if v.ekf_ready else 1
+    return mavlink.MAVLink_ekf_status_report_message(flags, 0.02, 0.03, 0.02, 0.01, 0.0, 0.0)
+
+
+def _home_position(v: Vehicle, now: float) -> Any | None:
+    if v.home_lla is None:
+        return None
+    lat, lon, alt = v.home_lla
+    return mavlink.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                                 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
+
+
+def _extended_sys_state(v: Vehicle, now: float) -> Any:
+    return mavlink.MAVLink_extended_sys_state_message(0, v.landed_state())
+
+
+def _autopilot_version(v: Vehicle, now: float) -> Any:
+    # MISSION_FLOAT, PARAM_FLOAT, MISSION_INT, COMMAND_INT, SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED,
+    # SET_POSITION_TARGET_GLOBAL_INT, FLIGHT_TERMINATION, COMPASS_CALIBRATION, MAVLINK2. No FTP, TERRAIN,
+    # MISSION_FENCE or MISSION_RALLY bits: the simulator does not implement those.
+    caps = 1 | 2 | 4 | 8 | 64 | 128 | 256 | 2048 | 4096 | 8192
+    version = (4 << 24) | (6 << 16) | (2 << 8) | 255
+    return mavlink.MAVLink_autopilot_version_message(
+        caps, version, 0, 0, 0, list(b"5ee0b3a3"), [0] * 8, [0] * 8, 0x1209, 0x5740, v.sysid, [0] * 18)
+
+
+_BUILDERS = {
+    1: _sys_status, 2: _system_time, 24: _gps_raw_int, 30: _attitude, 31: _attitude_quaternion,
+    32: _local_position_ned, 33: _global_position_int, 42: _mission_current, 62: _nav_controller_output,
+    74: _vfr_hud, 87: _position_target_global_int, 147: _battery_status, 148: _autopilot_version,
+    193: _ekf_status_report, 242: _home_position, 245: _extended_sys_state,
+}
