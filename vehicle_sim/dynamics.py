@@ -28,7 +28,7 @@ import enum
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Fleet", "Guidance", "leg_limit", "stopping_speed"]
+__all__ = ["Fleet", "Guidance", "leg_limit", "stopping_distance", "stopping_speed"]
 
 G_M_S2 = 9.80665
 _K_PROFILE = 2.5  # 1/s: gain of the along-track speed loop
@@ -70,16 +70,42 @@ def leg_limit(u: NDArray[np.float64], lim_xy: float, lim_up: float, lim_dn: floa
     return float(lim)
 
 
+def stopping_distance(v: NDArray[np.float64], a: NDArray[np.float64], amax: NDArray[np.float64],
+                      jerk: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance (m) of the shortest jerk-limited stop from speed ``v`` and acceleration ``a``.
+
+    Three phases: jerk -J down to a peak deceleration a_p (-amax, or less when the speed is low:
+    a_p = -sqrt((a² + 2Jv)/2)), hold a_p, jerk +J back to zero as the speed reaches zero.
+    """
+    a_p = -np.minimum(np.sqrt(np.maximum((a * a + 2.0 * jerk * v) / 2.0, 0.0)), amax)
+    t1 = np.maximum(a - a_p, 0.0) / jerk
+    s1 = v * t1 + a * t1**2 / 2.0 - jerk * t1**3 / 6.0
+    v1 = v + (a + a_p) / 2.0 * t1
+    t3 = -a_p / jerk
+    t2 = np.maximum(v1 - a_p * a_p / (2.0 * jerk), 0.0) / np.maximum(-a_p, 1e-9)
+    s2 = v1 * t2 + a_p * t2**2 / 2.0
+    v2 = v1 + a_p * t2
+    s3 = v2 * t3 + a_p * t3**2 / 2.0 + jerk * t3**3 / 6.0
+    return s1 + s2 + np.maximum(s3, 0.0)
+
+
 def _profile(s, v, a, length, vmax, amax, jerk, dt):  # type: ignore[no-untyped-def]
-    """One step of the along-track profile for arrays of legs; returns new (s, v, a)."""
-    d = length - s - v * dt
-    v_lim = np.minimum(vmax, stopping_speed(d, amax, jerk))
+    """One step of the along-track profile for arrays of legs; returns new (s, v, a).
+
+    Bang-bang on jerk around the braking boundary: brake (jerk -J towards -amax) once the
+    remaining distance is within the shortest jerk-limited stopping distance of the present state,
+    otherwise steer the speed to ``vmax`` (predicting the speed gained while the acceleration
+    returns to zero, so ``vmax`` is not overshot).
+    """
+    d = length - s
+    brake = d <= stopping_distance(v, a, amax, jerk) + v * dt
     v_pred = v + a * np.abs(a) / (2.0 * jerk)
-    a_des = np.clip((v_lim - v_pred) * _K_PROFILE, -amax, amax)
+    a_des = np.where(brake, -amax, np.clip((vmax - v_pred) * _K_PROFILE, -amax, amax))
     a_new = a + np.clip(a_des - a, -jerk * dt, jerk * dt)
     v_new = np.maximum(v + 0.5 * (a + a_new) * dt, 0.0)
+    a_new = np.where(v_new <= 0.0, np.maximum(a_new, 0.0), a_new)
     s_new = np.minimum(s + 0.5 * (v + v_new) * dt, length)
-    arrived = (length - s_new < 0.01) & (v_new < 0.05)
+    arrived = (length - s_new < 0.02) & (v_new < 0.1)
     return (np.where(arrived, length, s_new), np.where(arrived, 0.0, v_new), np.where(arrived, 0.0, a_new))
 
 
@@ -202,9 +228,9 @@ class Fleet:
 
     def braking(self, i: int) -> bool:
         """True once the current leg follows its braking curve (its speed limit is below vmax)."""
-        d = np.array([self.leg_len[i] - self.s[i]])
-        vs = stopping_speed(d, self.amax[i : i + 1], self.jerk[i : i + 1])[0]
-        return bool(vs < self.vmax[i] and vs <= self.v[i] + 0.05)
+        sl = slice(i, i + 1)
+        d_stop = stopping_distance(self.v[sl], self.a[sl], self.amax[sl], self.jerk[sl])[0]
+        return bool(self.leg_len[i] - self.s[i] <= d_stop + 0.5)
 
     # ---------------------------------------------------------------- the step (all vehicles)
 
@@ -289,7 +315,9 @@ class Fleet:
         err_p = self.tpos - self.pos
         err_v = self.tvel - self.vel
         self.integ = np.clip(self.integ + err_p * dt, -5.0, 5.0)
-        cmd = self.tacc + _KP * err_p + _KD * err_v + _KI * self.integ
+        cmd = self.tacc + _KP * err_p + _KD * err_v
+        if self.wind_active:  # the integrator only has a steady disturbance to remove when there is one
+            cmd += _KI * self.integ
         h = np.linalg.norm(cmd[:, :2], axis=1)
         lim = G_M_S2 * np.tan(self.angle_max_rad)
         cmd[:, :2] *= np.minimum(1.0, lim / np.maximum(h, 1e-9))[:, None]
