@@ -335,6 +335,8 @@ class Vehicle(AutoMixin):
         return ACCEPTED if self.pause_continue(int(p[0]) == 1, now) else FAILED
 
     def _cmd_set_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            return DENIED
         msg_id, interval_us = int(p[0]), p[1]
         if p[2] != 0 or not Streams.known(msg_id):
             return DENIED
@@ -347,6 +349,8 @@ class Vehicle(AutoMixin):
         return ACCEPTED
 
     def _cmd_get_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not (math.isfinite(p[0]) and 0 <= p[0] <= 65535):
+            return DENIED
         msg_id = int(p[0])
         interval = self.streams.interval_s.get(msg_id)
         us = 1_000_000 if msg_id == 0 else (int(interval * 1e6) if interval else 0)
@@ -354,6 +358,8 @@ class Vehicle(AutoMixin):
         return ACCEPTED
 
     def _cmd_request_message(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not math.isfinite(p[0]):
+            return FAILED
         msg_id = int(p[0])
         if msg_id == 0:
             self.outbox.append(self._heartbeat())

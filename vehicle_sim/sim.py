@@ -10,6 +10,7 @@ packed output, several MAVLink frames per datagram as ArduPilot does over UDP.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -66,6 +67,7 @@ class Simulation:
         self.config = config
         self.time_s = 0.0
         self.steps = 0
+        self.errors = 0
         to = math.radians(config.wind_from_deg + 180.0)
         wind = np.array([math.sin(to), math.cos(to), 0.0]) * config.wind_m_s
         self.fleet = Fleet(config.count, rng=np.random.default_rng(config.seed), wind_m_s=wind,
@@ -86,7 +88,10 @@ class Simulation:
         targets = self.vehicles if index is None else [self.vehicles[index]]
         for msg in messages:
             for v in targets:
-                v.receive(msg, self.time_s)
+                try:
+                    v.receive(msg, self.time_s)
+                except (ValueError, TypeError, ArithmeticError, IndexError, KeyError):
+                    self.errors += 1  # counted (tests assert it stays 0), never fatal
 
     def inject_hold(self, sysid: int, duration_s: float) -> None:
         """Fault injection: freeze vehicle ``sysid`` for ``duration_s`` simulated seconds (0 releases)."""
@@ -117,7 +122,11 @@ class Simulation:
                 continue
             chunk = bytearray()
             for msg in v.outbox:
-                frame = codec.encode(msg)
+                try:
+                    frame = codec.encode(msg)
+                except (struct.error, ValueError, TypeError):
+                    self.errors += 1  # a field out of range: drop the message, never the simulator
+                    continue
                 if len(chunk) + len(frame) > _MAX_DATAGRAM:
                     out.append((v.index, bytes(chunk)))
                     chunk = bytearray()
