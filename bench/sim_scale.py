@@ -3,7 +3,7 @@
 Each vehicle is armed, airborne and flying a GUIDED velocity target (so the path, guidance and
 body arrays all work), streams POSITION (GLOBAL_POSITION_INT + LOCAL_POSITION_NED) at 10 Hz of
 simulated time plus HEARTBEAT at 1 Hz, and every datagram is really sent over loopback UDP to a
-sink socket. The clock is free-running (as fast as possible), so the ratio simulated/wall seconds
+sink socket after every physics step (as SimRunner flushes). The clock is free-running (as fast as possible), so the ratio simulated/wall seconds
 is the largest speed-up the machine sustains for that fleet size.
 
     python bench/sim_scale.py [--sim-seconds 20] [--sizes 10,25,50,100,150,200]
@@ -55,7 +55,7 @@ def measure(n: int, sim_seconds: float) -> dict[str, float]:
     start = sim.time_s
     frames = 0
     while sim.time_s < start + sim_seconds:
-        sim.advance_to(sim.time_s + 0.1)
+        sim.advance_to(sim.time_s + sim.config.dt_s)  # one step, then flush: what SimRunner does
         for _, data in sim.pop_datagrams():
             out.sendto(data, addr)
             frames += 1

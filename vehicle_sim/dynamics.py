@@ -97,15 +97,25 @@ def _profile(s, v, a, length, vmax, amax, jerk, dt):  # type: ignore[no-untyped-
     otherwise steer the speed to ``vmax`` (predicting the speed gained while the acceleration
     returns to zero, so ``vmax`` is not overshot).
     """
-    d = length - s
-    brake = d <= stopping_distance(v, a, amax, jerk) + v * dt
+    def advance(a_des):  # type: ignore[no-untyped-def]
+        a_new = a + np.clip(a_des - a, -jerk * dt, jerk * dt)
+        v_new = np.maximum(v + 0.5 * (a + a_new) * dt, 0.0)
+        a_new = np.where(v_new <= 0.0, np.maximum(a_new, 0.0), a_new)
+        return s + 0.5 * (v + v_new) * dt, v_new, a_new
+
     v_pred = v + a * np.abs(a) / (2.0 * jerk)
-    a_des = np.where(brake, -amax, np.clip((vmax - v_pred) * _K_PROFILE, -amax, amax))
-    a_new = a + np.clip(a_des - a, -jerk * dt, jerk * dt)
-    v_new = np.maximum(v + 0.5 * (a + a_new) * dt, 0.0)
-    a_new = np.where(v_new <= 0.0, np.maximum(a_new, 0.0), a_new)
-    s_new = np.minimum(s + 0.5 * (v + v_new) * dt, length)
-    arrived = (length - s_new < 0.02) & (v_new < 0.1)
+    s_c, v_c, a_c = advance(np.clip((vmax - v_pred) * _K_PROFILE, -amax, amax))
+    # look one step ahead: if cruising on would leave too little room to stop, brake now
+    brake = length - s_c < stopping_distance(v_c, a_c, amax, jerk)
+    s_b, v_b, a_b = advance(-amax)
+    s_new = np.where(brake, s_b, s_c)
+    v_new = np.where(brake, v_b, v_c)
+    a_new = np.where(brake, a_b, a_c)
+    end = s_new >= length
+    s_new = np.minimum(s_new, length)
+    v_new = np.where(end, 0.0, v_new)
+    a_new = np.where(end, 0.0, a_new)
+    arrived = (length - s_new < 0.05) & (v_new < 0.1)
     return (np.where(arrived, length, s_new), np.where(arrived, 0.0, v_new), np.where(arrived, 0.0, a_new))
 
 
@@ -163,6 +173,7 @@ class Fleet:
         self.stuck = np.zeros(n, dtype=bool)
         # per-step events
         self.promoted = np.zeros(n, dtype=bool)
+        self._tacc_prev = z3()
 
     # ---------------------------------------------------------------- commands (one vehicle)
 
@@ -240,6 +251,9 @@ class Fleet:
         if not moving.all():
             saved = [x.copy() for x in self._state_arrays()]
         self.promoted[:] = False
+        self._tacc_prev = self.tacc.copy()
+        err_p = self.tpos - self.pos  # tracking errors at the start of the step
+        err_v = self.tvel - self.vel
         path = self.kind == Guidance.PATH
         if path.any():
             self._step_path(path, dt)
@@ -250,7 +264,9 @@ class Fleet:
         self.tpos[ground] = self.pos[ground]
         self.tvel[ground] = 0.0
         self.tacc[ground] = 0.0
-        self._step_body(ground, dt)
+        err_p[ground] = 0.0
+        err_v[ground] = 0.0
+        self._step_body(ground, err_p, err_v, dt)
         self._step_yaw(dt)
         if not moving.all():
             for arr, old in zip(self._state_arrays(), saved):
@@ -287,6 +303,14 @@ class Fleet:
                         + np.where(bl, self.s2[m, None] * self.nxt_u[m], 0.0))
         self.tvel[m] = self.v[m, None] * self.leg_u[m] + self.resid[m] + np.where(bl, self.v2[m, None] * self.nxt_u[m], 0.0)
         self.tacc[m] = self.a[m, None] * self.leg_u[m] + np.where(bl, self.a2[m, None] * self.nxt_u[m], 0.0)
+        # a leg that started with off-axis velocity ends displaced by resid_off: fly back to its end
+        off = m & (self.s >= self.leg_len) & (self.v == 0.0) & ~self.blending & ~self.has_next
+        if off.any():
+            for i in np.nonzero(off & (np.linalg.norm(self.resid_off, axis=1) > 0.02)
+                                & (np.linalg.norm(self.resid, axis=1) == 0.0))[0]:
+                dest = self.leg_a[i] + self.leg_u[i] * self.leg_len[i]
+                self.start_leg(int(i), dest, vmax=float(self.vmax[i]), amax=float(self.amax[i]),
+                               jerk=float(self.jerk[i]))
         # promote: the current leg is done, the blended next leg becomes current
         done = m & self.blending & (self.s >= self.leg_len) & (self.v == 0.0)
         if done.any():
@@ -311,11 +335,12 @@ class Fleet:
         self.tpos[m] += self.tvel[m] * dt
         self.tacc[m] = new_acc
 
-    def _step_body(self, ground: NDArray[np.bool_], dt: float) -> None:
-        err_p = self.tpos - self.pos
-        err_v = self.tvel - self.vel
+    def _step_body(self, ground: NDArray[np.bool_], err_p: NDArray[np.float64], err_v: NDArray[np.float64],
+                   dt: float) -> None:
         self.integ = np.clip(self.integ + err_p * dt, -5.0, 5.0)
-        cmd = self.tacc + _KP * err_p + _KD * err_v
+        # feed-forward with the target's mean acceleration over the step (the target integrates with
+        # the trapezoid rule), so an undisturbed body follows its target exactly
+        cmd = 0.5 * (self._tacc_prev + self.tacc) + _KP * err_p + _KD * err_v
         if self.wind_active:  # the integrator only has a steady disturbance to remove when there is one
             cmd += _KI * self.integ
         h = np.linalg.norm(cmd[:, :2], axis=1)

@@ -1,0 +1,221 @@
+"""Flight behaviour on the pure Simulation (no sockets): WPNAV limits, corners, AUTO/GUIDED details."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from utm_gcs.protocol import MavCodec, MissionItem, MissionUploader, mavlink
+from vehicle_sim import SimConfig, Simulation, VehicleConfig
+
+GCS = MavCodec(255, 190)
+M_LAT = 111_320.0
+
+
+def _send(sim: Simulation, msg: object) -> None:
+    sim.deliver(0, GCS.decode(GCS.encode(msg)))
+
+
+def _cmd(sim: Simulation, command: int, *p: float) -> None:
+    _send(sim, mavlink.MAVLink_command_long_message(1, 1, command, 0, *(list(p) + [0.0] * (7 - len(p)))))
+
+
+def _out(sim: Simulation) -> list[object]:
+    return [m for _, d in sim.pop_datagrams() for m in GCS.decode(d)]
+
+
+def _texts(msgs: list[object]) -> list[str]:
+    return [m.text for m in msgs if m.get_type() == "STATUSTEXT"]  # type: ignore[attr-defined]
+
+
+def _flying(alt_m: float = 10.0, **kw: object) -> Simulation:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0), **kw))  # type: ignore[arg-type]
+    sim.advance_to(1.5)
+    _cmd(sim, 176, 1, 4)
+    _cmd(sim, 400, 1)
+    _cmd(sim, 22, 0, 0, 0, 0, 0, 0, alt_m)
+    sim.advance_to(15.0)
+    _out(sim)
+    return sim
+
+
+def _at(sim: Simulation, east_m: float, north_m: float, alt_m: float = 10.0, **kw: float) -> MissionItem:
+    lat0, lon0, _ = sim.config.home
+    m_lon = M_LAT * math.cos(math.radians(lat0))
+    return MissionItem.at(16, lat0 + north_m / M_LAT, lon0 + east_m / m_lon, alt_m, **kw)
+
+
+def _enu(sim: Simulation, item: MissionItem) -> np.ndarray:
+    return sim.geo.to_enu(item.lat_deg, item.lon_deg, sim.config.home[2] + item.z)
+
+
+def _fly(sim: Simulation, seconds: float) -> np.ndarray:
+    """Rows of (t, e, n, u, ve, vn, vu, ae, an) sampled every step."""
+    rows = []
+    end = sim.time_s + seconds
+    while sim.time_s < end:
+        sim.advance_to(sim.time_s + sim.config.dt_s)
+        f = sim.fleet
+        rows.append([sim.time_s, *f.pos[0], *f.vel[0], *f.acc[0, :2]])
+    return np.array(rows)
+
+
+def _run_mission(sim: Simulation, items: list[MissionItem], seconds: float) -> tuple[np.ndarray, list[object]]:
+    sim.vehicle(1).mission.items = list(items)
+    _cmd(sim, 176, 1, 3)
+    track = _fly(sim, seconds)
+    return track, _out(sim)
+
+
+@pytest.mark.parametrize("turn_deg", [30, 60, 90, 135])
+@pytest.mark.parametrize("radius_cm", [200, 500])
+def test_corner_is_cut_by_at_most_wpnav_radius(turn_deg: int, radius_cm: int) -> None:
+    sim = _flying()
+    sim.vehicle(1).params.set_exposed("WPNAV_RADIUS", radius_cm)
+    start = sim.fleet.pos[0, :2].copy()
+    corner = start + np.array([0.0, 80.0])
+    heading = math.radians(turn_deg)  # measured from north, clockwise
+    end = corner + 80.0 * np.array([math.sin(heading), math.cos(heading)])
+    items = [_at(sim, *corner), _at(sim, *end)]
+    track, msgs = _run_mission(sim, items, 60.0)
+    dist = np.hypot(track[:, 1] - corner[0], track[:, 2] - corner[1])
+    assert dist.min() <= radius_cm / 100.0 + 0.05
+    speed = np.hypot(track[:, 4], track[:, 5])
+    at_corner = speed[np.argmin(dist)]
+    assert at_corner < 10.0  # a turn costs speed...
+    assert at_corner > 0.1  # ...but a pass-through waypoint is not a stop
+    assert speed.max() <= 10.0 + 1e-6
+    assert np.hypot(track[:, 7], track[:, 8]).max() <= 2 * 2.5 + 0.05  # WPNAV_ACCEL_C = 0 -> 2 * ACCEL
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2]
+
+
+def test_straight_legs_respect_speed_accel_and_stop_at_the_last_waypoint() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    item = _at(sim, start[0], start[1] + 150.0)
+    track, msgs = _run_mission(sim, [item], 40.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    acc = np.hypot(track[:, 7], track[:, 8])
+    assert 9.9 < speed.max() <= 10.0 + 1e-6 and acc.max() <= 2.5 + 1e-6
+    jerk = np.abs(np.diff(acc)) / sim.config.dt_s
+    assert np.percentile(jerk, 99) <= 1.0 + 0.1  # WPNAV_JERK, up to the bang-bang chatter at the boundary
+    assert np.linalg.norm(track[-1, 1:4] - _enu(sim, item)) < 0.05 and speed[-1] < 0.01
+    assert "Mission complete" in _texts(msgs) and sim.vehicle(1).mode.name == "AUTO"  # holds in AUTO
+
+
+def test_waypoint_delay_counts_whole_seconds_from_arrival() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + 30.0, param1=3.7), _at(sim, start[0] + 30, start[1] + 30.0)]
+    track, msgs = _run_mission(sim, items, 40.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    wp = _enu(sim, items[0])
+    stopped = track[(speed < 0.1) & (np.hypot(track[:, 1] - wp[0], track[:, 2] - wp[1]) < 0.1), 0]
+    assert 3.0 <= stopped.max() - stopped.min() < 3.7  # int(3.7) = 3 s after arrival
+
+
+def test_do_change_speed_has_no_effect_on_a_braking_leg_and_blends_otherwise() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    sim.vehicle(1).mission.items = [_at(sim, start[0], start[1] + 200.0)]
+    _cmd(sim, 176, 1, 3)
+    _fly(sim, 12.0)
+    _cmd(sim, 178, 1, 5.0)  # cruising: blends down to 5 m/s with the accel limit
+    track = _fly(sim, 6.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    assert abs(speed[-1] - 5.0) < 0.05 and np.hypot(track[:, 7], track[:, 8]).max() <= 2.5 + 1e-6
+    while sim.fleet.leg_remaining_m(0) > 4.0:
+        sim.advance_to(sim.time_s + 0.05)
+    assert sim.fleet.braking(0)
+    _cmd(sim, 178, 1, 9.0)  # braking into the last waypoint: ignored until the next leg
+    track = _fly(sim, 10.0)
+    assert np.hypot(track[:, 4], track[:, 5]).max() <= 5.0 + 1e-6
+    assert sim.vehicle(1).speed_override[0] == 9.0
+
+
+def test_upload_while_flying_restarts_the_current_command() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + 100.0), _at(sim, start[0] + 50, start[1] + 100.0)]
+    _run_mission(sim, items, 4.0)
+    up = MissionUploader(1, [MissionItem(16)] + [_at(sim, start[0] - 50, start[1])])
+    up.start(0.0)
+    seen: list[object] = []
+    for _ in range(10):
+        for msg in up.pop_outgoing():
+            _send(sim, msg)
+        sim.advance_to(sim.time_s + 0.05)
+        for msg in _out(sim):
+            seen.append(msg)
+            up.receive(msg, 0.0)
+    assert up.error is None and up.finished
+    assert "Auto mission changed, restarted command" in _texts(seen)
+    track = _fly(sim, 30.0)
+    assert abs(track[-1, 1] - (start[0] - 50)) < 0.2  # now flying the new item 1
+
+
+def test_mission_set_current_jumps_in_auto_and_echoes_mission_current() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + 100.0), _at(sim, start[0] + 40, start[1]), _at(sim, start[0] - 40, start[1])]
+    _run_mission(sim, items, 2.0)
+    _send(sim, mavlink.MAVLink_mission_set_current_message(1, 1, 3))
+    sim.advance_to(sim.time_s + 0.05)
+    current = [m for m in _out(sim) if m.get_type() == "MISSION_CURRENT"]
+    assert current and current[0].seq == 3 and current[0].mission_mode == 1
+    track = _fly(sim, 40.0)
+    assert abs(track[-1, 1] - (start[0] - 40)) < 0.2 and abs(track[-1, 2] - start[1]) < 0.2
+    _cmd(sim, 224, 7)  # DO_SET_MISSION_CURRENT beyond the end
+    assert [m.result for m in _out(sim) if m.get_type() == "COMMAND_ACK"] == [2]
+
+
+def test_guided_pos_vel_target_settles_on_the_carried_forward_point() -> None:
+    sim = _flying()
+    p0 = sim.fleet.pos[0].copy()
+    origin = sim.vehicle(1).origin_enu
+    north = p0[1] - origin[1]
+    mask = 0b110111000000  # position + velocity
+    _send(sim, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 1, mask, north, p0[0] - origin[0], -(p0[2] - origin[2]), 2.0, 0, 0, 0, 0, 0, 0, 0))
+    track = _fly(sim, 20.0)
+    assert abs(track[-1, 2] - (p0[1] + 2.0 * 3.0)) < 0.5  # GUID_TIMEOUT 3 s at 2 m/s
+    assert np.hypot(track[-1, 4], track[-1, 5]) < 0.01
+
+
+def test_gcs_failsafe_on_the_ground_disarms_and_only_counts_the_gcs_sysid() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    v = sim.vehicle(1)
+    v.params.set_exposed("FS_GCS_ENABLE", 1)
+    v.params.set_exposed("DISARM_DELAY", 0)
+    sim.advance_to(1.5)
+    _send(sim, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    _cmd(sim, 176, 1, 4)
+    _cmd(sim, 400, 1)
+    other = MavCodec(42, 190)
+    for _ in range(100):
+        sim.deliver(0, other.decode(other.encode(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))))
+        sim.advance_to(sim.time_s + 0.1)
+    assert not v.armed and "GCS Failsafe" in _texts(_out(sim))
+
+
+def test_set_mode_message_changes_mode_without_an_ack() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    _send(sim, mavlink.MAVLink_set_mode_message(1, 1, 5))
+    sim.advance_to(1.6)
+    msgs = _out(sim)
+    assert sim.vehicle(1).mode.name == "LOITER" and not [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert [m.custom_mode for m in msgs if m.get_type() == "HEARTBEAT"][-1] == 5
+
+
+def test_wind_and_noise_make_tracking_imperfect_but_bounded() -> None:
+    sim = _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0, noise_m_s2=0.1, seed=3)
+    start = sim.fleet.pos[0, :2].copy()
+    track, _ = _run_mission(sim, [_at(sim, start[0], start[1] + 150.0)], 40.0)
+    cross = np.abs(track[:, 1] - start[0])
+    assert 0.01 < cross.max() < 2.0
+    again = _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0, noise_m_s2=0.1, seed=3)
+    assert np.allclose(again.fleet.pos, _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0,
+                                                noise_m_s2=0.1, seed=3).fleet.pos)  # seeded
