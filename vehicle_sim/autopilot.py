@@ -178,16 +178,15 @@ class Vehicle(AutoMixin):
             base |= 128
             if rule.position_controlled and not self.land_complete:
                 base |= 8
+        # precedence (§1): CRITICAL on any failsafe, STANDBY while landed, BOOT before init, ACTIVE
         if self.failsafe_gcs or self.failsafe_battery:
             status = 5
+        elif not self._booted_texts:
+            status = 1
         elif not self.armed or self.land_complete:
             status = 3
-        elif not self.ekf_ready:
-            status = 1
         else:
             status = 4
-        if not self.ekf_ready and not self.armed:
-            status = 1 if not self._booted_texts else 3
         return mavlink.MAVLink_heartbeat_message(2, 3, base, int(self.mode), status, 3)
 
     # ------------------------------------------------------------------ input
@@ -850,8 +849,6 @@ class Vehicle(AutoMixin):
     def update(self, now: float) -> None:
         """Advance modes, failsafes and timers to ``now`` (simulated seconds since boot)."""
         f, i = self.fleet, self.index
-        if self.outbox_deferred():
-            pass
         if self.hold_until_s and now >= self.hold_until_s:
             self.hold_until_s = 0.0
             f.stuck[i] = False
@@ -883,12 +880,11 @@ class Vehicle(AutoMixin):
                 if name is not None:
                     self.outbox.append(self._param_value(name, k))
 
-    def outbox_deferred(self) -> bool:
+    def outbox_deferred(self) -> None:
+        """Append messages answered with an ACK first (REQUEST_MESSAGE and friends) to the outbox."""
         if self._deferred:
             self.outbox.extend(m for m in self._deferred if m is not None)
             self._deferred.clear()
-            return True
-        return False
 
     def periodic(self, now: float) -> None:
         """Queue HEARTBEAT (1 Hz), TIMESYNC (every 10 s) and every telemetry message that is due."""

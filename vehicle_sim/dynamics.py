@@ -14,7 +14,9 @@ plus feed-forward, disturbed by wind, gusts and control noise:
   starts and the two are **summed** (ArduPilot's corner blending). ``blend_d`` is chosen so the
   blended path stays within WPNAV_RADIUS of the corner (at the moment both legs have the same
   distance d to the corner the target is 2·d·sin(θ/2) from it). When the current leg's profile
-  has finished, the next leg takes its place (``promoted``).
+  has finished, the next leg takes its place (``promoted``). A collinear next leg (within 1°, same
+  speed limit) is merged into the current one instead, with the waypoint as a mark on it, so the
+  vehicle keeps its speed through it as ArduPilot's summed profiles do.
 - ``VEL``: velocity target shaped with acceleration and jerk limits (guided velocity, landing).
 
 The per-vehicle autopilot (pure Python, :mod:`vehicle_sim.autopilot`) only starts legs and sets
@@ -24,6 +26,7 @@ goals; the per-step arithmetic here is numpy over all vehicles at once.
 from __future__ import annotations
 
 import enum
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +38,7 @@ _K_PROFILE = 2.5  # 1/s: gain of the along-track speed loop
 _KP, _KD, _KI = 2.0, 2.8, 0.4  # body tracking gains (1/s², 1/s, 1/s³)
 _DRAG_PER_S = 0.2  # wind drag on the body, 1/s
 _GUST_TAU_S = 5.0
+_COLLINEAR_COS = math.cos(math.radians(1.0))
 
 
 class Guidance(enum.IntEnum):
@@ -173,6 +177,7 @@ class Fleet:
         self.stuck = np.zeros(n, dtype=bool)
         # per-step events
         self.promoted = np.zeros(n, dtype=bool)
+        self.pass_mark = np.full(n, np.inf)  # along-track distance of a collinear pass-through waypoint
         self._tacc_prev = z3()
 
     # ---------------------------------------------------------------- commands (one vehicle)
@@ -198,6 +203,7 @@ class Fleet:
         self.resid_off[i] = 0.0
         self.resid_decel[i] = amax
         self.has_next[i] = self.blending[i] = False
+        self.pass_mark[i] = np.inf
 
     def set_next_leg(self, i: int, dest: NDArray[np.float64], *, vmax: float, amax: float, radius_m: float) -> None:
         """Attach the leg after the current one (from its end to ``dest``), to be blended at the corner."""
@@ -209,6 +215,12 @@ class Fleet:
             return
         u2 = delta / length
         cos_t = float(np.clip(self.leg_u[i] @ u2, -1.0, 1.0))
+        if cos_t > _COLLINEAR_COS and abs(vmax - self.vmax[i]) < 1e-9:
+            # collinear: one longer leg, the waypoint is a mark on it (ArduPilot loses no speed here)
+            self.pass_mark[i] = self.leg_len[i]
+            self.leg_len[i] += length
+            self.has_next[i] = self.blending[i] = False
+            return
         half_sin = np.sqrt(max(0.0, (1.0 - cos_t) / 2.0))  # sin(θ/2)
         brake_d = float(self.vmax[i] / 2.0 * (self.vmax[i] / self.amax[i] + self.amax[i] / self.jerk[i]))
         cap = radius_m / (2.0 * half_sin) if half_sin > 1e-6 else np.inf
@@ -219,6 +231,10 @@ class Fleet:
         self.has_next[i], self.blending[i] = True, False
 
     def clear_next_leg(self, i: int) -> None:
+        if np.isfinite(self.pass_mark[i]):  # undo a collinear merge
+            self.leg_len[i] = self.pass_mark[i]
+            self.s[i] = min(self.s[i], self.leg_len[i])
+            self.pass_mark[i] = np.inf
         self.has_next[i] = self.blending[i] = False
 
     def set_velocity(self, i: int, vgoal: NDArray[np.float64], *, amax_xy: float, amax_z: float, jerk: float) -> None:
@@ -276,7 +292,7 @@ class Fleet:
             self.promoted[self.stuck] = False
 
     def _state_arrays(self) -> list[NDArray]:
-        return [self.pos, self.vel, self.acc, self.tpos, self.tvel, self.tacc, self.s, self.v, self.a, self.s2,
+        return [self.pos, self.vel, self.acc, self.tpos, self.tvel, self.tacc, self.s, self.v, self.a, self.s2, self.pass_mark,
                 self.v2, self.a2, self.leg_a, self.leg_u, self.leg_len, self.blending, self.has_next, self.resid,
                 self.resid_off, self.integ, self.yaw_rad, self.kind]
 
@@ -311,6 +327,10 @@ class Fleet:
                 dest = self.leg_a[i] + self.leg_u[i] * self.leg_len[i]
                 self.start_leg(int(i), dest, vmax=float(self.vmax[i]), amax=float(self.amax[i]),
                                jerk=float(self.jerk[i]))
+        passed = m & (self.s >= self.pass_mark)
+        if passed.any():
+            self.pass_mark[passed] = np.inf
+            self.promoted |= passed
         # promote: the current leg is done, the blended next leg becomes current
         done = m & self.blending & (self.s >= self.leg_len) & (self.v == 0.0)
         if done.any():

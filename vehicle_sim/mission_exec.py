@@ -270,7 +270,7 @@ class AutoMixin:
         self._nav_dest = saved
         vmax, amax, _ = self._limits_to(dest, nxt_dest)
         f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self.speeds()[6])
-        self._nav_pass_through = bool(f.has_next[i])
+        self._nav_pass_through = bool(f.has_next[i] or np.isfinite(f.pass_mark[i]))
 
     def auto_run(self: Vehicle, now: float) -> None:
         """Check the current NAV item for completion (called every autopilot step while armed in AUTO)."""

@@ -219,3 +219,27 @@ def test_wind_and_noise_make_tracking_imperfect_but_bounded() -> None:
     again = _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0, noise_m_s2=0.1, seed=3)
     assert np.allclose(again.fleet.pos, _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0,
                                                 noise_m_s2=0.1, seed=3).fleet.pos)  # seeded
+
+
+def test_collinear_pass_through_waypoints_lose_no_speed() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + n) for n in (60.0, 120.0, 180.0)]
+    track, msgs = _run_mission(sim, items, 40.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    cruise = (track[:, 2] > start[1] + 45) & (track[:, 2] < start[1] + 140)  # waypoints at 60 and 120
+    assert speed[cruise].min() > 9.9 and np.all(np.diff(speed[cruise]) >= -1e-9)  # no dip at all
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 3]
+    assert np.linalg.norm(track[-1, 1:4] - _enu(sim, items[-1])) < 0.06
+
+
+def test_battery_failsafe_rtl_and_critical_status() -> None:
+    sim = _flying()
+    v = sim.vehicle(1)
+    v.params.set_exposed("BATT_CAPACITY", 100)  # mAh: runs low within a minute at 15 A
+    v.params.set_exposed("BATT_FS_LOW_ACT", 2)
+    _fly(sim, 40.0)
+    msgs = _out(sim)
+    assert any(t.startswith("Battery 1 is low") for t in _texts(msgs))
+    assert v.mode.name == "RTL"
+    assert [m.system_status for m in msgs if m.get_type() == "HEARTBEAT"][-1] == 5
