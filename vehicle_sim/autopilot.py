@@ -281,6 +281,7 @@ class Vehicle(AutoMixin):
             return FAILED
         self._start_takeoff(alt_enu, now)
         self.guided = _Guided(submode="takeoff", takeoff_alt_enu=alt_enu)
+        self.auto_armed = True
         return ACCEPTED
 
     def _cmd_rtl(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
@@ -298,7 +299,7 @@ class Vehicle(AutoMixin):
         if self.mode is not Mode.AUTO and not self.set_mode(Mode.AUTO, now):
             return FAILED
         self.auto_armed = True
-        if not self.mission_active:
+        if not self.mission_active and self.armed:
             self.start_or_resume_mission(now)
         return ACCEPTED
 
@@ -352,7 +353,7 @@ class Vehicle(AutoMixin):
             return DENIED
         msg_id = int(p[0])
         interval = self.streams.interval_s.get(msg_id)
-        us = 1_000_000 if msg_id == 0 else (int(interval * 1e6) if interval else 0)
+        us = 1_000_000 if msg_id == 0 else (int(interval * 1e6) if interval else -1)  # -1: not streamed
         self.outbox.append(mavlink.MAVLink_message_interval_message(msg_id, us))
         return ACCEPTED
 
@@ -444,7 +445,8 @@ class Vehicle(AutoMixin):
                 self.text(SEV_CRITICAL, f"Arm: {self.mode.name} mode not armable")
                 return FAILED
         self.armed = True
-        self.auto_armed = self.mode is not Mode.AUTO or bool(int(self._p("AUTO_OPTIONS")) & 2)
+        # "auto-armed" needs pilot throttle, a takeoff command or MISSION_START (AUTO_OPTIONS bit 1 in AUTO)
+        self.auto_armed = self.mode is Mode.AUTO and bool(int(self._p("AUTO_OPTIONS")) & 2)
         self._armed_at_s = now
         self._landed_since_s = now
         self.land_complete = True
@@ -479,8 +481,8 @@ class Vehicle(AutoMixin):
         except ValueError:
             self.text(SEV_WARNING, f"No such mode {number}")
             return False
-        if mode is self.mode and mode is not Mode.GUIDED:
-            return True
+        if mode is self.mode:
+            return True  # ArduCopter does not re-initialise the current mode
         rule = MODE_RULES[mode]
         reason: str | None = None
         if not rule.implemented:
@@ -804,7 +806,7 @@ class Vehicle(AutoMixin):
         name = self.params.by_index(index) if index >= 0 else _param_name(msg.param_id)
         if name is None:
             return
-        out = self._param_value(name, self.params.index_of(name) if name in self.params._by_exposed else index)
+        out = self._param_value(name, self.params.index_of(name) if name in self.params else index)
         if out is not None:
             self.outbox.append(out)
 

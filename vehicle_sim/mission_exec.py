@@ -95,9 +95,9 @@ class AutoMixin:
         if not self.armed:
             return
         if self.land_complete:
-            self.auto_armed = self.auto_armed and bool(int(self._p("AUTO_OPTIONS")) & 2)
+            self.auto_armed = bool(int(self._p("AUTO_OPTIONS")) & 2)
             if not self.auto_armed:
-                return  # waits for MISSION_START (or pilot throttle)
+                return  # armed on the ground: waits for MISSION_START (or pilot throttle)
         self.start_or_resume_mission(now)
 
     def _exit_auto(self: Vehicle) -> None:
@@ -352,11 +352,16 @@ class AutoMixin:
         if self.mode is Mode.AUTO and self.mission_active:
             self._preloaded_seq = 0
             self._begin_at(seq, now)
-        else:
-            self._resume_seq = seq
-            self.nav_seq = seq
-            if resume and self.mission_state == COMPLETE:
-                self.mission_state = NOT_STARTED
+            return True
+        # not running: only the resume point moves; a completed mission does not restart by itself
+        self._resume_seq = seq
+        self.nav_seq = seq
+        if self.mission_state == COMPLETE:
+            self.mission_state = NOT_STARTED
+        if resume and self.mode is Mode.AUTO and self.armed and not self.land_complete:
+            self.mission_state = ACTIVE
+            self._jump_counts = {}
+            self._begin_at(seq, now)  # DO_SET_MISSION_CURRENT param2 = 1: reset and resume
         return True
 
     def _on_mission_set_current(self: Vehicle, msg: Any, now: float) -> None:

@@ -98,6 +98,9 @@ class ParamStore:
     def set_internal(self, name: str, value: float) -> None:
         self._values[name] = float(value)
 
+    def __contains__(self, exposed: object) -> bool:
+        return exposed in self._by_exposed
+
     def __len__(self) -> int:
         return len(self._order)
 

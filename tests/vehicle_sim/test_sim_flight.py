@@ -243,3 +243,42 @@ def test_battery_failsafe_rtl_and_critical_status() -> None:
     assert any(t.startswith("Battery 1 is low") for t in _texts(msgs))
     assert v.mode.name == "RTL"
     assert [m.system_status for m in msgs if m.get_type() == "HEARTBEAT"][-1] == 5
+
+
+def test_mission_start_while_disarmed_does_not_fly_and_set_current_moves_the_resume_point() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    v = sim.vehicle(1)
+    v.mission.items = [MissionItem(22, z=10.0), _at(sim, 0, 40), _at(sim, 40, 40)]
+    _cmd(sim, 300)
+    sim.advance_to(4.0)
+    assert v.mode.name == "AUTO" and not v.armed and sim.fleet.pos[0, 2] == 0.0
+    # fly it from GUIDED, let it complete, then move the resume point: nothing restarts by itself
+    sim2 = _flying()
+    v2 = sim2.vehicle(1)
+    start = sim2.fleet.pos[0, :2].copy()
+    items = [_at(sim2, start[0], start[1] + 20), _at(sim2, start[0] + 20, start[1] + 20)]
+    _run_mission(sim2, items, 30.0)
+    assert v2.mission_state_code() == 5
+    _send(sim2, mavlink.MAVLink_mission_set_current_message(1, 1, 1))
+    track = _fly(sim2, 5.0)
+    assert np.hypot(track[:, 4], track[:, 5]).max() < 0.01 and v2.mission_state_code() == 2
+    _cmd(sim2, 224, 1, 1)  # DO_SET_MISSION_CURRENT with reset-and-resume
+    track = _fly(sim2, 30.0)
+    assert np.linalg.norm(track[-1, 1:3] - _enu(sim2, items[1])[:2]) < 0.06
+    assert np.hypot(track[:, 4], track[:, 5]).max() > 1.0
+
+
+def test_guided_arm_then_auto_waits_for_mission_start() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    v = sim.vehicle(1)
+    v.mission.items = [MissionItem(22, z=10.0), _at(sim, 0, 40)]
+    _cmd(sim, 176, 1, 4)
+    _cmd(sim, 400, 1)
+    _cmd(sim, 176, 1, 3)
+    sim.advance_to(4.0)
+    assert v.mode.name == "AUTO" and v.armed and sim.fleet.pos[0, 2] == 0.0
+    _cmd(sim, 300)
+    sim.advance_to(12.0)
+    assert sim.fleet.pos[0, 2] > 5.0
