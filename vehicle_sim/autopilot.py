@@ -939,30 +939,78 @@ class Vehicle(AutoMixin):
 
     # ------------------------------------------------------------------ failsafes
 
+    # FailsafeAction per FS_GCS_ENABLE and per BATT_FS_*_ACT value [ArduCopter/events.cpp]
+    _GCS_ACTIONS = {1: "RTL", 2: "RTL", 3: "SMARTRTL", 4: "SMARTRTL_LAND", 5: "LAND", 6: "AUTO_DO_LAND_START",
+                    7: "BRAKE_LAND"}
+    _BATT_ACTIONS = {1: "LAND", 2: "RTL", 3: "SMARTRTL", 4: "SMARTRTL_LAND", 5: "TERMINATE",
+                     6: "AUTO_DO_LAND_START", 7: "BRAKE_LAND"}
+    _PILOT_MODES = frozenset({Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD})
+
+    def _announce_failsafe(self, kind: str, action: str | None = None) -> None:
+        self.text(SEV_WARNING, f"{kind} Failsafe - {action}" if action else f"{kind} Failsafe")
+
+    def _should_disarm_on_failsafe(self) -> bool:
+        if self.mode is Mode.AUTO:
+            return not self.auto_armed and self.land_complete
+        return self.land_complete
+
+    def _do_failsafe_action(self, action: str | None, now: float) -> None:
+        """do_failsafe_action: SmartRTL and DO_LAND_START are not simulated and fall back to RTL/LAND."""
+        if action in ("RTL", "SMARTRTL", "AUTO_DO_LAND_START"):
+            if not self.set_mode(Mode.RTL, now):
+                self._land_with_pause(now)
+        elif action in ("LAND", "SMARTRTL_LAND"):
+            self._land_with_pause(now)
+        elif action == "BRAKE_LAND":
+            if not self.set_mode(Mode.BRAKE, now):
+                self._land_with_pause(now)
+        elif action == "TERMINATE":
+            self.disarm(now)
+
+    def _land_with_pause(self, now: float) -> None:
+        if self.set_mode(Mode.LAND, now):
+            self._land_after_s = now + 4.0  # LAND_WITH_DELAY_MS
+
     def _failsafe_gcs(self, now: float) -> None:
+        """failsafe_gcs_check / failsafe_gcs_on_event: only HEARTBEATs from SYSID_MYGCS count."""
         enabled = int(self._p("FS_GCS_ENABLE"))
         if self._gcs_last_s is None or enabled == 0:
             return
         lost = now - self._gcs_last_s > self._p("FS_GCS_TIMEOUT")
-        if lost and not self.failsafe_gcs:
-            self.failsafe_gcs = True
-            self.text(SEV_CRITICAL, "GCS Failsafe")
-            if not self.armed:
-                return
-            if self.land_complete:
-                self.disarm(now)
-            elif self.mode is Mode.AUTO and int(self._p("FS_OPTIONS")) & 2:
-                pass
-            elif enabled in (5, 4):
-                self.set_mode(Mode.LAND, now)
-                self._land_after_s = now + 4.0
-            elif enabled == 7:
-                self.set_mode(Mode.BRAKE, now)
-            else:
-                self.set_mode(Mode.RTL, now)
-        elif not lost and self.failsafe_gcs:
-            self.failsafe_gcs = False
-            self.text(SEV_CRITICAL, "GCS Failsafe Cleared")
+        if not lost:
+            if self.failsafe_gcs:
+                self.failsafe_gcs = False
+                self.text(SEV_WARNING, "GCS Failsafe Cleared")
+            return
+        if self.failsafe_gcs:
+            return
+        self.failsafe_gcs = True
+        options = int(self._p("FS_OPTIONS"))
+        action: str | None = self._GCS_ACTIONS.get(enabled, "RTL")
+        if not self.armed:
+            action = None
+            self._announce_failsafe("GCS")
+        elif self._should_disarm_on_failsafe():
+            self.disarm(now)
+            action = None
+            self._announce_failsafe("GCS", "Disarming")
+        elif self._landing() and self.failsafe_battery:
+            action = "LAND"
+            self._announce_failsafe("GCS + Battery", "Continuing Landing")
+        elif self._landing() and options & 8:
+            action = "LAND"
+            self._announce_failsafe("GCS", "Continuing Landing")
+        elif self.mode is Mode.AUTO and options & 2:
+            action = None
+            self._announce_failsafe("GCS", "Continuing Auto Mode")
+        elif options & 16 and self.mode in self._PILOT_MODES:
+            action = None
+            self._announce_failsafe("GCS", "Continuing Pilot Control")
+        else:
+            self._announce_failsafe("GCS")
+        if action == "LAND" and self._landing():
+            return  # already landing: carry on
+        self._do_failsafe_action(action, now)
 
     def _battery(self, now: float) -> None:
         dt = now - getattr(self, "_batt_last_s", now)
@@ -980,18 +1028,23 @@ class Vehicle(AutoMixin):
             return
         if self._low_since_s is None:
             self._low_since_s = now
-        if not self.failsafe_battery and now - self._low_since_s >= self._p("BATT_LOW_TIMER"):
-            self.failsafe_battery = True
-            self.text(SEV_CRITICAL, f"Battery 1 is low {self.battery_voltage_v:.2f}V used "
-                                    f"{self.battery_consumed_mah:.0f} mAh")
-            action = int(self._p("BATT_FS_LOW_ACT"))
-            if self.armed and not self.land_complete:
-                if action == 1:
-                    self.set_mode(Mode.LAND, now)
-                elif action in (2, 3, 6):
-                    self.set_mode(Mode.RTL, now)
-                elif action == 7:
-                    self.set_mode(Mode.BRAKE, now)
+        if self.failsafe_battery or now - self._low_since_s < self._p("BATT_LOW_TIMER"):
+            return
+        self.failsafe_battery = True
+        self.text(SEV_CRITICAL, f"Battery 1 is low {self.battery_voltage_v:.2f}V used "
+                                f"{self.battery_consumed_mah:.0f} mAh")
+        action = self._BATT_ACTIONS.get(int(self._p("BATT_FS_LOW_ACT")))
+        if not self.armed:
+            return
+        if self._should_disarm_on_failsafe():
+            self.disarm(now)
+            self._announce_failsafe("Battery", "Disarming")
+            return
+        if self._landing() and int(self._p("FS_OPTIONS")) & 8 and action is not None:
+            self._announce_failsafe("Battery", "Continuing Landing")
+            return
+        self._announce_failsafe("Battery")
+        self._do_failsafe_action(action, now)
 
     def _on_set_mode(self, msg: Any, now: float) -> None:
         if int(msg.base_mode) & 1:

@@ -197,7 +197,27 @@ def test_gcs_failsafe_on_the_ground_disarms_and_only_counts_the_gcs_sysid() -> N
     for _ in range(100):
         sim.deliver(0, other.decode(other.encode(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))))
         sim.advance_to(sim.time_s + 0.1)
-    assert not v.armed and "GCS Failsafe" in _texts(_out(sim))
+    assert not v.armed and "GCS Failsafe - Disarming" in _texts(_out(sim))
+
+
+def test_gcs_failsafe_keeps_pilot_modes_and_lands_with_a_pause() -> None:
+    sim = _flying()
+    v = sim.vehicle(1)
+    v.params.set_exposed("FS_GCS_ENABLE", 5)  # LAND
+    _send(sim, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    _cmd(sim, 176, 1, 5)  # LOITER: a pilot-controlled mode, FS_OPTIONS bit 4 (default 16) keeps it
+    _fly(sim, 6.0)
+    assert v.mode.name == "LOITER" and "GCS Failsafe - Continuing Pilot Control" in _texts(_out(sim))
+    sim2 = _flying()
+    v2 = sim2.vehicle(1)
+    v2.params.set_exposed("FS_GCS_ENABLE", 5)
+    _send(sim2, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    _fly(sim2, 5.5)  # GUIDED: an autopilot mode -> LAND, holding 4 s before descending
+    assert v2.mode.name == "LAND" and "GCS Failsafe" in _texts(_out(sim2))
+    hold = _fly(sim2, 3.4)
+    assert np.abs(hold[:, 6]).max() < 0.05  # still holding altitude inside the 4 s pause
+    descend = _fly(sim2, 3.0)
+    assert descend[:, 6].min() < -0.5
 
 
 def test_set_mode_message_changes_mode_without_an_ack() -> None:
