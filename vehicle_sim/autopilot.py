@@ -487,7 +487,7 @@ class Vehicle(AutoMixin):
         reason: str | None = None
         if not rule.implemented:
             reason = "init failed"
-        elif rule.needs_position and not self.ekf_ready:
+        elif rule.needs_position and not self.ekf_ready and self.armed:  # disarmed: any mode (ignore_checks)
             reason = "requires position"
         elif mode is Mode.AUTO:
             reason = self._auto_init_failure()

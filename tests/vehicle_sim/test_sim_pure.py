@@ -69,6 +69,32 @@ def test_2026_naming_exposes_si_names_with_the_same_values() -> None:
     assert classic.set_exposed("DISARM_DELAY", 7.9) and classic["DISARM_DELAY"] == 7.0  # INT8 storage
 
 
+def test_before_the_ekf_is_ready_modes_change_when_disarmed_but_position_modes_do_not_arm() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=30.0)))
+    sim.advance_to(1.0)
+    _out(sim)
+
+    def acks() -> list[int]:
+        return [m.result for m in _out(sim) if m.get_type() == "COMMAND_ACK"]  # type: ignore[attr-defined]
+
+    _cmd(sim, 176, 1, 4)
+    assert acks() == [0]  # disarmed: any mode, even without a position estimate
+    _cmd(sim, 400, 1)
+    out = _out(sim)
+    assert [m.result for m in out if m.get_type() == "COMMAND_ACK"] == [4]
+    assert "PreArm: Need Position Estimate" in [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    _cmd(sim, 176, 1, 0)
+    _cmd(sim, 400, 1)
+    assert acks() == [0, 0]  # STABILIZE arms early (SITL observation)
+    _cmd(sim, 176, 1, 4)
+    out = _out(sim)
+    assert [m.result for m in out if m.get_type() == "COMMAND_ACK"] == [4]
+    assert "Mode change to GUIDED failed: requires position" in [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    sim.advance_to(1.5)
+    hb = [m for m in _out(sim) if m.get_type() == "HEARTBEAT"]
+    assert hb[-1].base_mode == 209 and hb[-1].system_status == 3  # armed STABILIZE on the ground
+
+
 def test_auto_missing_takeoff_and_mission_start_rules() -> None:
     sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
     sim.advance_to(1.5)

@@ -70,8 +70,7 @@ async def test_timesync_and_system_time_follow_simulated_time(fleet: SimRunner, 
 
 
 async def test_arming_and_mode_rejections_use_arducopter_texts(fleet: SimRunner, gcs: GcsLink) -> None:
-    assert await gcs.command(176, 1, GUIDED) == FAILED  # before the EKF is ready
-    await gcs.text("Mode change to GUIDED failed: requires position")
+    # (what happens before the EKF is ready is tested deterministically in test_sim_pure.py)
     assert await gcs.command(176, 0, GUIDED) == DENIED  # base mode without CUSTOM_MODE_ENABLED
     assert await gcs.command(176, 1, 99) == FAILED
     await gcs.text("No such mode 99")
