@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import io
 import math
+import signal
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -183,14 +185,17 @@ def test_cli_usage_errors() -> None:
     assert "count" in err.getvalue()
 
 
-def test_cli_prints_endpoints_and_exits_on_sigterm() -> None:
+@pytest.mark.integration
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_cli_prints_endpoints_and_exits_cleanly_on_a_signal(sig: signal.Signals) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "vehicle_sim", "--count", "3", "--udp", "127.0.0.1:0",
-                             "--speedup", "10"], stdout=subprocess.PIPE, text=True)
+                             "--tcp", "127.0.0.1:0", "--speedup", "10"], stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
-    lines = [proc.stdout.readline() for _ in range(4)]
-    assert [ln.startswith("endpoint udp:127.0.0.1:") for ln in lines[:3]] == [True] * 3
-    assert "(sysid 3)" in lines[2] and lines[3].startswith("ready: 3 vehicles")
-    proc.terminate()
+    lines = [proc.stdout.readline() for _ in range(7)]
+    assert [ln.startswith("endpoint udp:127.0.0.1:") for ln in lines[0:6:2]] == [True] * 3
+    assert [ln.startswith("endpoint tcp:127.0.0.1:") for ln in lines[1:6:2]] == [True] * 3
+    assert "(sysid 3)" in lines[5] and lines[6].startswith("ready: 3 vehicles")
+    proc.send_signal(sig)
     assert proc.wait(timeout=10) == 0
     assert proc.stdout.read().strip() == "stopped"
     proc.stdout.close()
