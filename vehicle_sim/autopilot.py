@@ -20,6 +20,8 @@ from numpy.typing import NDArray
 from utm_gcs.protocol import MissionCleared, MissionItem, MissionServer, MissionStored, mavlink
 from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
 from vehicle_sim.geo import Geo
+from vehicle_sim.failsafe import FailsafeMixin
+from vehicle_sim.guided import GuidedMixin, GuidedState
 from vehicle_sim.mission_exec import AutoMixin
 from vehicle_sim.modes import MODE_RULES, Mode
 from vehicle_sim.params import ParamStore
@@ -44,20 +46,7 @@ class VehicleConfig:
     unix_epoch_s: float = 1_767_225_600.0  # UTC time at boot, for SYSTEM_TIME
 
 
-@dataclass(slots=True)
-class _Guided:
-    submode: str = "none"  # none, takeoff, pos, velaccel, posvel, accel
-    last_target_s: float = 0.0
-    vel_enu: NDArray[np.float64] | None = None
-    acc_enu: NDArray[np.float64] | None = None
-    pos_enu: NDArray[np.float64] | None = None
-    speed_xy: float | None = None  # DO_CHANGE_SPEED in GUIDED, reset at every sub-mode switch
-    speed_up: float | None = None
-    speed_dn: float | None = None
-    takeoff_alt_enu: float = 0.0
-
-
-class Vehicle(AutoMixin):
+class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     """One simulated ArduCopter (system id ``index + 1``)."""
 
     def __init__(self, index: int, fleet: Fleet, geo: Geo, spawn_enu: NDArray[np.float64],
@@ -87,7 +76,7 @@ class Vehicle(AutoMixin):
         self.streams = Streams()
         self.mission = MissionServer(self.sysid, 1, home=self._home_item(), capacity=self.config.capacity,
                                      statustext=self.text)
-        self.guided = _Guided()
+        self.guided = GuidedState()
         self._init_auto()
         self._next_heartbeat_s = 0.0
         self._next_timesync_s = 10.0
@@ -280,7 +269,7 @@ class Vehicle(AutoMixin):
                 or alt_enu <= self.fleet.pos[self.index, 2]):
             return FAILED
         self._start_takeoff(alt_enu, now)
-        self.guided = _Guided(submode="takeoff", takeoff_alt_enu=alt_enu)
+        self.guided = GuidedState(submode="takeoff", takeoff_alt_enu=alt_enu)
         self.auto_armed = True
         return ACCEPTED
 
@@ -505,7 +494,7 @@ class Vehicle(AutoMixin):
         if previous is Mode.AUTO:
             self._exit_auto()
         self._rtl_stage = ""
-        self.guided = _Guided()
+        self.guided = GuidedState()
         flying = self.armed and not self.land_complete
         if mode is Mode.AUTO:
             self._enter_auto(now)
@@ -607,181 +596,6 @@ class Vehicle(AutoMixin):
 
     def _landing(self) -> bool:
         return self.mode is Mode.LAND or self._rtl_stage == "land" or self.auto_landing()
-
-    # ------------------------------------------------------------------ GUIDED
-
-    def _guided_accepts_targets(self) -> bool:
-        return self.mode is Mode.GUIDED and self.armed and not self.land_complete
-
-    def _guided_limits(self) -> tuple[float, float, float, float, float]:
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
-        g = self.guided
-        return (g.speed_xy or spd, g.speed_up or up, g.speed_dn or dn, acc, acc_z)
-
-    def _guided_switch(self, submode: str) -> None:
-        if self.guided.submode != submode:
-            self.guided = _Guided(submode=submode)
-
-    def _guided_pos(self, dest: NDArray[np.float64], now: float) -> None:
-        if self.land_complete:
-            return
-        self._guided_switch("pos")
-        spd, up, dn, acc, acc_z = self._guided_limits()
-        u = dest - self.fleet.tpos[self.index]
-        n = float(np.linalg.norm(u))
-        u = u / n if n > 1e-9 else np.zeros(3)
-        self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, spd, up, dn), amax=leg_limit(u, acc, acc_z, acc_z),
-                             jerk=self._p("PSC_JERK_XY"))
-        self.guided.pos_enu = np.asarray(dest, dtype=float)
-
-    def _guided_stop(self, now: float) -> None:
-        self._guided_switch("velaccel")
-        self.guided.vel_enu = np.zeros(3)
-        self.guided.last_target_s = now
-        self._hold(now)
-
-    def _guided_velocity(self, vel: NDArray[np.float64], acc: NDArray[np.float64] | None, pos: NDArray[np.float64] | None,
-                         now: float) -> None:
-        submode = "velaccel" if pos is None else "posvel"
-        if vel is None:
-            submode = "accel"
-        self._guided_switch(submode)
-        g = self.guided
-        g.vel_enu, g.acc_enu, g.pos_enu, g.last_target_s = vel, acc, pos, now
-        self._guided_apply_velocity(now)
-
-    def _guided_apply_velocity(self, now: float) -> None:
-        g = self.guided
-        spd, up, dn, acc, acc_z = self._guided_limits()
-        f, i = self.fleet, self.index
-        if g.submode == "accel":
-            goal = f.tvel[i] + (g.acc_enu if g.acc_enu is not None else 0.0) * 0.5
-        else:
-            goal = np.array(g.vel_enu, dtype=float)
-            if g.submode == "posvel" and g.pos_enu is not None:
-                carried = g.pos_enu + goal * (now - g.last_target_s)
-                goal = goal + 1.0 * (carried - f.tpos[i])
-            if g.speed_xy is not None:
-                h = math.hypot(goal[0], goal[1])
-                if h > g.speed_xy:
-                    goal[:2] *= g.speed_xy / h
-        f.set_velocity(i, goal, amax_xy=acc, amax_z=acc_z, jerk=self._p("PSC_JERK_XY"))
-
-    def _guided_run(self, now: float) -> None:
-        g = self.guided
-        if g.submode == "takeoff":
-            if self._takeoff_done():
-                g.submode = "none"
-            return
-        if g.submode in ("velaccel", "posvel", "accel"):
-            timeout = self._p("GUID_TIMEOUT")
-            if now - g.last_target_s > timeout:
-                if g.submode == "posvel" and g.pos_enu is not None and g.vel_enu is not None:
-                    carried = g.pos_enu + g.vel_enu * timeout
-                    self._guided_pos(carried, now)
-                else:
-                    g.vel_enu = np.zeros(3)
-                    g.acc_enu = None
-                    g.submode = "velaccel"
-                    g.last_target_s = math.inf
-                    self._hold(now)
-            elif math.isfinite(g.last_target_s):
-                self._guided_apply_velocity(now)
-
-    def _on_position_target_local(self, msg: Any, now: float) -> None:
-        if not self._guided_accepts_targets():
-            return
-        mask, frame = int(msg.type_mask), int(msg.coordinate_frame)
-        f, i = self.fleet, self.index
-        yaw = float(f.yaw_rad[i])
-        pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-        vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        acc_ned = np.array([msg.afx, msg.afy, msg.afz], dtype=float)
-        if frame in (8, 9):  # BODY_NED, BODY_OFFSET_NED: rotate by heading, position relative to the vehicle
-            c, s = math.cos(yaw), math.sin(yaw)
-            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            pos_ned, vel_ned, acc_ned = rot @ pos_ned, rot @ vel_ned, rot @ acc_ned
-        if frame == 1:
-            base = self.origin_enu
-        elif frame in (7, 8, 9):
-            base = f.pos[i]
-        else:
-            self._guided_stop(now)
-            return
-        ned_to_enu = lambda v: np.array([v[1], v[0], -v[2]])  # noqa: E731
-        self._guided_target(mask, base + ned_to_enu(pos_ned), ned_to_enu(vel_ned), ned_to_enu(acc_ned), now)
-
-    def _on_position_target_global(self, msg: Any, now: float) -> None:
-        if not self._guided_accepts_targets():
-            return
-        mask = int(msg.type_mask)
-        pos = None
-        if not mask & 7:
-            pos = self._global_to_enu(int(msg.lat_int), int(msg.lon_int), float(msg.alt), int(msg.coordinate_frame))
-            if pos is None:
-                self._guided_stop(now)
-                return
-        elif int(msg.coordinate_frame) not in (0, 3, 5, 6, 10, 11):
-            self._guided_stop(now)
-            return
-        vel = np.array([msg.vy, msg.vx, -msg.vz], dtype=float)
-        acc = np.array([msg.afy, msg.afx, -msg.afz], dtype=float)
-        if pos is not None and not mask & 0x38:
-            mask |= 0x1C0  # GLOBAL_INT ignores acceleration with pos+vel
-        self._guided_target(mask, pos, vel, acc, now)
-
-    def _guided_target(self, mask: int, pos: NDArray[np.float64] | None, vel: NDArray[np.float64],
-                       acc: NDArray[np.float64], now: float) -> None:
-        use_pos, use_vel, use_acc = not mask & 0x7, not mask & 0x38, not mask & 0x1C0
-        if mask & 512 and use_acc:
-            use_acc = False
-            use_pos = use_vel = False  # force with accel: invalid
-        bad_vel = use_vel and (not np.all(np.isfinite(vel)) or np.any(np.abs(vel) > 1000.0))
-        bad_pos = use_pos and (pos is None or not np.all(np.isfinite(pos)))
-        bad_acc = use_acc and not np.all(np.isfinite(acc))
-        if bad_vel or bad_pos or bad_acc:
-            self._guided_stop(now)
-        elif use_pos and not use_vel and not use_acc:
-            self._guided_pos(pos, now)  # type: ignore[arg-type]
-        elif use_vel and not use_pos:
-            self._guided_velocity(vel, acc if use_acc else None, None, now)
-        elif use_pos and use_vel:
-            self._guided_velocity(vel, acc if use_acc else None, pos, now)
-        elif use_acc and not use_pos and not use_vel:
-            self._guided_velocity(None, acc, None, now)  # type: ignore[arg-type]
-        else:
-            self._guided_stop(now)
-
-    def _guided_fly_to(self, msg: Any, now: float) -> None:
-        if self.mode is not Mode.GUIDED:
-            self.outbox.append(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), 1, 0))
-            return
-        item = MissionItem.from_message(msg)
-        dest = self._global_to_enu(item.x, item.y, item.z, item.frame)
-        ok = dest is not None and self._guided_accepts_targets()
-        if ok:
-            if int(msg.current) == 3:
-                dest = self.fleet.tpos[self.index].copy()
-                dest[2] = self._global_to_enu(item.x, item.y, item.z, item.frame)[2]  # type: ignore[index]
-            self._guided_pos(dest, now)  # type: ignore[arg-type]
-        self.outbox.append(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                               0 if ok else 1, 0))
-
-    def _global_to_enu(self, lat_e7: int, lon_e7: int, alt_m: float, frame: int) -> NDArray[np.float64] | None:
-        """ENU position of a global target in a MAV_FRAME; None if the frame or values are invalid."""
-        if abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000 or not math.isfinite(alt_m):
-            return None
-        if frame in (0, 5, 2):
-            alt_amsl = alt_m
-        elif frame in (3, 6, 10, 11):  # terrain is flat at home altitude in the simulator
-            alt_amsl = float(self.geo.alt_m + self.home_enu[2] + alt_m)
-        else:
-            return None
-        if lat_e7 == 0 and lon_e7 == 0:
-            enu = self.fleet.pos[self.index].copy()
-            enu[2] = alt_amsl - self.geo.alt_m
-            return enu
-        return self.geo.to_enu(lat_e7 / 1e7, lon_e7 / 1e7, alt_amsl)
 
     # ------------------------------------------------------------------ parameters
 
@@ -936,115 +750,6 @@ class Vehicle(AutoMixin):
                 self._landed_since_s = now
         else:
             self._landed_since_s = None
-
-    # ------------------------------------------------------------------ failsafes
-
-    # FailsafeAction per FS_GCS_ENABLE and per BATT_FS_*_ACT value [ArduCopter/events.cpp]
-    _GCS_ACTIONS = {1: "RTL", 2: "RTL", 3: "SMARTRTL", 4: "SMARTRTL_LAND", 5: "LAND", 6: "AUTO_DO_LAND_START",
-                    7: "BRAKE_LAND"}
-    _BATT_ACTIONS = {1: "LAND", 2: "RTL", 3: "SMARTRTL", 4: "SMARTRTL_LAND", 5: "TERMINATE",
-                     6: "AUTO_DO_LAND_START", 7: "BRAKE_LAND"}
-    _PILOT_MODES = frozenset({Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD})
-
-    def _announce_failsafe(self, kind: str, action: str | None = None) -> None:
-        self.text(SEV_WARNING, f"{kind} Failsafe - {action}" if action else f"{kind} Failsafe")
-
-    def _should_disarm_on_failsafe(self) -> bool:
-        if self.mode is Mode.AUTO:
-            return not self.auto_armed and self.land_complete
-        return self.land_complete
-
-    def _do_failsafe_action(self, action: str | None, now: float) -> None:
-        """do_failsafe_action: SmartRTL and DO_LAND_START are not simulated and fall back to RTL/LAND."""
-        if action in ("RTL", "SMARTRTL", "AUTO_DO_LAND_START"):
-            if not self.set_mode(Mode.RTL, now):
-                self._land_with_pause(now)
-        elif action in ("LAND", "SMARTRTL_LAND"):
-            self._land_with_pause(now)
-        elif action == "BRAKE_LAND":
-            if not self.set_mode(Mode.BRAKE, now):
-                self._land_with_pause(now)
-        elif action == "TERMINATE":
-            self.disarm(now)
-
-    def _land_with_pause(self, now: float) -> None:
-        if self.set_mode(Mode.LAND, now):
-            self._land_after_s = now + 4.0  # LAND_WITH_DELAY_MS
-
-    def _failsafe_gcs(self, now: float) -> None:
-        """failsafe_gcs_check / failsafe_gcs_on_event: only HEARTBEATs from SYSID_MYGCS count."""
-        enabled = int(self._p("FS_GCS_ENABLE"))
-        if self._gcs_last_s is None or enabled == 0:
-            return
-        lost = now - self._gcs_last_s > self._p("FS_GCS_TIMEOUT")
-        if not lost:
-            if self.failsafe_gcs:
-                self.failsafe_gcs = False
-                self.text(SEV_WARNING, "GCS Failsafe Cleared")
-            return
-        if self.failsafe_gcs:
-            return
-        self.failsafe_gcs = True
-        options = int(self._p("FS_OPTIONS"))
-        action: str | None = self._GCS_ACTIONS.get(enabled, "RTL")
-        if not self.armed:
-            action = None
-            self._announce_failsafe("GCS")
-        elif self._should_disarm_on_failsafe():
-            self.disarm(now)
-            action = None
-            self._announce_failsafe("GCS", "Disarming")
-        elif self._landing() and self.failsafe_battery:
-            action = "LAND"
-            self._announce_failsafe("GCS + Battery", "Continuing Landing")
-        elif self._landing() and options & 8:
-            action = "LAND"
-            self._announce_failsafe("GCS", "Continuing Landing")
-        elif self.mode is Mode.AUTO and options & 2:
-            action = None
-            self._announce_failsafe("GCS", "Continuing Auto Mode")
-        elif options & 16 and self.mode in self._PILOT_MODES:
-            action = None
-            self._announce_failsafe("GCS", "Continuing Pilot Control")
-        else:
-            self._announce_failsafe("GCS")
-        if action == "LAND" and self._landing():
-            return  # already landing: carry on
-        self._do_failsafe_action(action, now)
-
-    def _battery(self, now: float) -> None:
-        dt = now - getattr(self, "_batt_last_s", now)
-        self._batt_last_s = now
-        flying = self.armed and not self.land_complete
-        self.battery_current_a = 15.0 if flying else (1.5 if self.armed else 0.5)
-        self.battery_consumed_mah += self.battery_current_a * dt / 3.6
-        frac = min(self.battery_consumed_mah / max(self._p("BATT_CAPACITY"), 1.0), 1.2)
-        self.battery_voltage_v = 12.6 - 2.4 * frac - 0.01 * self.battery_current_a
-        low_v = self._p("BATT_LOW_VOLT")
-        low = (low_v > 0 and self.battery_voltage_v < low_v) or (
-            0 < self._p("BATT_LOW_MAH") and self.battery_consumed_mah > self._p("BATT_CAPACITY") - self._p("BATT_LOW_MAH"))
-        if not low:
-            self._low_since_s = None
-            return
-        if self._low_since_s is None:
-            self._low_since_s = now
-        if self.failsafe_battery or now - self._low_since_s < self._p("BATT_LOW_TIMER"):
-            return
-        self.failsafe_battery = True
-        self.text(SEV_CRITICAL, f"Battery 1 is low {self.battery_voltage_v:.2f}V used "
-                                f"{self.battery_consumed_mah:.0f} mAh")
-        action = self._BATT_ACTIONS.get(int(self._p("BATT_FS_LOW_ACT")))
-        if not self.armed:
-            return
-        if self._should_disarm_on_failsafe():
-            self.disarm(now)
-            self._announce_failsafe("Battery", "Disarming")
-            return
-        if self._landing() and int(self._p("FS_OPTIONS")) & 8 and action is not None:
-            self._announce_failsafe("Battery", "Continuing Landing")
-            return
-        self._announce_failsafe("Battery")
-        self._do_failsafe_action(action, now)
 
     def _on_set_mode(self, msg: Any, now: float) -> None:
         if int(msg.base_mode) & 1:
