@@ -302,3 +302,18 @@ def test_guided_arm_then_auto_waits_for_mission_start() -> None:
     _cmd(sim, 300)
     sim.advance_to(12.0)
     assert sim.fleet.pos[0, 2] > 5.0
+
+
+def test_do_jump_repeats_and_land_at_a_location_disarms_without_item_reached() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    spot = _at(sim, start[0] + 20, start[1])
+    land_item = MissionItem(21, x=spot.x, y=spot.y)  # LAND there, alt 0: fly over at the current altitude
+    items = [_at(sim, start[0], start[1] + 20), _at(sim, start[0] + 20, start[1] + 20),
+             MissionItem(177, param1=1, param2=1), land_item]
+    track, msgs = _run_mission(sim, items, 90.0)
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 1, 2]
+    assert not sim.vehicle(1).armed and track[-1, 3] < 0.05
+    assert np.linalg.norm(track[-1, 1:3] - _enu(sim, land_item)[:2]) < 0.1
+    descent = track[track[:, 3] < 9.0, 6]
+    assert descent.min() >= -1.5 - 1e-6  # WPNAV_SPEED_DN above LAND_ALT_LOW, LAND_SPEED below
