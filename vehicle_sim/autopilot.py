@@ -530,7 +530,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             self._leave_ground()
         dest = self.fleet.pos[self.index].copy()
         dest[2] = alt_enu
-        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self._p("PSC_JERK_Z"))
+        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self._p("PSC_JERK_Z"), brake_accel=acc)
 
     def _takeoff_done(self) -> bool:
         return self.fleet.leg_finished(self.index) or (
@@ -557,7 +557,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             self._rtl_stage = "climb"
             dest = self.fleet.tpos[self.index].copy()
             dest[2] = self._rtl_alt_enu
-            self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=jerk)
+            self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=jerk, brake_accel=acc)
         else:
             self._rtl_alt_enu = float(self.fleet.pos[self.index, 2])
             self._rtl_return(now)
@@ -571,7 +571,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         n = float(np.linalg.norm(u))
         u = u / n if n > 1e-9 else u
         self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, self._rtl_speed, up, dn),
-                             amax=leg_limit(u, acc, acc_z, acc_z), jerk=jerk)
+                             amax=leg_limit(u, acc, acc_z, acc_z), jerk=jerk, brake_accel=acc)
 
     def _rtl_run(self, now: float) -> None:
         f, i = self.fleet, self.index
@@ -587,7 +587,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
                 spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
                 dest = f.tpos[i].copy()
                 dest[2] = self.home_enu[2] + final
-                f.start_leg(i, dest, vmax=dn, amax=acc_z, jerk=jerk)
+                f.start_leg(i, dest, vmax=dn, amax=acc_z, jerk=jerk, brake_accel=acc)
             else:
                 self._rtl_stage = "land"
                 self._land_begin(now, 0.0)
@@ -687,6 +687,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             self._next_prearm_text_s = now + 30.0
         self._failsafe_gcs(now)
         self._battery(now)
+        self._fence_check(now)
         self.mission.handle_timeout(now)
         self._drain_mission(now)
         if self._param_queue:

@@ -188,8 +188,13 @@ class Fleet:
         self.vel[i] = self.tvel[i] = self.tacc[i] = self.acc[i] = 0.0
         self.integ[i] = 0.0
 
-    def start_leg(self, i: int, dest: NDArray[np.float64], *, vmax: float, amax: float, jerk: float) -> None:
-        """Start a straight leg from the current target to ``dest`` (ENU m) with along-track limits."""
+    def start_leg(self, i: int, dest: NDArray[np.float64], *, vmax: float, amax: float, jerk: float,
+                  brake_accel: float | None = None) -> None:
+        """Start a straight leg from the current target to ``dest`` (ENU m) with along-track limits.
+
+        Velocity across the new direction decays at ``brake_accel`` (default ``amax``; pass the
+        horizontal limit for a vertical leg started while moving).
+        """
         start = self.tpos[i].copy()
         delta = np.asarray(dest, dtype=float) - start
         length = float(np.linalg.norm(delta))
@@ -201,7 +206,7 @@ class Fleet:
         self.vmax[i], self.amax[i], self.jerk[i] = vmax, amax, jerk
         self.resid[i] = self.tvel[i] - self.v[i] * u
         self.resid_off[i] = 0.0
-        self.resid_decel[i] = amax
+        self.resid_decel[i] = amax if brake_accel is None else brake_accel
         self.has_next[i] = self.blending[i] = False
         self.pass_mark[i] = np.inf
 

@@ -1,5 +1,7 @@
 """Failsafes of the simulated copter: GCS heartbeat loss and battery, decided as ArduCopter's events.cpp does.
 
+The geofence (FENCE_ENABLE) has the max-altitude and home-circle fences of AC_Fence (no polygons):
+"<names> breached" at NOTICE, FENCE_ACTION as Copter::fence_check, LAND beyond 100 m outside.
 Texts are "<Type> Failsafe[ - action]" at WARNING; a landed vehicle is disarmed; FS_OPTIONS bits
 3 (continue landing), 1 (continue AUTO) and 4 (continue in pilot-flown modes: STABILIZE, ALT_HOLD,
 LOITER, POSHOLD) are honoured; SmartRTL and DO_LAND_START are not simulated and fall back to RTL/LAND.
@@ -9,14 +11,28 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from vehicle_sim.modes import Mode
 
 if TYPE_CHECKING:
     from vehicle_sim.autopilot import Vehicle
 
-__all__ = ["FailsafeMixin"]
+__all__ = ["FailsafeMixin", "fence_names"]
 
-SEV_CRITICAL, SEV_WARNING = 2, 4
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE = 2, 4, 5
+_FENCE_NAMES = ("Max Alt", "Circle", "Polygon", "Min Alt")
+_FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE: further outside than this, just land
+
+
+def fence_names(breaches: int) -> str:
+    """AC_Fence::get_fence_names: "Max Alt fence", "Max Alt and Circle fences"."""
+    names = [name for bit, name in enumerate(_FENCE_NAMES) if breaches & (1 << bit)]
+    if len(names) <= 1:
+        text = "".join(names)
+    else:
+        text = ", ".join(names[:-1]) + " and " + names[-1]
+    return text + (" fences" if len(names) > 1 else " fence")
 
 
 class FailsafeMixin:
@@ -130,3 +146,39 @@ class FailsafeMixin:
         self._announce_failsafe("Battery")
         self._do_failsafe_action(action, now)
 
+
+    def _fence_check(self: Vehicle, now: float) -> None:
+        """Copter::fence_check with the max-altitude (bit 0) and circle (bit 1) fences."""
+        if int(self._p("FENCE_ENABLE")) != 1:
+            self._fence_breaches = 0
+            return
+        types = int(self._p("FENCE_TYPE"))
+        pos = self.fleet.pos[self.index]
+        alt_over = self.rel_alt_m - self._p("FENCE_ALT_MAX")
+        radius_over = float(np.hypot(*(pos[:2] - self.home_enu[:2]))) - self._p("FENCE_RADIUS")
+        breaches = (1 if types & 1 and alt_over > 0 else 0) | (2 if types & 2 and radius_over > 0 else 0)
+        previous = getattr(self, "_fence_breaches", 0)
+        self._fence_breaches = breaches
+        if previous and not breaches:
+            if not self.land_complete:
+                self.text(SEV_NOTICE, "Fence breach cleared")
+            return
+        new = breaches & ~previous
+        if not new or not self.armed:
+            return
+        if not self.land_complete:
+            self.text(SEV_NOTICE, f"{fence_names(new)} breached")
+        action = int(self._p("FENCE_ACTION"))
+        if action == 0:
+            return
+        if self._should_disarm_on_failsafe() and not new & 1:
+            self.disarm(now)
+        elif max(alt_over if new & 1 else 0.0, radius_over if new & 2 else 0.0) > _FENCE_GIVE_UP_M:
+            self.set_mode(Mode.LAND, now)
+        elif action in (2, 5):
+            self.set_mode(Mode.LAND, now)
+        elif action == 4:
+            if not self.set_mode(Mode.BRAKE, now):
+                self.set_mode(Mode.LAND, now)
+        elif not self.set_mode(Mode.RTL, now):
+            self.set_mode(Mode.LAND, now)

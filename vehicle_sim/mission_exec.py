@@ -223,7 +223,7 @@ class AutoMixin:
             self._nav_stage = "wp"
             if self._preloaded_seq != seq:
                 vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
-                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk)
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
             self._preloaded_seq = 0
             self._nav_dest = dest
             self._attach_next_leg(seq, item, dest)
@@ -233,7 +233,7 @@ class AutoMixin:
                 dest = self._nav_dest.copy()
                 dest[2] = f.tpos[i, 2]
                 vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
-                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk)
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
                 self._nav_stage = "land_approach"
             else:
                 self._nav_stage = "land"
@@ -384,7 +384,7 @@ class AutoMixin:
         self._paused = False
         if self.mode is Mode.AUTO and self._nav_dest is not None:
             vmax, amax, jerk = self._limits_to(f.tpos[i], self._nav_dest)
-            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk)
+            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
             self._attach_next_leg(self.nav_seq, self._nav, self._nav_dest)  # type: ignore[arg-type]
         return True
 

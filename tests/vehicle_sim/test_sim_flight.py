@@ -317,3 +317,22 @@ def test_do_jump_repeats_and_land_at_a_location_disarms_without_item_reached() -
     assert np.linalg.norm(track[-1, 1:3] - _enu(sim, land_item)[:2]) < 0.1
     descent = track[track[:, 3] < 9.0, 6]
     assert descent.min() >= -1.5 - 1e-6  # WPNAV_SPEED_DN above LAND_ALT_LOW, LAND_SPEED below
+
+
+def test_circle_fence_breach_triggers_rtl() -> None:
+    sim = _flying()
+    v = sim.vehicle(1)
+    v.params.set_exposed("FENCE_ENABLE", 1)
+    v.params.set_exposed("FENCE_RADIUS", 40)
+    start = sim.fleet.pos[0, :2].copy()
+    track, msgs = _run_mission(sim, [_at(sim, start[0], start[1] + 80)], 12.0)
+    assert "Circle fence breached" in _texts(msgs) and v.mode.name == "RTL"
+    back = _fly(sim, 60.0)
+    dist = np.hypot(*(back[:, 1:3] - v.home_enu[:2]).T)
+    assert dist.max() < 40.0 + 25.0  # breached at 40 m, braked at WPNAV_ACCEL, came back
+    assert dist[-1] < 0.1 and "Fence breach cleared" in _texts(_out(sim))
+
+
+def test_fence_names_follow_ac_fence() -> None:
+    from vehicle_sim.failsafe import fence_names
+    assert fence_names(1) == "Max Alt fence" and fence_names(3) == "Max Alt and Circle fences"
