@@ -336,3 +336,19 @@ def test_circle_fence_breach_triggers_rtl() -> None:
 def test_fence_names_follow_ac_fence() -> None:
     from vehicle_sim.failsafe import fence_names
     assert fence_names(1) == "Max Alt fence" and fence_names(3) == "Max Alt and Circle fences"
+
+
+def test_live_wpnav_speed_change_applies_in_auto_unless_a_speed_override_is_active() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    sim.vehicle(1).mission.items = [_at(sim, start[0], start[1] + 300.0)]
+    _cmd(sim, 176, 1, 3)
+    _fly(sim, 10.0)
+    _send(sim, mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 600.0, 9))
+    track = _fly(sim, 6.0)
+    assert abs(np.hypot(track[-1, 4], track[-1, 5]) - 6.0) < 0.05
+    _cmd(sim, 178, 1, 4.0)
+    _fly(sim, 6.0)
+    _send(sim, mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 900.0, 9))
+    track = _fly(sim, 5.0)
+    assert abs(np.hypot(track[-1, 4], track[-1, 5]) - 4.0) < 0.05  # the override wins
