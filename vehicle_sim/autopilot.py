@@ -192,11 +192,11 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         if ts not in (0, self.sysid) or tc not in (0, 1):
             return
         handler = self._HANDLERS.get(kind)
-        if kind.startswith("MISSION_"):
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(msg.current) in (2, 3) and msg.mission_type == 0:
+            self._guided_fly_to(msg, now)  # "fly to here": handled before the mission protocol
+        elif kind.startswith("MISSION_"):
             self.mission.clear_locked = self.armed and self.mode is Mode.AUTO and self.mission_active
             self.mission.receive(msg, now)
-            if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(getattr(msg, "current", 0)) in (2, 3):
-                self._guided_fly_to(msg, now)
             self._drain_mission(now)
         if handler is not None:
             getattr(self, handler)(msg, now)

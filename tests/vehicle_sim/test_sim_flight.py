@@ -352,3 +352,18 @@ def test_live_wpnav_speed_change_applies_in_auto_unless_a_speed_override_is_acti
     _send(sim, mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 900.0, 9))
     track = _fly(sim, 5.0)
     assert abs(np.hypot(track[-1, 4], track[-1, 5]) - 4.0) < 0.05  # the override wins
+
+
+def test_fly_to_here_mission_item_in_guided_is_acked_and_flown() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    target = _at(sim, start[0] + 30, start[1], 12.0)
+    _send(sim, target.to_item_int(1, 1, 0, current=2))
+    sim.advance_to(sim.time_s + 0.05)
+    acks = [m.type for m in _out(sim) if m.get_type() == "MISSION_ACK"]
+    track = _fly(sim, 20.0)
+    assert acks == [0] and np.linalg.norm(track[-1, 1:4] - _enu(sim, target) - [0, 0, 0]) < 0.1
+    _cmd(sim, 176, 1, 5)
+    _send(sim, target.to_item_int(1, 1, 0, current=2))
+    sim.advance_to(sim.time_s + 0.05)
+    assert [m.type for m in _out(sim) if m.get_type() == "MISSION_ACK"] == [1]  # only in GUIDED
