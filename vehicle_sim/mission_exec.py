@@ -6,8 +6,8 @@ WAYPOINT/SPLINE/LOITER in the same altitude frame gets a *next leg* (pass-throug
 otherwise the vehicle stops there and the waypoint counts once the profile has finished and the
 vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
 item the mission is COMPLETE and the vehicle holds in AUTO (or disarms if landed).
-SPLINE_WAYPOINT is flown as a blended straight waypoint (no Hermite spline), LOITER_TURNS as a
-LOITER_TIME of 0 s; both are documented deviations.
+SPLINE_WAYPOINT flies a cubic Hermite curve (tangents from the arrival direction and the next
+waypoint) as short blended legs; LOITER_TURNS flies to its location and stops (no circling).
 """
 
 from __future__ import annotations
@@ -53,6 +53,9 @@ class AutoMixin:
         self._nav_arrived_s: float | None = None
         self._nav_pass_through = False
         self._preloaded_seq = 0
+        self._spline_active = False
+        self._spline_left: list[NDArray[np.float64]] = []
+        self._pending_spline: tuple[int, list[NDArray[np.float64]]] | None = None
         self._jump_counts: dict[int, int] = {}
         self.speed_override: dict[int, float] = {}
         self._pending_speed: dict[int, float] = {}
@@ -204,6 +207,7 @@ class AutoMixin:
         self._nav = item
         self._nav_arrived_s = None
         self._nav_pass_through = False
+        self._spline_active = False
         self.text(6, f"Mission: {seq} {_NAMES.get(item.command, 'Cmd')}")
         cmd = item.command
         if cmd == 22:  # TAKEOFF: vertical climb to the item's altitude (lat/lon ignored)
@@ -218,7 +222,10 @@ class AutoMixin:
                 self._nav_done(now)
                 return
             self._start_takeoff(alt, now)
-        elif cmd in (16, 82, 17, 18, 19, 31, 94):
+        elif cmd == 82:
+            self._nav_stage = "wp"
+            self._start_spline(seq, item)
+        elif cmd in (16, 17, 18, 19, 31, 94):
             dest = self._loc(item)
             self._nav_stage = "wp"
             if self._preloaded_seq != seq:
@@ -263,14 +270,94 @@ class AutoMixin:
                 or self._item(nxt).command not in _PASS_THROUGH_NEXT
                 or _alt_frame_class(self._item(nxt).frame) != _alt_frame_class(item.frame)):
             f.clear_next_leg(i)
+            self._nav_pass_through = False
             return
         saved = self._nav_dest
         self._nav_dest = dest
-        nxt_dest = self._loc(self._item(nxt))
+        if self._item(nxt).command == 82:
+            chords = self._spline_chords(nxt, dest, f.leg_u[i].copy())
+            self._pending_spline = (nxt, chords[1:])
+            nxt_dest = chords[0]
+        else:
+            nxt_dest = self._loc(self._item(nxt))
         self._nav_dest = saved
         vmax, amax, _ = self._limits_to(dest, nxt_dest)
         f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self.speeds()[6])
         self._nav_pass_through = bool(f.has_next[i] or np.isfinite(f.pass_mark[i]))
+
+    # ---------------------------------------------------------------- SPLINE_WAYPOINT
+
+    def _spline_chords(self: Vehicle, seq: int, start: NDArray[np.float64],
+                       start_dir: NDArray[np.float64] | None) -> list[NDArray[np.float64]]:
+        """Points along a cubic Hermite curve from ``start`` to item ``seq``, ending exactly at it.
+
+        The start tangent follows the direction the vehicle arrives with; the end tangent points at
+        the next waypoint when the vehicle flies through (as AC_WPNav's spline does), otherwise along
+        the chord. The curve is flown as short blended legs, every ~8 m.
+        """
+        item = self._item(seq)
+        saved = self._nav_dest
+        self._nav_dest = start
+        dest = self._loc(item)
+        chord = dest - start
+        length = float(np.linalg.norm(chord))
+        if length < 1e-6:
+            self._nav_dest = saved
+            return [dest]
+        t0 = start_dir * length if start_dir is not None and np.linalg.norm(start_dir) > 0.5 else chord
+        t1 = chord
+        nxt = self._next_nav(seq, peek=True)
+        if nxt is not None and int(item.param1) == 0 and self._item(nxt).command in (16, 82):
+            self._nav_dest = dest
+            ahead = self._loc(self._item(nxt)) - start
+            if np.linalg.norm(ahead) > 1e-6:
+                t1 = ahead / np.linalg.norm(ahead) * length
+        self._nav_dest = saved
+        k = int(np.clip(np.ceil(length / 8.0), 2, 16))
+        t = np.arange(1, k + 1, dtype=float)[:, None] / k
+        h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+        pts = h00 * start + h10 * t0 + h01 * dest + h11 * t1
+        pts[-1] = dest
+        return list(pts)
+
+    def _start_spline(self: Vehicle, seq: int, item: MissionItem) -> None:
+        f, i = self.fleet, self.index
+        pending = self._pending_spline
+        if self._preloaded_seq == seq and pending is not None and pending[0] == seq:
+            chords = list(pending[1])  # the first chord is already the current leg
+        else:
+            speed = float(np.linalg.norm(f.tvel[i]))
+            direction = f.tvel[i] / speed if speed > 0.5 else None
+            chords = self._spline_chords(seq, f.tpos[i].copy(), direction)
+            vmax, amax, jerk = self._limits_to(f.tpos[i], chords[0])
+            f.start_leg(i, chords[0], vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
+            chords = chords[1:]
+        self._pending_spline = None
+        self._preloaded_seq = 0
+        self._nav_dest = chords[-1] if chords else f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
+        self._spline_left = chords
+        self._advance_spline(seq, item)
+
+    def _advance_spline(self: Vehicle, seq: int, item: MissionItem) -> None:
+        """Attach the next chord; once the current leg ends at the waypoint, attach as for a WAYPOINT."""
+        f, i = self.fleet, self.index
+        assert self._nav_dest is not None
+        end = f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
+        if self._spline_left:
+            point = self._spline_left.pop(0)
+            vmax, amax, _ = self._limits_to(end, point)
+            f.set_next_leg(i, point, vmax=vmax, amax=amax, radius_m=self.speeds()[6])
+            self._nav_pass_through = True
+            self._spline_active = True
+            if f.has_next[i] or np.isfinite(f.pass_mark[i]):
+                return
+            f.start_leg(i, point, vmax=vmax, amax=amax, jerk=self.speeds()[5])  # degenerate chord
+            return
+        self._spline_active = not np.allclose(end, self._nav_dest, atol=1e-3)
+        if not self._spline_active:
+            self._attach_next_leg(seq, item, self._nav_dest)
+        else:
+            self._nav_pass_through = True
 
     def auto_run(self: Vehicle, now: float) -> None:
         """Check the current NAV item for completion (called every autopilot step while armed in AUTO)."""
@@ -282,6 +369,11 @@ class AutoMixin:
             if self._takeoff_done():
                 self._nav_done(now)
         elif stage == "wp":
+            if self._spline_active:
+                if f.promoted[i]:
+                    f.promoted[i] = False
+                    self._advance_spline(self.nav_seq, self._nav)
+                return
             if self._nav_pass_through and f.promoted[i]:
                 f.promoted[i] = False
                 nxt = self._next_nav(self.nav_seq, peek=True)

@@ -367,3 +367,22 @@ def test_fly_to_here_mission_item_in_guided_is_acked_and_flown() -> None:
     _send(sim, target.to_item_int(1, 1, 0, current=2))
     sim.advance_to(sim.time_s + 0.05)
     assert [m.type for m in _out(sim) if m.get_type() == "MISSION_ACK"] == [1]  # only in GUIDED
+
+
+def test_spline_waypoints_fly_a_smooth_curve_within_the_limits() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    spline = lambda e, n: MissionItem(82, x=_at(sim, e, n).x, y=_at(sim, e, n).y, z=10.0)  # noqa: E731
+    items = [spline(start[0], start[1] + 60), spline(start[0] + 60, start[1] + 60), spline(start[0] + 60, start[1] + 120)]
+    track, msgs = _run_mission(sim, items, 80.0)
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 3]
+    speed = np.hypot(track[:, 4], track[:, 5])
+    assert speed.max() <= 10.0 + 1e-6
+    assert np.hypot(track[:, 7], track[:, 8]).max() <= 2 * 2.5 + 0.05
+    for item in items:
+        wp = _enu(sim, item)
+        assert np.hypot(track[:, 1] - wp[0], track[:, 2] - wp[1]).min() <= 2.0 + 0.05
+    # a curve, not the straight legs: halfway between waypoints 1 and 2 the path bulges off the chord
+    mid = (track[:, 1] > start[0] + 25) & (track[:, 1] < start[0] + 35)
+    assert np.abs(track[mid, 2] - (start[1] + 60)).max() > 1.0
+    assert np.linalg.norm(track[-1, 1:3] - _enu(sim, items[-1])[:2]) < 0.06 and speed[-1] < 0.01
