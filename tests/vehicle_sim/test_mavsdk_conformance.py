@@ -31,6 +31,7 @@ async def _first(gen, pred, timeout):  # type: ignore[no-untyped-def]
         await gen.aclose()
 
 
+@pytest.mark.slow
 async def test_mavsdk_connect_arm_takeoff_mission_raw_land() -> None:
     config = SimConfig(count=1, vehicle=VehicleConfig(boot_s=2.0))
     async with SimRunner(config, speedup=10.0, udp=("127.0.0.1", 0)) as runner:

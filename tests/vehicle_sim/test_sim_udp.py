@@ -152,6 +152,7 @@ def _mission(home_lat: float, home_lon: float) -> list[MissionItem]:
     return items
 
 
+@pytest.mark.slow
 async def test_full_flight_mission_speed_limits_download_rtl(fleet: SimRunner, gcs: GcsLink) -> None:
     await _takeoff(gcs, 15.0)
     home = fleet.sim.config.home
