@@ -153,7 +153,7 @@ def _mission(home_lat: float, home_lon: float) -> list[MissionItem]:
 
 
 @pytest.mark.slow
-async def test_full_flight_mission_speed_limits_download_rtl(fleet: SimRunner, gcs: GcsLink) -> None:
+async def test_full_flight_20_item_mission_with_change_speed_limits_download_and_land(fleet: SimRunner, gcs: GcsLink) -> None:
     await _takeoff(gcs, 15.0)
     home = fleet.sim.config.home
     items = _mission(home[0], home[1])
