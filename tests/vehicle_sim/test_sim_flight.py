@@ -1,0 +1,388 @@
+"""Flight behaviour on the pure Simulation (no sockets): WPNAV limits, corners, AUTO/GUIDED details."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from utm_gcs.protocol import MavCodec, MissionItem, MissionUploader, mavlink
+from vehicle_sim import SimConfig, Simulation, VehicleConfig
+
+GCS = MavCodec(255, 190)
+M_LAT = 111_320.0
+
+
+def _send(sim: Simulation, msg: object) -> None:
+    sim.deliver(0, GCS.decode(GCS.encode(msg)))
+
+
+def _cmd(sim: Simulation, command: int, *p: float) -> None:
+    _send(sim, mavlink.MAVLink_command_long_message(1, 1, command, 0, *(list(p) + [0.0] * (7 - len(p)))))
+
+
+def _out(sim: Simulation) -> list[object]:
+    return [m for _, d in sim.pop_datagrams() for m in GCS.decode(d)]
+
+
+def _texts(msgs: list[object]) -> list[str]:
+    return [m.text for m in msgs if m.get_type() == "STATUSTEXT"]  # type: ignore[attr-defined]
+
+
+def _flying(alt_m: float = 10.0, **kw: object) -> Simulation:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0), **kw))  # type: ignore[arg-type]
+    sim.advance_to(1.5)
+    _cmd(sim, 176, 1, 4)
+    _cmd(sim, 400, 1)
+    _cmd(sim, 22, 0, 0, 0, 0, 0, 0, alt_m)
+    sim.advance_to(15.0)
+    _out(sim)
+    return sim
+
+
+def _at(sim: Simulation, east_m: float, north_m: float, alt_m: float = 10.0, **kw: float) -> MissionItem:
+    lat0, lon0, _ = sim.config.home
+    m_lon = M_LAT * math.cos(math.radians(lat0))
+    return MissionItem.at(16, lat0 + north_m / M_LAT, lon0 + east_m / m_lon, alt_m, **kw)
+
+
+def _enu(sim: Simulation, item: MissionItem) -> np.ndarray:
+    return sim.geo.to_enu(item.lat_deg, item.lon_deg, sim.config.home[2] + item.z)
+
+
+def _fly(sim: Simulation, seconds: float) -> np.ndarray:
+    """Rows of (t, e, n, u, ve, vn, vu, ae, an) sampled every step."""
+    rows = []
+    end = sim.time_s + seconds
+    while sim.time_s < end:
+        sim.advance_to(sim.time_s + sim.config.dt_s)
+        f = sim.fleet
+        rows.append([sim.time_s, *f.pos[0], *f.vel[0], *f.acc[0, :2]])
+    return np.array(rows)
+
+
+def _run_mission(sim: Simulation, items: list[MissionItem], seconds: float) -> tuple[np.ndarray, list[object]]:
+    sim.vehicle(1).mission.items = list(items)
+    _cmd(sim, 176, 1, 3)
+    track = _fly(sim, seconds)
+    return track, _out(sim)
+
+
+@pytest.mark.parametrize("turn_deg", [30, 60, 90, 135])
+@pytest.mark.parametrize("radius_cm", [200, 500])
+def test_corner_is_cut_by_at_most_wpnav_radius(turn_deg: int, radius_cm: int) -> None:
+    sim = _flying()
+    sim.vehicle(1).params.set_exposed("WPNAV_RADIUS", radius_cm)
+    start = sim.fleet.pos[0, :2].copy()
+    corner = start + np.array([0.0, 80.0])
+    heading = math.radians(turn_deg)  # measured from north, clockwise
+    end = corner + 80.0 * np.array([math.sin(heading), math.cos(heading)])
+    items = [_at(sim, *corner), _at(sim, *end)]
+    track, msgs = _run_mission(sim, items, 60.0)
+    dist = np.hypot(track[:, 1] - corner[0], track[:, 2] - corner[1])
+    assert dist.min() <= radius_cm / 100.0 + 0.05
+    speed = np.hypot(track[:, 4], track[:, 5])
+    at_corner = speed[np.argmin(dist)]
+    assert at_corner < 10.0  # a turn costs speed...
+    assert at_corner > 0.1  # ...but a pass-through waypoint is not a stop
+    assert speed.max() <= 10.0 + 1e-6
+    assert np.hypot(track[:, 7], track[:, 8]).max() <= 2 * 2.5 + 0.05  # WPNAV_ACCEL_C = 0 -> 2 * ACCEL
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2]
+
+
+def test_straight_legs_respect_speed_accel_and_stop_at_the_last_waypoint() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    item = _at(sim, start[0], start[1] + 150.0)
+    track, msgs = _run_mission(sim, [item], 40.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    acc = np.hypot(track[:, 7], track[:, 8])
+    assert 9.9 < speed.max() <= 10.0 + 1e-6 and acc.max() <= 2.5 + 1e-6
+    jerk = np.abs(np.diff(acc)) / sim.config.dt_s
+    assert np.percentile(jerk, 99) <= 1.0 + 0.1  # WPNAV_JERK, up to the bang-bang chatter at the boundary
+    assert np.linalg.norm(track[-1, 1:4] - _enu(sim, item)) < 0.05 and speed[-1] < 0.01
+    assert "Mission complete" in _texts(msgs) and sim.vehicle(1).mode.name == "AUTO"  # holds in AUTO
+
+
+def test_waypoint_delay_counts_whole_seconds_from_arrival() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + 30.0, param1=3.7), _at(sim, start[0] + 30, start[1] + 30.0)]
+    track, msgs = _run_mission(sim, items, 40.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    wp = _enu(sim, items[0])
+    stopped = track[(speed < 0.1) & (np.hypot(track[:, 1] - wp[0], track[:, 2] - wp[1]) < 0.1), 0]
+    assert 3.0 <= stopped.max() - stopped.min() < 3.7  # int(3.7) = 3 s after arrival
+
+
+def test_do_change_speed_has_no_effect_on_a_braking_leg_and_blends_otherwise() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    sim.vehicle(1).mission.items = [_at(sim, start[0], start[1] + 200.0)]
+    _cmd(sim, 176, 1, 3)
+    _fly(sim, 12.0)
+    _cmd(sim, 178, 1, 5.0)  # cruising: blends down to 5 m/s with the accel limit
+    track = _fly(sim, 6.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    assert abs(speed[-1] - 5.0) < 0.05 and np.hypot(track[:, 7], track[:, 8]).max() <= 2.5 + 1e-6
+    while sim.fleet.leg_remaining_m(0) > 4.0:
+        sim.advance_to(sim.time_s + 0.05)
+    assert sim.fleet.braking(0)
+    _cmd(sim, 178, 1, 9.0)  # braking into the last waypoint: ignored until the next leg
+    track = _fly(sim, 10.0)
+    assert np.hypot(track[:, 4], track[:, 5]).max() <= 5.0 + 1e-6
+    assert sim.vehicle(1).speed_override[0] == 9.0
+
+
+def test_upload_while_flying_restarts_the_current_command() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + 100.0), _at(sim, start[0] + 50, start[1] + 100.0)]
+    _run_mission(sim, items, 4.0)
+    up = MissionUploader(1, [MissionItem(16)] + [_at(sim, start[0] - 50, start[1])])
+    up.start(0.0)
+    seen: list[object] = []
+    for _ in range(10):
+        for msg in up.pop_outgoing():
+            _send(sim, msg)
+        sim.advance_to(sim.time_s + 0.05)
+        for msg in _out(sim):
+            seen.append(msg)
+            up.receive(msg, 0.0)
+    assert up.error is None and up.finished
+    assert "Auto mission changed, restarted command" in _texts(seen)
+    track = _fly(sim, 30.0)
+    assert abs(track[-1, 1] - (start[0] - 50)) < 0.2  # now flying the new item 1
+
+
+def test_mission_set_current_jumps_in_auto_and_echoes_mission_current() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + 100.0), _at(sim, start[0] + 40, start[1]), _at(sim, start[0] - 40, start[1])]
+    _run_mission(sim, items, 2.0)
+    _send(sim, mavlink.MAVLink_mission_set_current_message(1, 1, 3))
+    sim.advance_to(sim.time_s + 0.05)
+    current = [m for m in _out(sim) if m.get_type() == "MISSION_CURRENT"]
+    assert current and current[0].seq == 3 and current[0].mission_mode == 1
+    track = _fly(sim, 40.0)
+    assert abs(track[-1, 1] - (start[0] - 40)) < 0.2 and abs(track[-1, 2] - start[1]) < 0.2
+    _cmd(sim, 224, 7)  # DO_SET_MISSION_CURRENT beyond the end
+    assert [m.result for m in _out(sim) if m.get_type() == "COMMAND_ACK"] == [2]
+
+
+def test_guided_pos_vel_target_settles_on_the_carried_forward_point() -> None:
+    sim = _flying()
+    p0 = sim.fleet.pos[0].copy()
+    origin = sim.vehicle(1).origin_enu
+    north = p0[1] - origin[1]
+    mask = 0b110111000000  # position + velocity
+    _send(sim, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 1, mask, north, p0[0] - origin[0], -(p0[2] - origin[2]), 2.0, 0, 0, 0, 0, 0, 0, 0))
+    track = _fly(sim, 20.0)
+    assert abs(track[-1, 2] - (p0[1] + 2.0 * 3.0)) < 0.5  # GUID_TIMEOUT 3 s at 2 m/s
+    assert np.hypot(track[-1, 4], track[-1, 5]) < 0.01
+
+
+def test_gcs_failsafe_on_the_ground_disarms_and_only_counts_the_gcs_sysid() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    v = sim.vehicle(1)
+    v.params.set_exposed("FS_GCS_ENABLE", 1)
+    v.params.set_exposed("DISARM_DELAY", 0)
+    sim.advance_to(1.5)
+    _send(sim, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    _cmd(sim, 176, 1, 4)
+    _cmd(sim, 400, 1)
+    other = MavCodec(42, 190)
+    for _ in range(100):
+        sim.deliver(0, other.decode(other.encode(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))))
+        sim.advance_to(sim.time_s + 0.1)
+    assert not v.armed and "GCS Failsafe - Disarming" in _texts(_out(sim))
+
+
+def test_gcs_failsafe_keeps_pilot_modes_and_lands_with_a_pause() -> None:
+    sim = _flying()
+    v = sim.vehicle(1)
+    v.params.set_exposed("FS_GCS_ENABLE", 5)  # LAND
+    _send(sim, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    _cmd(sim, 176, 1, 5)  # LOITER: a pilot-controlled mode, FS_OPTIONS bit 4 (default 16) keeps it
+    _fly(sim, 6.0)
+    assert v.mode.name == "LOITER" and "GCS Failsafe - Continuing Pilot Control" in _texts(_out(sim))
+    sim2 = _flying()
+    v2 = sim2.vehicle(1)
+    v2.params.set_exposed("FS_GCS_ENABLE", 5)
+    _send(sim2, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    _fly(sim2, 5.5)  # GUIDED: an autopilot mode -> LAND, holding 4 s before descending
+    assert v2.mode.name == "LAND" and "GCS Failsafe" in _texts(_out(sim2))
+    hold = _fly(sim2, 3.4)
+    assert np.abs(hold[:, 6]).max() < 0.05  # still holding altitude inside the 4 s pause
+    descend = _fly(sim2, 3.0)
+    assert descend[:, 6].min() < -0.5
+
+
+def test_set_mode_message_changes_mode_without_an_ack() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    _send(sim, mavlink.MAVLink_set_mode_message(1, 1, 5))
+    sim.advance_to(1.6)
+    msgs = _out(sim)
+    assert sim.vehicle(1).mode.name == "LOITER" and not [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert [m.custom_mode for m in msgs if m.get_type() == "HEARTBEAT"][-1] == 5
+
+
+def test_wind_and_noise_make_tracking_imperfect_but_bounded() -> None:
+    sim = _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0, noise_m_s2=0.1, seed=3)
+    start = sim.fleet.pos[0, :2].copy()
+    track, _ = _run_mission(sim, [_at(sim, start[0], start[1] + 150.0)], 40.0)
+    cross = np.abs(track[:, 1] - start[0])
+    assert 0.01 < cross.max() < 2.0
+    again = _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0, noise_m_s2=0.1, seed=3)
+    assert np.allclose(again.fleet.pos, _flying(wind_m_s=5.0, wind_from_deg=90.0, gust_m_s=1.0,
+                                                noise_m_s2=0.1, seed=3).fleet.pos)  # seeded
+
+
+def test_collinear_pass_through_waypoints_lose_no_speed() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    items = [_at(sim, start[0], start[1] + n) for n in (60.0, 120.0, 180.0)]
+    track, msgs = _run_mission(sim, items, 40.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    cruise = (track[:, 2] > start[1] + 45) & (track[:, 2] < start[1] + 140)  # waypoints at 60 and 120
+    assert speed[cruise].min() > 9.9 and np.all(np.diff(speed[cruise]) >= -1e-9)  # no dip at all
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 3]
+    assert np.linalg.norm(track[-1, 1:4] - _enu(sim, items[-1])) < 0.06
+
+
+def test_battery_failsafe_rtl_and_critical_status() -> None:
+    sim = _flying()
+    v = sim.vehicle(1)
+    v.params.set_exposed("BATT_CAPACITY", 100)  # mAh: runs low within a minute at 15 A
+    v.params.set_exposed("BATT_FS_LOW_ACT", 2)
+    _fly(sim, 40.0)
+    msgs = _out(sim)
+    assert any(t.startswith("Battery 1 is low") for t in _texts(msgs))
+    assert v.mode.name == "RTL"
+    assert [m.system_status for m in msgs if m.get_type() == "HEARTBEAT"][-1] == 5
+
+
+def test_mission_start_while_disarmed_does_not_fly_and_set_current_moves_the_resume_point() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    v = sim.vehicle(1)
+    v.mission.items = [MissionItem(22, z=10.0), _at(sim, 0, 40), _at(sim, 40, 40)]
+    _cmd(sim, 300)
+    sim.advance_to(4.0)
+    assert v.mode.name == "AUTO" and not v.armed and sim.fleet.pos[0, 2] == 0.0
+    # fly it from GUIDED, let it complete, then move the resume point: nothing restarts by itself
+    sim2 = _flying()
+    v2 = sim2.vehicle(1)
+    start = sim2.fleet.pos[0, :2].copy()
+    items = [_at(sim2, start[0], start[1] + 20), _at(sim2, start[0] + 20, start[1] + 20)]
+    _run_mission(sim2, items, 30.0)
+    assert v2.mission_state_code() == 5
+    _send(sim2, mavlink.MAVLink_mission_set_current_message(1, 1, 1))
+    track = _fly(sim2, 5.0)
+    assert np.hypot(track[:, 4], track[:, 5]).max() < 0.01 and v2.mission_state_code() == 2
+    _cmd(sim2, 224, 1, 1)  # DO_SET_MISSION_CURRENT with reset-and-resume
+    track = _fly(sim2, 30.0)
+    assert np.linalg.norm(track[-1, 1:3] - _enu(sim2, items[1])[:2]) < 0.06
+    assert np.hypot(track[:, 4], track[:, 5]).max() > 1.0
+
+
+def test_guided_arm_then_auto_waits_for_mission_start() -> None:
+    sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    v = sim.vehicle(1)
+    v.mission.items = [MissionItem(22, z=10.0), _at(sim, 0, 40)]
+    _cmd(sim, 176, 1, 4)
+    _cmd(sim, 400, 1)
+    _cmd(sim, 176, 1, 3)
+    sim.advance_to(4.0)
+    assert v.mode.name == "AUTO" and v.armed and sim.fleet.pos[0, 2] == 0.0
+    _cmd(sim, 300)
+    sim.advance_to(12.0)
+    assert sim.fleet.pos[0, 2] > 5.0
+
+
+def test_do_jump_repeats_and_land_at_a_location_disarms_without_item_reached() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    spot = _at(sim, start[0] + 20, start[1])
+    land_item = MissionItem(21, x=spot.x, y=spot.y)  # LAND there, alt 0: fly over at the current altitude
+    items = [_at(sim, start[0], start[1] + 20), _at(sim, start[0] + 20, start[1] + 20),
+             MissionItem(177, param1=1, param2=1), land_item]
+    track, msgs = _run_mission(sim, items, 90.0)
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 1, 2]
+    assert not sim.vehicle(1).armed and track[-1, 3] < 0.05
+    assert np.linalg.norm(track[-1, 1:3] - _enu(sim, land_item)[:2]) < 0.1
+    descent = track[track[:, 3] < 9.0, 6]
+    assert descent.min() >= -1.5 - 1e-6  # WPNAV_SPEED_DN above LAND_ALT_LOW, LAND_SPEED below
+
+
+def test_circle_fence_breach_triggers_rtl() -> None:
+    sim = _flying()
+    v = sim.vehicle(1)
+    v.params.set_exposed("FENCE_ENABLE", 1)
+    v.params.set_exposed("FENCE_RADIUS", 40)
+    start = sim.fleet.pos[0, :2].copy()
+    track, msgs = _run_mission(sim, [_at(sim, start[0], start[1] + 80)], 12.0)
+    assert "Circle fence breached" in _texts(msgs) and v.mode.name == "RTL"
+    back = _fly(sim, 60.0)
+    dist = np.hypot(*(back[:, 1:3] - v.home_enu[:2]).T)
+    assert dist.max() < 40.0 + 25.0  # breached at 40 m, braked at WPNAV_ACCEL, came back
+    assert dist[-1] < 0.1 and "Fence breach cleared" in _texts(_out(sim))
+
+
+def test_fence_names_follow_ac_fence() -> None:
+    from vehicle_sim.failsafe import fence_names
+    assert fence_names(1) == "Max Alt fence" and fence_names(3) == "Max Alt and Circle fences"
+
+
+def test_live_wpnav_speed_change_applies_in_auto_unless_a_speed_override_is_active() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    sim.vehicle(1).mission.items = [_at(sim, start[0], start[1] + 300.0)]
+    _cmd(sim, 176, 1, 3)
+    _fly(sim, 10.0)
+    _send(sim, mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 600.0, 9))
+    track = _fly(sim, 6.0)
+    assert abs(np.hypot(track[-1, 4], track[-1, 5]) - 6.0) < 0.05
+    _cmd(sim, 178, 1, 4.0)
+    _fly(sim, 6.0)
+    _send(sim, mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 900.0, 9))
+    track = _fly(sim, 5.0)
+    assert abs(np.hypot(track[-1, 4], track[-1, 5]) - 4.0) < 0.05  # the override wins
+
+
+def test_fly_to_here_mission_item_in_guided_is_acked_and_flown() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    target = _at(sim, start[0] + 30, start[1], 12.0)
+    _send(sim, target.to_item_int(1, 1, 0, current=2))
+    sim.advance_to(sim.time_s + 0.05)
+    acks = [m.type for m in _out(sim) if m.get_type() == "MISSION_ACK"]
+    track = _fly(sim, 20.0)
+    assert acks == [0] and np.linalg.norm(track[-1, 1:4] - _enu(sim, target) - [0, 0, 0]) < 0.1
+    _cmd(sim, 176, 1, 5)
+    _send(sim, target.to_item_int(1, 1, 0, current=2))
+    sim.advance_to(sim.time_s + 0.05)
+    assert [m.type for m in _out(sim) if m.get_type() == "MISSION_ACK"] == [1]  # only in GUIDED
+
+
+def test_spline_waypoints_fly_a_smooth_curve_within_the_limits() -> None:
+    sim = _flying()
+    start = sim.fleet.pos[0, :2].copy()
+    spline = lambda e, n: MissionItem(82, x=_at(sim, e, n).x, y=_at(sim, e, n).y, z=10.0)  # noqa: E731
+    items = [spline(start[0], start[1] + 60), spline(start[0] + 60, start[1] + 60), spline(start[0] + 60, start[1] + 120)]
+    track, msgs = _run_mission(sim, items, 80.0)
+    assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 3]
+    speed = np.hypot(track[:, 4], track[:, 5])
+    assert speed.max() <= 10.0 + 1e-6
+    assert np.hypot(track[:, 7], track[:, 8]).max() <= 2 * 2.5 + 0.05
+    for item in items:
+        wp = _enu(sim, item)
+        assert np.hypot(track[:, 1] - wp[0], track[:, 2] - wp[1]).min() <= 2.0 + 0.05
+    # a curve, not the straight legs: halfway between waypoints 1 and 2 the path bulges off the chord
+    mid = (track[:, 1] > start[0] + 25) & (track[:, 1] < start[0] + 35)
+    assert np.abs(track[mid, 2] - (start[1] + 60)).max() > 1.0
+    assert np.linalg.norm(track[-1, 1:3] - _enu(sim, items[-1])[:2]) < 0.06 and speed[-1] < 0.01

@@ -1,0 +1,763 @@
+"""ArduCopter-like autopilot logic for one vehicle: pure code, stepped by the clock it is given.
+
+A :class:`Vehicle` owns row ``index`` of the shared :class:`~vehicle_sim.dynamics.Fleet`. It takes
+decoded MAVLink messages with ``receive(msg, now)``, advances its modes and failsafes with
+``update(now)``, and queues outgoing pymavlink messages in ``outbox``. It never reads a clock or
+touches a socket; ``now`` is simulated seconds since boot. Behaviour follows
+``../shared/ardupilot-behaviour.md`` (section numbers in comments refer to it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from utm_gcs.protocol import MissionCleared, MissionItem, MissionServer, MissionStored, mavlink
+from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
+from vehicle_sim.geo import Geo
+from vehicle_sim.failsafe import FailsafeMixin
+from vehicle_sim.guided import GuidedMixin, GuidedState
+from vehicle_sim.mission_exec import AutoMixin
+from vehicle_sim.modes import MODE_RULES, Mode
+from vehicle_sim.params import ParamStore
+from vehicle_sim.telemetry import STREAM_GROUPS, Streams, build_message
+
+__all__ = ["MAV_CMD_SIM_HOLD", "Vehicle", "VehicleConfig"]
+
+MAV_CMD_SIM_HOLD = 31010  # MAV_CMD_USER_1: param1 = seconds to hold the vehicle stuck (0 releases)
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6
+_FORCE_ARM, _FORCE_DISARM = 2989, 21196
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """Settings of one simulated vehicle that are not ArduPilot parameters."""
+
+    boot_s: float = 10.0  # simulated seconds until EKF/GPS are ready (SITL: about 40 s)
+    naming: str = "classic"  # parameter names: "classic" (4.6) or "2026" (master, SI units)
+    capacity: int = 650  # mission items including home
+    firmware: str = "ArduCopter V4.6.2 (5ee0b3a3)"
+    unix_epoch_s: float = 1_767_225_600.0  # UTC time at boot, for SYSTEM_TIME
+
+
+class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
+    """One simulated ArduCopter (system id ``index + 1``)."""
+
+    def __init__(self, index: int, fleet: Fleet, geo: Geo, spawn_enu: NDArray[np.float64],
+                 config: VehicleConfig | None = None) -> None:
+        self.index = index
+        self.sysid = index + 1
+        self.fleet = fleet
+        self.geo = geo
+        self.config = config or VehicleConfig()
+        self.params = ParamStore(self.config.naming)
+        self.params.set_internal("SYSID_THISMAV", self.sysid)
+        self.unix_epoch_s = self.config.unix_epoch_s
+        self.outbox: list[Any] = []
+        self._deferred: list[Any] = []
+        fleet.pos[index] = spawn_enu
+        fleet.tpos[index] = spawn_enu
+        fleet.set_ground(index)
+        self.origin_enu = np.asarray(spawn_enu, dtype=float).copy()
+        self.lla = geo.to_lla(self.origin_enu)
+        self.home_enu = self.origin_enu.copy()
+        self.home_lla: NDArray[np.float64] | None = None
+        self.ekf_ready = False
+        self.mode = Mode.STABILIZE
+        self.armed = False
+        self.land_complete = True
+        self.auto_armed = False
+        self.streams = Streams()
+        self.mission = MissionServer(self.sysid, 1, home=self._home_item(), capacity=self.config.capacity,
+                                     statustext=self.text)
+        self.guided = GuidedState()
+        self._init_auto()
+        self._next_heartbeat_s = 0.0
+        self._next_timesync_s = 10.0
+        self._next_prearm_text_s = 0.0
+        self._armed_at_s = 0.0
+        self._landed_since_s: float | None = 0.0
+        self._low_since_s: float | None = None
+        self._rtl_stage = ""
+        self._rtl_until_s = 0.0
+        self._land_after_s = 0.0
+        self._land_target_alt = 0.0
+        self._param_queue: list[int] = []
+        self._gcs_last_s: float | None = None
+        self.failsafe_gcs = False
+        self.failsafe_battery = False
+        self.hold_until_s = 0.0
+        self.battery_consumed_mah = 0.0
+        self.battery_voltage_v = 12.6
+        self.battery_current_a = 0.5
+        self._booted_texts = False
+        self._apply_params()
+
+    # ------------------------------------------------------------------ helpers
+
+    def text(self, severity: int, text: str) -> None:
+        self.outbox.append(mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    def _p(self, name: str) -> float:
+        return self.params[name]
+
+    @property
+    def rel_alt_m(self) -> float:
+        return float(self.fleet.pos[self.index, 2] - self.home_enu[2])
+
+    @property
+    def battery_remaining_pct(self) -> int:
+        cap = max(self._p("BATT_CAPACITY"), 1.0)
+        return int(max(0.0, min(100.0, 100.0 * (1.0 - self.battery_consumed_mah / cap))))
+
+    def _home_item(self) -> MissionItem:
+        lat, lon, alt = (self.home_lla if self.home_lla is not None else (0.0, 0.0, 0.0))
+        return MissionItem.at(16, float(lat), float(lon), float(alt), frame=0)
+
+    def speeds(self) -> tuple[float, float, float, float, float, float, float]:
+        """(speed_xy, up, dn m/s; accel_xy, accel_z m/s²; jerk m/s³; radius m) from WPNAV_*."""
+        p = self._p
+        acc = p("WPNAV_ACCEL") / 100.0 if p("WPNAV_ACCEL") > 0 else 2.5
+        jerk = p("WPNAV_JERK") if p("WPNAV_JERK") > 0 else acc
+        return (max(p("WPNAV_SPEED"), 10.0) / 100.0, p("WPNAV_SPEED_UP") / 100.0, abs(p("WPNAV_SPEED_DN")) / 100.0,
+                acc, p("WPNAV_ACCEL_Z") / 100.0, jerk, max(p("WPNAV_RADIUS"), 5.0) / 100.0)
+
+    def _apply_params(self) -> None:
+        self.fleet.angle_max_rad[self.index] = math.radians(self._p("ANGLE_MAX") / 100.0)
+
+    def attitude_rad(self) -> tuple[float, float, float]:
+        acc = self.fleet.acc[self.index]
+        yaw = float(self.fleet.yaw_rad[self.index])
+        fwd = acc[0] * math.sin(yaw) + acc[1] * math.cos(yaw)
+        right = acc[0] * math.cos(yaw) - acc[1] * math.sin(yaw)
+        return math.atan2(right, 9.80665), -math.atan2(fwd, 9.80665), yaw
+
+    def target_lla(self) -> NDArray[np.float64]:
+        f, i = self.fleet, self.index
+        if f.kind[i] == Guidance.PATH:
+            dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
+        else:
+            dest = f.tpos[i]
+        return self.geo.to_lla(dest)
+
+    def nav_errors(self) -> tuple[float, float, float, float]:
+        f, i = self.fleet, self.index
+        dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i] if f.kind[i] == Guidance.PATH else f.tpos[i]
+        d = dest - f.pos[i]
+        bearing = math.degrees(math.atan2(d[0], d[1])) % 360.0
+        return float(np.hypot(d[0], d[1])), bearing, float(d[2]), 0.0
+
+    def landed_state(self) -> int:
+        if not self.armed or self.land_complete:
+            return 1  # ON_GROUND
+        if self.mode is Mode.LAND or self._rtl_stage == "land":
+            return 4  # LANDING
+        return 2  # IN_AIR
+
+    def _heartbeat(self) -> Any:
+        rule = MODE_RULES[self.mode]
+        base = 1 | 16 | 64
+        if self.armed:
+            base |= 128
+            if rule.position_controlled and not self.land_complete:
+                base |= 8
+        # precedence (§1): CRITICAL on any failsafe, STANDBY while landed, BOOT before init, ACTIVE
+        if self.failsafe_gcs or self.failsafe_battery:
+            status = 5
+        elif not self._booted_texts:
+            status = 1
+        elif not self.armed or self.land_complete:
+            status = 3
+        else:
+            status = 4
+        return mavlink.MAVLink_heartbeat_message(2, 3, base, int(self.mode), status, 3)
+
+    # ------------------------------------------------------------------ input
+
+    def receive(self, msg: Any, now: float) -> None:
+        """Handle one decoded message addressed to anyone (routing is checked here)."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" or kind in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"):
+            if msg.get_srcSystem() == int(self._p("SYSID_MYGCS")):
+                self._gcs_last_s = now
+            return
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.sysid) or tc not in (0, 1):
+            return
+        handler = self._HANDLERS.get(kind)
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(msg.current) in (2, 3) and msg.mission_type == 0:
+            self._guided_fly_to(msg, now)  # "fly to here": handled before the mission protocol
+        elif kind.startswith("MISSION_"):
+            self.mission.clear_locked = self.armed and self.mode is Mode.AUTO and self.mission_active
+            self.mission.receive(msg, now)
+            self._drain_mission(now)
+        if handler is not None:
+            getattr(self, handler)(msg, now)
+
+    _HANDLERS: dict[str, str] = {
+        "COMMAND_LONG": "_on_command_long",
+        "COMMAND_INT": "_on_command_int",
+        "SET_MODE": "_on_set_mode",
+        "PARAM_REQUEST_LIST": "_on_param_request_list",
+        "PARAM_REQUEST_READ": "_on_param_request_read",
+        "PARAM_SET": "_on_param_set",
+        "REQUEST_DATA_STREAM": "_on_request_data_stream",
+        "SET_POSITION_TARGET_LOCAL_NED": "_on_position_target_local",
+        "SET_POSITION_TARGET_GLOBAL_INT": "_on_position_target_global",
+        "TIMESYNC": "_on_timesync",
+        "MISSION_SET_CURRENT": "_on_mission_set_current",
+        "AUTOPILOT_VERSION_REQUEST": "_on_autopilot_version_request",
+    }
+
+    def _drain_mission(self, now: float) -> None:
+        self.outbox.extend(self.mission.pop_outgoing())
+        for event in self.mission.pop_events():
+            if isinstance(event, (MissionStored, MissionCleared)):
+                self.params.set_internal("MIS_TOTAL", len(self.mission.items))
+                self._mission_changed(now)
+
+    # ------------------------------------------------------------------ commands
+
+    def _ack(self, msg: Any, command: int, result: int) -> None:
+        self.outbox.append(mavlink.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
+                                                               msg.get_srcComponent()))
+
+    def _on_command_long(self, msg: Any, now: float) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._ack(msg, msg.command, self._command(msg.command, p, 3, False, msg, now))
+
+    def _on_command_int(self, msg: Any, now: float) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._ack(msg, msg.command, self._command(msg.command, p, msg.frame, True, msg, now))
+
+    def _command(self, command: int, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        handler: Callable[..., int] | None = self._COMMANDS.get(command)  # type: ignore[assignment]
+        if handler is None:
+            return UNSUPPORTED
+        return handler(self, p, frame, is_int, msg, now)
+
+    def _cmd_arm(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if p[0] == 1.0:
+            return self.arm(now, force=int(p[1]) in (_FORCE_ARM, _FORCE_DISARM))
+        if p[0] == 0.0:
+            if not self.armed:
+                return ACCEPTED
+            if not self.land_complete and int(p[1]) != _FORCE_DISARM:
+                return FAILED
+            self.disarm(now)
+            return ACCEPTED
+        return DENIED
+
+    def _cmd_set_mode(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not int(p[0]) & 1:
+            return DENIED
+        return ACCEPTED if self.set_mode(int(p[1]), now) else FAILED
+
+    def _cmd_takeoff(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if is_int and frame != 3:
+            return DENIED
+        alt_enu = self.home_enu[2] + float(p[6])
+        allowed = self.mode is Mode.GUIDED or (self.mode in (Mode.LOITER, Mode.ALT_HOLD, Mode.POSHOLD) and p[2] != 0)
+        if (not self.armed or not self.land_complete or not allowed or not math.isfinite(alt_enu)
+                or alt_enu <= self.fleet.pos[self.index, 2]):
+            return FAILED
+        self._start_takeoff(alt_enu, now)
+        self.guided = GuidedState(submode="takeoff", takeoff_alt_enu=alt_enu)
+        self.auto_armed = True
+        return ACCEPTED
+
+    def _cmd_rtl(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_mode(Mode.RTL, now) else FAILED
+
+    def _cmd_land(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_mode(Mode.LAND, now) else FAILED
+
+    def _cmd_loiter(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_mode(Mode.LOITER, now) else FAILED
+
+    def _cmd_mission_start(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if p[0] != 0 or p[1] != 0:
+            return DENIED
+        if self.mode is not Mode.AUTO and not self.set_mode(Mode.AUTO, now):
+            return FAILED
+        self.auto_armed = True
+        if not self.mission_active and self.armed:
+            self.start_or_resume_mission(now)
+        return ACCEPTED
+
+    def _cmd_change_speed(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if self.mode not in (Mode.AUTO, Mode.GUIDED, Mode.RTL):
+            return FAILED
+        kind = int(p[0])
+        if p[1] <= 0 or kind > 3 or not math.isfinite(p[1]):
+            return DENIED
+        self.change_speed(kind, float(p[1]), now, from_mission=False)
+        return ACCEPTED
+
+    def _cmd_reposition(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not is_int:
+            return UNSUPPORTED
+        if self.mode is not Mode.GUIDED:
+            if not int(p[1]) & 1:
+                return DENIED
+            if not self.set_mode(Mode.GUIDED, now):
+                return FAILED
+        dest = self._global_to_enu(int(p[4]), int(p[5]), float(p[6]), frame)
+        if dest is None:
+            return FAILED
+        self._guided_pos(dest, now)
+        return ACCEPTED
+
+    def _cmd_set_mission_current(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        return ACCEPTED if self.set_current(int(p[0]), now, resume=int(p[1]) == 1) else DENIED
+
+    def _cmd_pause_continue(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if self.mode not in (Mode.AUTO, Mode.GUIDED):
+            return FAILED
+        return ACCEPTED if self.pause_continue(int(p[0]) == 1, now) else FAILED
+
+    def _cmd_set_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            return DENIED
+        msg_id, interval_us = int(p[0]), p[1]
+        if p[2] != 0 or not Streams.known(msg_id):
+            return DENIED
+        if interval_us == -1:
+            self.streams.set_interval(msg_id, None, now)
+        elif interval_us == 0:
+            self.streams.set_interval(msg_id, None, now)  # default rate of every stream is 0 in Copter
+        else:
+            self.streams.set_interval(msg_id, min(max(interval_us, 1000.0), 60e6) / 1e6, now)
+        return ACCEPTED
+
+    def _cmd_get_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not (math.isfinite(p[0]) and 0 <= p[0] <= 65535):
+            return DENIED
+        msg_id = int(p[0])
+        interval = self.streams.interval_s.get(msg_id)
+        us = 1_000_000 if msg_id == 0 else (int(interval * 1e6) if interval else -1)  # -1: not streamed
+        self.outbox.append(mavlink.MAVLink_message_interval_message(msg_id, us))
+        return ACCEPTED
+
+    def _cmd_request_message(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not math.isfinite(p[0]):
+            return FAILED
+        msg_id = int(p[0])
+        if msg_id == 0:
+            self.outbox.append(self._heartbeat())
+            return ACCEPTED
+        if msg_id == 22:
+            self._queue_param_list()
+            return ACCEPTED
+        if msg_id == 242 and self.home_lla is None:
+            return FAILED
+        built = build_message(self, msg_id, now)
+        if built is None:
+            return FAILED
+        self._deferred.append(built)  # ArduPilot: the ACK usually arrives before the message
+        return ACCEPTED
+
+    def _cmd_capabilities(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if int(p[0]) != 1:
+            return FAILED
+        self._deferred.append(build_message(self, 148, now))
+        return ACCEPTED
+
+    def _cmd_get_home(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if self.home_lla is None:
+            return FAILED
+        self._deferred.append(build_message(self, 242, now))
+        return ACCEPTED
+
+    def _cmd_set_home(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if int(p[0]) == 1:
+            self._set_home(self.fleet.pos[self.index].copy(), now)
+            return ACCEPTED
+        lat, lon = (p[4] / 1e7, p[5] / 1e7) if is_int else (p[4], p[5])
+        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(p[6])):
+            return FAILED
+        self._set_home(self.geo.to_enu(lat, lon, p[6]), now)
+        return ACCEPTED
+
+    def _cmd_sim_hold(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+        if not math.isfinite(p[0]) or p[0] < 0:
+            return DENIED
+        self.inject_hold(float(p[0]), now)
+        return ACCEPTED
+
+    _COMMANDS: dict[int, Callable[..., int]] = {
+        400: _cmd_arm, 176: _cmd_set_mode, 22: _cmd_takeoff, 20: _cmd_rtl, 21: _cmd_land, 17: _cmd_loiter,
+        300: _cmd_mission_start, 178: _cmd_change_speed, 192: _cmd_reposition, 224: _cmd_set_mission_current,
+        193: _cmd_pause_continue, 511: _cmd_set_message_interval, 510: _cmd_get_message_interval,
+        512: _cmd_request_message, 520: _cmd_capabilities, 410: _cmd_get_home, 179: _cmd_set_home,
+        MAV_CMD_SIM_HOLD: _cmd_sim_hold,
+    }
+
+    # ------------------------------------------------------------------ fault injection
+
+    def inject_hold(self, duration_s: float, now: float) -> None:
+        """Freeze this vehicle (body and guidance target) for ``duration_s`` simulated seconds; 0 releases."""
+        self.hold_until_s = now + duration_s
+        self.fleet.stuck[self.index] = duration_s > 0
+
+    # ------------------------------------------------------------------ arming
+
+    def prearm_failure(self) -> str | None:
+        if not self.ekf_ready and MODE_RULES[self.mode].needs_position:
+            return "Need Position Estimate"
+        if int(self._p("FS_GCS_ENABLE")) == 2:
+            return "FS_GCS_ENABLE=2 removed, see FS_OPTIONS"
+        if self.failsafe_gcs:
+            return "GCS failsafe on"
+        return None
+
+    def arm(self, now: float, *, force: bool = False) -> int:
+        if self.armed:
+            return ACCEPTED
+        if not self.ekf_ready and MODE_RULES[self.mode].needs_position:
+            self.text(SEV_CRITICAL, "PreArm: Need Position Estimate")
+            return FAILED
+        if not force:
+            reason = self.prearm_failure()
+            if reason is not None:
+                self.text(SEV_CRITICAL, f"PreArm: {reason}")
+                return FAILED
+            armable = MODE_RULES[self.mode].armable or (self.mode is Mode.AUTO and int(self._p("AUTO_OPTIONS")) & 1)
+            if not armable:
+                self.text(SEV_CRITICAL, f"Arm: {self.mode.name} mode not armable")
+                return FAILED
+        self.armed = True
+        # "auto-armed" needs pilot throttle, a takeoff command or MISSION_START (AUTO_OPTIONS bit 1 in AUTO)
+        self.auto_armed = self.mode is Mode.AUTO and bool(int(self._p("AUTO_OPTIONS")) & 2)
+        self._armed_at_s = now
+        self._landed_since_s = now
+        self.land_complete = True
+        self.battery_current_a = 1.5
+        self._set_home(self.fleet.pos[self.index].copy(), now)
+        if self.mode is Mode.AUTO and self.auto_armed:
+            self.start_or_resume_mission(now)
+        return ACCEPTED
+
+    def disarm(self, now: float) -> None:
+        if not self.armed:
+            return
+        self.armed = False
+        self.auto_armed = False
+        self.fleet.set_ground(self.index)
+        self.land_complete = True
+        self.battery_current_a = 0.5
+        self.text(SEV_INFO, "Disarming motors")
+
+    def _set_home(self, enu: NDArray[np.float64], now: float) -> None:
+        self.home_enu = np.asarray(enu, dtype=float).copy()
+        self.home_lla = self.geo.to_lla(self.home_enu)
+        self.mission.set_home(self._home_item())
+        self.outbox.append(build_message(self, 242, now))
+
+    # ------------------------------------------------------------------ modes
+
+    def set_mode(self, number: int, now: float) -> bool:
+        """Change mode as ArduCopter's Copter::set_mode does; False (with STATUSTEXT) on failure."""
+        try:
+            mode = Mode(number)
+        except ValueError:
+            self.text(SEV_WARNING, f"No such mode {number}")
+            return False
+        if mode is self.mode:
+            return True  # ArduCopter does not re-initialise the current mode
+        rule = MODE_RULES[mode]
+        reason: str | None = None
+        if not rule.implemented:
+            reason = "init failed"
+        elif rule.needs_position and not self.ekf_ready and self.armed:  # disarmed: any mode (ignore_checks)
+            reason = "requires position"
+        elif mode is Mode.AUTO:
+            reason = self._auto_init_failure()
+        if reason is not None:
+            self.text(SEV_WARNING, f"Mode change to {mode.name} failed: {reason}")
+            return False
+        previous = self.mode
+        self.mode = mode
+        self._enter_mode(mode, previous, now)
+        self.outbox.append(self._heartbeat())
+        return True
+
+    def _enter_mode(self, mode: Mode, previous: Mode, now: float) -> None:
+        f, i = self.fleet, self.index
+        if previous is Mode.AUTO:
+            self._exit_auto()
+        self._rtl_stage = ""
+        self.guided = GuidedState()
+        flying = self.armed and not self.land_complete
+        if mode is Mode.AUTO:
+            self._enter_auto(now)
+        elif mode is Mode.RTL:
+            if flying:
+                self._rtl_begin(now)
+        elif mode is Mode.LAND:
+            if flying:
+                self._land_begin(now, delay_s=0.0)
+        elif flying:
+            self._hold(now)  # GUIDED, LOITER, BRAKE, STABILIZE, ALT_HOLD, POSHOLD: stop and hold
+        elif f.kind[i] != Guidance.GROUND and not self.armed:
+            f.set_ground(i)
+
+    def _hold(self, now: float) -> None:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=acc, amax_z=acc_z, jerk=self._p("PSC_JERK_XY"))
+
+    # ------------------------------------------------------------------ takeoff / land / RTL
+
+    def _leave_ground(self) -> None:
+        f, i = self.fleet, self.index
+        f.tpos[i] = f.pos[i]
+        f.tvel[i] = 0.0
+        f.tacc[i] = 0.0
+        f.kind[i] = Guidance.PATH
+        self.land_complete = False
+        self._landed_since_s = None
+
+    def _start_takeoff(self, alt_enu: float, now: float) -> None:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        if self.land_complete:
+            self._leave_ground()
+        dest = self.fleet.pos[self.index].copy()
+        dest[2] = alt_enu
+        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self._p("PSC_JERK_Z"), brake_accel=acc)
+
+    def _takeoff_done(self) -> bool:
+        return self.fleet.leg_finished(self.index) or (
+            self.fleet.leg_remaining_m(self.index) < 0.1 and self.fleet.kind[self.index] == Guidance.PATH)
+
+    def _land_begin(self, now: float, delay_s: float) -> None:
+        self._land_after_s = now + delay_s
+        self._hold(now)
+
+    def _land_run(self, now: float) -> None:
+        if now < self._land_after_s or self.land_complete:
+            return
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        high = self._p("LAND_SPEED_HIGH") / 100.0 or dn
+        speed = high if self.rel_alt_m > self._p("LAND_ALT_LOW") / 100.0 else max(self._p("LAND_SPEED"), 30) / 100.0
+        self.fleet.set_velocity(self.index, np.array([0.0, 0.0, -speed]), amax_xy=acc, amax_z=acc_z, jerk=5.0)
+
+    def _rtl_begin(self, now: float) -> None:
+        climb_to = max(self._p("RTL_ALT") / 100.0, self.rel_alt_m + self._p("RTL_CLIMB_MIN") / 100.0)
+        self._rtl_alt_enu = self.home_enu[2] + climb_to
+        self._rtl_speed = (self._p("RTL_SPEED") or self._p("WPNAV_SPEED")) / 100.0
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        if self.fleet.pos[self.index, 2] < self._rtl_alt_enu - 0.5:
+            self._rtl_stage = "climb"
+            dest = self.fleet.tpos[self.index].copy()
+            dest[2] = self._rtl_alt_enu
+            self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=jerk, brake_accel=acc)
+        else:
+            self._rtl_alt_enu = float(self.fleet.pos[self.index, 2])
+            self._rtl_return(now)
+
+    def _rtl_return(self, now: float) -> None:
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        self._rtl_stage = "return"
+        dest = self.home_enu.copy()
+        dest[2] = self._rtl_alt_enu
+        u = dest - self.fleet.tpos[self.index]
+        n = float(np.linalg.norm(u))
+        u = u / n if n > 1e-9 else u
+        self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, self._rtl_speed, up, dn),
+                             amax=leg_limit(u, acc, acc_z, acc_z), jerk=jerk, brake_accel=acc)
+
+    def _rtl_run(self, now: float) -> None:
+        f, i = self.fleet, self.index
+        if self._rtl_stage == "climb" and f.leg_finished(i):
+            self._rtl_return(now)
+        elif self._rtl_stage == "return" and f.leg_finished(i):
+            self._rtl_stage = "loiter"
+            self._rtl_until_s = now + self._p("RTL_LOIT_TIME") / 1000.0
+        elif self._rtl_stage == "loiter" and now >= self._rtl_until_s:
+            final = self._p("RTL_ALT_FINAL") / 100.0
+            if final > 0:
+                self._rtl_stage = "final"
+                spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+                dest = f.tpos[i].copy()
+                dest[2] = self.home_enu[2] + final
+                f.start_leg(i, dest, vmax=dn, amax=acc_z, jerk=jerk, brake_accel=acc)
+            else:
+                self._rtl_stage = "land"
+                self._land_begin(now, 0.0)
+        elif self._rtl_stage == "land":
+            self._land_run(now)
+
+    def _landing(self) -> bool:
+        return self.mode is Mode.LAND or self._rtl_stage == "land" or self.auto_landing()
+
+    # ------------------------------------------------------------------ parameters
+
+    def _param_value(self, name: str, index: int) -> Any | None:
+        found = self.params.exposed(name)
+        if found is None:
+            return None
+        value, ptype = found
+        return mavlink.MAVLink_param_value_message(name.encode(), float(value), ptype, len(self.params), index)
+
+    def _queue_param_list(self) -> None:
+        self._param_queue = list(range(len(self.params)))
+
+    def _on_param_request_list(self, msg: Any, now: float) -> None:
+        self.text(SEV_INFO, self.config.firmware)
+        self.text(SEV_INFO, "SIM vehicle_sim")
+        self.text(SEV_INFO, "Frame: QUAD/X")
+        self._queue_param_list()
+
+    def _on_param_request_read(self, msg: Any, now: float) -> None:
+        index = int(msg.param_index)
+        name = self.params.by_index(index) if index >= 0 else _param_name(msg.param_id)
+        if name is None:
+            return
+        out = self._param_value(name, self.params.index_of(name) if name in self.params else index)
+        if out is not None:
+            self.outbox.append(out)
+
+    def _on_param_set(self, msg: Any, now: float) -> None:
+        name = _param_name(msg.param_id)
+        result = self.params.set_exposed(name, float(msg.param_value))
+        if result is None:
+            return
+        if result is False:
+            self.text(SEV_WARNING, "Param write denied")
+        self._apply_param_changes(now)
+        out = self._param_value(name, 65535)
+        if out is not None:
+            self.outbox.append(out)
+
+    def _apply_param_changes(self, now: float) -> None:
+        for name in self.params.changed:
+            if name.startswith("SR0_"):
+                group = next((g for g, (n, _) in STREAM_GROUPS.items() if name == f"SR0_{n}"), None)
+                if group is not None:
+                    self.streams.set_group_rate(group, self._p(name), now)
+            elif name.startswith("WPNAV_"):
+                self.wpnav_changed(name, now)
+        self.params.changed.clear()
+        self._apply_params()
+
+    def _on_request_data_stream(self, msg: Any, now: float) -> None:
+        rate = float(msg.req_message_rate) if int(msg.start_stop) else 0.0
+        self.streams.set_group_rate(int(msg.req_stream_id), rate, now)
+
+    def _on_timesync(self, msg: Any, now: float) -> None:
+        if int(msg.tc1) == 0:
+            self.outbox.append(mavlink.MAVLink_timesync_message(int(now * 1e9), int(msg.ts1)))
+
+    def _on_autopilot_version_request(self, msg: Any, now: float) -> None:
+        self._deferred.append(build_message(self, 148, now))
+
+    # ------------------------------------------------------------------ periodic update
+
+    _deferred: list[Any]
+
+    def update(self, now: float) -> None:
+        """Advance modes, failsafes and timers to ``now`` (simulated seconds since boot)."""
+        f, i = self.fleet, self.index
+        if self.hold_until_s and now >= self.hold_until_s:
+            self.hold_until_s = 0.0
+            f.stuck[i] = False
+        if not self.ekf_ready:
+            self._boot(now)
+        if self.armed:
+            self._check_landing(now)
+            if self.mode is Mode.GUIDED:
+                self._guided_run(now)
+            elif self.mode is Mode.AUTO:
+                self.auto_run(now)
+            elif self.mode is Mode.RTL:
+                self._rtl_run(now)
+            elif self.mode is Mode.LAND:
+                self._land_run(now)
+        elif now >= self._next_prearm_text_s and self._booted_texts:
+            reason = self.prearm_failure()
+            if reason is not None:
+                self.text(SEV_CRITICAL, f"PreArm: {reason}")
+            self._next_prearm_text_s = now + 30.0
+        self._failsafe_gcs(now)
+        self._battery(now)
+        self._fence_check(now)
+        self.mission.handle_timeout(now)
+        self._drain_mission(now)
+        if self._param_queue:
+            batch, self._param_queue = self._param_queue[:40], self._param_queue[40:]
+            for k in batch:
+                name = self.params.by_index(k)
+                if name is not None:
+                    self.outbox.append(self._param_value(name, k))
+
+    def outbox_deferred(self) -> None:
+        """Append messages answered with an ACK first (REQUEST_MESSAGE and friends) to the outbox."""
+        if self._deferred:
+            self.outbox.extend(m for m in self._deferred if m is not None)
+            self._deferred.clear()
+
+    def periodic(self, now: float) -> None:
+        """Queue HEARTBEAT (1 Hz), TIMESYNC (every 10 s) and every telemetry message that is due."""
+        if now >= self._next_heartbeat_s:
+            self.outbox.append(self._heartbeat())
+            self._next_heartbeat_s = now + 1.0
+        if now >= self._next_timesync_s:
+            self.outbox.append(mavlink.MAVLink_timesync_message(0, int(now * 1e9) + self.sysid))
+            self._next_timesync_s = now + 10.0
+        for msg_id in self.streams.due(now):
+            built = build_message(self, msg_id, now)
+            if built is not None:
+                self.outbox.append(built)
+
+    def _boot(self, now: float) -> None:
+        if not self._booted_texts and now >= 0.5:
+            self._booted_texts = True
+            self.text(SEV_INFO, "EKF3 IMU0 tilt alignment complete")
+            self.text(SEV_INFO, "EKF3 IMU0 MAG0 initial yaw alignment complete")
+            self._next_prearm_text_s = now
+        if now >= self.config.boot_s:
+            self.ekf_ready = True
+            self.text(SEV_INFO, "EKF3 IMU0 origin set")
+            self.text(SEV_INFO, "EKF3 IMU0 is using GPS")
+            olat, olon, oalt = self.geo.to_lla(self.origin_enu)
+            self.outbox.append(mavlink.MAVLink_gps_global_origin_message(
+                int(round(olat * 1e7)), int(round(olon * 1e7)), int(round(oalt * 1000)), int(now * 1e6)))
+            self._set_home(self.fleet.pos[self.index].copy(), now)
+
+    def _check_landing(self, now: float) -> None:
+        f, i = self.fleet, self.index
+        on_ground = f.pos[i, 2] <= 0.02 and abs(f.vel[i, 2]) < 0.3
+        if self.land_complete:
+            if (now - (self._landed_since_s or now) >= self._p("DISARM_DELAY") > 0
+                    and f.kind[i] == Guidance.GROUND):
+                self.text(SEV_INFO, "Auto disarm")
+                self.disarm(now)
+            return
+        if on_ground and (f.kind[i] == Guidance.VEL and f.vgoal[i, 2] < 0 or self._landing()):
+            if self._landed_since_s is None:
+                self._landed_since_s = now
+            elif now - self._landed_since_s >= 1.0:
+                self.land_complete = True
+                f.set_ground(i)
+                if self._landing():
+                    self.disarm(now)
+                self._landed_since_s = now
+        else:
+            self._landed_since_s = None
+
+    def _on_set_mode(self, msg: Any, now: float) -> None:
+        if int(msg.base_mode) & 1:
+            self.set_mode(int(msg.custom_mode), now)
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
