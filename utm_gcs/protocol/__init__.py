@@ -5,10 +5,16 @@
 - :class:`MissionItem`: one mission item as a frozen value.
 - Mission transfer: :class:`MissionServer` (vehicle role), :class:`MissionUploader`,
   :class:`MissionDownloader`, :class:`MissionClearer` (GCS role).
+- Commands with ack: :class:`CommandSender` and the :class:`CommandError` family, one per MAV_RESULT.
+- Link liveness and the GCS heartbeat: :class:`LinkMonitor`.
+- Mission files: QGroundControl ``.plan`` and ``QGC WPL 110`` (:func:`to_qgc_plan`, :func:`to_wpl`, ...).
 - Errors: :class:`ProtocolError` and the :class:`MissionError` family, one per MISSION_ACK result.
 """
 
 from utm_gcs.protocol.codec import MavCodec, mavlink
+from utm_gcs.protocol.command import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandResult,
+                                      CommandSender, CommandTimeout, CommandUnsupported, command_name)
+from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
 from utm_gcs.protocol.errors import (
     MissionCancelled,
     MissionDenied,
@@ -26,6 +32,7 @@ from utm_gcs.protocol.errors import (
     error_for_result,
 )
 from utm_gcs.protocol.mission_items import MissionItem, frame_without_int
+from utm_gcs.protocol.qgc import MissionFileError, from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
 from utm_gcs.protocol.mission_transfer import (
     MissionCleared,
     MissionClearer,
@@ -38,6 +45,23 @@ from utm_gcs.protocol.mission_transfer import (
 )
 
 __all__ = [
+    "CommandDenied",
+    "CommandError",
+    "CommandFailed",
+    "CommandRejected",
+    "CommandResult",
+    "CommandSender",
+    "CommandTimeout",
+    "CommandUnsupported",
+    "LinkMonitor",
+    "MissionFileError",
+    "PeerLost",
+    "PeerUp",
+    "command_name",
+    "from_qgc_plan",
+    "from_wpl",
+    "to_qgc_plan",
+    "to_wpl",
     "MavCodec",
     "MissionCancelled",
     "MissionCleared",

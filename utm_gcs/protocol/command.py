@@ -1,0 +1,203 @@
+"""Commands with acknowledgement (COMMAND_LONG / COMMAND_INT → COMMAND_ACK), sans-I/O.
+
+Rules of this file:
+
+* A :class:`CommandSender` sends one command to one (system, component) and waits for the
+  COMMAND_ACK that names the same command id. It never reads a clock: ``start(now)``,
+  ``receive(msg, now)``, ``next_deadline()`` and ``handle_timeout(now)`` drive it, and
+  ``pop_outgoing()`` yields what to send.
+* No ack within ``retry_s`` → the command is sent again with ``confirmation`` incremented (as
+  MAVLink asks, so the vehicle can tell a retry from a new command), up to ``retries`` times;
+  then :class:`CommandTimeout`. An IN_PROGRESS ack resets the wait without using a retry.
+* Every final result other than ACCEPTED becomes a typed :class:`CommandError` that names the
+  command and the result (``.command``, ``.result``).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any
+
+from utm_gcs.protocol.codec import mavlink
+from utm_gcs.protocol.errors import ProtocolError
+
+__all__ = ["CommandResult", "CommandError", "CommandRejected", "CommandDenied", "CommandUnsupported",
+           "CommandFailed", "CommandTimeout", "CommandSender", "CommandState", "command_name"]
+
+
+class CommandResult(enum.IntEnum):
+    """MAV_RESULT values of COMMAND_ACK."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+def command_name(command: int) -> str:
+    """``MAV_CMD_NAV_TAKEOFF`` for 22, or ``MAV_CMD 12345`` for an id the dialect does not know."""
+    entry = mavlink.enums["MAV_CMD"].get(int(command))
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+class CommandError(ProtocolError):
+    """A command was not accepted; ``result`` is the :class:`CommandResult` (None on timeout)."""
+
+    def __init__(self, command: int, result: CommandResult | None, message: str | None = None) -> None:
+        self.command = int(command)
+        self.result = result
+        what = "no COMMAND_ACK" if result is None else f"COMMAND_ACK {result.name}"
+        super().__init__(message or f"{command_name(command)}: {what}")
+
+
+class CommandRejected(CommandError, RuntimeError):
+    """TEMPORARILY_REJECTED or CANCELLED: the vehicle may accept it later."""
+
+
+class CommandDenied(CommandError, PermissionError):
+    """DENIED: not allowed in the current state (mode, arming, parameters)."""
+
+
+class CommandUnsupported(CommandError, NotImplementedError):
+    """UNSUPPORTED: the vehicle does not know this command (or not in this message kind)."""
+
+
+class CommandFailed(CommandError, RuntimeError):
+    """FAILED: accepted for execution but it failed (e.g. a mode change or arming check)."""
+
+
+class CommandTimeout(CommandError, TimeoutError):
+    """No acknowledgement after every retry."""
+
+
+_ERRORS = {CommandResult.TEMPORARILY_REJECTED: CommandRejected, CommandResult.CANCELLED: CommandRejected,
+           CommandResult.DENIED: CommandDenied, CommandResult.UNSUPPORTED: CommandUnsupported,
+           CommandResult.FAILED: CommandFailed}
+
+
+class CommandState(enum.Enum):
+    IDLE = "idle"
+    WAITING = "waiting"
+    DONE = "done"
+    ERROR = "error"
+
+
+@dataclass(frozen=True)
+class _Spec:
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    use_int: bool
+    frame: int
+
+
+class CommandSender:
+    """One command with ack, retries and deadline (see the module rules).
+
+    Parameters
+    ----------
+    target_system, target_component : int
+    command : int
+        MAV_CMD id.
+    params : up to 7 floats
+        param1..param7. With ``use_int`` param5/param6 are latitude/longitude in degrees and are
+        sent as × 1e7 integers (COMMAND_INT x/y).
+    use_int : bool
+        Send COMMAND_INT (needed for DO_REPOSITION and other positional commands on ArduPilot).
+    frame : int
+        COMMAND_INT frame (default 6, GLOBAL_RELATIVE_ALT_INT).
+    retry_s, retries : float, int
+        Resend after ``retry_s`` without an ack, at most ``retries`` times.
+    """
+
+    def __init__(self, target_system: int, target_component: int, command: int, *params: float,
+                 use_int: bool = False, frame: int = 6, retry_s: float = 1.0, retries: int = 3) -> None:
+        if len(params) > 7:
+            raise ValueError(f"{command_name(command)}: at most 7 params, got {len(params)}")
+        if retry_s <= 0 or retries < 0:
+            raise ValueError("retry_s must be > 0 and retries >= 0")
+        p = tuple(float(v) for v in params) + (0.0,) * (7 - len(params))
+        self.target = (int(target_system), int(target_component))
+        self.spec = _Spec(int(command), p, bool(use_int), int(frame))  # type: ignore[arg-type]
+        self.retry_s = float(retry_s)
+        self.retries = int(retries)
+        self.state = CommandState.IDLE
+        self.result: CommandResult | None = None
+        self.error: CommandError | None = None
+        self.progress: int | None = None
+        self._sent = 0
+        self._deadline: float | None = None
+        self._out: list[Any] = []
+
+    # -- driving ----------------------------------------------------------------------------
+    def start(self, now: float) -> None:
+        if self.state is not CommandState.IDLE:
+            raise ProtocolError(f"{command_name(self.spec.command)}: start() in state {self.state.value}")
+        self.state = CommandState.WAITING
+        self._send(now)
+
+    def pop_outgoing(self) -> list[Any]:
+        out, self._out = self._out, []
+        return out
+
+    def next_deadline(self) -> float | None:
+        return self._deadline if self.state is CommandState.WAITING else None
+
+    @property
+    def finished(self) -> bool:
+        return self.state in (CommandState.DONE, CommandState.ERROR)
+
+    def receive(self, msg: Any, now: float) -> None:
+        """Feed any message; only the matching COMMAND_ACK from the target changes the state."""
+        if self.state is not CommandState.WAITING or msg.get_type() != "COMMAND_ACK":
+            return
+        if int(msg.command) != self.spec.command or msg.get_srcSystem() != self.target[0]:
+            return
+        result = _result(int(msg.result))
+        if result is CommandResult.IN_PROGRESS:
+            self.progress = int(getattr(msg, "progress", 0) or 0)
+            self._deadline = now + self.retry_s * (self.retries + 1)
+            return
+        self.result = result
+        if result is CommandResult.ACCEPTED:
+            self.state = CommandState.DONE
+        else:
+            self._fail(_ERRORS.get(result, CommandFailed)(self.spec.command, result))  # type: ignore[arg-type]
+
+    def handle_timeout(self, now: float) -> None:
+        if self.state is not CommandState.WAITING or self._deadline is None or now < self._deadline:
+            return
+        if self._sent > self.retries:
+            self._fail(CommandTimeout(self.spec.command, None,
+                                      f"{command_name(self.spec.command)}: no COMMAND_ACK after "
+                                      f"{self._sent} attempt(s) {self.retry_s:g} s apart"))
+            return
+        self._send(now)
+
+    # -- internals ----------------------------------------------------------------------------
+    def _fail(self, error: CommandError) -> None:
+        self.state = CommandState.ERROR
+        self.error = error
+        self._deadline = None
+
+    def _send(self, now: float) -> None:
+        s, (ts, tc) = self.spec, self.target
+        p = s.params
+        if s.use_int:
+            msg = mavlink.MAVLink_command_int_message(ts, tc, s.frame, s.command, 0, 1, p[0], p[1], p[2], p[3],
+                                                      round(p[4] * 1e7), round(p[5] * 1e7), p[6])
+        else:
+            msg = mavlink.MAVLink_command_long_message(ts, tc, s.command, min(self._sent, 255), *p)
+        self._sent += 1
+        self._out.append(msg)
+        self._deadline = now + self.retry_s
+
+
+def _result(value: int) -> CommandResult:
+    try:
+        return CommandResult(value)
+    except ValueError:
+        return CommandResult.FAILED
