@@ -1,0 +1,365 @@
+"""MAVLink connections over UDP, TCP and serial, written as pymavlink and MAVProxy write them.
+
+Connection strings:
+
+====================  =====================================================================
+``udpin:HOST:PORT``   listen on HOST:PORT; replies go to the address each system last sent from
+                      (``udp:`` is the same, as in pymavlink)
+``udpout:HOST:PORT``  send to HOST:PORT from an ephemeral port, receive the replies there
+``tcp:HOST:PORT``     connect to a TCP server (ArduPilot SITL's ``--serial0 tcp:5760``)
+``tcpin:HOST:PORT``   accept TCP clients on HOST:PORT
+``DEVICE[,BAUD]``     a serial device, e.g. ``/dev/ttyUSB0,57600`` (default 57600 baud)
+====================  =====================================================================
+
+One connection may carry many systems: :class:`MavlinkConnection` decodes every datagram with
+:class:`~utm_gcs.protocol.MavCodec`, remembers where each system id was heard from, and sends a
+message addressed to a system to that address (or to every peer when the target is 0/None).
+Every message in and out can be written to a telemetry log in pymavlink's tlog format (each
+frame preceded by a big-endian 64-bit microsecond UNIX timestamp), which MAVExplorer and
+``mavlogdump.py`` read.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import os
+import re
+import struct
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from utm_gcs.protocol import MavCodec
+
+__all__ = ["ConnectionSpec", "ConnectionError_", "ConnectionStringError", "LinkClosed", "MavlinkConnection",
+           "parse_connection", "IoError", "IoTimeout"]
+
+
+class IoError(Exception):
+    """Base of the errors of :mod:`utm_gcs.io`."""
+
+
+class ConnectionStringError(IoError, ValueError):
+    """A connection string that is not one of the forms in the module docstring."""
+
+
+class ConnectionError_(IoError, OSError):
+    """The connection could not be opened (port in use, no such device, refused...)."""
+
+
+class LinkClosed(IoError, ConnectionError):
+    """The connection closed while a caller was reading from it."""
+
+
+class IoTimeout(IoError, TimeoutError):
+    """An await with ``timeout=`` ran out."""
+
+
+_BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000)
+
+
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """A parsed connection string."""
+
+    kind: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 57600
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_connection(text: str) -> ConnectionSpec:
+    """Parse a pymavlink/MAVProxy connection string (see the module docstring).
+
+    Examples
+    --------
+    >>> parse_connection("udpin:0.0.0.0:14550")
+    ConnectionSpec(kind='udpin', host='0.0.0.0', port=14550, device='', baud=57600)
+    >>> str(parse_connection("/dev/ttyACM0,115200"))
+    '/dev/ttyACM0,115200'
+    """
+    s = text.strip()
+    m = re.fullmatch(r"(udpin|udp|udpout|tcp|tcpin):(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(\d+)", s)
+    if m:
+        kind = {"udp": "udpin"}.get(m.group(1), m.group(1))
+        port = int(m.group(3))
+        if not 0 <= port <= 65535:
+            raise ConnectionStringError(f"{text!r}: port {port} is out of range")
+        return ConnectionSpec(kind, m.group(2).strip("[]"), port)
+    if ":" in s.split(",")[0] and not s.startswith("/"):
+        raise ConnectionStringError(
+            f"{text!r} is not a connection string: use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+            "tcpin:HOST:PORT or DEVICE[,BAUD]")
+    device, _, baud = s.partition(",")
+    if not device.startswith("/") and not device.upper().startswith("COM"):
+        raise ConnectionStringError(f"{text!r} is not a connection string: a serial device is a path like "
+                                    "/dev/ttyUSB0[,BAUD]")
+    try:
+        rate = int(baud) if baud else 57600
+    except ValueError:
+        raise ConnectionStringError(f"{text!r}: baud rate {baud!r} is not a number") from None
+    if rate not in _BAUDS:
+        raise ConnectionStringError(f"{text!r}: unsupported baud rate {rate}")
+    return ConnectionSpec("serial", device=device, baud=rate)
+
+
+class _Tlog:
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: BinaryIO = path.open("ab")
+
+    def write(self, frame: bytes) -> None:
+        self._f.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, conn: MavlinkConnection) -> None:
+        self.conn = conn
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.conn._incoming(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP unreachable: the peer went away
+        pass
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.conn._closed()
+
+
+class MavlinkConnection:
+    """One MAVLink link as an async context manager, carrying any number of systems.
+
+    Parameters
+    ----------
+    spec : ConnectionSpec or str
+    system_id, component_id : int
+        The ids this end stamps on what it sends (a GCS is 255/190 by convention).
+    tlog : path or None
+        Append every frame in and out to this tlog.
+    """
+
+    def __init__(self, spec: ConnectionSpec | str, *, system_id: int = 255, component_id: int = 190,
+                 tlog: str | Path | None = None) -> None:
+        self.spec = parse_connection(spec) if isinstance(spec, str) else spec
+        self._tx = MavCodec(system_id, component_id)
+        self._queue: asyncio.Queue[Any] = asyncio.Queue()
+        self._peers: dict[int, Any] = {}
+        self._tlog_path = Path(tlog) if tlog is not None else None
+        self._tlog: _Tlog | None = None
+        self._udp: _Udp | None = None
+        self._remote: Any = None
+        self._writers: set[asyncio.StreamWriter] = set()
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._server: asyncio.base_events.Server | None = None
+        self._fd: int | None = None
+        self._stream_codecs: dict[int, MavCodec] = {}
+        self._open = False
+        self._entered = False
+        self.local_address: Any = None
+
+    # -- lifecycle --------------------------------------------------------------------------
+    async def __aenter__(self) -> MavlinkConnection:
+        if self._entered:
+            raise IoError(f"{self.spec}: the connection is already open (not re-entrant)")
+        self._entered = True
+        loop = asyncio.get_running_loop()
+        s = self.spec
+        try:
+            if s.kind in ("udpin", "udpout"):
+                self._udp = _Udp(self)
+                if s.kind == "udpin":
+                    await loop.create_datagram_endpoint(lambda: self._udp, local_addr=(s.host, s.port))
+                else:
+                    await loop.create_datagram_endpoint(lambda: self._udp, remote_addr=(s.host, s.port))
+                    self._remote = (s.host, s.port)
+                assert self._udp.transport is not None
+                self.local_address = self._udp.transport.get_extra_info("sockname")
+            elif s.kind == "tcp":
+                reader, writer = await asyncio.wait_for(asyncio.open_connection(s.host, s.port), 10.0)
+                self._adopt(reader, writer)
+                self.local_address = writer.get_extra_info("sockname")
+            elif s.kind == "tcpin":
+                self._server = await asyncio.start_server(self._adopt, s.host, s.port)
+                self.local_address = self._server.sockets[0].getsockname()
+            else:
+                self._open_serial(loop)
+        except OSError as exc:
+            self._entered = False
+            reason = "port in use" if exc.errno == errno.EADDRINUSE else (exc.strerror or str(exc))
+            raise ConnectionError_(exc.errno or 0, f"{s}: {reason}") from exc
+        except asyncio.TimeoutError as exc:
+            self._entered = False
+            raise ConnectionError_(errno.ETIMEDOUT, f"{s}: connection timed out") from exc
+        if self._tlog_path is not None:
+            self._tlog = _Tlog(self._tlog_path)
+        self._open = True
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        if not self._entered:
+            return
+        self._entered = False
+        self._open = False
+        if self._udp is not None and self._udp.transport is not None:
+            self._udp.transport.close()
+        for w in list(self._writers):
+            w.close()
+        if self._server is not None:
+            self._server.close()
+        for t in list(self._tasks):
+            t.cancel()
+        for t in list(self._tasks):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        if self._fd is not None:
+            asyncio.get_running_loop().remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = None
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+        self._queue.put_nowait(None)
+
+    # -- serial -------------------------------------------------------------------------------
+    def _open_serial(self, loop: asyncio.AbstractEventLoop) -> None:
+        import termios
+        import tty
+
+        fd = os.open(self.spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{self.spec.baud}")
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, AttributeError) as exc:
+            os.close(fd)
+            raise OSError(errno.EINVAL, f"cannot configure serial port: {exc}") from exc
+        self._fd = fd
+        codec = MavCodec(255, 0, datagram_mode=False)
+
+        def readable() -> None:
+            try:
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                return
+            except OSError:
+                loop.remove_reader(fd)
+                self._closed()
+                return
+            if data:
+                self._incoming(data, None, codec)
+
+        loop.add_reader(fd, readable)
+
+    # -- TCP ------------------------------------------------------------------------------------
+    def _adopt(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writers.add(writer)
+        codec = MavCodec(255, 0, datagram_mode=False)
+
+        async def pump() -> None:
+            try:
+                while data := await reader.read(4096):
+                    self._incoming(data, writer, codec)
+            except (ConnectionError, OSError):
+                pass
+            finally:
+                self._writers.discard(writer)
+                writer.close()
+                if self.spec.kind == "tcp":
+                    self._closed()
+
+        task = asyncio.get_running_loop().create_task(pump())
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    # -- data in ------------------------------------------------------------------------------
+    def _incoming(self, data: bytes, addr: Any, codec: MavCodec | None = None) -> None:
+        codec = codec or self._rx_codec()
+        for msg in codec.decode(data):
+            self._peers[msg.get_srcSystem()] = addr
+            if self._tlog is not None:
+                self._tlog.write(bytes(msg.get_msgbuf()))
+            self._queue.put_nowait(msg)
+
+    def _rx_codec(self) -> MavCodec:
+        return self._stream_codecs.setdefault(0, MavCodec(255, 0))
+
+    def _closed(self) -> None:
+        if self._open:
+            self._open = False
+            self._queue.put_nowait(None)
+
+    # -- public API ---------------------------------------------------------------------------
+    @property
+    def systems(self) -> list[int]:
+        """System ids heard on this connection, in the order first heard."""
+        return list(self._peers)
+
+    def send(self, msg: Any, target_system: int | None = None) -> None:
+        """Encode and send ``msg`` to ``target_system`` (or to every peer when None or 0)."""
+        if not self._open:
+            raise LinkClosed(f"{self.spec}: connection is closed")
+        frame = self._tx.encode(msg)
+        if self._tlog is not None:
+            self._tlog.write(frame)
+        self.send_bytes(frame, target_system)
+
+    def send_bytes(self, frame: bytes, target_system: int | None = None) -> None:
+        s = self.spec
+        if s.kind in ("udpin", "udpout"):
+            assert self._udp is not None and self._udp.transport is not None
+            if s.kind == "udpout":
+                self._udp.transport.sendto(frame)
+                return
+            addrs = ({self._peers[target_system]} if target_system and target_system in self._peers
+                     else set(self._peers.values()))
+            for addr in addrs:
+                if addr is not None:
+                    self._udp.transport.sendto(frame, addr)
+        elif s.kind == "serial":
+            assert self._fd is not None
+            os.write(self._fd, frame)
+        else:
+            if target_system and target_system in self._peers and self._peers[target_system] in self._writers:
+                self._peers[target_system].write(frame)
+            else:
+                for w in list(self._writers):
+                    w.write(frame)
+
+    async def recv(self, *, timeout: float | None = None) -> Any:
+        """The next message (any system); raises :class:`LinkClosed` or :class:`IoTimeout`."""
+        if not self._open and self._queue.empty():
+            raise LinkClosed(f"{self.spec}: connection is closed")
+        try:
+            msg = await asyncio.wait_for(self._queue.get(), timeout)
+        except asyncio.TimeoutError:
+            raise IoTimeout(f"{self.spec}: nothing received within {timeout:g} s") from None
+        if msg is None:
+            raise LinkClosed(f"{self.spec}: connection closed")
+        return msg
+
+    async def messages(self) -> AsyncIterator[Any]:
+        """Every message as it arrives; the iteration raises :class:`LinkClosed` when the link closes."""
+        while True:
+            yield await self.recv()
