@@ -1,0 +1,457 @@
+"""Async vehicle sessions over a shared MAVLink connection: what a ground station does with a copter.
+
+Theory of operation
+-------------------
+:class:`MavRouter` owns one :class:`~utm_gcs.io.connection.MavlinkConnection` (which may carry a
+whole fleet). A reader task hands each message to the inbox of the session for its source system
+and to a :class:`~utm_gcs.protocol.LinkMonitor`; a ticker sends the GCS heartbeat (1 Hz, which
+ArduPilot's GCS failsafe counts) and declares a system lost after ``link_timeout_s`` of silence.
+
+:class:`VehicleSession` is the async face of one vehicle. It keeps the latest HEARTBEAT,
+GLOBAL_POSITION_INT, HOME_POSITION and STATUSTEXTs, and runs the sans-I/O protocol machines
+(commands with ack, mission transfers) with ``loop.time()`` as their clock: the session feeds
+them every message and wakes the awaiting coroutine, which calls ``handle_timeout`` at their
+deadlines. Every await takes ``timeout=`` and raises :class:`~utm_gcs.io.connection.IoTimeout`;
+telemetry iterators raise :class:`VehicleLost` when the vehicle falls silent or the link closes,
+instead of hanging. Errors of the vehicle (a refused arm, a rejected mission) are the typed
+protocol errors (:class:`~utm_gcs.protocol.CommandError`, :class:`~utm_gcs.protocol.MissionError`)
+with the vehicle's own explanation (its last ``PreArm:``/``Mode change`` STATUSTEXT) appended.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections import deque
+from collections.abc import AsyncIterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from utm_gcs.io.connection import IoError, IoTimeout, LinkClosed, MavlinkConnection
+from utm_gcs.protocol import (CommandError, CommandSender, LinkMonitor, MissionClearer, MissionDownloader,
+                              MissionItem, MissionUploader, PeerLost, mavlink)
+
+__all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
+
+#: ArduCopter custom_mode numbers (ArduCopter/mode.h).
+COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
+                "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
+                "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
+                "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
+_MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+
+
+class VehicleLost(IoError, ConnectionError):
+    """The vehicle's heartbeat stopped (or the link closed) while it was needed."""
+
+
+class NoHeartbeat(IoTimeout):
+    """No HEARTBEAT from the system within the timeout when the session opened."""
+
+
+@dataclass(frozen=True)
+class Position:
+    """GLOBAL_POSITION_INT decoded: SI units, NED velocity."""
+
+    time_boot_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    relative_alt_m: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float
+
+    @classmethod
+    def from_message(cls, m: Any) -> Position:
+        return cls(m.time_boot_ms / 1e3, m.lat / 1e7, m.lon / 1e7, m.alt / 1e3, m.relative_alt / 1e3,
+                   m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
+
+
+class MavRouter:
+    """One MAVLink connection shared by many :class:`VehicleSession` objects (async context manager)."""
+
+    def __init__(self, connection: MavlinkConnection, *, heartbeat_period_s: float | None = 1.0,
+                 link_timeout_s: float = 3.0) -> None:
+        self.connection = connection
+        self.monitor = LinkMonitor(timeout_s=link_timeout_s, period_s=heartbeat_period_s)
+        self._sessions: dict[int, VehicleSession] = {}
+        self._heard: asyncio.Event | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self.closed = False
+
+    async def __aenter__(self) -> MavRouter:
+        loop = asyncio.get_running_loop()
+        self._heard = asyncio.Event()
+        self.monitor.start(loop.time())
+        self._flush_monitor()
+        self._tasks = [loop.create_task(self._reader(), name="mav-router-reader"),
+                       loop.create_task(self._ticker(), name="mav-router-ticker")]
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+
+    def send(self, msg: Any, target_system: int | None = None) -> None:
+        self.connection.send(msg, target_system)
+
+    def session(self, system_id: int, **options: Any) -> VehicleSession:
+        """A new (not yet entered) session for ``system_id`` on this router."""
+        return VehicleSession(self, system_id, **options)
+
+    async def wait_systems(self, count: int, *, timeout: float | None = 10.0) -> list[int]:
+        """Wait until ``count`` systems have sent a heartbeat; return their ids (sorted)."""
+        loop = asyncio.get_running_loop()
+        end = None if timeout is None else loop.time() + timeout
+        while True:
+            alive = sorted(s for (s, c), p in self.monitor.peers.items() if p.alive and c == 1)
+            if len(alive) >= count:
+                return alive
+            assert self._heard is not None
+            self._heard.clear()
+            left = None if end is None else end - loop.time()
+            if left is not None and left <= 0:
+                raise IoTimeout(f"{self.connection.spec}: {len(alive)} of {count} vehicles heard within {timeout:g} s")
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._heard.wait(), left)
+
+    # -- internals ----------------------------------------------------------------------------
+    def _attach(self, session: VehicleSession) -> None:
+        if session.system_id in self._sessions:
+            raise IoError(f"system {session.system_id} already has an open session on this router")
+        self._sessions[session.system_id] = session
+
+    def _detach(self, session: VehicleSession) -> None:
+        if self._sessions.get(session.system_id) is session:
+            del self._sessions[session.system_id]
+
+    def _flush_monitor(self) -> None:
+        for msg in self.monitor.pop_outgoing():
+            with contextlib.suppress(LinkClosed):
+                self.connection.send(msg)
+        for event in self.monitor.pop_events():
+            if isinstance(event, PeerLost) and event.component == 1 and event.system in self._sessions:
+                self._sessions[event.system]._lost(f"no HEARTBEAT for {event.silent_s:.1f} s")
+
+    async def _reader(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            while True:
+                msg = await self.connection.recv()
+                now = loop.time()
+                self.monitor.receive(msg, now)
+                if msg.get_type() == "HEARTBEAT" and self._heard is not None:
+                    self._heard.set()
+                session = self._sessions.get(msg.get_srcSystem())
+                if session is not None:
+                    session._receive(msg, now)
+                self._flush_monitor()
+        except LinkClosed:
+            self.closed = True
+            for s in list(self._sessions.values()):
+                s._lost("the link closed")
+
+    async def _ticker(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            deadline = self.monitor.next_deadline()
+            await asyncio.sleep(0.2 if deadline is None else min(max(deadline - loop.time(), 0.0), 0.2))
+            self.monitor.handle_timeout(loop.time())
+            self._flush_monitor()
+
+
+class VehicleSession:
+    """One vehicle (an async context manager); see the module notes.
+
+    Parameters
+    ----------
+    router : MavRouter
+    system_id : int
+    component_id : int
+        The autopilot's component (1).
+    heartbeat_timeout_s : float
+        How long ``__aenter__`` waits for the first HEARTBEAT.
+    """
+
+    def __init__(self, router: MavRouter, system_id: int, *, component_id: int = 1,
+                 heartbeat_timeout_s: float = 10.0) -> None:
+        self.router = router
+        self.system_id = int(system_id)
+        self.component_id = int(component_id)
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.heartbeat: Any = None
+        self.position: Position | None = None
+        self.home: Any = None
+        self.statustexts: deque[tuple[int, str]] = deque(maxlen=50)
+        self.mission_current: int | None = None
+        self.items_reached: list[int] = []
+        self._machines: set[Any] = set()
+        self._wake = asyncio.Event()
+        self._position_queues: set[asyncio.Queue[Position | None]] = set()
+        self._message_waiters: list[tuple[Any, asyncio.Future[Any]]] = []
+        self._lost_reason: str | None = None
+        self._entered = False
+
+    # -- lifecycle --------------------------------------------------------------------------
+    async def __aenter__(self) -> VehicleSession:
+        if self._entered:
+            raise IoError(f"session for system {self.system_id} is already open (not re-entrant)")
+        self._entered = True
+        self.router._attach(self)
+        try:
+            await self.wait_message(lambda m: m.get_type() == "HEARTBEAT", timeout=self.heartbeat_timeout_s)
+        except IoTimeout:
+            self.router._detach(self)
+            self._entered = False
+            raise NoHeartbeat(f"system {self.system_id}: no HEARTBEAT within {self.heartbeat_timeout_s:g} s "
+                              f"on {self.router.connection.spec}") from None
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.router._detach(self)
+        self._entered = False
+        for q in list(self._position_queues):
+            q.put_nowait(None)
+
+    # -- state ----------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str | None:
+        if self.heartbeat is None:
+            return None
+        return _MODE_NAMES.get(int(self.heartbeat.custom_mode), str(self.heartbeat.custom_mode))
+
+    @property
+    def armed(self) -> bool:
+        return self.heartbeat is not None and bool(self.heartbeat.base_mode & 128)
+
+    @property
+    def lost(self) -> bool:
+        return self._lost_reason is not None
+
+    def last_text(self, *prefixes: str) -> str | None:
+        """The latest STATUSTEXT starting with one of ``prefixes`` (any when none given)."""
+        for _, text in reversed(self.statustexts):
+            if not prefixes or text.startswith(prefixes):
+                return text
+        return None
+
+    # -- feeding ------------------------------------------------------------------------------
+    def _receive(self, msg: Any, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.get_srcComponent() == self.component_id:
+            self.heartbeat = msg
+            self._lost_reason = None
+        elif kind == "GLOBAL_POSITION_INT":
+            self.position = Position.from_message(msg)
+            for q in self._position_queues:
+                q.put_nowait(self.position)
+        elif kind == "STATUSTEXT":
+            self.statustexts.append((int(msg.severity), str(msg.text)))
+        elif kind == "HOME_POSITION":
+            self.home = msg
+        elif kind == "MISSION_CURRENT":
+            self.mission_current = int(msg.seq)
+        elif kind == "MISSION_ITEM_REACHED":
+            self.items_reached.append(int(msg.seq))
+        for m in list(self._machines):
+            m.receive(msg, now)
+            self._flush(m)
+        for pred, fut in list(self._message_waiters):
+            if not fut.done() and pred(msg):
+                fut.set_result(msg)
+        self._wake.set()
+
+    def _lost(self, reason: str) -> None:
+        self._lost_reason = reason
+        for q in list(self._position_queues):
+            q.put_nowait(None)
+        for _, fut in self._message_waiters:
+            if not fut.done():
+                fut.set_exception(VehicleLost(f"system {self.system_id}: {reason}"))
+        self._wake.set()
+
+    def _flush(self, machine: Any) -> None:
+        for out in machine.pop_outgoing():
+            self.router.send(out, self.system_id)
+
+    # -- primitives -----------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        """Send a message to this vehicle (no acknowledgement)."""
+        self.router.send(msg, self.system_id)
+
+    async def wait_message(self, predicate: Any, *, timeout: float | None = 5.0) -> Any:
+        """The next message from this vehicle for which ``predicate(msg)`` is true."""
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        entry = (predicate, fut)
+        self._message_waiters.append(entry)
+        try:
+            return await asyncio.wait_for(fut, timeout)
+        except asyncio.TimeoutError:
+            raise IoTimeout(f"system {self.system_id}: no matching message within {timeout:g} s") from None
+        finally:
+            self._message_waiters.remove(entry)
+
+    async def _run(self, machine: Any, timeout: float | None, what: str) -> Any:
+        loop = asyncio.get_running_loop()
+        end = None if timeout is None else loop.time() + timeout
+        self._machines.add(machine)
+        try:
+            machine.start(loop.time())
+            self._flush(machine)
+            while not machine.finished:
+                if self._lost_reason is not None:
+                    raise VehicleLost(f"system {self.system_id}: {what}: {self._lost_reason}")
+                now = loop.time()
+                if end is not None and now >= end:
+                    raise IoTimeout(f"system {self.system_id}: {what} did not finish within {timeout:g} s")
+                deadline = machine.next_deadline()
+                waits = [d - now for d in (deadline, end) if d is not None]
+                self._wake.clear()
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), max(0.0, min(waits)) if waits else None)
+                machine.handle_timeout(loop.time())
+                self._flush(machine)
+        finally:
+            self._machines.discard(machine)
+        if machine.error is not None:
+            raise machine.error
+        return machine
+
+    async def command(self, command: int, *params: float, use_int: bool = False, frame: int = 6,
+                      timeout: float | None = 5.0, explain: Sequence[str] = ()) -> None:
+        """Send a command and wait for ACCEPTED; a refusal raises the typed CommandError, with the
+        vehicle's latest STATUSTEXT starting with one of ``explain`` appended to its message."""
+        sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame)
+        mark = len(self.statustexts)
+        try:
+            await self._run(sender, timeout, f"command {command}")
+        except CommandError as exc:
+            await asyncio.sleep(0.05)  # the explanation STATUSTEXT usually follows the ack
+            texts = [t for _, t in list(self.statustexts)[mark:] if not explain or t.startswith(tuple(explain))]
+            if texts:
+                exc.args = (f"{exc.args[0]} ({'; '.join(texts[-3:])})",)
+            raise
+
+    # -- parameters -----------------------------------------------------------------------------
+    async def param_get(self, name: str, *, timeout: float | None = 3.0) -> float:
+        """Read a parameter (PARAM_REQUEST_READ, retried) and return its value."""
+        return await self._param(name, None, timeout)
+
+    async def param_set(self, name: str, value: float, *, timeout: float | None = 3.0) -> float:
+        """Set a parameter and return the value the vehicle reports back."""
+        return await self._param(name, float(value), timeout)
+
+    async def _param(self, name: str, value: float | None, timeout: float | None) -> float:
+        loop = asyncio.get_running_loop()
+        end = None if timeout is None else loop.time() + timeout
+        key = name.encode()[:16]
+        while True:
+            if value is None:
+                self.send(mavlink.MAVLink_param_request_read_message(self.system_id, self.component_id, key, -1))
+            else:
+                self.send(mavlink.MAVLink_param_set_message(self.system_id, self.component_id, key, value,
+                                                            mavlink.MAV_PARAM_TYPE_REAL32))
+            left = None if end is None else end - loop.time()
+            try:
+                msg = await self.wait_message(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                                              timeout=0.7 if left is None else max(0.01, min(0.7, left)))
+                return float(msg.param_value)
+            except IoTimeout:
+                if end is not None and loop.time() >= end:
+                    raise IoTimeout(f"system {self.system_id}: no PARAM_VALUE for {name} within {timeout:g} s "
+                                    "(unknown parameter?)") from None
+
+    # -- flight ---------------------------------------------------------------------------------
+    async def request_streams(self, rate_hz: float = 10.0, *, timeout: float | None = 5.0) -> None:
+        """Ask for GLOBAL_POSITION_INT at ``rate_hz`` and the mission/system messages at 2 Hz."""
+        for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, rate_hz),
+                           (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0)):
+            await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, timeout=timeout)
+
+    async def set_mode(self, mode: str, *, timeout: float | None = 5.0) -> None:
+        """Change flight mode (DO_SET_MODE) and wait until the HEARTBEAT shows it."""
+        try:
+            custom = COPTER_MODES[mode.upper()]
+        except KeyError:
+            raise ValueError(f"unknown ArduCopter mode {mode!r}; one of {', '.join(COPTER_MODES)}") from None
+        await self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, custom, timeout=timeout, explain=("Mode change",))
+        if self.mode != mode.upper():
+            await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == custom,
+                                    timeout=timeout)
+
+    async def arm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
+        """Arm; a refusal names the vehicle's PreArm/Arm reasons."""
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
+                           explain=("PreArm", "Arm"))
+        if not self.armed:
+            await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128, timeout=timeout)
+
+    async def disarm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout=timeout)
+
+    async def takeoff(self, alt_m: float, *, wait: bool = True, timeout: float | None = 60.0) -> None:
+        """NAV_TAKEOFF to ``alt_m`` above home (GUIDED, armed); with ``wait`` until 95 % of it."""
+        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m, timeout=min(timeout or 5, 5))
+        if wait:
+            await self.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
+                                    and m.relative_alt >= 950 * alt_m, timeout=timeout)
+
+    async def change_speed(self, speed_m_s: float, *, timeout: float | None = 3.0) -> None:
+        """DO_CHANGE_SPEED (ground speed, m/s; throttle unchanged)."""
+        await self.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, speed_m_s, -1, timeout=timeout)
+
+    async def start_mission(self, *, timeout: float | None = 5.0) -> None:
+        await self.command(mavlink.MAV_CMD_MISSION_START, 0, 0, timeout=timeout, explain=("Missing", "Mission"))
+
+    async def return_to_launch(self, *, timeout: float | None = 5.0) -> None:
+        await self.set_mode("RTL", timeout=timeout)
+
+    async def land(self, *, timeout: float | None = 5.0) -> None:
+        await self.set_mode("LAND", timeout=timeout)
+
+    def send_position_target(self, lat_deg: float, lon_deg: float, relative_alt_m: float, *,
+                             vn_m_s: float = 0.0, ve_m_s: float = 0.0, vd_m_s: float = 0.0,
+                             use_velocity: bool = True) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT (frame GLOBAL_RELATIVE_ALT_INT): position, optionally velocity."""
+        ignore_accel_yaw = 0b110111000000  # AX AY AZ, (force), YAW, YAW_RATE ignored
+        mask = ignore_accel_yaw | (0 if use_velocity else 0b111000)
+        self.send(mavlink.MAVLink_set_position_target_global_int_message(
+            0, self.system_id, self.component_id, 6, mask, round(lat_deg * 1e7), round(lon_deg * 1e7),
+            relative_alt_m, vn_m_s, ve_m_s, vd_m_s, 0, 0, 0, 0, 0))
+
+    # -- missions -------------------------------------------------------------------------------
+    async def upload_mission(self, items: Sequence[MissionItem], *, timeout: float | None = 30.0) -> None:
+        """Upload ``items`` (item 0 is the home slot; send a placeholder, ArduPilot overwrites it)."""
+        await self._run(MissionUploader(self.system_id, list(items), self.component_id), timeout, "mission upload")
+
+    async def download_mission(self, *, timeout: float | None = 30.0) -> list[MissionItem]:
+        """The vehicle's mission, item 0 (home) included."""
+        machine = await self._run(MissionDownloader(self.system_id, self.component_id), timeout, "mission download")
+        return list(machine.items)
+
+    async def clear_mission(self, *, timeout: float | None = 10.0) -> None:
+        await self._run(MissionClearer(self.system_id, self.component_id), timeout, "mission clear")
+
+    # -- telemetry ------------------------------------------------------------------------------
+    async def positions(self, *, timeout: float | None = 5.0) -> AsyncIterator[Position]:
+        """Every GLOBAL_POSITION_INT from now on; raises :class:`VehicleLost` or :class:`IoTimeout`."""
+        q: asyncio.Queue[Position | None] = asyncio.Queue()
+        self._position_queues.add(q)
+        try:
+            while True:
+                if self._lost_reason is not None and q.empty():
+                    raise VehicleLost(f"system {self.system_id}: {self._lost_reason}")
+                try:
+                    item = await asyncio.wait_for(q.get(), timeout)
+                except asyncio.TimeoutError:
+                    raise IoTimeout(f"system {self.system_id}: no position within {timeout:g} s") from None
+                if item is None:
+                    raise VehicleLost(f"system {self.system_id}: {self._lost_reason or 'session closed'}")
+                yield item
+        finally:
+            self._position_queues.discard(q)
