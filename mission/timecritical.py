@@ -25,7 +25,10 @@ where ``y_i`` is the vehicle's measured position. The terms, and their signs:
 
 The rate is kept in ``[rate_min, rate_max]`` and ``|ζ̈| ≤ zeta_accel_max``: the actual speed is
 ``ζ̇ ‖p'(ζ)‖ ≤ rate_max · v_μ``, so ``rate_max = v_max / v_μ`` keeps the vehicle within its
-own limit (the rewritten constraints after (8)).
+own limit (the rewritten constraints after (8)). Given the vehicle's limits
+(:meth:`ControllerParams.for_vehicle`) the cap follows the path instead:
+``ζ̇ ≤ min(v_max / ‖p'(ζ)‖, sqrt(a_max / ‖p''(ζ)‖))``, so a late operation may catch up faster
+where the path is gentle.
 
 Abort rule (9): an active operation with ``|ζ_i − t| > θ`` is aborted; the controller stops
 integrating it, reports an :class:`Abort` with the reason, and drops it from its neighbours'
@@ -33,7 +36,8 @@ sums (Algorithm 1 then releases its reservation).
 
 Life cycle of an operation: ``PENDING`` until ``t ≥ t_i^0``, then ``ACTIVE`` with
 ``ζ_i = t`` (on schedule, ``ζ_i(t_i^0) = t_i^0``) and ``ζ̇_i = 1``; ``DONE`` once ``ζ_i`` reaches the
-trajectory's end; or ``ABORTED``. Only active operations count as neighbours.
+trajectory's end; or ``ABORTED``. Only active operations count as neighbours. Operations flown
+by another ground station are ``REMOTE``: neighbours through the ζ they report, nothing more.
 
 The controller reads no clock: the caller passes the time (the vehicle's time mapped to the
 plan clock) and ``dt`` with every step.
@@ -51,7 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mission._checks import check_count, check_fields
 from mission.errors import ControlError
-from mission.trajectory import TrajectoryBundle
+from mission.trajectory import TrajectoryBundle, VehicleLimits
 
 __all__ = [
     "Abort",
@@ -130,8 +134,27 @@ class ControllerParams:
         check_fields(self, [n for n in ("speed_max_m_s", "accel_max_m_s2") if getattr(self, n) is not None],
                      ControlError, positive=True)
 
+    @classmethod
+    def for_vehicle(cls, vehicle: VehicleLimits, **gains: float) -> ControllerParams:
+        """Parameters whose path-dependent rate cap uses the vehicle's WPNAV_SPEED and WPNAV_ACCEL.
+
+        Examples
+        --------
+        >>> prm = ControllerParams.for_vehicle(VehicleLimits(wpnav_speed_cm_s=1200), rate_max=2.0)
+        >>> prm.speed_max_m_s, prm.accel_max_m_s2, prm.rate_max
+        (12.0, 2.5, 2.0)
+        """
+        return cls(speed_max_m_s=vehicle.speed_m_s, accel_max_m_s2=vehicle.accel_m_s2, **gains)
+
     def rate_cap(self, dp_dzeta_m_s: NDArray[np.float64], d2p_dzeta2_m_s2: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``(n,)`` upper bound on ζ̇ where the paths have derivatives ``(n, 2)`` p' and p''.
+        """``(n,)`` upper bound on ζ̇ where the paths have derivatives p' and p''.
+
+        Parameters
+        ----------
+        dp_dzeta_m_s : (n, 2) float ndarray
+            ``p'(ζ)``, m/s.
+        d2p_dzeta2_m_s2 : (n, 2) float ndarray
+            ``p''(ζ)``, m/s².
 
         Examples
         --------
@@ -150,7 +173,11 @@ class ControllerParams:
 
 @dataclass(frozen=True)
 class LawTerms:
-    """The four terms of (10), each ``(n_ops,)`` in 1/s; ``total`` is ζ̈ before clipping."""
+    """The four terms of (10), each ``(n_ops,)``; ``total`` is ζ̈ before clipping.
+
+    ``rate`` is ``−b(ζ̇ − 1)``, ``schedule`` ``−c(ζ − t)``, ``consensus`` ``−a Σ (ζ_i − ζ_η)`` and
+    ``position`` ``−ᾱ``.
+    """
 
     rate: NDArray[np.float64]
     schedule: NDArray[np.float64]
@@ -261,6 +288,20 @@ def _law_terms(z, r, t, v, e, adj, act, params: ControllerParams, present=None) 
 def abort_exceeded(zeta_s: ArrayLike, t_s: float, theta_s: float) -> NDArray[np.bool_]:
     """Abort rule (9): ``|ζ_i − ζ_μ(t)| > θ`` with ``ζ_μ(t) = t``.
 
+    Parameters
+    ----------
+    zeta_s : float array-like
+        Virtual times ζ_i, plan seconds.
+    t_s : float
+        Plan-clock time t.
+    theta_s : float
+        Threshold θ, seconds.
+
+    Returns
+    -------
+    bool ndarray, the shape of ``zeta_s``
+        True where the rule fires (strictly beyond θ).
+
     Examples
     --------
     >>> abort_exceeded([95.0, 94.999, 105.0, 105.001], 100.0, 5.0).tolist()
@@ -334,7 +375,8 @@ def neighbour_matrix(plans: Sequence[ArrayLike], *, r_cells: int, m_steps: int) 
 
 @dataclass(frozen=True, eq=False)
 class ControllerState:
-    """Virtual times, rates and life-cycle states of all operations, ``(n_ops,)`` each."""
+    """Virtual times ``zeta_s`` (plan seconds), rates ``rate`` and :class:`OpStatus` codes ``status``,
+    ``(n_ops,)`` each."""
 
     zeta_s: NDArray[np.float64]
     rate: NDArray[np.float64]
@@ -343,7 +385,7 @@ class ControllerState:
 
 @dataclass(frozen=True)
 class Abort:
-    """An abort decision by (9): operation ``op`` at plan time ``t_s`` with ``ζ = zeta_s``."""
+    """An abort decision by (9): operation ``op`` at plan time ``t_s`` with ``ζ = zeta_s``, past ``theta_s``."""
 
     op: int
     t_s: float

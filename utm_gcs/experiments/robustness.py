@@ -70,6 +70,13 @@ DELAYS = ("none", "delay", "long")
 class RobustnessConfig:
     """Everything the experiment depends on besides the seeds (all recorded in summary.json).
 
+    ``scenario`` and ``planner`` name what is planned; ``vehicle``, ``speed_fraction`` and
+    ``accel_fraction`` give the design limits (8); ``control_dt_s`` is the command interval; ``a``,
+    ``b``, ``delta_v``, ``c``, ``theta_s`` and ``rate_max`` the controller; ``r_cells`` and
+    ``m_steps`` the neighbour sets; ``delay_s`` and ``long_delay_s`` the two holds; ``wind_m_s``
+    and ``noise_var`` the disturbances; ``max_ops`` keeps only the first operations (None = all);
+    ``tail_s`` is how long the simulation may run past the last planned step.
+
     The vehicle is an ArduCopter with WPNAV_SPEED 10 m/s and WPNAV_ACCEL 5 m/s² (the top of its
     range): the fig2 plans move up to 2 cells (20 m) per 5 s step straight from a hover, which needs
     a peak acceleration of about 3.75 m/s² through the cell centres; with the default 2.5 m/s² no
@@ -97,6 +104,17 @@ class RobustnessConfig:
     max_ops: int | None = None
     tail_s: float = 120.0
 
+    def __post_init__(self) -> None:
+        if self.planner not in ("exact", "greedy"):
+            raise ValueError(f"planner must be 'exact' or 'greedy', got {self.planner!r}")
+        for name in ("control_dt_s", "theta_s", "delay_s", "long_delay_s", "tail_s"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be positive and finite, got {getattr(self, name)!r}")
+        if self.max_ops is not None and self.max_ops < 1:
+            raise ValueError(f"max_ops must be None or at least 1, got {self.max_ops!r}")
+        self.design()  # the fractions are checked there
+        self.params("tc-a")  # and the gains there
+
     def design(self) -> DesignLimits:
         return DesignLimits.from_vehicle(self.vehicle, speed_fraction=self.speed_fraction,
                                          accel_fraction=self.accel_fraction)
@@ -107,13 +125,13 @@ class RobustnessConfig:
             return None
         if arm not in ("tc-paper", "tc-a0", "tc-a"):
             raise ValueError(f"unknown arm {arm!r}; choose from {ARMS}")
-        return ControllerParams(
-            a=self.a if arm == "tc-a" else 0.0, b=self.b, delta_v=self.delta_v,
-            c=0.0 if arm == "tc-paper" else self.c, theta_s=self.theta_s,
-            rate_max=self.rate_max, speed_max_m_s=self.vehicle.speed_m_s, accel_max_m_s2=self.vehicle.accel_m_s2,
+        return ControllerParams.for_vehicle(
+            self.vehicle, a=self.a if arm == "tc-a" else 0.0, b=self.b, delta_v=self.delta_v,
+            c=0.0 if arm == "tc-paper" else self.c, theta_s=self.theta_s, rate_max=self.rate_max,
         )
 
     def delay_of(self, level: str) -> float:
+        """Seconds of hold for a delay ``level`` of :data:`DELAYS`."""
         return {"none": 0.0, "delay": self.delay_s, "long": self.long_delay_s}[level]
 
 
@@ -177,7 +195,12 @@ def pick_delay(setup: Setup, seed: int) -> tuple[int, float]:
 
 def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed: int,
              record: bool = False) -> dict[str, Any]:
-    """Fly one run and return its metrics (and, with ``record``, the ζ − t curves)."""
+    """Fly one run and return its metrics (and, with ``record``, the ζ − t curves).
+
+    ``setup`` is the planned fleet from :func:`prepare`, ``cfg`` the configuration, ``arm`` one of
+    :data:`ARMS`, ``delay`` one of :data:`DELAYS` and ``seed`` seeds the noise, the wind direction and
+    the choice of the held vehicle.
+    """
     grid, bundle = setup.grid, setup.bundle
     n = len(bundle)
     dt = cfg.control_dt_s
@@ -275,14 +298,18 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
 
     # conformance over reserved (step, cell) pairs not released by an abort
     hits = total = 0
+    missed: list[tuple[str, int, int]] = []  # (operation, plan row, step) where the vehicle was elsewhere
     for op, plan in enumerate(setup.plans):
-        for k, i, j in plan:
+        for row, (k, i, j) in enumerate(plan):
             tk = float(grid.step_time_s(k))
             if tk > abort_t[op] or k not in at_step:
                 continue
             total += 1
             c = grid.enu_to_cell(at_step[k][op])
-            hits += int(c[0] == i and c[1] == j)
+            if c[0] == i and c[1] == j:
+                hits += 1
+            else:
+                missed.append((setup.op_ids[op], row, int(k)))
     d_plan = demand(grid, setup.plans)
     flown = np.array(flown_rows, dtype=np.int64).reshape(-1, 3)
     d_flown = demand(grid, [flown]) if flown_rows else np.zeros_like(d_plan)
@@ -292,7 +319,7 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
     out: dict[str, Any] = {
         "arm": arm, "delay": delay, "seed": seed, "held_op": setup.op_ids[held_op], "hold_start_s": hold_t0,
         "hold_s": cfg.delay_of(delay),
-        "conformance": hits / total if total else float("nan"), "reserved_pairs": total,
+        "conformance": hits / total if total else float("nan"), "reserved_pairs": total, "missed": missed,
         "planned": m_plan.scalars(), "flown": m_flown.scalars(),
         "max_abs_lag_s": float(max_lag.max()), "delayed_max_lag_s": float(max_lag[held_op]),
         "neighbours_max_lag_s": float(max_lag[watch[1:]].max()) if watch.size > 1 else 0.0,
@@ -322,7 +349,7 @@ def _path_samples(bundle: TrajectoryBundle, *, per_step: int, dt_s: float) -> ND
 
 
 def _open_loop(arm: str, bundle: TrajectoryBundle, own: NDArray[np.float64], t: float, dt: float,
-               y: NDArray[np.float64], v: NDArray[np.float64]):
+               y: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
     """Setpoints without the outer loop: the plan clock (open-clock) or ArduPilot's own clock (open-auto)."""
     if arm == "open-clock":
         zeta = np.clip(np.full(len(bundle), t), bundle.start_s, bundle.end_s)
@@ -338,6 +365,18 @@ def _open_loop(arm: str, bundle: TrajectoryBundle, own: NDArray[np.float64], t: 
     rate = np.where(status == OpStatus.ACTIVE, rate, 0.0)
     dp, ddp = bundle.velocity(zeta), bundle.acceleration(zeta)
     return zeta, status, bundle.position(zeta), dp * rate[:, None], ddp * rate[:, None] ** 2
+
+
+def _count_flyable(setup: Setup, limits: DesignLimits) -> int:
+    """How many of the planned operations would have a trajectory under other design limits."""
+    count = 0
+    for plan in setup.plans:
+        try:
+            build_trajectory(plan, setup.grid, setup.red, limits=limits)
+        except InfeasibleTrajectory:
+            continue
+        count += 1
+    return count
 
 
 def _mean(values: list[float]) -> float:
@@ -502,11 +541,15 @@ def run_robustness(*, seeds: int, out_dir: str | Path, progress: Callable[[str, 
                     f"({time.perf_counter() - t_run:.1f} s)", len(runs), total)
     rows = summarise(runs)
     cfg_dict = asdict(cfg)
+    default = DesignLimits.from_vehicle(VehicleLimits(), speed_fraction=cfg.speed_fraction,
+                                        accel_fraction=cfg.accel_fraction)
     summary = {
         "experiment": "robustness", "scenario": setup.scenario.name, "planner": cfg.planner, "seeds": seeds,
         "config": cfg_dict, "operations": len(setup.plans), "unflyable": setup.unflyable,
         "unplanned": setup.unplanned, "neighbour_pairs": int(setup.adjacency.sum() // 2),
         "design_limits": asdict(cfg.design()), "rows": rows, "runs": runs,
+        "peak_accel_m_s2": max(t.accel_bound_m_s2 for t in setup.bundle.trajectories),
+        "flyable_with_default_wpnav": _count_flyable(setup, default),
         "curves_seed0_delay": {arm: rec["curves"] for arm, rec in recorded.items()},
         "wall_s": time.perf_counter() - started,
     }
