@@ -8,6 +8,8 @@
 - Commands with ack: :class:`CommandSender` and the :class:`CommandError` family, one per MAV_RESULT.
 - Link liveness and the GCS heartbeat: :class:`LinkMonitor`.
 - Mission files: QGroundControl ``.plan`` and ``QGC WPL 110`` (:func:`to_qgc_plan`, :func:`to_wpl`, ...).
+- Trajectory → AUTO mission (:func:`build_mission` → :class:`PlannedMission`, from the vehicle's
+  :class:`WaypointNav`) and → GUIDED targets (:func:`guided_setpoint` → :class:`GuidedSetpoint`).
 - Errors: :class:`ProtocolError` and the :class:`MissionError` family, one per MISSION_ACK result.
 """
 
@@ -16,7 +18,9 @@ from utm_gcs.protocol.command import (CommandDenied, CommandError, CommandFailed
                                       CommandSender, CommandTimeout, CommandUnsupported, command_name)
 from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
 from utm_gcs.protocol.errors import (
+    MissionBuildError,
     MissionCancelled,
+    MissionCapacityError,
     MissionDenied,
     MissionError,
     MissionGenericError,
@@ -28,10 +32,13 @@ from utm_gcs.protocol.errors import (
     MissionTimeout,
     MissionUnsupported,
     MissionUnsupportedFrame,
+    PlanSpeedError,
     ProtocolError,
     error_for_result,
 )
 from utm_gcs.protocol.mission_items import MissionItem, frame_without_int
+from utm_gcs.protocol.plan_mission import (GUIDED_POS_VEL_MASK, GuidedSetpoint, PlannedMission, WaypointNav,
+                                           build_mission, guided_setpoint)
 from utm_gcs.protocol.qgc import MissionFileError, from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
 from utm_gcs.protocol.mission_transfer import (
     MissionCleared,
@@ -45,6 +52,15 @@ from utm_gcs.protocol.mission_transfer import (
 )
 
 __all__ = [
+    "GUIDED_POS_VEL_MASK",
+    "GuidedSetpoint",
+    "MissionBuildError",
+    "MissionCapacityError",
+    "PlanSpeedError",
+    "PlannedMission",
+    "WaypointNav",
+    "build_mission",
+    "guided_setpoint",
     "CommandDenied",
     "CommandError",
     "CommandFailed",

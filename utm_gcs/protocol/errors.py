@@ -10,7 +10,9 @@ from __future__ import annotations
 import enum
 
 __all__ = [
+    "MissionBuildError",
     "MissionCancelled",
+    "MissionCapacityError",
     "MissionDenied",
     "MissionError",
     "MissionGenericError",
@@ -22,6 +24,7 @@ __all__ = [
     "MissionTimeout",
     "MissionUnsupported",
     "MissionUnsupportedFrame",
+    "PlanSpeedError",
     "ProtocolError",
     "error_for_result",
 ]
@@ -107,6 +110,43 @@ class MissionDenied(MissionError, PermissionError):
 
 class MissionCancelled(MissionError, ConnectionAbortedError):
     """MAV_MISSION_OPERATION_CANCELLED (15): the peer gave up (for instance the 8 s upload timeout)."""
+
+
+class MissionBuildError(ProtocolError, ValueError):
+    """A trajectory cannot be turned into a mission (or setpoints) this vehicle flies as planned."""
+
+
+class PlanSpeedError(MissionBuildError):
+    """A leg's planned speed is above the vehicle's waypoint speed (WPNAV_SPEED / WP_SPD).
+
+    Attributes
+    ----------
+    leg : int
+        Index of the leg (waypoint ``leg`` to ``leg + 1`` of the mission's waypoints).
+    speed_m_s, limit_m_s : float
+        The planned speed and the vehicle's waypoint speed.
+    """
+
+    def __init__(self, message: str, *, leg: int, speed_m_s: float, limit_m_s: float) -> None:
+        super().__init__(message)
+        self.leg = leg
+        self.speed_m_s = speed_m_s
+        self.limit_m_s = limit_m_s
+
+
+class MissionCapacityError(MissionBuildError, OverflowError):
+    """The mission needs more items than the vehicle stores, even with collinear waypoints merged.
+
+    Attributes
+    ----------
+    needed, capacity : int
+        Item counts including the home slot (item 0).
+    """
+
+    def __init__(self, message: str, *, needed: int, capacity: int) -> None:
+        super().__init__(message)
+        self.needed = needed
+        self.capacity = capacity
 
 
 def error_for_result(result: MissionResult, origin: str) -> MissionError:
