@@ -202,6 +202,30 @@ def test_a_chord_that_strays_from_the_curve_is_split() -> None:
     assert d.max() <= 0.2 + 1e-9
 
 
+def _arch(red_cell: tuple[int, int]) -> tuple[Trajectory, np.ndarray]:
+    """One cubic from cell (0, 0) to (2, 0) arching north over cell (1, 0); ``red_cell`` red throughout."""
+    grid = Grid(nx=4, ny=4, n_steps=4, cell_m=10.0, dt_s=10.0)
+    ctrl = np.array([[[5.0, 5.0], [5 + 20 / 3, 25.0], [25 - 20 / 3, 25.0], [25.0, 5.0]]])
+    traj = Trajectory(np.array([0.0, 10.0]), ctrl, np.array([0]), np.array([[0, 0, 0], [1, 2, 0]]), grid, 5.0, 1.0, 0.0)
+    red = np.zeros(grid.shape, dtype=bool)
+    red[:, red_cell[0], red_cell[1]] = True
+    return traj, red
+
+
+def test_a_chord_through_red_is_split_along_the_curve_or_refused() -> None:
+    traj, red = _arch((1, 0))  # the chord cuts the red cell the curve arches over
+    assert build_mission(traj, alt_m=10.0, max_chord_error_m=100.0).waypoint_seq.size == 2
+    m = build_mission(traj, red, alt_m=10.0, max_chord_error_m=100.0)
+    wp = m.waypoint_enu_m
+    assert wp.shape[0] == 3 and np.allclose(wp[1], [15.0, 20.0])  # the curve at mid time
+    for a, b in zip(wp[:-1], wp[1:]):
+        pts = a + np.linspace(0.0, 1.0, 500)[:, None] * (b - a)
+        assert not np.any(red[0][tuple(traj.grid.enu_to_cell(pts).T)])
+    traj, red = _arch((1, 1))  # the curve itself crosses red: no sampling can help
+    with pytest.raises(MissionBuildError, match="touches a red cell even after 4 halvings"):
+        build_mission(traj, red, alt_m=10.0)
+
+
 def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = b - a
     s = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
@@ -220,15 +244,23 @@ def test_qgc_plan_and_wpl_read_back_the_same_mission(fig1) -> None:
 
 # -- flown in the simulator ------------------------------------------------------------------------
 def _corridor(m: PlannedMission, traj: Trajectory) -> set[tuple[int, int]]:
-    """Reserved cells plus every cell the mission's straight legs touch (the commanded path)."""
+    """The reserved cells plus every cell the planned curve or a commanded leg touches (closed
+    cells: a diagonal leg through a cell corner touches all four cells there). A 2-cell hop
+    passes through a cell that is not reserved; the curve and the legs both do."""
+    g = traj.grid
     cells = {tuple(c) for c in traj.cells[:, 1:].tolist()}
+    cells |= {tuple(c) for c in g.enu_to_cell(traj.position(np.linspace(traj.start_s, traj.end_s, 5000))).tolist()}
     wp = m.waypoint_enu_m
     for a, b in zip(wp[:-1], wp[1:]):
-        for s in np.linspace(0.0, 1.0, 200):
-            p = a + s * (b - a)
-            for dx in (-1e-6, 1e-6):
-                for dy in (-1e-6, 1e-6):
-                    cells.add(tuple(traj.grid.enu_to_cell(p + [dx, dy]).tolist()))
+        lo, hi = np.floor(np.minimum(a, b) / g.cell_m).astype(int) - 1, np.floor(np.maximum(a, b) / g.cell_m).astype(int) + 1
+        for i in range(lo[0], hi[0] + 1):
+            for j in range(lo[1], hi[1] + 1):
+                box = np.array([[i, j], [i + 1, j + 1]], dtype=float) * g.cell_m
+                s = np.linspace(0.0, 1.0, 2001)[:, None]
+                p = a + s * (b - a)
+                gap = np.maximum(np.maximum(box[0] - p, p - box[1]), 0.0)
+                if np.linalg.norm(gap, axis=1).min() < 1e-6:
+                    cells.add((i, j))
     return cells
 
 
