@@ -7,11 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 from plan_flight import Flight, fly, fly_guided
 
 from mission.grid import Grid
 from mission.planners import plan_sequence
 from mission.scenario import load_scenario
+from mission.errors import InfeasibleTrajectory
 from mission.trajectory import DesignLimits, Trajectory, VehicleLimits, build_trajectory
 from utm_gcs.protocol import MavCodec, from_qgc_plan, from_wpl, validate_item
 from utm_gcs.protocol.errors import MissionBuildError, MissionCapacityError, PlanSpeedError, ProtocolError
@@ -202,9 +205,9 @@ def test_a_chord_that_strays_from_the_curve_is_split() -> None:
     assert d.max() <= 0.2 + 1e-9
 
 
-def _arch(red_cell: tuple[int, int]) -> tuple[Trajectory, np.ndarray]:
-    """One cubic from cell (0, 0) to (2, 0) arching north over cell (1, 0); ``red_cell`` red throughout."""
-    grid = Grid(nx=4, ny=4, n_steps=4, cell_m=10.0, dt_s=10.0)
+def _arch(red_cell: tuple[int, int], ny: int = 4) -> tuple[Trajectory, np.ndarray]:
+    """One cubic from cell (0, 0) to (2, 0) arching north over cell (1, 0) up to y = 20 m; ``red_cell`` red throughout."""
+    grid = Grid(nx=4, ny=ny, n_steps=4, cell_m=10.0, dt_s=10.0)
     ctrl = np.array([[[5.0, 5.0], [5 + 20 / 3, 25.0], [25 - 20 / 3, 25.0], [25.0, 5.0]]])
     traj = Trajectory(np.array([0.0, 10.0]), ctrl, np.array([0]), np.array([[0, 0, 0], [1, 2, 0]]), grid, 5.0, 1.0, 0.0)
     red = np.zeros(grid.shape, dtype=bool)
@@ -221,6 +224,10 @@ def test_a_chord_through_red_is_split_along_the_curve_or_refused() -> None:
     for a, b in zip(wp[:-1], wp[1:]):
         pts = a + np.linspace(0.0, 1.0, 500)[:, None] * (b - a)
         assert not np.any(red[0][tuple(traj.grid.enu_to_cell(pts).T)])
+    assert m.stops == 0 and all(it.param1 == 0 for it in m.items if it.command == 16)
+    traj, red = _arch((1, 0), ny=2)  # now the split sample lies on the grid's north edge
+    m = build_mission(traj, red, alt_m=10.0, max_chord_error_m=100.0)
+    assert m.stops == 1 and [it.param1 for it in m.items if it.command == 16] == [0.0, 1.0, 0.0]
     traj, red = _arch((1, 1))  # the curve itself crosses red: no sampling can help
     with pytest.raises(MissionBuildError, match="touches a red cell even after 4 halvings"):
         build_mission(traj, red, alt_m=10.0)
@@ -240,6 +247,66 @@ def test_qgc_plan_and_wpl_read_back_the_same_mission(fig1) -> None:
     home, items = from_wpl(m.to_wpl())
     assert items == list(m.items) and home == m.home
     assert m.to_wpl().splitlines()[0] == "QGC WPL 110"
+
+
+def _random_case(seed: int) -> tuple[Trajectory, np.ndarray]:
+    """A random walk of up to 2 cells per 10 s step (waits included) on a 10 x 10 grid, random red cells off it."""
+    rng = np.random.default_rng(seed)
+    grid = Grid(nx=10, ny=10, n_steps=30, cell_m=10.0, dt_s=10.0, origin_lat_deg=-35.0, origin_lon_deg=149.0)
+    n = int(rng.integers(2, 12))
+    moves = np.array([(a, b) for a in range(-2, 3) for b in range(-2, 3) if a * a + b * b <= 4])
+    walk = np.cumsum(np.vstack([rng.integers(0, 10, 2), moves[rng.integers(0, len(moves), n - 1)]]), axis=0)
+    plan = np.column_stack([np.arange(n) + int(rng.integers(0, 30 - n)), np.clip(walk, 0, 9)])
+    red = np.zeros(grid.shape, dtype=bool)
+    for _ in range(int(rng.integers(0, 15))):
+        k = int(rng.integers(0, 30))
+        red[k : k + int(rng.integers(1, 30)), rng.integers(0, 10), rng.integers(0, 10)] = True
+    red[plan[:, 0], plan[:, 1], plan[:, 2]] = False
+    return build_trajectory(plan, grid, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0)), red
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1))
+def test_random_plans_give_valid_missions_whose_legs_avoid_red(seed: int) -> None:
+    try:
+        traj, red = _random_case(seed)
+    except InfeasibleTrajectory:
+        event("trajectory infeasible")
+        return
+    try:
+        m = build_mission(traj, red, alt_m=25.0, merge_collinear=bool(seed % 2))
+    except PlanSpeedError:
+        raise
+    except MissionBuildError as err:
+        assert "never moves" in str(err) or "even after" in str(err)
+        event(f"refused: {str(err).split(':')[0][:40]}")
+        return
+    event("legs split" if not np.isin(m.waypoint_times_s, traj.step_times_s).all() else "built")
+    if m.stops:
+        event("stop near red or the edge")
+        wps = [it for it in m.items if it.command == 16]
+        assert sum(w.param1 == 1.0 for w in wps) >= m.stops
+    g = traj.grid
+    assert all(validate_item(it) == MissionResult.ACCEPTED for it in m.wire_items())
+    assert m.items[0].command == 22 and m.items[-1].command == 21
+    assert np.allclose(traj.position(m.waypoint_times_s), m.waypoint_enu_m)
+    assert np.all(m.leg_speed_m_s <= 10.0)
+    by_seq = dict(zip(m.waypoint_seq.tolist(), m.waypoint_enu_m))
+    centres = g.cell_center_enu(traj.cells[:, 1:])
+    for row, seq in enumerate(m.step_seq.tolist()):
+        if seq >= 0:
+            assert np.allclose(by_seq[seq], centres[row])
+    # each point of a leg, at the time the leg's constant speed puts it there, is out of red at the
+    # steps either side of that time (a merged leg spans several steps)
+    for k in range(m.waypoint_seq.size - 1):
+        a, b = m.waypoint_enu_m[k], m.waypoint_enu_m[k + 1]
+        length = float(np.linalg.norm(b - a))
+        t_leave = m.waypoint_times_s[k + 1] - length / m.leg_speed_m_s[k]  # after any hold at a
+        s = np.linspace(0.0, 1.0, 400)
+        cells = g.enu_to_cell(a + s[:, None] * (b - a))
+        step = g.time_to_step(t_leave + s * (m.waypoint_times_s[k + 1] - t_leave))
+        for lo in (np.floor(step + 1e-9), np.ceil(step - 1e-9)):
+            assert not red[lo.astype(int), cells[:, 0], cells[:, 1]].any()
 
 
 # -- flown in the simulator ------------------------------------------------------------------------

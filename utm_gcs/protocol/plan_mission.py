@@ -19,8 +19,9 @@ trajectory ``p(ζ)`` at times where a straight leg is a good stand-in for it:
    a WAYPOINT). The blended corner lies inside the triangle spanned by the corner and the two
    blend-start points, whose midpoint is within WPNAV_RADIUS of the waypoint: the cut stays
    within ``r = WPNAV_RADIUS`` of the waypoint. We therefore require ``r < cell_m / 2`` (refused
-   otherwise, naming the parameter), so a corner at a cell centre is cut inside that cell, and no
-   waypoint may lie within ``r`` of a cell that is red while it is flown. ``param2`` (acceptance
+   otherwise, naming the parameter), so a corner at a cell centre is cut inside that cell. A
+   waypoint within ``r`` of a cell red around the time it is flown, or of the grid's edge (only
+   split samples can be), gets a delay of 1 s instead: a stopping waypoint is not cut. ``param2`` (acceptance
    radius) carries ``r`` for autopilots that read it; Copter ignores it.
    Only the last waypoint stops (LAND/RTL follow, §2), as the trajectory arrives at rest. A plan
    that stays in one cell for several steps becomes one waypoint whose ``param1`` holds the wait
@@ -170,6 +171,8 @@ class PlannedMission:
         The waypoint radius the corner-cutting guarantee assumed.
     merged : int
         Number of collinear waypoints merged.
+    stops : int
+        Waypoints made stopping (delay 1 s) because a corner cut there could reach red or leave the grid.
     """
 
     items: tuple[MissionItem, ...]
@@ -182,6 +185,7 @@ class PlannedMission:
     alt_m: float
     radius_m: float
     merged: int = 0
+    stops: int = 0
 
     @property
     def count(self) -> int:
@@ -345,7 +349,7 @@ def build_mission(
     Raises
     ------
     MissionBuildError
-        Bad arguments, WPNAV_RADIUS too large for the cells, a leg that touches red.
+        Bad arguments, WPNAV_RADIUS too large for the cells, a leg that touches red however it is split.
     PlanSpeedError
         A leg's planned speed is above ``nav.speed_m_s``; names the leg, its plan steps and cells.
     MissionCapacityError
@@ -401,16 +405,17 @@ def build_mission(
             f"{speeds[k]:.3g} m/s, above the vehicle's waypoint speed {nav.speed_m_s:.3g} m/s "
             f"(WPNAV_SPEED {nav.speed_m_s * 100:.0f} cm/s / WP_SPD); raise it or replan slower",
             leg=k, speed_m_s=float(speeds[k]), limit_m_s=nav.speed_m_s)
-    # no corner may be cut into red
-    if mask is not None:
-        for n in range(1, wp.shape[0] - 1):
-            forb = _forbidden_between(mask, traj, float(wp_t_arrive[n] - grid.dt_s), float(wp_t_leave[n] + grid.dt_s))
-            if _chord_hits(wp[n], wp[n], forb, grid.cell_m, inflate_m=nav.radius_m):
-                raise MissionBuildError(
-                    f"waypoint {n} at {np.round(wp[n], 2).tolist()} m is within the waypoint radius {nav.radius_m:g} m "
-                    f"of a red cell: a corner cut there could enter it; lower WPNAV_RADIUS")
+    # A corner cut near red or the grid's edge could enter it: stop there instead (a delay of 1 s is
+    # the only way to make ArduCopter stop at a waypoint; a stop does not cut the corner).
+    delay_s = np.round(hold_s)
+    stops = 0
+    for n in range(1, wp.shape[0] - 1):
+        forb = _forbidden_between(mask, traj, float(wp_t_arrive[n] - grid.dt_s), float(wp_t_leave[n] + grid.dt_s))
+        if delay_s[n] == 0 and _chord_hits(wp[n], wp[n], forb, grid.cell_m, inflate_m=nav.radius_m):
+            delay_s[n] = 1.0
+            stops += 1
 
-    live, merged = _merge_collinear(wp, speeds, hold_s, collinear_tol_m, speed_tol_m_s,
+    live, merged = _merge_collinear(wp, speeds, delay_s, collinear_tol_m, speed_tol_m_s,
                                     3 if merge_collinear else capacity_items)
     needed = _count(speeds, live, speed_tol_m_s)
     if needed > capacity_items:
@@ -418,7 +423,7 @@ def build_mission(
             f"the mission needs {needed} items (home included) even with {merged} collinear waypoints merged; "
             f"the vehicle stores {capacity_items}", needed=needed, capacity=capacity_items)
 
-    items, seqs, keep_idx, leg_speed = _layout(traj, wp, speeds, hold_s, live, alt_m, nav, end, speed_tol_m_s)
+    items, seqs, keep_idx, leg_speed = _layout(traj, wp, speeds, delay_s, live, alt_m, nav, end, speed_tol_m_s)
     lla = grid.enu_to_geodetic(np.append(wp[0], 0.0))
     home = MissionItem.at(MAV_CMD_NAV_WAYPOINT, float(lla[0]), float(lla[1]), grid.origin_alt_m, frame=0)
     # plan rows -> waypoint seq
@@ -431,7 +436,7 @@ def build_mission(
     at = np.searchsorted(times, row_t - 1e-9)
     step_seq = seq_of_sample[np.clip(at, 0, times.size - 1)]
     return PlannedMission(tuple(items), home, wp_t_arrive[keep_idx], wp[keep_idx], np.asarray(seqs, dtype=np.int64),
-                          leg_speed, step_seq, float(alt_m), nav.radius_m, merged)
+                          leg_speed, step_seq, float(alt_m), nav.radius_m, merged, stops)
 
 
 def _count(speeds: NDArray[np.float64], live: NDArray[np.bool_], tol: float) -> int:
@@ -456,7 +461,7 @@ def _speed_changes(leg_speeds: NDArray[np.float64], tol: float) -> list[int]:
     return out
 
 
-def _merge_collinear(wp: NDArray[np.float64], speeds: NDArray[np.float64], hold_s: NDArray[np.float64],
+def _merge_collinear(wp: NDArray[np.float64], speeds: NDArray[np.float64], delay_s: NDArray[np.float64],
                      tol_m: float, speed_tol: float, capacity: int) -> tuple[NDArray[np.bool_], int]:
     """Drop interior waypoints lying on the chord of their live neighbours, with equal speeds on both
     legs and no hold, one at a time from the start, until the mission fits."""
@@ -466,7 +471,7 @@ def _merge_collinear(wp: NDArray[np.float64], speeds: NDArray[np.float64], hold_
         idx = np.flatnonzero(live)
         for n in range(1, idx.size - 1):
             a, k, b = idx[n - 1], idx[n], idx[n + 1]
-            if (hold_s[k] == 0 and abs(speeds[a] - speeds[k]) <= speed_tol
+            if (delay_s[k] == 0 and abs(speeds[a] - speeds[k]) <= speed_tol
                     and _point_segment_distance(wp[k][None], wp[a], wp[b])[0] <= tol_m):
                 live[k] = False
                 merged += 1
@@ -476,7 +481,7 @@ def _merge_collinear(wp: NDArray[np.float64], speeds: NDArray[np.float64], hold_
     return live, merged
 
 
-def _layout(traj, wp, speeds, hold_s, live, alt_m, nav, end, tol):  # type: ignore[no-untyped-def]
+def _layout(traj, wp, speeds, delay_s, live, alt_m, nav, end, tol):  # type: ignore[no-untyped-def]
     grid = traj.grid
     idx = np.flatnonzero(live)
     leg_speed = _live_speeds(speeds, live)
@@ -485,7 +490,7 @@ def _layout(traj, wp, speeds, hold_s, live, alt_m, nav, end, tol):  # type: igno
     items: list[MissionItem] = [MissionItem(MAV_CMD_NAV_TAKEOFF, frame=FRAME_GLOBAL_RELATIVE_ALT_INT, z=float(alt_m))]
     seqs = []
     for n in range(idx.size):
-        delay = float(int(round(hold_s[idx[n]])))
+        delay = float(delay_s[idx[n]])
         items.append(MissionItem.at(MAV_CMD_NAV_WAYPOINT, float(lla[n, 0]), float(lla[n, 1]), float(alt_m),
                                     frame=FRAME_GLOBAL_RELATIVE_ALT_INT, param1=delay, param2=nav.radius_m))
         seqs.append(len(items))  # wire seq: home is 0
