@@ -155,7 +155,8 @@ class PlannedMission:
     home : MissionItem
         Item 0: the start cell's centre on the ground (frame 0); the vehicle replaces it on upload.
     waypoint_times_s : (n_wp,) float ndarray
-        Plan-clock seconds at which the trajectory is at each waypoint (ζ of the sample).
+        Plan-clock seconds at which the trajectory reaches each waypoint (ζ of the sample; a
+        waypoint that holds is left ``param1`` seconds later).
     waypoint_enu_m : (n_wp, 2) float ndarray
         Waypoints, local ENU metres (east, north) from the grid origin.
     waypoint_seq : (n_wp,) int ndarray
@@ -415,8 +416,9 @@ def build_mission(
             delay_s[n] = 1.0
             stops += 1
 
+    # a target of 0 items can never be met: merge every collinear waypoint
     live, merged = _merge_collinear(wp, speeds, delay_s, collinear_tol_m, speed_tol_m_s,
-                                    3 if merge_collinear else capacity_items)
+                                    0 if merge_collinear else capacity_items)
     needed = _count(speeds, live, speed_tol_m_s)
     if needed > capacity_items:
         raise MissionCapacityError(
