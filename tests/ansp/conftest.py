@@ -1,0 +1,23 @@
+"""A small hand-checkable airspace: 12 × 6 cells, 30 steps, one red cell at (6, 5)."""
+
+from __future__ import annotations
+
+import pytest
+
+from mission.scenario import Scenario, parse_scenario
+
+SMALL = {
+    "grid": {"nx": 12, "ny": 6, "n_steps": 30, "cell_m": 10.0, "dt_s": 5.0},
+    # north row first: the top row is j = 5, so the R is cell (6, 5)
+    "zones": {"rows": ["GGGGGGRGGGGG", "GGGGGGGGGGGG", "GGGGGGGGGGGG", "YYYYYYYYYYYY", "GGGGGGGGGGGG",
+                       "GGGGGGGGGGGG"]},
+    "capacity": {"rho": 1, "q_max": 2},
+    "operations": [{"id": "o1", "t0": 0, "start": [0, 0], "goal": [11, 0]},
+                   {"id": "o2", "t0": 0, "start": [0, 1], "goal": [11, 1]},
+                   {"id": "o3", "t0": 1, "start": [11, 4], "goal": [0, 4]}],
+}
+
+
+@pytest.fixture(scope="session")
+def small() -> Scenario:
+    return parse_scenario(SMALL, name="small")

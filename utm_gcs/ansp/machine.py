@@ -1,0 +1,333 @@
+"""Algorithm 1 as a pure state machine: requests in, events and replies out.
+
+Rules of this file
+------------------
+* :meth:`Ansp.receive` is the single entry point for bytes from an operator. Any malformed input
+  becomes an :class:`ErrorReply` to the sender and leaves the state unchanged; nothing here
+  raises for bad input, reads a clock, sleeps or does I/O.
+* The machine is the single sequencer: events get ``seq = last + 1`` and are applied to the
+  :class:`Ledger` at once. The caller must make them durable before sending any reply
+  (:class:`~utm_gcs.ansp.service.AnspService` does).
+* Stale rule. A plan planned on the state after event ``based_on`` is stale when a later event
+  changed d or q (its footprint) inside the plan's *influence region*: the plan's cells widened
+  by the support of the RFTT kernel of (5), ``|Δk| <= m`` steps and ``Δi² + Δj² <= λ`` cells.
+  Outside that region C_rep of every plan cell is unchanged, and a later accept only raises
+  costs elsewhere, so the plan is still what its planner would choose on the current map: the
+  accepted sequence is a sequential run in acceptance order. Releases and zone changes
+  elsewhere can only make other paths cheaper; they do not make the plan congest anything.
+* Validation (reason codes): ``outside`` (a cell off the grid or its steps), ``red-cell``,
+  ``jump`` (a move longer than l), ``corner-cut`` (a move whose segment touches red, when the
+  planner parameters forbid it), ``too-long``, ``duplicate-op`` (op_id in use with other cells
+  or by another owner), ``unknown-owner``, ``not-owner``, ``unknown-op``, ``stale``,
+  ``too-old`` (based_on is older than the kept history), ``future`` (based_on > last seq),
+  ``forbidden`` (a zone update from someone other than the SDSP).
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.airspace import Zone, plan_indices
+from mission.costmap import kernel
+from mission.planners import moves
+from mission.scenario import Scenario
+from utm_gcs.ansp.errors import SchemaError
+from utm_gcs.ansp.ledger import Ledger, apply_boxes
+from utm_gcs.ansp.messages import (MAX_PLAN_CELLS, Accepted, ErrorReply, Event, EventBatch, Marked,
+                                   OperationAccepted, OperationReleased, PlanRequest, Rejected, Released,
+                                   ReleaseRequest, Reply, Request, SyncRequest, ZoneBox, ZonesRequest,
+                                   ZonesUpdated, decode_request)
+
+__all__ = ["Ansp", "AnspConfig", "Outcome"]
+
+
+@dataclass(frozen=True)
+class AnspConfig:
+    """Settings of the ANSP machine.
+
+    Attributes
+    ----------
+    operators : frozenset of str or None
+        Known operator identities; ``None`` accepts any (the broker's authentication is then
+        the only gate).
+    sdsp : str
+        The identity allowed to send zone updates.
+    checksum_every : int
+        Every N-th event carries the checksum of d and q.
+    history : int
+        How many past events the stale check can look back over.
+    sync_batch : int
+        Most events in one :class:`EventBatch`.
+    """
+
+    operators: frozenset[str] | None = None
+    sdsp: str = "sdsp"
+    checksum_every: int = 10
+    history: int = 100_000
+    sync_batch: int = 500
+
+    def __post_init__(self) -> None:
+        if self.operators is not None:
+            object.__setattr__(self, "operators", frozenset(self.operators))
+        for name in ("checksum_every", "history", "sync_batch"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1")
+
+
+@dataclass
+class Outcome:
+    """What one input produced: ``events`` to persist then broadcast, ``replies`` as (operator, reply)."""
+
+    events: list[Event] = field(default_factory=list)
+    replies: list[tuple[str, Reply]] = field(default_factory=list)
+
+
+class Ansp:
+    """The ANSP of Algorithm 1 over an ordered event log.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    config : AnspConfig
+    events : iterable of Event
+        The log so far (from the store), replayed in order to rebuild the state.
+    snapshot : bytes or None
+        A snapshot to start from before ``events`` (events up to its seq are skipped).
+    archive : callable ``(since, limit) -> list of Event``, optional
+        Where sync requests older than the in-memory tail are answered from (the event store).
+    """
+
+    def __init__(self, scenario: Scenario, config: AnspConfig | None = None, *,
+                 events: Iterable[Event] = (), snapshot: bytes | None = None,
+                 archive: Callable[[int, int], list[Event]] | None = None) -> None:
+        self.config = config or AnspConfig()
+        self._archive = archive
+        self.scenario = scenario
+        self.ledger = Ledger(scenario, checksum_every=self.config.checksum_every)
+        if snapshot is not None:
+            self.ledger.load_snapshot(snapshot)
+        self.history_start = self.ledger.seq  # footprints are known for events after this
+        self._footprints: collections.deque[tuple[int, NDArray[np.intp]]] = collections.deque(
+            maxlen=self.config.history)
+        self._log_tail: collections.deque[Event] = collections.deque(maxlen=self.config.history)
+        for ev in events:
+            if ev.seq > self.ledger.seq:
+                self._apply(ev)
+        g = scenario.grid
+        self._offsets, swept = moves(scenario.planner.l)
+        self._swept = {(int(dx), int(dy)): s for (dx, dy), s in zip(self._offsets.tolist(), swept)}
+        w_t, w_s = kernel(scenario.cost)
+        m, r = w_t.size // 2, w_s.shape[0] // 2
+        dk, di, dj = np.meshgrid(np.arange(-m, m + 1), np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
+        keep = np.broadcast_to(w_s > 0, dk.shape)
+        self._influence = np.stack([dk[keep], di[keep], dj[keep]], axis=1)
+        self._shape = g.shape
+
+    # -- state ----------------------------------------------------------------------------------
+    @property
+    def seq(self) -> int:
+        return self.ledger.seq
+
+    def _apply(self, ev: Event) -> None:
+        fp = self.ledger.footprint(ev)
+        self.ledger.apply(ev)
+        self._footprints.append((ev.seq, fp))
+        self._log_tail.append(ev)
+        if len(self._footprints) == self._footprints.maxlen:
+            self.history_start = self._footprints[0][0] - 1
+
+    def _emit(self, ev: Event, out: Outcome) -> Event:
+        self._apply(ev)
+        if self.ledger.wants_checksum(ev.seq):
+            ev = replace(ev, checksum=self.ledger.checksum())
+            self._log_tail[-1] = ev
+        out.events.append(ev)
+        return ev
+
+    # -- entry points -----------------------------------------------------------------------------
+    def receive(self, sender: str, data: bytes) -> Outcome:
+        """Handle one message from ``sender`` (the topic's operator name). Never raises for bad input."""
+        out = Outcome()
+        try:
+            req = decode_request(data)
+        except SchemaError as exc:
+            out.replies.append((sender, ErrorReply(_req_id_of(data), exc.code, str(exc)[:1000])))
+            return out
+        return self.handle(sender, req)
+
+    def handle(self, sender: str, req: Request) -> Outcome:
+        """Handle one decoded request from ``sender``."""
+        out = Outcome()
+        if isinstance(req, SyncRequest):
+            self._sync(sender, req, out)
+        elif isinstance(req, ZonesRequest):
+            if sender != self.config.sdsp:
+                out.replies.append((sender, Rejected(req.req_id, "zones", "forbidden",
+                                                     f"only {self.config.sdsp!r} may update zones", self.seq)))
+            else:
+                self.update_zones(req.boxes, out=out)
+                out.replies.append((sender, Accepted(req.req_id, "zones", self.seq)))
+        elif self.config.operators is not None and sender not in self.config.operators:
+            out.replies.append((sender, Rejected(req.req_id, req.op_id, "unknown-owner",
+                                                 f"operator {sender!r} is not registered with this ANSP", self.seq)))
+        elif isinstance(req, PlanRequest):
+            self._plan(sender, req, out)
+        else:
+            self._release(sender, req, out)
+        return out
+
+    def update_zones(self, boxes: Iterable[ZoneBox], *, out: Outcome | None = None) -> Outcome:
+        """An SDSP update (Algorithm 1 lines 4-6): emits :class:`ZonesUpdated` and marks the
+        live operations that now cross red, telling each owner with :class:`Marked`."""
+        out = out or Outcome()
+        boxes = tuple(boxes)
+        new = apply_boxes(self.ledger.airspace.zones, boxes)
+        affected = tuple(op for op in self.ledger.crossing_red(new) if self.ledger.ops[op].marked is None)
+        ev = self._emit(ZonesUpdated(self.seq + 1, boxes, affected), out)
+        for op in affected:
+            out.replies.append((self.ledger.ops[op].owner, Marked(op, ev.seq)))
+        return out
+
+    def expire(self, now_step: int) -> Outcome:
+        """Release (reason ``expired``) every live operation whose last step is before ``now_step``."""
+        out = Outcome()
+        done = [op for op, r in sorted(self.ledger.ops.items(), key=lambda kv: kv[1].seq)
+                if int(r.cells[-1, 0]) < now_step]
+        for op in done:
+            self._emit(OperationReleased(self.seq + 1, op, "expired"), out)
+        return out
+
+    def events_after(self, since: int, limit: int) -> list[Event] | None:
+        """Events ``since + 1 …`` (at most ``limit``) from the kept tail, or None if not all are kept."""
+        if since >= self.seq:
+            return []
+        if not self._log_tail or self._log_tail[0].seq > since + 1:
+            return None if self._archive is None else self._archive(since, limit)
+        first = self._log_tail[0].seq
+        return [self._log_tail[i] for i in range(since + 1 - first, min(len(self._log_tail), since + 1 - first + limit))]
+
+    # -- requests -------------------------------------------------------------------------------
+    def _reject(self, sender: str, req: PlanRequest | ReleaseRequest, reason: str, detail: str, out: Outcome) -> Outcome:
+        out.replies.append((sender, Rejected(req.req_id, req.op_id, reason, detail[:1000], self.seq)))
+        return out
+
+    def _plan(self, sender: str, req: PlanRequest, out: Outcome) -> Outcome:
+        led = self.ledger
+        rec = led.ops.get(req.op_id)
+        if rec is not None or req.op_id in led.released:
+            if rec is not None and rec.owner == sender and np.array_equal(rec.cells, req.cells):
+                out.replies.append((sender, Accepted(req.req_id, req.op_id, rec.seq)))  # a duplicate delivery
+                return out
+            return self._reject(sender, req, "duplicate-op", f"operation {req.op_id!r} already exists", out)
+        problem = self.validate(req.cells)
+        if problem is not None:
+            return self._reject(sender, req, *problem, out)
+        if req.based_on > self.seq:
+            return self._reject(sender, req, "future", f"based_on {req.based_on} is after the last event {self.seq}", out)
+        if req.based_on < self.history_start:
+            return self._reject(sender, req, "too-old", f"based_on {req.based_on} is older than the kept history "
+                                f"(from {self.history_start}); resync and replan", out)
+        conflict = self.conflict(req.cells, req.based_on)
+        if conflict is not None:
+            return self._reject(sender, req, "stale", f"event {conflict} changed the map inside the plan's "
+                                "influence region; replan on the current state", out)
+        ev = self._emit(OperationAccepted(self.seq + 1, req.op_id, sender, req.cells), out)
+        out.replies.append((sender, Accepted(req.req_id, req.op_id, ev.seq)))
+        return out
+
+    def _release(self, sender: str, req: ReleaseRequest, out: Outcome) -> Outcome:
+        led = self.ledger
+        rec = led.ops.get(req.op_id)
+        if rec is None:
+            if req.op_id in led.released:
+                out.replies.append((sender, Released(req.req_id, req.op_id, led.released[req.op_id])))
+                return out
+            return self._reject(sender, req, "unknown-op", f"no live operation {req.op_id!r}", out)
+        if rec.owner != sender:
+            return self._reject(sender, req, "not-owner", f"operation {req.op_id!r} belongs to another operator", out)
+        ev = self._emit(OperationReleased(self.seq + 1, req.op_id, req.reason), out)
+        out.replies.append((sender, Released(req.req_id, req.op_id, ev.seq)))
+        return out
+
+    def _sync(self, sender: str, req: SyncRequest, out: Outcome) -> None:
+        evs = self.events_after(req.since, self.config.sync_batch)
+        if evs is None:
+            out.replies.append((sender, ErrorReply(req.req_id, "snapshot-needed",
+                                                   f"events after {req.since} are no longer kept; load the snapshot")))
+            return
+        more = bool(evs) and evs[-1].seq < self.seq
+        out.replies.append((sender, EventBatch(req.req_id, tuple(evs), self.seq, more)))
+
+    # -- checks ---------------------------------------------------------------------------------
+    def validate(self, cells: NDArray[np.int64]) -> tuple[str, str] | None:
+        """``(reason, detail)`` when ``cells`` is not a valid plan on the current zones, else None."""
+        g = self.scenario.grid
+        if cells.shape[0] > MAX_PLAN_CELLS:
+            return "too-long", f"plan has {cells.shape[0]} cells, at most {MAX_PLAN_CELLS} allowed"
+        try:
+            idx = plan_indices(g, cells)
+        except ValueError as exc:
+            return "outside", str(exc)
+        zones = self.ledger.airspace.zones
+        red = zones.reshape(-1)[idx] == Zone.RED
+        if red.any():
+            n = int(np.argmax(red))
+            return "red-cell", f"plan row {n} {cells[n].tolist()} is a red cell"
+        step = np.diff(cells[:, 1:], axis=0)
+        l = self.scenario.planner.l
+        far = (step * step).sum(axis=1) > l * l + 1e-9
+        if far.any():
+            n = int(np.argmax(far))
+            return "jump", f"move {n} {cells[n].tolist()} -> {cells[n + 1].tolist()} is longer than l = {l:g}"
+        if self.scenario.planner.no_corner_cut:
+            for n, (dx, dy) in enumerate(step.tolist()):
+                sw = self._swept[(dx, dy)]
+                if sw.size == 0:
+                    continue
+                k, i, j = cells[n]
+                si, sj = i + sw[:, 0], j + sw[:, 1]
+                ok = (si >= 0) & (si < g.nx) & (sj >= 0) & (sj < g.ny)
+                if np.any(zones[k, si[ok], sj[ok]] == Zone.RED) or np.any(zones[k + 1, si[ok], sj[ok]] == Zone.RED):
+                    return "corner-cut", f"move {n} {cells[n].tolist()} -> {cells[n + 1].tolist()} touches a red cell"
+        return None
+
+    def influence(self, cells: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """(|Ω|,) bool: the plan's influence region (cells widened by the kernel support of (5))."""
+        t = cells[:, None, :] + self._influence[None, :, :]
+        t = t.reshape(-1, 3)
+        n, nx, ny = self._shape
+        ok = (t[:, 0] >= 0) & (t[:, 0] < n) & (t[:, 1] >= 0) & (t[:, 1] < nx) & (t[:, 2] >= 0) & (t[:, 2] < ny)
+        t = t[ok]
+        mask = np.zeros(n * nx * ny, dtype=bool)
+        mask[np.ravel_multi_index((t[:, 0], t[:, 1], t[:, 2]), self._shape)] = True
+        return mask
+
+    def conflict(self, cells: NDArray[np.int64], based_on: int) -> int | None:
+        """The earliest event after ``based_on`` whose footprint meets the plan's influence region."""
+        if based_on >= self.seq:
+            return None
+        mask = self.influence(cells)
+        found = None
+        for seq, fp in reversed(self._footprints):
+            if seq <= based_on:
+                break
+            if fp.size and mask[fp].any():
+                found = seq
+        return found
+
+
+def _req_id_of(data: bytes) -> str | None:
+    """The ``req`` of a message that failed validation, when it can be read, so the error pairs up."""
+    import json
+
+    try:
+        doc = json.loads(data) if len(data) <= 1 << 20 else None
+        req = doc.get("req") if isinstance(doc, dict) else None
+        return ErrorReply.SPEC["req"][1](req, "req")
+    except (ValueError, TypeError, SchemaError, RecursionError):
+        return None

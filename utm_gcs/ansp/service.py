@@ -1,0 +1,72 @@
+"""The ANSP machine bound to its durable event store (synchronous; the asyncio runner calls it).
+
+Every entry point persists the events an input produced *before* returning the replies and
+events for the caller to send: nothing is acknowledged that is not on disk.
+"""
+
+from __future__ import annotations
+
+from mission.scenario import Scenario
+from utm_gcs.ansp.errors import StoreError
+from utm_gcs.ansp.machine import Ansp, AnspConfig, Outcome
+from utm_gcs.ansp.messages import Event, ZoneBox
+from utm_gcs.ansp.store import EventStore
+
+__all__ = ["AnspService"]
+
+
+class AnspService:
+    """:class:`Ansp` + :class:`EventStore`; restarts from the latest snapshot and the log after it.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    store : EventStore
+    config : AnspConfig
+    snapshot_every : int
+        Store a snapshot every this many events (restart then replays at most that many).
+    """
+
+    def __init__(self, scenario: Scenario, store: EventStore, config: AnspConfig | None = None, *,
+                 snapshot_every: int = 200) -> None:
+        self.store = store
+        self.snapshot_every = int(snapshot_every)
+        snap = store.latest_snapshot()
+        after = snap[0] if snap else 0
+        self.ansp = Ansp(scenario, config, snapshot=snap[1] if snap else None, events=store.events(after=after),
+                         archive=lambda since, limit: list(store.events(after=since, limit=limit)))
+        self._last_snapshot = after
+        self._broken = False
+
+    @property
+    def seq(self) -> int:
+        return self.ansp.seq
+
+    def receive(self, sender: str, data: bytes) -> Outcome:
+        """:meth:`Ansp.receive`, with the resulting events committed to disk first."""
+        return self._commit(self.ansp.receive(sender, data))
+
+    def update_zones(self, boxes: tuple[ZoneBox, ...]) -> Outcome:
+        return self._commit(self.ansp.update_zones(boxes))
+
+    def expire(self, now_step: int) -> Outcome:
+        return self._commit(self.ansp.expire(now_step))
+
+    def snapshot(self) -> bytes:
+        return self.ansp.ledger.snapshot()
+
+    def events_after(self, since: int, limit: int = 500) -> list[Event]:
+        return list(self.store.events(after=since, limit=limit))
+
+    def _commit(self, out: Outcome) -> Outcome:
+        if self._broken:
+            raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
+        try:
+            self.store.append(out.events)
+        except StoreError:
+            self._broken = True  # nothing of `out` was acknowledged; a restart replays the disk
+            raise
+        if self.seq - self._last_snapshot >= self.snapshot_every:
+            self.store.put_snapshot(self.seq, self.snapshot())
+            self._last_snapshot = self.seq
+        return out

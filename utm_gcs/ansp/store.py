@@ -1,0 +1,103 @@
+"""The durable event log: sqlite in WAL mode with ``synchronous=FULL``.
+
+An event is committed (and so on disk) before :class:`~utm_gcs.ansp.service.AnspService`
+returns the replies that acknowledge it, so killing the process at any moment loses no
+acknowledged event: either the commit happened (the event is replayed on restart) or no reply
+left the process. Snapshots are kept in the same file, every ``snapshot_every`` events, and a
+restart loads the latest one and replays the events after it.
+
+Tables: ``meta(key, value)`` (the airspace name and configuration fingerprint),
+``events(seq INTEGER PRIMARY KEY, body BLOB)`` (the JSON of :func:`~utm_gcs.ansp.messages.encode`),
+``snapshots(seq INTEGER PRIMARY KEY, body BLOB)`` (the binary format of :mod:`utm_gcs.ansp.ledger`).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+from typing import Iterator
+
+from utm_gcs.ansp.errors import SchemaError, StoreError
+from utm_gcs.ansp.messages import Event, decode_event, encode
+
+__all__ = ["EventStore"]
+
+
+class EventStore:
+    """An append-only event log for one airspace in ``directory/<airspace>.sqlite``.
+
+    A context manager; :meth:`close` is idempotent. Raises :class:`StoreError` when the file
+    belongs to another airspace configuration or cannot be read.
+    """
+
+    def __init__(self, directory: str | Path, airspace: str, fingerprint: str) -> None:
+        path = Path(directory)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            self.path = path / f"{airspace}.sqlite"
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+            self._db.execute("CREATE TABLE IF NOT EXISTS events (seq INTEGER PRIMARY KEY, body BLOB NOT NULL)")
+            self._db.execute("CREATE TABLE IF NOT EXISTS snapshots (seq INTEGER PRIMARY KEY, body BLOB NOT NULL)")
+            with self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                for key, value in (("airspace", airspace), ("fingerprint", fingerprint)):
+                    row = self._db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+                    if row is None:
+                        self._db.execute("INSERT INTO meta VALUES (?, ?)", (key, value))
+                    elif row[0] != value:
+                        raise StoreError(f"{self.path} holds {key} {row[0]!r}, not {value!r}")
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot open the event store in {path}: {exc}") from exc
+
+    def __enter__(self) -> "EventStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._db is not None:
+            self._db.close()
+            self._db = None  # type: ignore[assignment]
+
+    def append(self, events: list[Event]) -> None:
+        """Commit ``events`` (consecutive seqs) in one durable transaction."""
+        if not events:
+            return
+        try:
+            with self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                self._db.executemany("INSERT INTO events VALUES (?, ?)", [(e.seq, encode(e)) for e in events])
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot append events {events[0].seq}..{events[-1].seq}: {exc}") from exc
+
+    def last_seq(self) -> int:
+        return int(self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0])
+
+    def events(self, after: int = 0, limit: int | None = None) -> Iterator[Event]:
+        """Events with ``seq > after`` in order (at most ``limit``)."""
+        rows = self._db.execute("SELECT seq, body FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
+                                (after, -1 if limit is None else limit))
+        expected = after + 1
+        for seq, body in rows:
+            try:
+                ev = decode_event(bytes(body))
+            except SchemaError as exc:
+                raise StoreError(f"event {seq} in {self.path} is unreadable: {exc}") from exc
+            if ev.seq != seq or seq != expected:
+                raise StoreError(f"{self.path}: event log has a hole or mismatch at seq {seq}")
+            expected += 1
+            yield ev
+
+    def put_snapshot(self, seq: int, data: bytes) -> None:
+        with self._db:
+            self._db.execute("BEGIN IMMEDIATE")
+            self._db.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?)", (seq, data))
+            self._db.execute("DELETE FROM snapshots WHERE seq < ?", (seq,))
+
+    def latest_snapshot(self) -> tuple[int, bytes] | None:
+        row = self._db.execute("SELECT seq, body FROM snapshots ORDER BY seq DESC LIMIT 1").fetchone()
+        return None if row is None else (int(row[0]), bytes(row[1]))
