@@ -1,0 +1,102 @@
+"""ANSP and operators on the in-process bus: the same messages as MQTT, without a broker."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from mission.errors import InfeasiblePlan
+from mission.planners import plan_operation
+from utm_gcs.ansp import PlanRejected, ZoneBox
+from utm_gcs.io import InProcessBroker, OperatorClient, Topics
+from utm_gcs.io.topics import acl_allows
+
+T = Topics("test")
+
+
+def _client(broker, sc, name, **kw) -> OperatorClient:
+    return OperatorClient(lambda: broker.client(name), sc, name, T, **kw)
+
+
+async def test_twenty_operators_race_and_end_like_a_sequential_run(fig2, tmp_path, run_ansp) -> None:
+    broker = InProcessBroker(acl=acl_allows)
+    ops = fig2.operations[:40]
+    async with run_ansp(fig2, lambda: broker.client("ansp"), tmp_path) as runner:
+        clients = [_client(broker, fig2, f"op{n}") for n in range(20)]
+        for c in clients:
+            await c.__aenter__()
+        try:
+            async def fly(c: OperatorClient, mine):
+                return [await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=60) for op in mine]
+
+            await asyncio.gather(*(fly(c, ops[n::20]) for n, c in enumerate(clients)))
+            ansp = runner.service.ansp
+            assert ansp.seq == 40 and len(ansp.ledger.ops) == 40
+            for c in clients:
+                await c.wait_synced(ansp.seq, timeout=10)
+                assert c.replica.ledger.d.tobytes() == ansp.ledger.d.tobytes()
+                assert c.replica.ledger.q.tobytes() == ansp.ledger.q.tobytes()
+            assert sum(c.stale_rejections for c in clients) > 0
+        finally:
+            for c in clients:
+                await c.__aexit__(None, None, None)
+    order = sorted(ansp.ledger.ops, key=lambda o: ansp.ledger.ops[o].seq)
+    cm = fig2.costmap("rftt")
+    by_id = {op.op_id: op for op in ops}
+    for op_id in order:
+        plan = plan_operation(cm, by_id[op_id], "exact", fig2.planner)
+        assert plan.cells.tolist() == ansp.ledger.ops[op_id].cells.tolist()
+        cm.add_plan(plan.cells)
+
+
+async def test_release_zone_marking_and_errors_reach_the_operator(small, tmp_path, run_ansp) -> None:
+    broker = InProcessBroker(acl=acl_allows)
+    async with run_ansp(small, lambda: broker.client("ansp"), tmp_path) as runner:
+        async with _client(broker, small, "alice") as alice, _client(broker, small, "bob") as bob:
+            plan = await alice.plan((0, 0), (4, 0), 0, op_id="a1", timeout=10)
+            assert plan.cells[0].tolist() == [0, 0, 0] and plan.cells[-1, 1:].tolist() == [4, 0]
+            with pytest.raises(PlanRejected) as info:
+                await bob.release("a1", timeout=10)
+            assert info.value.reason == "not-owner" and "a1" in runner.service.ansp.ledger.ops
+            # bob cannot even write to alice's request topic on this bus (the broker ACL)
+            dropped = broker.dropped
+            await bob.send_raw(b'{"kind":"release","req":"x","op":"a1","reason":"aborted"}',
+                               topic=T.requests("alice"))
+            assert broker.dropped == dropped + 1 and "a1" in runner.service.ansp.ledger.ops
+            k, i, j = (int(v) for v in plan.cells[1])
+            await runner.update_zones([ZoneBox(k, k + 1, i, i + 1, j, j + 1, 2)])
+            marked = await asyncio.wait_for(alice.marked.get(), 5)
+            assert marked.op_id == "a1"
+            seq = await alice.release("a1", "aborted", timeout=10)
+            await bob.wait_synced(seq, timeout=5)
+            assert int(bob.replica.ledger.d.sum()) == 0
+            with pytest.raises(InfeasiblePlan):
+                await alice.plan((6, 5), (0, 0), 0, timeout=10)  # starts in the red cell
+
+
+async def test_late_joiner_loads_the_retained_snapshot(small, tmp_path, run_ansp) -> None:
+    broker = InProcessBroker()
+    async with run_ansp(small, lambda: broker.client("ansp"), tmp_path) as runner:
+        async with _client(broker, small, "alice") as alice:
+            for n in range(30):
+                await alice.plan((n % 12, 0), ((n + 3) % 12, 1), n % 20, op_id=f"a{n}", timeout=10)
+        assert runner.service.seq == 30
+        async with _client(broker, small, "late") as late:
+            await late.wait_synced(30, timeout=10)
+            assert late.replica.ledger.d.tobytes() == runner.service.ansp.ledger.d.tobytes()
+            assert late.replica.verified >= 0
+
+
+async def test_bus_drop_is_survived_by_reconnect_and_resync(small, tmp_path, run_ansp) -> None:
+    broker = InProcessBroker()
+    async with run_ansp(small, lambda: broker.client("ansp"), tmp_path) as runner:
+        async with _client(broker, small, "alice") as alice, _client(broker, small, "bob") as bob:
+            await alice.plan((0, 0), (3, 0), 0, op_id="a1", timeout=10)
+            broker.disconnect_all()
+            p = await alice.plan((0, 2), (3, 2), 5, op_id="a2", timeout=10)
+            assert p.cells.shape[0] >= 2
+            await bob.wait_synced(runner.service.seq, timeout=10)
+            assert bob.replica.ledger.d.tobytes() == runner.service.ansp.ledger.d.tobytes()
+            assert alice.connections >= 2 and runner.connections >= 2

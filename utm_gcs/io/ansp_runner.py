@@ -1,0 +1,121 @@
+"""The ANSP service on a bus: receive requests, persist, broadcast events, reply.
+
+For each request the order is: :class:`~utm_gcs.ansp.service.AnspService` decides and commits
+the events to disk, then the events go to ``/events`` and the replies to ``/replies/<op>``.
+Publications wait in an outbox until the broker acknowledged them (QoS 1), so a lost connection
+re-sends them after reconnecting (replicas drop duplicates by seq). After every (re)connect the
+retained snapshot is refreshed, which tells replicas the latest seq so they can resync.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+from collections.abc import Callable
+from contextlib import AbstractAsyncContextManager
+
+from utm_gcs.ansp.errors import BusClosed, BusTimeout
+from utm_gcs.ansp.machine import Outcome
+from utm_gcs.ansp.messages import ErrorReply, encode
+from utm_gcs.ansp.service import AnspService
+from utm_gcs.io.bus import Transport
+from utm_gcs.io.topics import Topics
+
+__all__ = ["AnspRunner"]
+
+log = logging.getLogger("utm_gcs.ansp")
+
+
+class AnspRunner:
+    """Runs an :class:`AnspService` on a bus until cancelled.
+
+    Parameters
+    ----------
+    service : AnspService
+    connect : callable returning a transport (an async context manager)
+    topics : Topics
+    snapshot_every : int
+        Refresh the retained snapshot after this many events.
+    reconnect_s : float
+        Pause before reconnecting after the link dropped.
+    """
+
+    def __init__(self, service: AnspService, connect: Callable[[], AbstractAsyncContextManager[Transport]],
+                 topics: Topics, *, snapshot_every: int = 50, reconnect_s: float = 0.2) -> None:
+        self.service = service
+        self.connect = connect
+        self.topics = topics
+        self.snapshot_every = int(snapshot_every)
+        self.reconnect_s = float(reconnect_s)
+        self.ready = asyncio.Event()
+        self.connections = 0
+        self.errors = 0
+        self._outbox: collections.deque[tuple[str, bytes, bool]] = collections.deque()
+        self._snap_seq = -1
+        self._bus: Transport | None = None
+        self._lock = asyncio.Lock()
+
+    async def run(self) -> None:
+        """Serve forever (reconnecting); cancel the task to stop."""
+        while True:
+            try:
+                async with self.connect() as bus:
+                    await self._serve(bus)
+            except (BusClosed, BusTimeout, OSError) as exc:
+                self.ready.clear()
+                self._bus = None
+                log.warning("ANSP bus connection lost (%s); reconnecting", exc)
+                await asyncio.sleep(self.reconnect_s)
+
+    async def _serve(self, bus: Transport) -> None:
+        await bus.subscribe(self.topics.all_requests)
+        self._snap_seq = -1
+        self._queue_snapshot()
+        await self._flush(bus)
+        self._bus = bus
+        self.connections += 1
+        self.ready.set()
+        async for topic, payload in bus.messages():
+            sender = self.topics.sender_of(topic)
+            if sender is None:
+                continue
+            self._enqueue(self.service.receive(sender, payload))
+            await self._flush(bus)
+
+    def _enqueue(self, out: Outcome) -> None:
+        for ev in out.events:
+            self._outbox.append((self.topics.events, encode(ev), False))
+        for who, reply in out.replies:
+            if isinstance(reply, ErrorReply):
+                self.errors += 1
+                log.warning("bad message from %s: %s %s", who, reply.code, reply.detail)
+            self._outbox.append((self.topics.replies(who), encode(reply), False))
+        if self.service.seq - self._snap_seq >= self.snapshot_every:
+            self._queue_snapshot()
+
+    def _queue_snapshot(self) -> None:
+        self._outbox.append((self.topics.snapshot, self.service.snapshot(), True))
+        self._snap_seq = self.service.seq
+
+    async def _flush(self, bus: Transport) -> None:
+        async with self._lock:  # one flusher at a time, so nothing is published twice
+            while self._outbox:
+                topic, payload, retain = self._outbox[0]
+                await bus.publish(topic, payload, retain=retain, timeout=10.0)
+                self._outbox.popleft()
+
+    async def update_zones(self, boxes) -> int:
+        """Apply an SDSP zone update made locally; returns its seq (published now, or after reconnecting)."""
+        await self._local(self.service.update_zones(tuple(boxes)))
+        return self.service.seq
+
+    async def expire(self, now_step: int) -> int:
+        """Release the operations that ended before ``now_step``; returns how many."""
+        return len((await self._local(self.service.expire(now_step))).events)
+
+    async def _local(self, out: Outcome) -> Outcome:
+        self._enqueue(out)
+        if self._bus is not None:
+            await self._flush(self._bus)
+        return out

@@ -1,0 +1,132 @@
+"""The transport interface and the in-process bus (the embedded default when no broker is given).
+
+A transport is an async context manager that owns one connection; :meth:`publish` and
+:meth:`subscribe` take ``timeout=`` and raise :class:`~utm_gcs.ansp.errors.BusTimeout`;
+:meth:`messages` is an async iterator of ``(topic, payload)`` that raises
+:class:`~utm_gcs.ansp.errors.BusClosed` when the connection is lost. The in-process bus carries
+exactly the bytes MQTT would (the same encoded messages), keeps retained messages, and can
+apply the same ACL rule as the broker.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator, Callable
+from typing import Protocol
+
+from utm_gcs.ansp.errors import BusClosed, BusTimeout
+from utm_gcs.io.topics import topic_matches
+
+__all__ = ["Transport", "InProcessBroker", "InProcessTransport", "with_timeout"]
+
+
+async def with_timeout(aw, timeout: float | None, what: str):
+    """Await ``aw``; past ``timeout`` seconds raise :class:`BusTimeout` naming ``what``."""
+    try:
+        return await asyncio.wait_for(aw, timeout)
+    except asyncio.TimeoutError:
+        raise BusTimeout(f"{what} did not finish within {timeout} s") from None
+
+
+class Transport(Protocol):
+    """One connection to a bus."""
+
+    async def __aenter__(self) -> "Transport": ...
+
+    async def __aexit__(self, *exc: object) -> None: ...
+
+    async def publish(self, topic: str, payload: bytes, *, retain: bool = False,
+                      timeout: float | None = 10.0) -> None: ...
+
+    async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None: ...
+
+    def messages(self) -> AsyncIterator[tuple[str, bytes]]: ...
+
+
+class InProcessBroker:
+    """Topics, retained messages and subscribers inside one event loop.
+
+    ``acl(user, topic, write) -> bool`` refuses a publish or a subscription (silently dropped,
+    as mosquitto does for a denied publish); ``None`` allows everything.
+    """
+
+    def __init__(self, *, acl: Callable[[str, str, bool], bool] | None = None) -> None:
+        self.acl = acl
+        self.retained: dict[str, bytes] = {}
+        self._clients: set[InProcessTransport] = set()
+        self.dropped = 0
+
+    def client(self, user: str) -> "InProcessTransport":
+        return InProcessTransport(self, user)
+
+    def disconnect_all(self) -> None:
+        """Drop every connection (a broker restart, for tests)."""
+        for c in list(self._clients):
+            c._lost()
+
+    def _allowed(self, user: str, topic: str, write: bool) -> bool:
+        ok = self.acl is None or self.acl(user, topic, write)
+        if not ok:
+            self.dropped += 1
+        return ok
+
+    def _route(self, sender: str, topic: str, payload: bytes, retain: bool) -> None:
+        if not self._allowed(sender, topic, True):
+            return
+        if retain:
+            self.retained[topic] = payload
+        for c in list(self._clients):
+            if any(topic_matches(p, topic) for p in c._subs):
+                c._queue.put_nowait((topic, payload))
+
+
+class InProcessTransport:
+    """A connection to an :class:`InProcessBroker` as ``user``."""
+
+    def __init__(self, broker: InProcessBroker, user: str) -> None:
+        self.broker = broker
+        self.user = user
+        self._subs: list[str] = []
+        self._queue: asyncio.Queue[tuple[str, bytes] | None] = asyncio.Queue()
+        self._open = False
+
+    async def __aenter__(self) -> "InProcessTransport":
+        if self._open:
+            raise RuntimeError("this transport is already connected (it is not re-entrant)")
+        self._open = True
+        self.broker._clients.add(self)
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self._open = False
+        self.broker._clients.discard(self)
+
+    def _lost(self) -> None:
+        self._open = False
+        self.broker._clients.discard(self)
+        self._queue.put_nowait(None)
+
+    def _check(self) -> None:
+        if not self._open:
+            raise BusClosed("in-process transport is not connected")
+
+    async def publish(self, topic: str, payload: bytes, *, retain: bool = False, timeout: float | None = 10.0) -> None:
+        self._check()
+        self.broker._route(self.user, topic, bytes(payload), retain)
+        await asyncio.sleep(0)
+
+    async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None:
+        self._check()
+        for t in topics:
+            if self.broker._allowed(self.user, t, False):
+                self._subs.append(t)
+                for rt, payload in self.broker.retained.items():
+                    if topic_matches(t, rt):
+                        self._queue.put_nowait((rt, payload))
+
+    async def messages(self) -> AsyncIterator[tuple[str, bytes]]:
+        while True:
+            item = await self._queue.get()
+            if item is None:
+                raise BusClosed("in-process connection lost")
+            yield item

@@ -1,0 +1,88 @@
+"""The MQTT transport: aiomqtt against a real broker (mosquitto), QoS 1 both ways.
+
+Reconnection is the caller's policy (as aiomqtt intends): :meth:`MqttTransport.messages`
+raises :class:`~utm_gcs.ansp.errors.BusClosed` when the link drops, and the ANSP runner and the
+operator client reconnect with a fresh transport and resynchronise.
+"""
+
+from __future__ import annotations
+
+import urllib.parse
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, replace
+
+import aiomqtt
+
+from utm_gcs.ansp.errors import BusClosed, BusTimeout
+
+__all__ = ["MqttSettings", "MqttTransport"]
+
+
+@dataclass(frozen=True)
+class MqttSettings:
+    """Where and as whom to connect. ``mqtt://[user[:password]@]host[:port]``."""
+
+    host: str = "127.0.0.1"
+    port: int = 1883
+    username: str | None = None
+    password: str | None = None
+    keepalive_s: int = 10
+
+    def __post_init__(self) -> None:
+        if not self.host or not 0 < int(self.port) < 65536:
+            raise ValueError(f"bad MQTT address {self.host!r}:{self.port!r}")
+
+    @classmethod
+    def from_url(cls, url: str, **overrides: object) -> "MqttSettings":
+        u = urllib.parse.urlsplit(url)
+        if u.scheme != "mqtt" or not u.hostname:
+            raise ValueError(f"expected mqtt://host[:port], got {url!r}")
+        s = cls(host=u.hostname, port=u.port or 1883, username=urllib.parse.unquote(u.username) if u.username else None,
+                password=urllib.parse.unquote(u.password) if u.password else None)
+        return replace(s, **{k: v for k, v in overrides.items() if v is not None})  # type: ignore[arg-type]
+
+
+class MqttTransport:
+    """One aiomqtt connection; an async context manager (not re-entrant, not reusable)."""
+
+    def __init__(self, settings: MqttSettings, *, client_id: str | None = None, timeout: float | None = 10.0) -> None:
+        self.settings = settings
+        self._client = aiomqtt.Client(settings.host, settings.port, username=settings.username,
+                                      password=settings.password, identifier=client_id, keepalive=settings.keepalive_s,
+                                      timeout=timeout, max_queued_incoming_messages=100_000)
+
+    async def __aenter__(self) -> "MqttTransport":
+        try:
+            await self._client.__aenter__()
+        except aiomqtt.MqttError as exc:
+            raise BusClosed(f"cannot connect to mqtt://{self.settings.host}:{self.settings.port}: {exc}") from exc
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        try:
+            await self._client.__aexit__(None, None, None)
+        except aiomqtt.MqttError:
+            pass  # already gone: nothing left to close
+
+    async def publish(self, topic: str, payload: bytes, *, retain: bool = False, timeout: float | None = 10.0) -> None:
+        try:
+            await self._client.publish(topic, payload, qos=1, retain=retain, timeout=timeout)
+        except aiomqtt.MqttError as exc:
+            if "timed out" in str(exc).lower():
+                raise BusTimeout(f"publish to {topic} timed out after {timeout} s") from exc
+            raise BusClosed(f"publish to {topic} failed: {exc}") from exc
+
+    async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None:
+        try:
+            await self._client.subscribe([(t, 1) for t in topics], timeout=timeout)
+        except aiomqtt.MqttError as exc:
+            raise BusClosed(f"subscribe to {topics} failed: {exc}") from exc
+
+    async def messages(self) -> AsyncIterator[tuple[str, bytes]]:
+        try:
+            async for m in self._client.messages:
+                payload = m.payload if isinstance(m.payload, (bytes, bytearray)) else str(m.payload).encode()
+                yield m.topic.value, bytes(payload)
+        except aiomqtt.MqttError as exc:
+            raise BusClosed(f"MQTT connection lost: {exc}") from exc
+        raise BusClosed("MQTT message stream ended")

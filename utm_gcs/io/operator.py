@@ -1,0 +1,265 @@
+"""An operator on the bus: a replica of the ANSP state, its RFTT cost map, and the planner.
+
+``async with OperatorClient(...) as op: plan = await op.plan(start, goal, t0)`` plans on the
+replica, asks the ANSP to accept the plan (naming the seq it was planned on), and replans
+automatically when the ANSP says the plan is stale, up to ``max_retries`` times.
+
+A background task owns the connection: it applies events to the replica (dropping duplicates,
+holding events behind a gap and asking the ANSP for the missing ones), resolves replies by
+request id, and after a reconnect resynchronises and re-sends the requests still in flight
+(the ANSP answers a repeated request idempotently).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+from collections.abc import Callable
+from contextlib import AbstractAsyncContextManager
+
+from mission.params import PlannerParams
+from mission.planners import Operation, Plan, plan_operation
+from mission.scenario import Scenario
+from utm_gcs.ansp.errors import BusClosed, BusTimeout, PlanRejected, ReplicaDiverged, SchemaError, StoreError
+from utm_gcs.ansp.ledger import snapshot_seq
+from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, PlanRequest, Rejected, Released,
+                                   ReleaseRequest, Reply, SyncRequest, decode_reply, encode)
+from utm_gcs.ansp.replica import Replica
+from utm_gcs.io.bus import Transport, with_timeout
+from utm_gcs.io.topics import Topics
+
+__all__ = ["OperatorClient"]
+
+log = logging.getLogger("utm_gcs.operator")
+
+_RETRY = ("stale", "too-old", "future")
+
+
+class OperatorClient:
+    """A planning client of one ANSP.
+
+    Parameters
+    ----------
+    connect : callable returning a transport (an async context manager)
+    scenario : Scenario
+        The airspace configuration (must match the ANSP's).
+    name : str
+        The operator identity (its request and reply topics).
+    topics : Topics
+    planner : {"exact", "greedy"}
+    max_retries : int
+        How many times a stale plan is replanned before :class:`PlanRejected` is raised.
+    checksum_every : int
+        The ANSP's checksum period.
+    reconnect_s : float
+        Pause before reconnecting.
+    """
+
+    def __init__(self, connect: Callable[[], AbstractAsyncContextManager[Transport]], scenario: Scenario, name: str,
+                 topics: Topics, *, planner: str = "exact", planner_params: PlannerParams | None = None,
+                 max_retries: int = 10, checksum_every: int = 10, reconnect_s: float = 0.2) -> None:
+        self.connect = connect
+        self.scenario = scenario
+        self.name = name
+        self.topics = topics
+        self.planner = planner
+        self.pp = planner_params or scenario.planner
+        self.max_retries = int(max_retries)
+        self.reconnect_s = float(reconnect_s)
+        self.replica = Replica(scenario, checksum_every=checksum_every)
+        self.marked: asyncio.Queue[Marked] = asyncio.Queue()
+        self.stale_rejections = 0
+        self.connections = 0
+        self._ids = itertools.count(1)
+        self._pending: dict[str, tuple[asyncio.Future[Reply], bytes]] = {}
+        self._changed = asyncio.Condition()
+        self._bus: Transport | None = None
+        self._connected = asyncio.Event()
+        self._caught_up = asyncio.Event()  # the first sync after (re)connecting has been answered
+        self._task: asyncio.Task[None] | None = None
+        self._failure: BaseException | None = None
+        self._sync_sent_for = -1
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    async def __aenter__(self) -> "OperatorClient":
+        if self._task is not None:
+            raise RuntimeError("OperatorClient is already running (not re-entrant)")
+        self._task = asyncio.create_task(self._run(), name=f"operator-{self.name}")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    async def wait_synced(self, seq: int = 0, *, timeout: float | None = 30.0) -> None:
+        """Wait until connected and the replica has applied every event up to ``seq`` (no gap open)."""
+        async def synced() -> None:
+            await self._caught_up.wait()
+            async with self._changed:
+                await self._changed.wait_for(lambda: self._failure is not None or
+                                             (self.replica.seq >= seq and self.replica.gap is None))
+            if self._failure is not None:
+                raise self._failure
+        await with_timeout(synced(), timeout, f"{self.name}: sync to seq {seq}")
+
+    # -- the API --------------------------------------------------------------------------------
+    async def plan(self, start: tuple[int, int], goal: tuple[int, int], t0: int, *, op_id: str | None = None,
+                   timeout: float | None = 60.0) -> Plan:
+        """Plan an operation and have the ANSP accept it; returns the accepted plan.
+
+        Raises :class:`~mission.errors.PlanningError` when no plan exists on the replica,
+        :class:`PlanRejected` when the ANSP refuses it (or it stayed stale ``max_retries``
+        times), :class:`BusTimeout` past ``timeout``.
+        """
+        return await with_timeout(self._plan(Operation(op_id or f"{self.name}-{next(self._ids)}", t0, start, goal)),
+                                  timeout, f"{self.name}: plan")
+
+    async def _plan(self, op: Operation) -> Plan:
+        need = 0
+        for attempt in range(1, self.max_retries + 2):
+            await self.wait_synced(need, timeout=None)
+            plan = plan_operation(self.replica.ledger.costmap, op, self.planner, self.pp)
+            reply = await self._request(PlanRequest(self._req_id(), op.op_id, self.replica.seq, plan.cells))
+            if isinstance(reply, Accepted):
+                await self.wait_synced(reply.seq, timeout=None)  # the replica then holds our own plan
+                return plan
+            if isinstance(reply, Rejected) and reply.reason in _RETRY:
+                self.stale_rejections += 1
+                need = reply.seq
+                continue
+            raise _rejection(reply, op.op_id, attempt)
+        raise PlanRejected(f"{op.op_id}: still stale after {self.max_retries} replans", reason="stale",
+                           attempts=self.max_retries + 1)
+
+    async def release(self, op_id: str, reason: str = "completed", *, timeout: float | None = 30.0) -> int:
+        """Release an operation of ours; returns the seq of its release event."""
+        reply = await with_timeout(self._request(ReleaseRequest(self._req_id(), op_id, reason)), timeout,
+                                   f"{self.name}: release {op_id}")
+        if not isinstance(reply, Released):
+            raise _rejection(reply, op_id, 1)
+        return reply.seq
+
+    async def send_raw(self, payload: bytes, *, topic: str | None = None, timeout: float | None = 10.0) -> None:
+        """Publish bytes as they are (for tests of the ANSP's input checks)."""
+        await with_timeout(self._connected.wait(), timeout, f"{self.name}: connect")
+        assert self._bus is not None
+        await self._bus.publish(topic or self.topics.requests(self.name), payload, timeout=timeout)
+
+    def _req_id(self) -> str:
+        return f"{self.name}.{next(self._ids)}"
+
+    async def _request(self, req: PlanRequest | ReleaseRequest | SyncRequest) -> Reply:
+        fut: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
+        payload = encode(req)
+        self._pending[req.req_id] = (fut, payload)
+        try:
+            await self._connected.wait()
+            if self._bus is not None:
+                with contextlib.suppress(BusClosed):  # re-sent after the reconnect
+                    await self._bus.publish(self.topics.requests(self.name), payload)
+            return await fut
+        finally:
+            self._pending.pop(req.req_id, None)
+
+    # -- the connection ---------------------------------------------------------------------------
+    async def _run(self) -> None:
+        while True:
+            try:
+                async with self.connect() as bus:
+                    await bus.subscribe(self.topics.events, self.topics.snapshot, self.topics.replies(self.name))
+                    self._bus = bus
+                    self.connections += 1
+                    self._connected.set()
+                    self._sync_sent_for = -1
+                    await self._sync(bus)
+                    for _, payload in list(self._pending.values()):
+                        await bus.publish(self.topics.requests(self.name), payload)
+                    async for topic, payload in bus.messages():
+                        await self._dispatch(bus, topic, payload)
+            except (BusClosed, BusTimeout, OSError) as exc:
+                log.info("%s: bus connection lost (%s); reconnecting", self.name, exc)
+            except (ReplicaDiverged, StoreError) as exc:
+                self._failure = exc
+                async with self._changed:
+                    self._changed.notify_all()
+                for fut, _ in self._pending.values():
+                    if not fut.done():
+                        fut.set_exception(exc)
+                raise
+            finally:
+                self._connected.clear()
+                self._caught_up.clear()
+                self._bus = None
+            await asyncio.sleep(self.reconnect_s)
+
+    async def _sync(self, bus: Transport) -> None:
+        since = self.replica.seq
+        if since != self._sync_sent_for:
+            self._sync_sent_for = since
+            await bus.publish(self.topics.requests(self.name), encode(SyncRequest(self._req_id(), since)))
+
+    async def _dispatch(self, bus: Transport, topic: str, payload: bytes) -> None:
+        rep = self.replica
+        before = rep.seq
+        if topic == self.topics.events:
+            try:
+                rep.receive_event(payload)
+            except SchemaError as exc:
+                log.warning("%s: unreadable event dropped: %s", self.name, exc)
+            if rep.gap is not None:
+                await self._sync(bus)
+        elif topic == self.topics.snapshot:
+            # A fresh snapshot also says "the ANSP is (re)connected at seq": what we sent while it
+            # was away is lost, so ask again (a repeated request gets the same answer).
+            seq = snapshot_seq(payload)
+            if rep.seq == 0 and seq > 0:
+                rep.load_snapshot(payload)
+            if seq > rep.seq or rep.gap is not None:
+                self._sync_sent_for = -1
+                await self._sync(bus)
+            elif not self._caught_up.is_set():
+                self._caught_up.set()
+                async with self._changed:
+                    self._changed.notify_all()
+            for _, pending in list(self._pending.values()):
+                await bus.publish(self.topics.requests(self.name), pending)
+        else:
+            try:
+                reply = decode_reply(payload)
+            except SchemaError as exc:
+                log.warning("%s: unreadable reply dropped: %s", self.name, exc)
+                return
+            if isinstance(reply, EventBatch):
+                for ev in reply.events:
+                    rep.receive_event(ev)
+                self._sync_sent_for = -1
+                if reply.more or rep.gap is not None or rep.seq < reply.last_seq:
+                    await self._sync(bus)
+                else:
+                    self._caught_up.set()
+                    async with self._changed:
+                        self._changed.notify_all()
+            elif isinstance(reply, Marked):
+                self.marked.put_nowait(reply)
+            else:
+                entry = self._pending.get(reply.req_id or "")
+                if entry is not None and not entry[0].done():
+                    entry[0].set_result(reply)
+        if rep.seq != before:
+            async with self._changed:
+                self._changed.notify_all()
+
+
+def _rejection(reply: Reply, op_id: str, attempts: int) -> PlanRejected:
+    if isinstance(reply, Rejected):
+        return PlanRejected(f"{op_id}: rejected by the ANSP ({reply.reason}): {reply.detail}", reason=reply.reason,
+                            detail=reply.detail, attempts=attempts)
+    if isinstance(reply, ErrorReply):
+        return PlanRejected(f"{op_id}: the ANSP could not read the request ({reply.code}): {reply.detail}",
+                            reason=reply.code, detail=reply.detail, attempts=attempts)
+    return PlanRejected(f"{op_id}: unexpected reply {reply!r}", reason="unexpected", attempts=attempts)
