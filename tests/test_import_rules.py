@@ -11,6 +11,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FORBIDDEN = {
     "mission": {"asyncio", "socket", "pymavlink", "aiomqtt", "paho", "time", "random", "utm_gcs", "vehicle_sim"},
     "utm_gcs/protocol": {"asyncio", "socket", "aiomqtt", "paho", "utm_gcs.io"},
+    "utm_gcs/ansp": {"asyncio", "socket", "aiomqtt", "paho", "time", "utm_gcs.io"},
     "vehicle_sim": {"utm_gcs.io", "utm_gcs.ansp", "utm_gcs.cli"},
 }
 

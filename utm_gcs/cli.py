@@ -194,6 +194,114 @@ def _means_table(means: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mqtt", default=None, metavar="URL",
+                   help="broker, mqtt://host[:port] (user and password may be in the URL)")
+    p.add_argument("--password-file", type=Path, default=None,
+                   help="file whose first line is the broker password (instead of putting it in the URL)")
+    p.add_argument("--airspace", default="default", help="airspace name: the topics are utm/NAME/... (default: default)")
+    p.add_argument("--scenario", required=True, help="a shipped scenario (fig1, fig2, fig2-dense) or a .toml/.json file")
+
+
+def _mqtt(args: argparse.Namespace):
+    from utm_gcs.io.mqtt import MqttSettings
+    from utm_gcs.io.serve import mqtt_connector
+
+    try:
+        settings = MqttSettings.from_url(args.mqtt)
+    except ValueError as exc:
+        raise UsageError(f"utm-gcs: --mqtt: {exc}") from None
+    password = args.password_file.read_text().splitlines()[0] if args.password_file else None
+    return settings, mqtt_connector(settings, password)
+
+
+@_command
+def _add_ansp(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ansp", help="run the ANSP service (Algorithm 1) on an MQTT broker",
+                       description="Serve plan, release, sync and zone requests for one airspace; the event log "
+                                   "is kept in STORE/AIRSPACE.sqlite and survives restarts. Stops on SIGINT/SIGTERM.")
+    _bus_args(p)
+    p.add_argument("--store", type=Path, required=True, help="folder of the durable event log")
+    p.add_argument("--username", default=None, help="broker user of the ANSP (default: from the URL, else ansp)")
+    p.add_argument("--operators", default=None,
+                   help="comma-separated known operators (default: any the broker lets in)")
+    p.add_argument("--sdsp", default="sdsp", help="the identity allowed to send zone updates (default sdsp)")
+    p.add_argument("--checksum-every", type=int, default=10, help="every N-th event carries a d/q checksum")
+    p.add_argument("--snapshot-every", type=int, default=50, help="refresh the retained snapshot every N events")
+    p.set_defaults(handler=_ansp)
+
+
+def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    import asyncio
+
+    from mission.scenario import load_scenario
+    from utm_gcs.ansp.machine import AnspConfig
+    from utm_gcs.io.serve import serve_ansp
+
+    if args.mqtt is None:
+        raise UsageError("utm-gcs ansp: --mqtt is required (without a broker, `utm-gcs operator` embeds the ANSP)")
+    sc = load_scenario(args.scenario)
+    settings, connect = _mqtt(args)
+    ops = frozenset(o for o in args.operators.split(",") if o) if args.operators else None
+    config = AnspConfig(operators=ops, sdsp=args.sdsp, checksum_every=args.checksum_every)
+    seq = asyncio.run(serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
+                                 user=args.username or settings.username or "ansp", out=env.stdout,
+                                 snapshot_every=args.snapshot_every))
+    print(f"ansp stopped at seq={seq}", file=env.stdout)
+    return ExitStatus.SUCCESS
+
+
+@_command
+def _add_operator(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("operator", help="plan a scenario's operations as one or more operators through the ANSP",
+                       description="Operators NAME-0 … NAME-(K-1) plan the selected operations of SCENARIO "
+                                   "concurrently on their replicas and have the ANSP accept them. Without --mqtt "
+                                   "an ANSP is embedded on the in-process bus (its log in --store).")
+    _bus_args(p)
+    p.add_argument("--name", required=True, help="operator identity (with --clients K > 1, the prefix of NAME-i)")
+    p.add_argument("--clients", type=int, default=1, help="concurrent operator clients in this process")
+    p.add_argument("--ops", default="::", metavar="START:STOP:STEP",
+                   help="which of the scenario's operations to plan, as a Python slice (default all)")
+    p.add_argument("--planner", choices=("exact", "greedy"), default="exact")
+    p.add_argument("--until-seq", type=int, default=None, help="afterwards wait until the replicas reach this seq")
+    p.add_argument("--store", type=Path, default=Path("out/ansp"), help="event log of the embedded ANSP")
+    p.add_argument("--out", type=Path, default=None, help="write the result JSON here (default stdout)")
+    p.set_defaults(handler=_operator)
+
+
+def _operator(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    import asyncio
+    import json
+
+    from mission.scenario import load_scenario
+    from utm_gcs.io.serve import run_embedded, run_operators
+
+    sc = load_scenario(args.scenario)
+    try:
+        sl = slice(*(int(x) if x else None for x in args.ops.split(":")))
+    except ValueError:
+        raise UsageError(f"utm-gcs operator: --ops must look like START:STOP:STEP, got {args.ops!r}") from None
+    if args.clients < 1:
+        raise UsageError("utm-gcs operator: --clients must be at least 1")
+    names = [args.name] if args.clients == 1 else [f"{args.name}-{n}" for n in range(args.clients)]
+    ops = sc.operations[sl]
+    if args.mqtt is None:
+        result = asyncio.run(run_embedded(sc, names, ops, store_dir=str(args.store), planner=args.planner))
+    else:
+        _, connect = _mqtt(args)
+        result = asyncio.run(run_operators(sc, connect, names, ops, airspace=args.airspace, planner=args.planner,
+                                           until_seq=args.until_seq))
+    text = json.dumps(result.to_dict(), separators=(",", ":"))
+    if args.out is None:
+        print(text, file=env.stdout)
+    else:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    print(f"utm-gcs operator: {len(result.accepted)} accepted, {len(result.failed)} failed, "
+          f"{result.stale_rejections} stale replans", file=env.stderr)
+    return ExitStatus.INFEASIBLE if result.failed else ExitStatus.SUCCESS
+
+
 def _program(argv: Sequence[str], env: Environment) -> ExitStatus:
     args = build_parser().parse_args(list(argv))
     handler: Handler = args.handler
@@ -205,6 +313,7 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     env = env or Environment()
     argv = sys.argv[1:] if argv is None else argv
     from mission.errors import InfeasiblePlan, MissionError, PlanningError
+    from utm_gcs.ansp.errors import AnspError
 
     try:
         return _program(argv, env)
@@ -220,6 +329,9 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     except (MissionError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.BAD_INPUT
+    except AnspError as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
     except KeyboardInterrupt:
         print("utm-gcs: interrupted", file=env.stderr)
         return ExitStatus.INTERRUPTED

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mission.metrics import airspace_metrics
 from mission.planners import plan_operation
 from mission.scenario import load_scenario
+from utm_gcs.ansp.audit import sequential_replay
 from utm_gcs.ansp import Accepted, Ansp, PlanRequest, Rejected, Replica, encode
 
 
@@ -61,14 +61,8 @@ def test_concurrent_operators_end_like_the_sequential_run_in_acceptance_order(fi
     for rep in replicas:
         assert rep.ledger.d.tobytes() == ansp.ledger.d.tobytes() and rep.ledger.q.tobytes() == ansp.ledger.q.tobytes()
     # the sequential run of Section III-C in the order the ANSP accepted
-    cm = fig2.costmap("rftt")
-    by_id = {op.op_id: op for op in ops}
-    for op_id in order:
-        plan = plan_operation(cm, by_id[op_id], "exact", fig2.planner)
-        assert plan.cells.tolist() == ansp.ledger.ops[op_id].cells.tolist(), op_id
-        cm.add_plan(plan.cells)
-    assert cm.airspace.d.tobytes() == ansp.ledger.d.tobytes()
-    assert airspace_metrics(cm.airspace).overload == airspace_metrics(ansp.ledger.airspace).overload
+    report = sequential_replay(fig2, ansp.ledger, ops)
+    assert report.order == tuple(order) and report.ok, report
 
 
 def test_without_the_stale_rule_two_plans_on_one_stale_map_overlap(fig2) -> None:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mission.errors import InfeasiblePlan
-from mission.planners import plan_operation
 from utm_gcs.ansp import PlanRejected, ZoneBox
+from utm_gcs.ansp.audit import sequential_replay
 from utm_gcs.io import InProcessBroker, OperatorClient, Topics
 from utm_gcs.io.topics import acl_allows
 
@@ -42,13 +42,7 @@ async def test_twenty_operators_race_and_end_like_a_sequential_run(fig2, tmp_pat
         finally:
             for c in clients:
                 await c.__aexit__(None, None, None)
-    order = sorted(ansp.ledger.ops, key=lambda o: ansp.ledger.ops[o].seq)
-    cm = fig2.costmap("rftt")
-    by_id = {op.op_id: op for op in ops}
-    for op_id in order:
-        plan = plan_operation(cm, by_id[op_id], "exact", fig2.planner)
-        assert plan.cells.tolist() == ansp.ledger.ops[op_id].cells.tolist()
-        cm.add_plan(plan.cells)
+    assert sequential_replay(fig2, ansp.ledger, ops).ok
 
 
 async def test_release_zone_marking_and_errors_reach_the_operator(small, tmp_path, run_ansp) -> None:

@@ -55,11 +55,14 @@ class OperatorClient:
         The ANSP's checksum period.
     reconnect_s : float
         Pause before reconnecting.
+    nudge_s : float
+        Re-send a request (or a sync) that got no answer within this many seconds.
     """
 
     def __init__(self, connect: Callable[[], AbstractAsyncContextManager[Transport]], scenario: Scenario, name: str,
                  topics: Topics, *, planner: str = "exact", planner_params: PlannerParams | None = None,
-                 max_retries: int = 10, checksum_every: int = 10, reconnect_s: float = 0.2) -> None:
+                 max_retries: int = 10, checksum_every: int = 10, reconnect_s: float = 0.2,
+                 nudge_s: float = 3.0) -> None:
         self.connect = connect
         self.scenario = scenario
         self.name = name
@@ -68,9 +71,12 @@ class OperatorClient:
         self.pp = planner_params or scenario.planner
         self.max_retries = int(max_retries)
         self.reconnect_s = float(reconnect_s)
+        self.nudge_s = float(nudge_s)
         self.replica = Replica(scenario, checksum_every=checksum_every)
         self.marked: asyncio.Queue[Marked] = asyncio.Queue()
+        self.errors: asyncio.Queue[ErrorReply] = asyncio.Queue()  # error replies to raw messages
         self.stale_rejections = 0
+        self.nudges = 0  # requests or syncs repeated by the watchdog
         self.connections = 0
         self._ids = itertools.count(1)
         self._pending: dict[str, tuple[asyncio.Future[Reply], bytes]] = {}
@@ -122,11 +128,11 @@ class OperatorClient:
     async def _plan(self, op: Operation) -> Plan:
         need = 0
         for attempt in range(1, self.max_retries + 2):
-            await self.wait_synced(need, timeout=None)
+            await self._catch_up(need)
             plan = plan_operation(self.replica.ledger.costmap, op, self.planner, self.pp)
             reply = await self._request(PlanRequest(self._req_id(), op.op_id, self.replica.seq, plan.cells))
             if isinstance(reply, Accepted):
-                await self.wait_synced(reply.seq, timeout=None)  # the replica then holds our own plan
+                await self._catch_up(reply.seq)  # the replica then holds our own plan
                 return plan
             if isinstance(reply, Rejected) and reply.reason in _RETRY:
                 self.stale_rejections += 1
@@ -158,13 +164,33 @@ class OperatorClient:
         payload = encode(req)
         self._pending[req.req_id] = (fut, payload)
         try:
-            await self._connected.wait()
-            if self._bus is not None:
-                with contextlib.suppress(BusClosed):  # re-sent after the reconnect
-                    await self._bus.publish(self.topics.requests(self.name), payload)
-            return await fut
+            while True:
+                await self._connected.wait()
+                if self._bus is not None:
+                    with contextlib.suppress(BusClosed):  # re-sent after the reconnect
+                        await self._bus.publish(self.topics.requests(self.name), payload)
+                try:
+                    # shield: a slow answer must not cancel the future we keep waiting on
+                    return await asyncio.wait_for(asyncio.shield(fut), self.nudge_s)
+                except asyncio.TimeoutError:
+                    self.nudges += 1
+                    log.info("%s: no answer to %s within %.1f s; asking again", self.name, req.req_id, self.nudge_s)
         finally:
             self._pending.pop(req.req_id, None)
+
+    async def _catch_up(self, seq: int) -> None:
+        """Wait until the replica reaches ``seq``; ask the ANSP for the events again if that takes long
+        (a watchdog: nothing should be lost on QoS 1, but waiting forever is never the answer)."""
+        while True:
+            try:
+                await self.wait_synced(seq, timeout=self.nudge_s)
+                return
+            except BusTimeout:
+                self.nudges += 1
+                if self._bus is not None:
+                    self._sync_sent_for = -1
+                    with contextlib.suppress(BusClosed):
+                        await self._sync(self._bus)
 
     # -- the connection ---------------------------------------------------------------------------
     async def _run(self) -> None:
@@ -250,6 +276,8 @@ class OperatorClient:
                 entry = self._pending.get(reply.req_id or "")
                 if entry is not None and not entry[0].done():
                     entry[0].set_result(reply)
+                elif isinstance(reply, ErrorReply):
+                    self.errors.put_nowait(reply)
         if rep.seq != before:
             async with self._changed:
                 self._changed.notify_all()

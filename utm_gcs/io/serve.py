@@ -1,0 +1,136 @@
+"""What the ``utm-gcs ansp`` and ``utm-gcs operator`` commands run (asyncio entry points)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+from collections.abc import Callable, Sequence
+from contextlib import AbstractAsyncContextManager
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+from mission.errors import PlanningError
+from mission.metrics import airspace_metrics
+from mission.planners import Operation
+from mission.scenario import Scenario
+from utm_gcs.ansp.errors import AnspError
+from utm_gcs.ansp.ledger import checksum
+from utm_gcs.ansp.machine import AnspConfig
+from utm_gcs.ansp.service import AnspService
+from utm_gcs.ansp.store import EventStore
+from utm_gcs.ansp.ledger import fingerprint
+from utm_gcs.io.ansp_runner import AnspRunner
+from utm_gcs.io.bus import InProcessBroker, Transport
+from utm_gcs.io.mqtt import MqttSettings, MqttTransport
+from utm_gcs.io.operator import OperatorClient
+from utm_gcs.io.topics import Topics, acl_allows
+
+__all__ = ["serve_ansp", "run_operators", "OperatorsResult"]
+
+Connect = Callable[[str], Callable[[], AbstractAsyncContextManager[Transport]]]
+
+
+def mqtt_connector(settings: MqttSettings, password: str | None) -> Connect:
+    """``connect(user)`` for MQTT: each identity logs in as itself."""
+    def for_user(user: str):
+        s = MqttSettings(settings.host, settings.port, user, password if password is not None else settings.password,
+                         settings.keepalive_s)
+        return lambda: MqttTransport(s, client_id=f"utm-{user}")
+    return for_user
+
+
+async def _until_signalled() -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    await stop.wait()
+
+
+async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
+                     user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 50,
+                     stop: Callable[[], Any] | None = None) -> int:
+    """Run the ANSP until SIGINT/SIGTERM (or ``stop()`` returns); returns the last seq."""
+    with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
+        service = AnspService(scenario, store, config)
+        runner = AnspRunner(service, connect(user), Topics(airspace), snapshot_every=snapshot_every)
+        task = asyncio.create_task(runner.run())
+        try:
+            await asyncio.wait_for(runner.ready.wait(), 30)
+            if out is not None:
+                print(f"ansp ready airspace={airspace} seq={service.seq}", file=out, flush=True)
+            await (stop() if stop is not None else _until_signalled())
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        return service.seq
+
+
+@dataclass
+class OperatorsResult:
+    """What a group of operator clients did."""
+
+    accepted: list[dict[str, Any]] = field(default_factory=list)
+    failed: list[dict[str, Any]] = field(default_factory=list)
+    stale_rejections: int = 0
+    nudges: int = 0
+    replica_seq: int = 0
+    replica_checksums: list[str] = field(default_factory=list)
+    overload: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"accepted": self.accepted, "failed": self.failed, "stale_rejections": self.stale_rejections, "nudges": self.nudges,
+                "replica_seq": self.replica_seq, "replica_checksums": sorted(set(self.replica_checksums)),
+                "overload": self.overload}
+
+
+async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[str], ops: Sequence[Operation], *,
+                        airspace: str, planner: str = "exact", until_seq: int | None = None,
+                        max_retries: int = 10, timeout_s: float = 300.0) -> OperatorsResult:
+    """Operators ``names`` plan ``ops`` (dealt round-robin) concurrently; then wait for ``until_seq``."""
+    topics = Topics(airspace)
+    result = OperatorsResult()
+    async with contextlib.AsyncExitStack() as stack:
+        clients = [await stack.enter_async_context(
+            OperatorClient(connect(n), scenario, n, topics, planner=planner, max_retries=max_retries)) for n in names]
+
+        async def fly(c: OperatorClient, mine: Sequence[Operation]) -> None:
+            for op in mine:
+                try:
+                    plan = await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=timeout_s)
+                    result.accepted.append({"op": op.op_id, "operator": c.name,
+                                            "seq": c.replica.ledger.ops[op.op_id].seq, "cells": plan.cells.tolist()})
+                except (PlanningError, AnspError) as exc:
+                    result.failed.append({"op": op.op_id, "operator": c.name, "reason": getattr(exc, "reason", None)
+                                          or getattr(exc, "cause", None) or type(exc).__name__, "detail": str(exc)})
+
+        await asyncio.gather(*(fly(c, ops[n::len(clients)]) for n, c in enumerate(clients)))
+        target = max([until_seq or 0] + [a["seq"] for a in result.accepted])
+        for c in clients:
+            await c.wait_synced(target, timeout=timeout_s)
+            result.stale_rejections += c.stale_rejections
+            result.nudges += c.nudges
+            result.replica_checksums.append(checksum(c.replica.ledger.d, c.replica.ledger.q))
+        result.replica_seq = clients[0].replica.seq if clients else 0
+        if clients:
+            result.overload = airspace_metrics(clients[0].replica.ledger.airspace).overload
+    return result
+
+
+async def run_embedded(scenario: Scenario, names: Sequence[str], ops: Sequence[Operation], *, store_dir: str,
+                       planner: str = "exact") -> OperatorsResult:
+    """ANSP and operators in one process on the in-process bus (the default without a broker)."""
+    broker = InProcessBroker(acl=acl_allows)
+    done = asyncio.Event()
+    connect: Connect = lambda user: (lambda: broker.client(user))  # noqa: E731
+    ansp = asyncio.create_task(serve_ansp(scenario, connect, airspace="local", store_dir=store_dir,
+                                          config=AnspConfig(), stop=done.wait))
+    try:
+        await asyncio.sleep(0)
+        return await run_operators(scenario, connect, names, ops, airspace="local", planner=planner)
+    finally:
+        done.set()
+        await ansp
