@@ -227,7 +227,7 @@ def _add_ansp(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated known operators (default: any the broker lets in)")
     p.add_argument("--sdsp", default="sdsp", help="the identity allowed to send zone updates (default sdsp)")
     p.add_argument("--checksum-every", type=int, default=10, help="every N-th event carries a d/q checksum")
-    p.add_argument("--snapshot-every", type=int, default=50, help="refresh the retained snapshot every N events")
+    p.add_argument("--snapshot-every", type=int, default=200, help="refresh the retained snapshot every N events")
     p.set_defaults(handler=_ansp)
 
 

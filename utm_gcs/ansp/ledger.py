@@ -39,7 +39,7 @@ from mission.airspace import Airspace, Zone, plan_indices
 from mission.costmap import CostMap
 from mission.scenario import Scenario
 from utm_gcs.ansp.errors import LedgerError, ReplicaDiverged, SequenceGap, StoreError
-from utm_gcs.ansp.messages import (Event, OperationAccepted, OperationReleased, ZoneBox, ZonesUpdated,
+from utm_gcs.ansp.messages import (Event, OperationAccepted, OperationReleased, ZoneBox,
                                    _cells_to_wire, cells_from_wire)
 
 __all__ = ["Ledger", "OpRecord", "checksum", "fingerprint", "apply_boxes", "encode_snapshot", "snapshot_seq", "SNAPSHOT_MAGIC"]

@@ -42,7 +42,7 @@ class AnspRunner:
     """
 
     def __init__(self, service: AnspService, connect: Callable[[], AbstractAsyncContextManager[Transport]],
-                 topics: Topics, *, snapshot_every: int = 50, reconnect_s: float = 0.2) -> None:
+                 topics: Topics, *, snapshot_every: int = 200, reconnect_s: float = 0.2) -> None:
         self.service = service
         self.connect = connect
         self.topics = topics
@@ -51,6 +51,10 @@ class AnspRunner:
         self.ready = asyncio.Event()
         self.connections = 0
         self.errors = 0
+        #: payload bytes received (requests) and published, by kind: events, replies, snapshot
+        self.bytes_in = 0
+        self.bytes_out: dict[str, int] = {"events": 0, "replies": 0, "snapshot": 0}
+        self.messages_in = 0
         self._outbox: collections.deque[tuple[str, bytes, bool]] = collections.deque()
         self._snap_seq = -1
         self._bus: Transport | None = None
@@ -80,6 +84,8 @@ class AnspRunner:
             sender = self.topics.sender_of(topic)
             if sender is None:
                 continue
+            self.bytes_in += len(payload)
+            self.messages_in += 1
             self._enqueue(self.service.receive(sender, payload))
             await self._flush(bus)
 
@@ -101,9 +107,16 @@ class AnspRunner:
     async def _flush(self, bus: Transport) -> None:
         async with self._lock:  # one flusher at a time, so nothing is published twice
             while self._outbox:
-                topic, payload, retain = self._outbox[0]
-                await bus.publish(topic, payload, retain=retain, timeout=10.0)
-                self._outbox.popleft()
+                # Publish the whole batch at once: the client sends the packets in call order (so
+                # events stay in seq order) and we wait for all the PUBACKs together. Only after all
+                # were acknowledged do they leave the outbox; on failure all are sent again later
+                # (receivers drop duplicates by seq and request id).
+                batch = list(self._outbox)
+                await asyncio.gather(*(bus.publish(t, p, retain=r, timeout=10.0) for t, p, r in batch))
+                for topic, payload, retain in batch:
+                    self._outbox.popleft()
+                    kind = "snapshot" if retain else ("events" if topic == self.topics.events else "replies")
+                    self.bytes_out[kind] += len(payload)
 
     async def update_zones(self, boxes) -> int:
         """Apply an SDSP zone update made locally; returns its seq (published now, or after reconnecting)."""

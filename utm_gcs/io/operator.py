@@ -61,7 +61,7 @@ class OperatorClient:
 
     def __init__(self, connect: Callable[[], AbstractAsyncContextManager[Transport]], scenario: Scenario, name: str,
                  topics: Topics, *, planner: str = "exact", planner_params: PlannerParams | None = None,
-                 max_retries: int = 10, checksum_every: int = 10, reconnect_s: float = 0.2,
+                 max_retries: int = 30, checksum_every: int = 10, reconnect_s: float = 0.2,
                  nudge_s: float = 3.0) -> None:
         self.connect = connect
         self.scenario = scenario

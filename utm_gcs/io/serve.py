@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import signal
+import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
@@ -15,11 +17,10 @@ from mission.metrics import airspace_metrics
 from mission.planners import Operation
 from mission.scenario import Scenario
 from utm_gcs.ansp.errors import AnspError
-from utm_gcs.ansp.ledger import checksum
+from utm_gcs.ansp.ledger import checksum, fingerprint
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.ansp.service import AnspService
 from utm_gcs.ansp.store import EventStore
-from utm_gcs.ansp.ledger import fingerprint
 from utm_gcs.io.ansp_runner import AnspRunner
 from utm_gcs.io.bus import InProcessBroker, Transport
 from utm_gcs.io.mqtt import MqttSettings, MqttTransport
@@ -50,7 +51,7 @@ async def _until_signalled() -> None:
 
 
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
-                     user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 50,
+                     user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None) -> int:
     """Run the ANSP until SIGINT/SIGTERM (or ``stop()`` returns); returns the last seq."""
     with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
@@ -66,6 +67,10 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+        if out is not None:
+            print(json.dumps({"seq": service.seq, "messages_in": runner.messages_in, "bytes_in": runner.bytes_in,
+                              "bytes_out": runner.bytes_out, "errors": runner.errors,
+                              "connections": runner.connections}), file=out, flush=True)
         return service.seq
 
 
@@ -80,16 +85,18 @@ class OperatorsResult:
     replica_seq: int = 0
     replica_checksums: list[str] = field(default_factory=list)
     overload: int | None = None
+    t_start: float = 0.0  # wall clock (time.time) when planning began, after every client synced
+    t_end: float = 0.0    # ... and when the last plan was accepted
 
     def to_dict(self) -> dict[str, Any]:
         return {"accepted": self.accepted, "failed": self.failed, "stale_rejections": self.stale_rejections, "nudges": self.nudges,
                 "replica_seq": self.replica_seq, "replica_checksums": sorted(set(self.replica_checksums)),
-                "overload": self.overload}
+                "overload": self.overload, "t_start": self.t_start, "t_end": self.t_end}
 
 
 async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[str], ops: Sequence[Operation], *,
                         airspace: str, planner: str = "exact", until_seq: int | None = None,
-                        max_retries: int = 10, timeout_s: float = 300.0) -> OperatorsResult:
+                        max_retries: int = 30, timeout_s: float = 300.0) -> OperatorsResult:
     """Operators ``names`` plan ``ops`` (dealt round-robin) concurrently; then wait for ``until_seq``."""
     topics = Topics(airspace)
     result = OperatorsResult()
@@ -107,7 +114,11 @@ async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[st
                     result.failed.append({"op": op.op_id, "operator": c.name, "reason": getattr(exc, "reason", None)
                                           or getattr(exc, "cause", None) or type(exc).__name__, "detail": str(exc)})
 
+        for c in clients:
+            await c.wait_synced(0, timeout=timeout_s)
+        result.t_start = time.time()
         await asyncio.gather(*(fly(c, ops[n::len(clients)]) for n, c in enumerate(clients)))
+        result.t_end = time.time()
         target = max([until_seq or 0] + [a["seq"] for a in result.accepted])
         for c in clients:
             await c.wait_synced(target, timeout=timeout_s)
