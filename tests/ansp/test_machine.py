@@ -207,3 +207,16 @@ def test_any_payload_never_raises_and_bad_ones_change_nothing(small, doc) -> Non
         assert _state(ansp) == before
     else:
         assert ansp.seq == before[0] + len(out.events)
+
+
+def test_sync_batches_stay_inside_the_message_limit(small) -> None:
+    from utm_gcs.ansp.messages import MAX_MESSAGE_BYTES, decode_reply
+
+    ansp = Ansp(small, AnspConfig(sync_batch=10_000))
+    long_plan = [[k, k % 2, 0] for k in range(30)]  # 30 cells: about 200 bytes per event
+    for n in range(1500):
+        _plan(ansp, "alice", f"a{n}", long_plan)
+    (_, batch), = ansp.receive("bob", encode(SyncRequest("s", 0))).replies
+    data = encode(batch)
+    assert len(data) <= MAX_MESSAGE_BYTES and batch.more and len(batch.events) < 1500
+    assert decode_reply(data).events[-1].seq == len(batch.events)

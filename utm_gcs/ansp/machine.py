@@ -38,10 +38,10 @@ from mission.planners import moves
 from mission.scenario import Scenario
 from utm_gcs.ansp.errors import SchemaError
 from utm_gcs.ansp.ledger import Ledger, apply_boxes
-from utm_gcs.ansp.messages import (MAX_PLAN_CELLS, Accepted, ErrorReply, Event, EventBatch, Marked,
+from utm_gcs.ansp.messages import (MAX_MESSAGE_BYTES, MAX_PLAN_CELLS, Accepted, ErrorReply, Event, EventBatch, Marked,
                                    OperationAccepted, OperationReleased, PlanRequest, Rejected, Released,
                                    ReleaseRequest, Reply, Request, SyncRequest, ZoneBox, ZonesRequest,
-                                   ZonesUpdated, decode_request)
+                                   ZonesUpdated, decode_request, encode)
 
 __all__ = ["Ansp", "AnspConfig", "Outcome"]
 
@@ -260,6 +260,11 @@ class Ansp:
             out.replies.append((sender, ErrorReply(req.req_id, "snapshot-needed",
                                                    f"events after {req.since} are no longer kept; load the snapshot")))
             return
+        budget, n = MAX_MESSAGE_BYTES // 2, 0  # keep the reply well inside what a receiver accepts
+        while n < len(evs) and (n == 0 or budget > 0):
+            budget -= len(encode(evs[n]))
+            n += 1
+        evs = evs[:n]
         more = bool(evs) and evs[-1].seq < self.seq
         out.replies.append((sender, EventBatch(req.req_id, tuple(evs), self.seq, more)))
 
