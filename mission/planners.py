@@ -144,26 +144,90 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
 
 
 class _Moves:
-    """Allowed-move masks for one cost map, cached when the zones do not change in time."""
+    """Allowed-move masks for one cost map, cached while the zone map does not change."""
 
     def __init__(self, cm: CostMap, pp: PlannerParams) -> None:
         self.cm = cm
         self.pp = pp
         self.offsets, self.swept = moves(pp.l)
         self.r = int(np.abs(self.offsets).max())
+        self._zones: NDArray[np.uint8] | None = None
         self._static: NDArray[np.bool_] | None = None
+        self._penalty: NDArray[np.float64] | None = None
+        self._labels: NDArray[np.int32] | None = None
+        self._graph = None
+        self.last_predecessors: NDArray[np.int32] | None = None
+
+    def _refresh(self) -> None:
+        a = self.cm.airspace
+        if self._zones is not a.zones:
+            self._zones = a.zones
+            self._static = self._penalty = self._labels = self._graph = None
+            if a.static_zones:
+                self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
+                self._penalty = np.where(self._static, 0.0, np.inf)
 
     def at(self, k: int) -> NDArray[np.bool_]:
         """Masks for moves from step k − 1 to step k."""
-        a = self.cm.airspace
-        if a.static_zones:
-            if self._static is None:
-                self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
+        self._refresh()
+        if self._static is not None:
             return self._static
+        a = self.cm.airspace
         blocked = (a.zones[k] == Zone.RED) | (a.zones[k - 1] == Zone.RED)
         return _allowed(blocked, self.offsets, self.swept, self.pp.no_corner_cut)
 
+    def penalty(self, k: int) -> NDArray[np.float64]:
+        """0 where a move may arrive at step k, +inf where it may not (same layout as :meth:`at`)."""
+        self._refresh()
+        if self._penalty is not None:
+            return self._penalty
+        return np.where(self.at(k), 0.0, np.inf)
 
+    def hops_to(self, goal: tuple[int, int]) -> NDArray[np.float64] | None:
+        """(nx, ny) fewest feasible moves from each cell to ``goal`` (inf where unreachable), on a
+        static map; None when the zones change in time. Moves are symmetric, so this is a
+        breadth-first search from the goal; ``self.last_predecessors`` keeps its tree."""
+        self._refresh()
+        if self._static is None:
+            return None
+        from scipy.sparse.csgraph import shortest_path
+
+        a = self.cm.airspace
+        nx, ny = a.grid.nx, a.grid.ny
+        if self._graph is None:
+            from scipy.sparse import csr_matrix
+
+            rows, cols = [], []
+            for o, (dx, dy) in enumerate(self.offsets.tolist()):
+                if dx == 0 and dy == 0:
+                    continue
+                yi, yj = np.nonzero(self._static[o])
+                xi, xj = yi - dx, yj - dy
+                rows.append(xi * ny + xj)
+                cols.append(yi * ny + yj)
+            r, c = np.concatenate(rows), np.concatenate(cols)
+            self._graph = csr_matrix((np.ones(r.size), (r, c)), shape=(nx * ny, nx * ny))
+        dist, pred = shortest_path(self._graph, unweighted=True, directed=False, indices=goal[0] * ny + goal[1],
+                                   return_predecessors=True)
+        self.last_predecessors = pred
+        return dist.reshape(nx, ny)
+
+    def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
+        """Whether two cells are connected by feasible moves on a static map (None: not known).
+
+        With ``no_corner_cut`` every feasible move decomposes into 4-connected steps through
+        free cells and vice versa, so the components are the 4-connected free regions.
+        """
+        self._refresh()
+        a = self.cm.airspace
+        if not (a.static_zones and self.pp.no_corner_cut):
+            return None
+        if self._labels is None:
+            from scipy.ndimage import label
+
+            self._labels = label(a.zones[0] != Zone.RED)[0]
+        la, lb = self._labels[a_cell], self._labels[b_cell]
+        return bool(la != 0 and la == lb)
 
 
 # -- checks and diagnosis ------------------------------------------------------------------------
@@ -181,6 +245,16 @@ def _check(cm: CostMap, op: Operation) -> None:
         raise InfeasiblePlan(f"{op.op_id}: start cell {op.start} is red at step {op.t0}", cause="start-red")
     if np.all(z[op.t0:, op.goal[0], op.goal[1]] == Zone.RED):
         raise InfeasiblePlan(f"{op.op_id}: goal cell {op.goal} is red from step {op.t0} on", cause="goal-red")
+
+
+def _unreachable(op: Operation) -> InfeasiblePlan:
+    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} cannot be reached from {op.start}: "
+                          "red cells box one of them in", cause="unreachable")
+
+
+def _check_reachable(op: Operation, mv: _Moves) -> None:
+    if mv.same_component(op.start, op.goal) is False:
+        raise _unreachable(op)
 
 
 def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
@@ -201,8 +275,7 @@ def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePl
             break
         reach = new
     if not reach[op.goal]:
-        return InfeasiblePlan(f"{op.op_id}: goal {op.goal} cannot be reached from {op.start}: "
-                              "red cells box one of them in", cause="unreachable")
+        return _unreachable(op)
     return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
                           f"(horizon or end of grid)", cause="horizon")
 
@@ -217,12 +290,35 @@ def _c_min(cm: CostMap, k0: int, kmax: int) -> float:
     return float(cm.floor[k0:kmax + 1].min())
 
 
+def _hop_path_cost(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float64], kmax: int) -> float:
+    """Cost (6) of flying the fewest-moves path (the tree of :meth:`_Moves.hops_to`) without
+    waiting: a feasible path, hence an upper bound of the optimum (inf if it ends past kmax)."""
+    pred = mv.last_predecessors
+    assert pred is not None
+    ny = cm.airspace.grid.ny
+    node = op.start[0] * ny + op.start[1]
+    goal = op.goal[0] * ny + op.goal[1]
+    nodes = [node]
+    while node != goal:
+        node = int(pred[node])
+        if node < 0:
+            return math.inf
+        nodes.append(node)
+    if op.t0 + len(nodes) - 1 > kmax:
+        return math.inf
+    idx = np.array(nodes)
+    i, j = idx // ny, idx % ny
+    k = op.t0 + np.arange(len(nodes))
+    return float((att[i, j] + cm.c_rep[k, i, j]).sum())
+
+
 # -- greedy (7) ----------------------------------------------------------------------------------
 def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
     pp = pp or PlannerParams()
     _check(cm, op)
     mv = _mv or _Moves(cm, pp)
+    _check_reachable(op, mv)
     nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
     att = attraction((nx, ny), op.goal, cm.params.k_att)
     kmax = _kmax(cm, op, pp)
@@ -258,9 +354,10 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
         else:
             since += 1
             if since >= pp.stall_steps:
-                cause = _diagnose(cm, op, mv, kmax)
-                if cause.cause == "unreachable":
-                    raise cause
+                if mv.same_component(op.start, op.goal) is None:  # not known in advance: find out
+                    cause = _diagnose(cm, op, mv, kmax)
+                    if cause.cause == "unreachable":
+                        raise cause
                 raise PlannerStalled(f"{op.op_id}: greedy rule (7) made no progress towards {op.goal} for "
                                      f"{since} steps (stuck near cell {x} at step {k}); use the exact planner",
                                      steps=since, cell=x, step=k)
@@ -273,6 +370,7 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     pp = pp or PlannerParams()
     _check(cm, op)
     mv = _mv or _Moves(cm, pp)
+    _check_reachable(op, mv)
     g = cm.airspace.grid
     nx, ny = g.nx, g.ny
     att = attraction((nx, ny), op.goal, cm.params.k_att)
@@ -286,13 +384,22 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         ub = plan_greedy(cm, op, pp, _mv=mv).cost
     except PlanningError:
         ub = math.inf
-    # Admissible lower bound of the cost still to come from each cell.
+    # Admissible lower bound of the cost still to come from each cell: at least n_more more
+    # cells (the fewest moves to the goal), each costing c_min plus its attraction, which is at
+    # least k_att · max(0, |x − x^g| − s·l) at the s-th of them.
     dist = np.hypot(*np.meshgrid(np.arange(nx) - op.goal[0], np.arange(ny) - op.goal[1], indexing="ij"))
-    n_more = np.ceil(dist / pp.l - 1e-12)
+    hops = mv.hops_to(op.goal)
+    if hops is None:
+        n_more = np.ceil(dist / pp.l - 1e-12)
+    else:
+        n_more = hops
+        ub = min(ub, _hop_path_cost(cm, op, mv, att, kmax))
     c_min = _c_min(cm, op.t0, kmax)
-    lb = np.zeros((nx, ny))
-    for s in range(1, int(n_more.max()) + 1):
-        lb += np.where(s <= n_more, c_min + cm.params.k_att * np.maximum(0.0, dist - s * pp.l), 0.0)
+    finite = np.isfinite(n_more)
+    n = np.where(finite, n_more, 0.0)
+    s_star = np.minimum(n, np.floor(dist / pp.l))
+    lb = n * c_min + cm.params.k_att * (s_star * dist - pp.l * s_star * (s_star + 1) / 2)
+    lb[~finite] = np.inf
     tol = 1e-9
 
     r = mv.r
@@ -300,29 +407,36 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
     V[op.start[0] + r, op.start[1] + r] = start_cost
     box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
-    back: list[tuple[int, int, NDArray[np.int8]]] = []  # per step: window origin and argmin move
+    prev = box
+    # V_k over its window, per step, for backtracking (predecessors are re-derived from V_{k-1})
+    history: list[tuple[int, int, NDArray[np.float64]]] = [(op.start[0], op.start[1],
+                                                           np.array([[start_cost]]))]
     best, best_k = math.inf, -1
     for k in range(op.t0 + 1, kmax + 1):
         i0, i1 = max(0, box[0] - r), min(nx, box[1] + r)
         j0, j1 = max(0, box[2] - r), min(ny, box[3] + r)
-        allowed = mv.at(k)
-        stack = np.empty((len(off), i1 - i0, j1 - j0))
-        for o, (dx, dy) in enumerate(off):
-            src = V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r]
-            stack[o] = np.where(allowed[o, i0:i1, j0:j1], src, np.inf)
-        arg = np.argmin(stack, axis=0).astype(np.int8)
-        vmin = np.take_along_axis(stack, arg[None].astype(np.intp), axis=0)[0]
-        vnew = vmin + att[i0:i1, j0:j1] + cm.c_rep[k, i0:i1, j0:j1]
+        pen = mv.penalty(k)
+        vmin = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
+        tmp = np.empty_like(vmin)
+        for o in range(1, len(off)):
+            dx, dy = int(off[o, 0]), int(off[o, 1])
+            np.add(V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r], pen[o, i0:i1, j0:j1], out=tmp)
+            np.minimum(vmin, tmp, out=vmin)
+        vnew = vmin
+        vnew += att[i0:i1, j0:j1]
+        vnew += cm.c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
         vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
-        back.append((i0, j0, arg))
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
         if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0 and vnew[gi, gj] < best:
             best, best_k = float(vnew[gi, gj]), k
-            vnew[gi, gj] = np.inf  # a path through the goal only arrives later at a higher cost
-        V = np.full_like(V, np.inf)
+        history.append((i0, j0, vnew))
+        V[prev[0] + r:prev[1] + r, prev[2] + r:prev[3] + r] = np.inf
         V[i0 + r:i1 + r, j0 + r:j1 + r] = vnew
-        live = np.isfinite(vnew)
+        prev = (i0, i1, j0, j1)
+        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0:
+            V[op.goal[0] + r, op.goal[1] + r] = np.inf  # a path through the goal only arrives later, dearer
+        live = np.isfinite(V[i0 + r:i1 + r, j0 + r:j1 + r])
         if not live.any():
             break
         li = np.flatnonzero(live.any(axis=1))
@@ -330,13 +444,25 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         box = (i0 + int(li[0]), i0 + int(li[-1]) + 1, j0 + int(lj[0]), j0 + int(lj[-1]) + 1)
     if best_k < 0:
         raise _diagnose(cm, op, mv, kmax)
-    # Backtrack from the goal at best_k.
+
+    def v_at(k: int, cell: tuple[int, int]) -> float:
+        i0, j0, win = history[k - op.t0]
+        a, b = cell[0] - i0, cell[1] - j0
+        return float(win[a, b]) if 0 <= a < win.shape[0] and 0 <= b < win.shape[1] else math.inf
+
+    # Backtrack from the goal at best_k: the predecessor is an allowed source of least V_{k-1}.
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
     for k in range(best_k, op.t0, -1):
-        i0, j0, arg = back[k - op.t0 - 1]
-        o = int(arg[x[0] - i0, x[1] - j0])
-        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
+        allowed = mv.at(k)
+        cand = []
+        for o, (dx, dy) in enumerate(off.tolist()):
+            y = (x[0] - dx, x[1] - dy)
+            if 0 <= y[0] < nx and 0 <= y[1] < ny and allowed[o, x[0], x[1]]:
+                cand.append((v_at(k - 1, y), o, y))
+        value, _, x = min(cand)
+        if not math.isfinite(value):
+            raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:

@@ -7,7 +7,10 @@ Sources:
 * a colour-coded image (PNG): red, yellow and green pixels as in the paper's Fig. 3, north up;
   the image must be ``(k·ny) × (k·nx)`` pixels for an integer k ≥ 1;
 * GeoJSON polygons (WGS84 lon/lat) with a ``zone`` property (``red``/``yellow``/``green`` or
-  ``R``/``Y``/``G``).
+  ``R``/``Y``/``G``);
+* MovingAI street maps (``type octile`` grids, ``@`` buildings, ``.`` free): buildings are red,
+  free cells within ``street_radius`` cells (Chebyshev) of a building are yellow (streets next
+  to buildings), other free cells green (squares, parks, open space). Map row 0 is north.
 
 Rule for partly covered cells (image blocks and polygons alike): the **most restrictive class
 present wins** — a cell is red if any of its pixels (or any of its 4 × 4 sample points) is red,
@@ -30,7 +33,7 @@ from mission.errors import ScenarioError
 from mission.grid import Grid
 
 __all__ = ["zones_from_rows", "zones_from_image", "zones_from_geojson", "zones_to_rows", "rasterise_polygons",
-           "ZONE_NAMES"]
+           "zones_from_movingai", "ZONE_NAMES"]
 
 ZONE_NAMES = {"g": Zone.GREEN, "green": Zone.GREEN, ".": Zone.GREEN, "y": Zone.YELLOW, "yellow": Zone.YELLOW,
               "r": Zone.RED, "red": Zone.RED}
@@ -107,12 +110,72 @@ def zones_from_image(path: str | Path, nx: int, ny: int) -> NDArray[np.uint8]:
 
 
 def _ring_path(ring: Any, where: str):
+    """A matplotlib path of one ``[[lon, lat], …]`` ring; bad positions raise :class:`ScenarioError`."""
     from matplotlib.path import Path as MplPath
 
-    pts = np.asarray(ring, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[0] < 4 or pts.shape[1] < 2:
-        raise ScenarioError("a polygon ring needs at least 4 [lon, lat] positions", where=where)
-    return MplPath(pts[:, :2])
+    if not isinstance(ring, list) or any(not isinstance(p, list) for p in ring):
+        raise ScenarioError("a polygon ring must be a list of [lon, lat] positions", where=where)
+    if len(ring) < 4:
+        raise ScenarioError(f"a polygon ring needs at least 4 [lon, lat] positions, got {len(ring)}", where=where)
+    for n, p in enumerate(ring):
+        if len(p) < 2 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in p[:2]):
+            raise ScenarioError(f"position {n} must be [lon, lat] numbers, got {p!r}", where=where)
+    pts = np.asarray([p[:2] for p in ring], dtype=np.float64)
+    check_lonlat(pts, where)
+    return MplPath(pts)
+
+
+def check_lonlat(pts: NDArray[np.float64], where: str) -> None:
+    """Raise :class:`ScenarioError` unless every ``(lon, lat)`` row of ``pts`` (n, 2) is finite and in range."""
+    bad = ~np.isfinite(pts).all(axis=1) | (np.abs(pts[:, 0]) > 180.0) | (np.abs(pts[:, 1]) > 90.0)
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise ScenarioError(f"position {n} {pts[n].tolist()} is not a [lon, lat] in degrees "
+                            "(lon within ±180, lat within ±90)", where=where)
+
+
+def grid_span(grid: Grid) -> str:
+    """``"the grid spans lat a…b, lon c…d"``, for messages about shapes that miss the grid."""
+    b = grid.bounds_geodetic()
+    return (f"the grid spans lat {b[:, 0].min():.5f}…{b[:, 0].max():.5f}, "
+            f"lon {b[:, 1].min():.5f}…{b[:, 1].max():.5f}")
+
+
+def cell_samples(grid: Grid, samples: int = 4) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The ``samples × samples`` lattice of every cell, as ENU metres and WGS84 lon/lat.
+
+    Returns
+    -------
+    enu : (nx * ny * samples², 2) float ndarray
+        East, north in metres from the grid origin, cell-major in ``(i, j)`` C order.
+    lonlat : (nx * ny * samples², 2) float ndarray
+        The same points as longitude, latitude in degrees.
+    """
+    s = (np.arange(samples) + 0.5) / samples
+    ii, jj, si, sj = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), s, s, indexing="ij")
+    enu = np.stack([(ii + si) * grid.cell_m, (jj + sj) * grid.cell_m], axis=-1).reshape(-1, 2)
+    lla = grid.enu_to_geodetic(enu)
+    return enu, lla[:, [1, 0]]
+
+
+def polygon_cover(rings: list, lonlat: NDArray[np.float64], where: str) -> NDArray[np.bool_]:
+    """True for the points of ``lonlat`` (n, 2) inside the polygon ``[outer_ring, hole, …]``."""
+    if not isinstance(rings, list) or not rings:
+        raise ScenarioError("polygon has no rings", where=where)
+    inside = _ring_path(rings[0], where).contains_points(lonlat)
+    for hole in rings[1:]:
+        inside &= ~_ring_path(hole, where).contains_points(lonlat)
+    return inside
+
+
+def combine_covers(grid: Grid, covers: Sequence[tuple[int, NDArray[np.bool_]]], *, default: int,
+                   samples: int = 4) -> NDArray[np.uint8]:
+    """(nx, ny) zone codes from ``(zone_code, sample_mask)`` pairs: most restrictive sample wins, else ``default``."""
+    out = np.full(grid.nx * grid.ny * samples * samples, -1, dtype=np.int16)
+    for code, inside in covers:
+        out[inside] = np.maximum(out[inside], int(code))
+    per_cell = out.reshape(grid.nx, grid.ny, samples * samples).max(axis=-1)
+    return np.where(per_cell < 0, int(default), per_cell).astype(np.uint8)
 
 
 def rasterise_polygons(grid: Grid, polygons: Sequence[tuple[int, list]], *, default: int = Zone.GREEN,
@@ -124,21 +187,15 @@ def rasterise_polygons(grid: Grid, polygons: Sequence[tuple[int, list]], *, defa
     :class:`ScenarioError` naming it (it lies outside the grid or is smaller than a cell).
     """
     names = names or [f"polygon {n}" for n in range(len(polygons))]
-    s = (np.arange(samples) + 0.5) / samples
-    ii, jj, si, sj = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), s, s, indexing="ij")
-    enu = np.stack([(ii + si) * grid.cell_m, (jj + sj) * grid.cell_m], axis=-1)
-    lla = grid.enu_to_geodetic(enu.reshape(-1, 2))
-    lonlat = lla[:, [1, 0]]
-    out = np.full(grid.nx * grid.ny * samples * samples, -1, dtype=np.int16)
+    _, lonlat = cell_samples(grid, samples)
+    covers = []
     for (code, rings), name in zip(polygons, names):
-        inside = _ring_path(rings[0], name).contains_points(lonlat)
-        for hole in rings[1:]:
-            inside &= ~_ring_path(hole, name).contains_points(lonlat)
+        inside = polygon_cover(rings, lonlat, name)
         if not inside.any():
-            raise ScenarioError("covers no cell of the grid (outside it, or smaller than a cell)", where=name)
-        out[inside] = np.maximum(out[inside], int(code))
-    per_cell = out.reshape(grid.nx, grid.ny, samples * samples).max(axis=-1)
-    return np.where(per_cell < 0, int(default), per_cell).astype(np.uint8)
+            raise ScenarioError(f"covers no cell of the grid (outside it, or smaller than a cell); {grid_span(grid)}",
+                                where=name)
+        covers.append((int(code), inside))
+    return combine_covers(grid, covers, default=default, samples=samples)
 
 
 def zones_from_geojson(path_or_obj: str | Path | dict, grid: Grid, *, default: int = Zone.GREEN,
@@ -157,13 +214,15 @@ def zones_from_geojson(path_or_obj: str | Path | dict, grid: Grid, *, default: i
     polygons: list[tuple[int, list]] = []
     names: list[str] = []
     for n, feat in enumerate(doc["features"]):
+        if not isinstance(feat, dict) or not isinstance(feat.get("properties") or {}, dict):
+            raise ScenarioError("must be a GeoJSON Feature with a 'properties' object", where=f"{where}: feature {n}")
         props = feat.get("properties") or {}
         name = f"{where}: feature {n}" + (f" ({props['name']})" if "name" in props else "")
         zone = ZONE_NAMES.get(str(props.get(property_name, "")).lower())
         if zone is None:
             raise ScenarioError(f"property {property_name!r} must be red, yellow or green, got "
                                 f"{props.get(property_name)!r}", where=name)
-        geom = feat.get("geometry") or {}
+        geom = feat.get("geometry") if isinstance(feat.get("geometry"), dict) else {}
         if geom.get("type") == "Polygon":
             parts = [geom.get("coordinates")]
         elif geom.get("type") == "MultiPolygon":
@@ -178,3 +237,43 @@ def zones_from_geojson(path_or_obj: str | Path | dict, grid: Grid, *, default: i
             polygons.append((int(zone), rings))
             names.append(name)
     return rasterise_polygons(grid, polygons, default=default, names=names)
+
+
+def zones_from_movingai(path: str | Path, *, street_radius: int = 1,
+                        window: tuple[int, int, int, int] | None = None) -> NDArray[np.uint8]:
+    """(nx, ny) zone codes from a MovingAI ``.map`` file (module notes give the rule).
+
+    ``window = (i0, j0, nx, ny)`` cuts a part of the map (in zone-map cells, south-west origin).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read map: {exc.strerror or exc}", where=str(path)) from exc
+    try:
+        if lines[0].strip() != "type octile" or lines[3].strip() != "map":
+            raise ValueError
+        height = int(lines[1].split()[1])
+        width = int(lines[2].split()[1])
+    except (IndexError, ValueError):
+        raise ScenarioError("not a MovingAI map (header type octile / height / width / map)", where=str(path)) from None
+    rows = lines[4:4 + height]
+    if len(rows) != height or any(len(r) != width for r in rows):
+        raise ScenarioError(f"expected {height} rows of {width} characters", where=str(path))
+    grid = np.array([list(r) for r in rows])
+    bad = ~np.isin(grid, list(".@GSTOW"))
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise ScenarioError(f"unknown map character {str(grid[r, c])!r} at row {r}, column {c}", where=str(path))
+    blocked = np.isin(grid, list("@OTW"))[::-1, :].T  # (x = column, y = north)
+    from scipy.ndimage import maximum_filter
+
+    near = maximum_filter(blocked, size=2 * street_radius + 1, mode="constant", cval=False)
+    zones = np.where(blocked, Zone.RED, np.where(near, Zone.YELLOW, Zone.GREEN)).astype(np.uint8)
+    if window is not None:
+        i0, j0, nx, ny = window
+        if not (0 <= i0 and 0 <= j0 and i0 + nx <= zones.shape[0] and j0 + ny <= zones.shape[1]):
+            raise ScenarioError(f"window {window} does not fit the {zones.shape[0]}×{zones.shape[1]} map",
+                                where=str(path))
+        zones = zones[i0:i0 + nx, j0:j0 + ny]
+    return np.ascontiguousarray(zones)
