@@ -1,4 +1,4 @@
-"""A small hand-checkable airspace: 12 × 6 cells, 30 steps, one red cell at (6, 5)."""
+"""A small hand-checkable airspace: 12 × 6 cells, 30 steps, one red cell at (6, 5), m = 3, λ = 10."""
 
 from __future__ import annotations
 
@@ -12,6 +12,9 @@ SMALL = {
     "zones": {"rows": ["GGGGGGRGGGGG", "GGGGGGGGGGGG", "GGGGGGGGGGGG", "YYYYYYYYYYYY", "GGGGGGGGGGGG",
                        "GGGGGGGGGGGG"]},
     "capacity": {"rho": 1, "q_max": 2},
+    # pinned, so the stale-rule boundaries below stay hand-checkable whatever the defaults become:
+    # the RFTT kernel reaches m = 3 steps and λ = 10 cells² around each plan cell
+    "params": {"m": 3, "lam": 10.0},
     "operations": [{"id": "o1", "t0": 0, "start": [0, 0], "goal": [11, 0]},
                    {"id": "o2", "t0": 0, "start": [0, 1], "goal": [11, 1]},
                    {"id": "o3", "t0": 1, "start": [11, 4], "goal": [0, 4]}],
