@@ -39,7 +39,13 @@ def _undocumented(module) -> list[str]:
     return missing
 
 
-@pytest.mark.parametrize("name", [*MODULES, "utm_gcs.experiments.robustness"])
+ANSP_MODULES = ["utm_gcs.ansp.messages", "utm_gcs.ansp.ledger", "utm_gcs.ansp.machine", "utm_gcs.ansp.replica",
+                "utm_gcs.ansp.service", "utm_gcs.ansp.store", "utm_gcs.ansp.audit", "utm_gcs.io.topics",
+                "utm_gcs.io.bus", "utm_gcs.io.mqtt", "utm_gcs.io.broker", "utm_gcs.io.ansp_runner",
+                "utm_gcs.io.operator", "utm_gcs.io.serve"]
+
+
+@pytest.mark.parametrize("name", [*MODULES, "utm_gcs.experiments.robustness", *ANSP_MODULES])
 def test_docstrings_mention_every_argument(name):
     assert _undocumented(importlib.import_module(name)) == []
 

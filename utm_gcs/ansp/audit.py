@@ -20,8 +20,9 @@ __all__ = ["ReplayReport", "sequential_replay"]
 
 @dataclass(frozen=True)
 class ReplayReport:
-    """``differing``: op ids whose replayed plan is not the accepted one; ``same_demand``: d equal
-    bit for bit; the overload counts (non-red (t, x) with d > q) of the replay and of the log."""
+    """``order``: the op ids in acceptance order; ``differing``: those whose replayed plan is not the
+    accepted one; ``same_demand``: d equal bit for bit; ``overload_replay`` and ``overload_log``: the
+    overload counts (non-red (t, x) with d > q) of the replay and of the log."""
 
     order: tuple[str, ...]
     differing: tuple[str, ...]
@@ -36,7 +37,8 @@ class ReplayReport:
 
 def sequential_replay(scenario: Scenario, ledger: Ledger, operations: Iterable[Operation], *,
                       planner: str = "exact") -> ReplayReport:
-    """Plan the live operations of ``ledger`` one after another in acceptance order on a fresh map."""
+    """Plan the live operations of ``ledger`` one after another in acceptance order on a fresh map of
+    ``scenario``, with ``planner``; ``operations`` gives their start, goal and t0 by op id."""
     by_id = {op.op_id: op for op in operations}
     order = tuple(sorted(ledger.ops, key=lambda o: ledger.ops[o].seq))
     cm = scenario.costmap("rftt")

@@ -57,7 +57,8 @@ def checksum(d: NDArray[np.int16], q: NDArray[np.int16]) -> str:
 
 
 def fingerprint(sc: Scenario) -> str:
-    """What ANSP and operators must agree on: grid, base zones, ρ, q_max, ε1, ε2, cost and planner params."""
+    """What ANSP and operators must agree on in scenario ``sc``: grid, base zones, ρ, q_max, ε1, ε2,
+    cost and planner parameters; 16 hex digits."""
     h = hashlib.blake2b(digest_size=8)
     g = sc.grid
     h.update(json.dumps([g.nx, g.ny, g.n_steps, g.cell_m, g.dt_s, g.epoch_s, sc.q_max,
@@ -78,7 +79,8 @@ def apply_boxes(zones: NDArray[np.uint8], boxes: tuple[ZoneBox, ...]) -> NDArray
 
 @dataclass(frozen=True, eq=False)
 class OpRecord:
-    """A live operation: its owner, the event that accepted it, its cells, the zone update that marked it."""
+    """A live operation: its ``owner``, ``seq`` of the event that accepted it, its ``cells``, and
+    ``marked``, the seq of the zone update that put red on it (None if none did)."""
 
     owner: str
     seq: int
@@ -125,6 +127,7 @@ class Ledger:
         return checksum(self.airspace.d, self.airspace.q)
 
     def wants_checksum(self, seq: int) -> bool:
+        """Whether event ``seq`` carries the checksum (every ``checksum_every``-th)."""
         return seq % self.checksum_every == 0
 
     # -- applying -------------------------------------------------------------------------------
@@ -203,7 +206,7 @@ class Ledger:
         return encode_snapshot(self)
 
     def load_snapshot(self, data: bytes) -> None:
-        """Replace the whole state by a snapshot (raises :class:`StoreError` on a bad or foreign one)."""
+        """Replace the whole state by the snapshot ``data`` (raises :class:`StoreError` on a bad or foreign one)."""
         header, zones, d = _decode_snapshot(data, self.airspace.grid.shape)
         if header["fingerprint"] != self.fingerprint:
             raise StoreError(f"snapshot is of another airspace configuration ({header['fingerprint']} vs "
@@ -226,6 +229,7 @@ class Ledger:
 
 
 def encode_snapshot(ledger: Ledger) -> bytes:
+    """The binary snapshot (module notes) of the state of ``ledger``."""
     a = ledger.airspace
     header = {"seq": ledger.seq, "shape": list(a.grid.shape), "fingerprint": ledger.fingerprint,
               "ops": {op: [r.owner, r.seq, *_cells_to_wire(r.cells).values(), r.marked] for op, r in ledger.ops.items()},
@@ -236,7 +240,7 @@ def encode_snapshot(ledger: Ledger) -> bytes:
 
 
 def snapshot_seq(data: bytes) -> int:
-    """The sequence number a snapshot was taken at (raises :class:`StoreError` if unreadable)."""
+    """The sequence number the snapshot ``data`` was taken at (raises :class:`StoreError` if unreadable)."""
     try:
         if data[:4] != SNAPSHOT_MAGIC:
             raise ValueError("bad magic")

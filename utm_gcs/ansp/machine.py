@@ -151,7 +151,7 @@ class Ansp:
 
     # -- entry points -----------------------------------------------------------------------------
     def receive(self, sender: str, data: bytes) -> Outcome:
-        """Handle one message from ``sender`` (the topic's operator name). Never raises for bad input."""
+        """Handle the bytes ``data`` from ``sender`` (the topic's operator name). Never raises for bad input."""
         out = Outcome()
         try:
             req = decode_request(data)
@@ -182,8 +182,9 @@ class Ansp:
         return out
 
     def update_zones(self, boxes: Iterable[ZoneBox], *, out: Outcome | None = None) -> Outcome:
-        """An SDSP update (Algorithm 1 lines 4-6): emits :class:`ZonesUpdated` and marks the
-        live operations that now cross red, telling each owner with :class:`Marked`."""
+        """An SDSP update (Algorithm 1 lines 4-6) of zone ``boxes``: emits :class:`ZonesUpdated` and
+        marks the live operations that now cross red, telling each owner with :class:`Marked`.
+        The event and replies are added to ``out`` when given (else to a new :class:`Outcome`)."""
         out = out or Outcome()
         boxes = tuple(boxes)
         new = apply_boxes(self.ledger.airspace.zones, boxes)
@@ -313,7 +314,7 @@ class Ansp:
         return mask
 
     def conflict(self, cells: NDArray[np.int64], based_on: int) -> int | None:
-        """The earliest event after ``based_on`` whose footprint meets the plan's influence region."""
+        """The earliest event after ``based_on`` whose footprint meets the influence region of ``cells``."""
         if based_on >= self.seq:
             return None
         mask = self.influence(cells)

@@ -34,9 +34,9 @@ from utm_gcs.ansp.errors import SchemaError
 
 __all__ = [
     "MAX_MESSAGE_BYTES", "MAX_PLAN_CELLS", "RELEASE_REASONS", "ZoneBox",
-    "ZonesUpdated", "OperationAccepted", "OperationReleased", "Event",
-    "PlanRequest", "ReleaseRequest", "SyncRequest", "ZonesRequest", "Request",
-    "Accepted", "Rejected", "Released", "Marked", "ErrorReply", "EventBatch", "Reply",
+    "ZonesUpdated", "OperationAccepted", "OperationReleased",
+    "PlanRequest", "ReleaseRequest", "SyncRequest", "ZonesRequest",
+    "Accepted", "Rejected", "Released", "Marked", "ErrorReply", "EventBatch",
     "encode", "decode_event", "decode_request", "decode_reply", "cells_from_wire",
 ]
 
@@ -93,7 +93,7 @@ def _ids(v: Any, where: str) -> tuple[str, ...]:
 
 
 def cells_from_wire(t0: Any, xy: Any, where: str = "xy") -> NDArray[np.int64]:
-    """``(n, 3)`` int64 ``[step, i, j]`` rows from the wire's ``t0`` and flat ``xy``."""
+    """``(n, 3)`` int64 ``[step, i, j]`` rows from the wire's ``t0`` and flat ``xy``; errors name ``where``."""
     t0 = _int(t0, "t0")
     if not isinstance(xy, list) or len(xy) < 2 or len(xy) % 2 or len(xy) > 2 * MAX_PLAN_CELLS:
         raise SchemaError(f"{where} must be a flat list [i0, j0, i1, j1, ...] of 1 to {MAX_PLAN_CELLS} cells")
@@ -195,8 +195,9 @@ def _plan_eq(a: Any, b: Any) -> bool:
 # -- events ---------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class ZonesUpdated(_Message):
-    """An SDSP update: ``boxes`` applied in order; ``affected`` are accepted operations that now
-    cross a red cell (marked; their owners must replan or abort)."""
+    """SDSP update number ``seq``: ``boxes`` applied in order; ``affected`` are accepted operations
+    that now cross a red cell (marked; their owners must replan or abort); ``checksum`` of d and q
+    after it, on every N-th event."""
 
     seq: int
     boxes: tuple[ZoneBox, ...]
@@ -220,7 +221,8 @@ class ZonesUpdated(_Message):
 
 @dataclass(frozen=True, eq=False)
 class OperationAccepted(_Message):
-    """Operation ``op_id`` of ``owner`` holds ``cells`` ((n, 3) int64 ``[step, i, j]``) from now on."""
+    """Event ``seq``: operation ``op_id`` of ``owner`` holds ``cells`` ((n, 3) int64 ``[step, i, j]``)
+    from now on; ``checksum`` of d and q after it, on every N-th event."""
 
     seq: int
     op_id: str
@@ -245,7 +247,8 @@ class OperationAccepted(_Message):
 
 @dataclass(frozen=True)
 class OperationReleased(_Message):
-    """Operation ``op_id`` no longer holds its cells: ``reason`` aborted, completed or expired."""
+    """Event ``seq``: operation ``op_id`` no longer holds its cells, ``reason`` aborted, completed or
+    expired; ``checksum`` of d and q after it, on every N-th event."""
 
     seq: int
     op_id: str
@@ -269,7 +272,8 @@ Event = Union[ZonesUpdated, OperationAccepted, OperationReleased]
 # -- requests -----------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class PlanRequest(_Message):
-    """Please accept ``cells`` for ``op_id``; it was planned on the state after event ``based_on``."""
+    """Request ``req_id``: please accept ``cells`` for ``op_id``; it was planned on the state after
+    event ``based_on``."""
 
     req_id: str
     op_id: str
@@ -291,7 +295,7 @@ class PlanRequest(_Message):
 
 @dataclass(frozen=True)
 class ReleaseRequest(_Message):
-    """Release ``op_id`` (only its owner may): ``reason`` aborted or completed."""
+    """Request ``req_id``: release ``op_id`` (only its owner may), ``reason`` aborted or completed."""
 
     req_id: str
     op_id: str
@@ -309,7 +313,7 @@ class ReleaseRequest(_Message):
 
 @dataclass(frozen=True)
 class SyncRequest(_Message):
-    """Send me the events after ``since`` (a replica that found a gap or reconnected)."""
+    """Request ``req_id``: send me the events after ``since`` (a replica that found a gap or reconnected)."""
 
     req_id: str
     since: int
@@ -324,7 +328,7 @@ class SyncRequest(_Message):
 
 @dataclass(frozen=True)
 class ZonesRequest(_Message):
-    """An SDSP zone update (accepted only from the ANSP's configured SDSP identity)."""
+    """Request ``req_id``: an SDSP zone update of ``boxes`` (accepted only from the ANSP's SDSP identity)."""
 
     req_id: str
     boxes: tuple[ZoneBox, ...]
@@ -352,14 +356,14 @@ class _OpAck(_Message):
 
 @dataclass(frozen=True)
 class Accepted(_OpAck):
-    """Your plan for ``op_id`` is event ``seq``."""
+    """Reply to ``req_id``: your plan for ``op_id`` is event ``seq``."""
 
     KIND: ClassVar[str] = "accepted"
 
 
 @dataclass(frozen=True)
 class Rejected(_Message):
-    """Your request for ``op_id`` was refused: ``reason`` (a short code), ``detail`` (a sentence);
+    """Reply to ``req_id``: your request for ``op_id`` was refused: ``reason`` (a short code), ``detail`` (a sentence);
     ``seq`` is the ANSP's last sequence number (replan on a state at least that recent)."""
 
     req_id: str
@@ -375,14 +379,14 @@ class Rejected(_Message):
 
 @dataclass(frozen=True)
 class Released(_OpAck):
-    """``op_id`` was released by event ``seq``."""
+    """Reply to ``req_id``: ``op_id`` was released by event ``seq``."""
 
     KIND: ClassVar[str] = "released"
 
 
 @dataclass(frozen=True)
 class Marked(_Message):
-    """Zone update ``seq`` puts a red cell on your operation ``op_id``: replan or abort it."""
+    """Zone update ``seq`` puts a red cell on your operation ``op_id`` (``reason`` red-zone): replan or abort it."""
 
     op_id: str
     seq: int
@@ -394,7 +398,8 @@ class Marked(_Message):
 
 @dataclass(frozen=True)
 class ErrorReply(_Message):
-    """Your message could not be read: ``code`` malformed, too-large, schema, unknown-kind, forbidden."""
+    """Reply to ``req_id`` (None when unreadable): your message could not be read, ``code`` malformed,
+    too-large, schema, unknown-kind or snapshot-needed, ``detail`` the sentence."""
 
     req_id: str | None
     code: str
@@ -412,8 +417,8 @@ def _events(v: Any, where: str) -> tuple[Event, ...]:
 
 @dataclass(frozen=True, eq=False)
 class EventBatch(_Message):
-    """The answer to a :class:`SyncRequest`: events in order, and the ANSP's last ``seq``; when
-    ``more`` is true the replica asks again from the last event it got."""
+    """The answer to :class:`SyncRequest` ``req_id``: ``events`` in order and ``last_seq``, the ANSP's
+    last seq; when ``more`` is true the replica asks again from the last event it got."""
 
     req_id: str
     events: tuple[Event, ...]
@@ -441,7 +446,7 @@ Reply = Union[Accepted, Rejected, Released, Marked, ErrorReply, EventBatch]
 
 # -- codec ----------------------------------------------------------------------------------------
 def encode(msg: _Message) -> bytes:
-    """Compact UTF-8 JSON of any message."""
+    """Compact UTF-8 JSON of any message ``msg``."""
     return json.dumps(msg.to_wire(), separators=(",", ":")).encode()
 
 
@@ -465,6 +470,7 @@ def _decoder(*classes: type[_Message]) -> Callable[[bytes | str | dict], Any]:
     table = {c.KIND: c for c in classes}
 
     def decode(data: bytes | str | dict) -> Any:
+        """Decode the message ``data`` (bytes, str or an already parsed dict) strictly."""
         doc = _doc(data)
         kind = doc.get("kind")
         cls = table.get(kind) if isinstance(kind, str) else None

@@ -43,7 +43,7 @@ class Replica:
         return self.seq + 1 if self.pending else None
 
     def load_snapshot(self, data: bytes) -> bool:
-        """Adopt a snapshot if it is newer than the state; returns True when adopted."""
+        """Adopt the snapshot ``data`` if it is newer than the state; returns True when adopted."""
         if snapshot_seq(data) <= self.seq:
             return False
         self.ledger.load_snapshot(data)

@@ -43,19 +43,22 @@ class AnspService:
         return self.ansp.seq
 
     def receive(self, sender: str, data: bytes) -> Outcome:
-        """:meth:`Ansp.receive`, with the resulting events committed to disk first."""
+        """:meth:`Ansp.receive` of ``data`` from ``sender``, with the resulting events committed to disk first."""
         return self._commit(self.ansp.receive(sender, data))
 
     def update_zones(self, boxes: tuple[ZoneBox, ...]) -> Outcome:
+        """:meth:`Ansp.update_zones` of ``boxes``, committed."""
         return self._commit(self.ansp.update_zones(boxes))
 
     def expire(self, now_step: int) -> Outcome:
+        """:meth:`Ansp.expire` at ``now_step``, committed."""
         return self._commit(self.ansp.expire(now_step))
 
     def snapshot(self) -> bytes:
         return self.ansp.ledger.snapshot()
 
     def events_after(self, since: int, limit: int = 500) -> list[Event]:
+        """At most ``limit`` events after ``since``, from the store."""
         return list(self.store.events(after=since, limit=limit))
 
     def _commit(self, out: Outcome) -> Outcome:

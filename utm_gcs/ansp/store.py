@@ -24,7 +24,10 @@ __all__ = ["EventStore"]
 
 
 class EventStore:
-    """An append-only event log for one airspace in ``directory/<airspace>.sqlite``.
+    """An append-only event log for ``airspace`` in ``directory/<airspace>.sqlite``.
+
+    ``fingerprint`` (of :func:`~utm_gcs.ansp.ledger.fingerprint`) is stored on creation and must
+    match on every later open.
 
     A context manager; :meth:`close` is idempotent. Raises :class:`StoreError` when the file
     belongs to another airspace configuration or cannot be read.
@@ -93,6 +96,7 @@ class EventStore:
             yield ev
 
     def put_snapshot(self, seq: int, data: bytes) -> None:
+        """Keep the snapshot ``data`` taken at ``seq`` (and drop older ones)."""
         with self._db:
             self._db.execute("BEGIN IMMEDIATE")
             self._db.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?)", (seq, data))

@@ -119,7 +119,7 @@ class AnspRunner:
                     self.bytes_out[kind] += len(payload)
 
     async def update_zones(self, boxes) -> int:
-        """Apply an SDSP zone update made locally; returns its seq (published now, or after reconnecting)."""
+        """Apply the zone ``boxes`` of a local SDSP update; returns its seq (published now, or after reconnecting)."""
         await self._local(self.service.update_zones(tuple(boxes)))
         return self.service.seq
 

@@ -35,7 +35,8 @@ def free_port() -> int:
 
 
 class LocalMosquitto:
-    """A mosquitto on a free loopback port, with users ``users`` (all with ``password``)."""
+    """A mosquitto on a free loopback port, its files in ``folder``, with ``users`` (all with
+    ``password``); ``ansp_user`` gets the ANSP's rights in the ACL."""
 
     def __init__(self, folder: str | Path, users: Iterable[str], password: str, *, ansp_user: str = "ansp") -> None:
         binary = mosquitto_binary()
@@ -64,6 +65,7 @@ class LocalMosquitto:
         return f"mqtt://127.0.0.1:{self.port}"
 
     def start(self, timeout_s: float = 10.0) -> None:
+        """Start the broker and wait (at most ``timeout_s``) until it accepts connections."""
         self._log = open(self.folder / "mosquitto.log", "ab")
         self.proc = subprocess.Popen([self.binary, "-c", str(self.conf)], stdout=self._log, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + timeout_s

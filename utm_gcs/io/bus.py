@@ -29,18 +29,27 @@ async def with_timeout(aw, timeout: float | None, what: str):
 
 
 class Transport(Protocol):
-    """One connection to a bus."""
+    """One connection to a bus (a Protocol: implementations take their own constructor ``args``
+    and ``kwargs``).
+
+    ``publish(topic, payload, retain=, timeout=)`` sends bytes (QoS 1, ``retain`` keeps the last
+    one on the topic, past ``timeout`` seconds :class:`BusTimeout`), ``subscribe(*topics,
+    timeout=)`` adds topic filters, ``messages()`` yields ``(topic, payload)``.
+    """
 
     async def __aenter__(self) -> "Transport": ...
 
     async def __aexit__(self, *exc: object) -> None: ...
 
     async def publish(self, topic: str, payload: bytes, *, retain: bool = False,
-                      timeout: float | None = 10.0) -> None: ...
+                      timeout: float | None = 10.0) -> None:
+        """Send ``payload`` to ``topic`` (``retain`` keeps it for later subscribers) within ``timeout``."""
 
-    async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None: ...
+    async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None:
+        """Add the filters ``topics`` within ``timeout``."""
 
-    def messages(self) -> AsyncIterator[tuple[str, bytes]]: ...
+    def messages(self) -> AsyncIterator[tuple[str, bytes]]:
+        """``(topic, payload)`` as they arrive; raises :class:`BusClosed` when the link is lost."""
 
 
 class InProcessBroker:
@@ -57,6 +66,7 @@ class InProcessBroker:
         self.dropped = 0
 
     def client(self, user: str) -> "InProcessTransport":
+        """A new (unconnected) transport that acts as ``user``."""
         return InProcessTransport(self, user)
 
     def disconnect_all(self) -> None:
@@ -81,7 +91,7 @@ class InProcessBroker:
 
 
 class InProcessTransport:
-    """A connection to an :class:`InProcessBroker` as ``user``."""
+    """A connection to the :class:`InProcessBroker` ``broker`` as ``user``."""
 
     def __init__(self, broker: InProcessBroker, user: str) -> None:
         self.broker = broker
@@ -111,11 +121,13 @@ class InProcessTransport:
             raise BusClosed("in-process transport is not connected")
 
     async def publish(self, topic: str, payload: bytes, *, retain: bool = False, timeout: float | None = 10.0) -> None:
+        """Route ``payload`` to the subscribers of ``topic`` (kept if ``retain``); ``timeout`` is unused."""
         self._check()
         self.broker._route(self.user, topic, bytes(payload), retain)
         await asyncio.sleep(0)
 
     async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None:
+        """Add the filters ``topics`` (retained matches are delivered at once); ``timeout`` is unused."""
         self._check()
         for t in topics:
             if self.broker._allowed(self.user, t, False):

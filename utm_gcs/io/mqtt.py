@@ -20,7 +20,8 @@ __all__ = ["MqttSettings", "MqttTransport"]
 
 @dataclass(frozen=True)
 class MqttSettings:
-    """Where and as whom to connect. ``mqtt://[user[:password]@]host[:port]``."""
+    """Where (``host``, ``port``) and as whom (``username``, ``password``) to connect, with MQTT
+    keep-alive ``keepalive_s``; :meth:`from_url` reads ``mqtt://[user[:password]@]host[:port]``."""
 
     host: str = "127.0.0.1"
     port: int = 1883
@@ -43,7 +44,8 @@ class MqttSettings:
 
 
 class MqttTransport:
-    """One aiomqtt connection; an async context manager (not re-entrant, not reusable)."""
+    """One aiomqtt connection per ``settings`` as ``client_id``, connect ``timeout`` in seconds;
+    an async context manager (not re-entrant, not reusable)."""
 
     def __init__(self, settings: MqttSettings, *, client_id: str | None = None, timeout: float | None = 10.0) -> None:
         self.settings = settings
@@ -65,6 +67,8 @@ class MqttTransport:
             pass  # already gone: nothing left to close
 
     async def publish(self, topic: str, payload: bytes, *, retain: bool = False, timeout: float | None = 10.0) -> None:
+        """Publish ``payload`` to ``topic`` at QoS 1 (``retain`` for the snapshot); returns after the
+        broker's PUBACK or raises :class:`BusTimeout` past ``timeout``, :class:`BusClosed` on link loss."""
         try:
             await self._client.publish(topic, payload, qos=1, retain=retain, timeout=timeout)
         except aiomqtt.MqttError as exc:
@@ -73,6 +77,7 @@ class MqttTransport:
             raise BusClosed(f"publish to {topic} failed: {exc}") from exc
 
     async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None:
+        """Subscribe to the filters ``topics`` at QoS 1 within ``timeout``."""
         try:
             await self._client.subscribe([(t, 1) for t in topics], timeout=timeout)
         except aiomqtt.MqttError as exc:

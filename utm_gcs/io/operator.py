@@ -49,6 +49,8 @@ class OperatorClient:
         The operator identity (its request and reply topics).
     topics : Topics
     planner : {"exact", "greedy"}
+    planner_params : PlannerParams or None
+        Default: the scenario's.
     max_retries : int
         How many times a stale plan is replanned before :class:`PlanRejected` is raised.
     checksum_every : int
@@ -103,7 +105,8 @@ class OperatorClient:
             self._task = None
 
     async def wait_synced(self, seq: int = 0, *, timeout: float | None = 30.0) -> None:
-        """Wait until connected and the replica has applied every event up to ``seq`` (no gap open)."""
+        """Wait until connected and the replica has applied every event up to ``seq`` (no gap open);
+        past ``timeout`` seconds raise :class:`BusTimeout`."""
         async def synced() -> None:
             await self._caught_up.wait()
             async with self._changed:
@@ -116,7 +119,8 @@ class OperatorClient:
     # -- the API --------------------------------------------------------------------------------
     async def plan(self, start: tuple[int, int], goal: tuple[int, int], t0: int, *, op_id: str | None = None,
                    timeout: float | None = 60.0) -> Plan:
-        """Plan an operation and have the ANSP accept it; returns the accepted plan.
+        """Plan an operation from cell ``start`` at step ``t0`` to cell ``goal`` and have the ANSP
+        accept it as ``op_id`` (default ``<name>-<n>``); returns the accepted plan.
 
         Raises :class:`~mission.errors.PlanningError` when no plan exists on the replica,
         :class:`PlanRejected` when the ANSP refuses it (or it stayed stale ``max_retries``
@@ -143,7 +147,8 @@ class OperatorClient:
                            attempts=self.max_retries + 1)
 
     async def release(self, op_id: str, reason: str = "completed", *, timeout: float | None = 30.0) -> int:
-        """Release an operation of ours; returns the seq of its release event."""
+        """Release our operation ``op_id`` (``reason`` completed or aborted); returns the seq of its
+        release event. Raises :class:`PlanRejected` if refused, :class:`BusTimeout` past ``timeout``."""
         reply = await with_timeout(self._request(ReleaseRequest(self._req_id(), op_id, reason)), timeout,
                                    f"{self.name}: release {op_id}")
         if not isinstance(reply, Released):
@@ -151,7 +156,8 @@ class OperatorClient:
         return reply.seq
 
     async def send_raw(self, payload: bytes, *, topic: str | None = None, timeout: float | None = 10.0) -> None:
-        """Publish bytes as they are (for tests of the ANSP's input checks)."""
+        """Publish ``payload`` as it is to ``topic`` (default: our request topic) within ``timeout``;
+        for tests of the ANSP's input checks and of the broker's ACL."""
         await with_timeout(self._connected.wait(), timeout, f"{self.name}: connect")
         assert self._bus is not None
         await self._bus.publish(topic or self.topics.requests(self.name), payload, timeout=timeout)

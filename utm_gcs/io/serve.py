@@ -53,7 +53,12 @@ async def _until_signalled() -> None:
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None) -> int:
-    """Run the ANSP until SIGINT/SIGTERM (or ``stop()`` returns); returns the last seq."""
+    """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, machine ``config``) as
+    ``user`` on the bus of ``connect(user)`` until SIGINT/SIGTERM (or until ``stop()`` returns).
+
+    Prints a ready line and, at the end, a JSON line of traffic counters to ``out``; refreshes the
+    retained snapshot every ``snapshot_every`` events. Returns the last seq.
+    """
     with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
         service = AnspService(scenario, store, config)
         runner = AnspRunner(service, connect(user), Topics(airspace), snapshot_every=snapshot_every)
@@ -76,7 +81,10 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
 
 @dataclass
 class OperatorsResult:
-    """What a group of operator clients did."""
+    """What a group of operator clients did: the ``accepted`` plans (op, operator, seq, cells), the
+    ``failed`` ones (op, operator, reason, detail), ``stale_rejections`` and watchdog ``nudges``,
+    the ``replica_seq`` and ``replica_checksums`` they ended on, the ``overload`` count of the final
+    state, and the wall-clock ``t_start`` / ``t_end`` of the planning."""
 
     accepted: list[dict[str, Any]] = field(default_factory=list)
     failed: list[dict[str, Any]] = field(default_factory=list)
@@ -97,7 +105,9 @@ class OperatorsResult:
 async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[str], ops: Sequence[Operation], *,
                         airspace: str, planner: str = "exact", until_seq: int | None = None,
                         max_retries: int = 30, timeout_s: float = 300.0) -> OperatorsResult:
-    """Operators ``names`` plan ``ops`` (dealt round-robin) concurrently; then wait for ``until_seq``."""
+    """Operators ``names`` (each on ``connect(name)``) plan ``ops`` of ``scenario`` (dealt round-robin)
+    concurrently in ``airspace`` with ``planner``, replanning stale plans up to ``max_retries`` times
+    and giving each plan ``timeout_s``; then every replica waits for ``until_seq``."""
     topics = Topics(airspace)
     result = OperatorsResult()
     async with contextlib.AsyncExitStack() as stack:

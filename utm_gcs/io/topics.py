@@ -24,7 +24,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 
 
 def topic_matches(pattern: str, topic: str) -> bool:
-    """MQTT wildcard match: ``+`` is one level, a trailing ``#`` is any number of levels.
+    """Whether ``topic`` matches the filter ``pattern``: ``+`` is one level, a trailing ``#`` any number.
 
     >>> topic_matches("utm/+/requests/#", "utm/fig2/requests/alice"), topic_matches("a/+", "a/b/c")
     (True, False)
@@ -65,9 +65,11 @@ class Topics:
         return f"{self.base}/requests/+"
 
     def requests(self, operator: str) -> str:
+        """The request topic of ``operator``."""
         return f"{self.base}/requests/{operator}"
 
     def replies(self, operator: str) -> str:
+        """The reply topic of ``operator``."""
         return f"{self.base}/replies/{operator}"
 
     def sender_of(self, topic: str) -> str | None:
@@ -78,7 +80,8 @@ class Topics:
 
 
 def acl_allows(user: str, topic: str, write: bool, *, ansp_user: str = "ansp") -> bool:
-    """The broker rule, for the in-process bus: the same as :func:`mosquitto_acl`.
+    """Whether ``user`` may write (``write``) or read ``topic``: the rule of :func:`mosquitto_acl`, for
+    the in-process bus; ``ansp_user`` may do anything under ``utm/``.
 
     >>> acl_allows("alice", "utm/x/requests/alice", True), acl_allows("alice", "utm/x/requests/bob", True)
     (True, False)
