@@ -114,23 +114,25 @@ def test_twenty_operators_in_two_processes_plan_fig2(mosquitto, fig2, tmp_path) 
     assert results[0]["overload"] == airspace_metrics(state.ledger.airspace).overload
 
 
-def test_sigkill_of_the_ansp_mid_run_loses_no_acknowledged_event(mosquitto, fig2, tmp_path) -> None:
+@pytest.mark.parametrize("kill_at", [2, 15, 40])
+def test_sigkill_of_the_ansp_mid_run_loses_no_acknowledged_event(mosquitto, fig2, tmp_path, kill_at) -> None:
     store = tmp_path / "store"
-    ansp = _start_ansp(mosquitto, store, "kill")
-    ops = _start_operators(mosquitto, tmp_path, "kill", "p1", ":60", 60)
+    airspace = f"kill{kill_at}"
+    ansp = _start_ansp(mosquitto, store, airspace)
+    ops = _start_operators(mosquitto, tmp_path, airspace, "p1", ":60", 60)
     try:
-        db = store / "kill.sqlite"
+        db = store / f"{airspace}.sqlite"
         deadline = time.monotonic() + 60
         seen = 0
-        while seen < 15 and time.monotonic() < deadline:
+        while seen < kill_at and time.monotonic() < deadline:
             time.sleep(0.02)
             seen = sqlite3.connect(db).execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0]
-        assert seen >= 15
+        assert seen >= kill_at
         ansp.send_signal(signal.SIGKILL)
         _finish(ansp, 10)
         assert ops.poll() is None  # the operators are still at work, now without an ANSP
         time.sleep(0.5)
-        ansp = _start_ansp(mosquitto, store, "kill")
+        ansp = _start_ansp(mosquitto, store, airspace)
         rc, err = _finish(ops, 120)
         assert rc == 0, err
     finally:
@@ -139,9 +141,9 @@ def test_sigkill_of_the_ansp_mid_run_loses_no_acknowledged_event(mosquitto, fig2
             ops.kill()
             _finish(ops, 10)
     result = json.loads((tmp_path / "p1.json").read_text())
-    state = _ansp_from_store(fig2, store, "kill")
+    state = _ansp_from_store(fig2, store, airspace)
     assert len(result["accepted"]) == 60 and state.seq == 60
-    with EventStore(store, "kill", fingerprint(fig2)) as st:
+    with EventStore(store, airspace, fingerprint(fig2)) as st:
         logged = {e.op_id: (e.seq, e.cells.tolist()) for e in st.events()}
     for a in result["accepted"]:  # every acknowledged plan is on disk with its seq and cells
         assert logged[a["op"]] == (a["seq"], a["cells"])
