@@ -93,3 +93,23 @@ async def test_bus_drop_is_survived_by_reconnect_and_resync(small, tmp_path, run
             await bob.wait_synced(runner.service.seq, timeout=10)
             assert bob.replica.ledger.d.tobytes() == runner.service.ansp.ledger.d.tobytes()
             assert alice.connections >= 2 and runner.connections >= 2
+
+
+async def test_a_replica_that_diverges_stops_with_a_clear_error(small, tmp_path, run_ansp) -> None:
+    from utm_gcs.ansp import AnspConfig, ReplicaDiverged
+
+    broker = InProcessBroker()
+    async with run_ansp(small, lambda: broker.client("ansp"), tmp_path, config=AnspConfig(checksum_every=1)):
+        alice = _client(broker, small, "alice", checksum_every=1)
+        bob = _client(broker, small, "bob", checksum_every=1)
+        async with bob:
+            with pytest.raises(ReplicaDiverged) as info:
+                async with alice:
+                    await alice.plan((0, 0), (3, 0), 0, op_id="a1", timeout=10)
+                    alice.replica.ledger.d[25, 11, 5] += 1  # a bit flip the log does not explain
+                    await bob.plan((0, 2), (3, 2), 0, op_id="b1", timeout=10)  # event 2 carries the checksum
+                    await alice.wait_synced(2, timeout=10)
+            assert info.value.seq == 2
+            assert bob.replica.seq == 2  # the healthy replica is unaffected
+            with pytest.raises(ReplicaDiverged):  # and the broken one refuses to plan on
+                await alice.plan((5, 0), (6, 0), 3, timeout=1)

@@ -108,6 +108,8 @@ class OperatorClient:
         """Wait until connected and the replica has applied every event up to ``seq`` (no gap open);
         past ``timeout`` seconds raise :class:`BusTimeout`."""
         async def synced() -> None:
+            if self._failure is not None:
+                raise self._failure
             await self._caught_up.wait()
             async with self._changed:
                 await self._changed.wait_for(lambda: self._failure is not None or
@@ -225,7 +227,10 @@ class OperatorClient:
                 raise
             finally:
                 self._connected.clear()
-                self._caught_up.clear()
+                if self._failure is None:
+                    self._caught_up.clear()
+                else:
+                    self._caught_up.set()  # let every waiter through to see the failure
                 self._bus = None
             await asyncio.sleep(self.reconnect_s)
 
