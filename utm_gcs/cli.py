@@ -237,6 +237,9 @@ def _add_ansp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sdsp", default="sdsp", help="the identity allowed to send zone updates (default sdsp)")
     p.add_argument("--checksum-every", type=int, default=10, help="every N-th event carries a d/q checksum")
     p.add_argument("--snapshot-every", type=int, default=200, help="refresh the retained snapshot every N events")
+    p.add_argument("--plan-clock-offset-s", type=float, default=None, metavar="S",
+                   help="release operations that ended, with plan-clock seconds = unix time - S "
+                        "(default: never expire; step k is at the grid's epoch_s + k * dt_s)")
     p.set_defaults(handler=_ansp)
 
 
@@ -253,9 +256,13 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
     settings, connect = _mqtt(args)
     ops = frozenset(o for o in args.operators.split(",") if o) if args.operators else None
     config = AnspConfig(operators=ops, sdsp=args.sdsp, checksum_every=args.checksum_every)
+    import time
+
+    offset = args.plan_clock_offset_s
     seq = asyncio.run(serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
                                  user=args.username or settings.username or "ansp", out=env.stdout,
-                                 snapshot_every=args.snapshot_every))
+                                 snapshot_every=args.snapshot_every,
+                                 plan_clock=None if offset is None else (lambda: time.time() - offset)))
     print(f"ansp stopped at seq={seq}", file=env.stdout)
     return ExitStatus.SUCCESS
 

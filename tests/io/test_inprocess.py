@@ -113,3 +113,29 @@ async def test_a_replica_that_diverges_stops_with_a_clear_error(small, tmp_path,
             assert bob.replica.seq == 2  # the healthy replica is unaffected
             with pytest.raises(ReplicaDiverged):  # and the broken one refuses to plan on
                 await alice.plan((5, 0), (6, 0), 3, timeout=1)
+
+
+async def test_operations_expire_on_the_injected_plan_clock(small, tmp_path) -> None:
+    from utm_gcs.io.serve import serve_ansp
+    from utm_gcs.ansp import AnspConfig
+
+    broker = InProcessBroker()
+    now_s = [0.0]  # plan-clock seconds; small has dt_s = 5
+    stop = asyncio.Event()
+    ansp = asyncio.create_task(serve_ansp(small, lambda user: (lambda: broker.client(user)), airspace="test",
+                                          store_dir=str(tmp_path), config=AnspConfig(), stop=stop.wait,
+                                          plan_clock=lambda: now_s[0], expire_every_s=0.01))
+    try:
+        async with _client(broker, small, "alice") as alice:
+            plan = await alice.plan((0, 0), (3, 0), 0, op_id="a1", timeout=10)
+            last = int(plan.cells[-1, 0])
+            now_s[0] = 5.0 * last  # the last step is now: not over yet
+            await asyncio.sleep(0.1)
+            assert "a1" in alice.replica.ledger.ops
+            now_s[0] = 5.0 * (last + 1)
+            await alice.wait_synced(2, timeout=5)
+            assert "a1" not in alice.replica.ledger.ops and alice.replica.ledger.released == {"a1": 2}
+            assert int(alice.replica.ledger.d.sum()) == 0
+    finally:
+        stop.set()
+        await ansp

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import math
 from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 
@@ -126,6 +127,18 @@ class AnspRunner:
     async def expire(self, now_step: int) -> int:
         """Release the operations that ended before ``now_step``; returns how many."""
         return len((await self._local(self.service.expire(now_step))).events)
+
+    async def expire_loop(self, plan_clock: Callable[[], float], *, every_s: float = 5.0) -> None:
+        """Every ``every_s`` seconds release (reason ``expired``) the operations whose last step is
+        before the current step of the plan clock: ``plan_clock()`` returns plan-clock seconds
+        (``grid.epoch_s + k * dt_s`` is step k). Runs until cancelled."""
+        grid = self.service.ansp.scenario.grid
+        while True:
+            await asyncio.sleep(every_s)
+            now_step = int(math.floor(float(grid.time_to_step(plan_clock()))))
+            n = await self.expire(now_step)
+            if n:
+                log.info("released %d operations that ended before step %d", n, now_step)
 
     async def _local(self, out: Outcome) -> Outcome:
         self._enqueue(out)

@@ -52,26 +52,32 @@ async def _until_signalled() -> None:
 
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
-                     stop: Callable[[], Any] | None = None) -> int:
+                     stop: Callable[[], Any] | None = None, plan_clock: Callable[[], float] | None = None,
+                     expire_every_s: float = 5.0) -> int:
     """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, machine ``config``) as
     ``user`` on the bus of ``connect(user)`` until SIGINT/SIGTERM (or until ``stop()`` returns).
 
     Prints a ready line and, at the end, a JSON line of traffic counters to ``out``; refreshes the
-    retained snapshot every ``snapshot_every`` events. Returns the last seq.
+    retained snapshot every ``snapshot_every`` events. With ``plan_clock`` (plan-clock seconds now),
+    operations that ended are released as ``expired`` every ``expire_every_s`` seconds. Returns the
+    last seq.
     """
     with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
         service = AnspService(scenario, store, config)
         runner = AnspRunner(service, connect(user), Topics(airspace), snapshot_every=snapshot_every)
-        task = asyncio.create_task(runner.run())
+        tasks = [asyncio.create_task(runner.run())]
+        if plan_clock is not None:
+            tasks.append(asyncio.create_task(runner.expire_loop(plan_clock, every_s=expire_every_s)))
         try:
             await asyncio.wait_for(runner.ready.wait(), 30)
             if out is not None:
                 print(f"ansp ready airspace={airspace} seq={service.seq}", file=out, flush=True)
             await (stop() if stop is not None else _until_signalled())
         finally:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+            for task in tasks:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         if out is not None:
             print(json.dumps({"seq": service.seq, "messages_in": runner.messages_in, "bytes_in": runner.bytes_in,
                               "bytes_out": runner.bytes_out, "errors": runner.errors,
