@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 
 import pytest
 
@@ -139,3 +140,23 @@ async def test_operations_expire_on_the_injected_plan_clock(small, tmp_path) -> 
     finally:
         stop.set()
         await ansp
+
+
+async def test_a_store_failure_stops_the_ansp_instead_of_serving_on(small, tmp_path) -> None:
+    from utm_gcs.ansp import AnspService, EventStore, StoreError, fingerprint
+    from utm_gcs.io import AnspRunner
+
+    broker = InProcessBroker()
+    store = EventStore(tmp_path, "test", fingerprint(small))
+    runner = AnspRunner(AnspService(small, store), lambda: broker.client("ansp"), T)
+    serving = asyncio.create_task(runner.run())
+    async with _client(broker, small, "alice") as alice:
+        await alice.plan((0, 0), (3, 0), 0, op_id="a1", timeout=10)
+        store.close()  # the disk goes away
+        asking = asyncio.create_task(alice.plan((0, 2), (3, 2), 0, op_id="a2", timeout=5))
+        with pytest.raises(StoreError):
+            await asyncio.wait_for(serving, 5)
+        asking.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await asking
+    assert runner.service.seq == 2 and "a2" in runner.service.ansp.ledger.ops  # decided in memory, never acknowledged

@@ -61,6 +61,12 @@ class EventStore:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @property
+    def _conn(self) -> sqlite3.Connection:
+        if self._db is None:
+            raise StoreError(f"the event store {self.path} is closed")
+        return self._db
+
     def close(self) -> None:
         if self._db is not None:
             self._db.close()
@@ -71,18 +77,18 @@ class EventStore:
         if not events:
             return
         try:
-            with self._db:
-                self._db.execute("BEGIN IMMEDIATE")
-                self._db.executemany("INSERT INTO events VALUES (?, ?)", [(e.seq, encode(e)) for e in events])
+            with self._conn:
+                self._conn.execute("BEGIN IMMEDIATE")
+                self._conn.executemany("INSERT INTO events VALUES (?, ?)", [(e.seq, encode(e)) for e in events])
         except sqlite3.Error as exc:
             raise StoreError(f"cannot append events {events[0].seq}..{events[-1].seq}: {exc}") from exc
 
     def last_seq(self) -> int:
-        return int(self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0])
+        return int(self._conn.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0])
 
     def events(self, after: int = 0, limit: int | None = None) -> Iterator[Event]:
         """Events with ``seq > after`` in order (at most ``limit``)."""
-        rows = self._db.execute("SELECT seq, body FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
+        rows = self._conn.execute("SELECT seq, body FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
                                 (after, -1 if limit is None else limit))
         expected = after + 1
         for seq, body in rows:
@@ -97,11 +103,14 @@ class EventStore:
 
     def put_snapshot(self, seq: int, data: bytes) -> None:
         """Keep the snapshot ``data`` taken at ``seq`` (and drop older ones)."""
-        with self._db:
-            self._db.execute("BEGIN IMMEDIATE")
-            self._db.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?)", (seq, data))
-            self._db.execute("DELETE FROM snapshots WHERE seq < ?", (seq,))
+        try:
+            with self._conn:
+                self._conn.execute("BEGIN IMMEDIATE")
+                self._conn.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?)", (seq, data))
+                self._conn.execute("DELETE FROM snapshots WHERE seq < ?", (seq,))
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot store the snapshot at seq {seq}: {exc}") from exc
 
     def latest_snapshot(self) -> tuple[int, bytes] | None:
-        row = self._db.execute("SELECT seq, body FROM snapshots ORDER BY seq DESC LIMIT 1").fetchone()
+        row = self._conn.execute("SELECT seq, body FROM snapshots ORDER BY seq DESC LIMIT 1").fetchone()
         return None if row is None else (int(row[0]), bytes(row[1]))

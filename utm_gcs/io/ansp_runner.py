@@ -16,7 +16,7 @@ import math
 from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 
-from utm_gcs.ansp.errors import BusClosed, BusTimeout
+from utm_gcs.ansp.errors import BusClosed, BusTimeout, StoreError
 from utm_gcs.ansp.machine import Outcome
 from utm_gcs.ansp.messages import ErrorReply, encode
 from utm_gcs.ansp.service import AnspService
@@ -67,6 +67,8 @@ class AnspRunner:
             try:
                 async with self.connect() as bus:
                     await self._serve(bus)
+            except StoreError:
+                raise  # the disk failed: stop (a supervisor restarts us from what is on disk)
             except (BusClosed, BusTimeout, OSError) as exc:
                 self.ready.clear()
                 self._bus = None
