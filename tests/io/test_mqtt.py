@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mission.metrics import airspace_metrics
@@ -213,3 +214,20 @@ async def test_malformed_payloads_get_an_error_reply_and_change_nothing(mosquitt
             assert runner.errors == len(bad)
             await alice.plan((0, 4), (3, 4), 0, op_id="a2", timeout=20)  # still serving
             assert runner.service.seq == before[0] + 1
+
+
+async def test_a_duplicated_request_is_accepted_once(mosquitto, small, tmp_path, run_ansp) -> None:
+    from utm_gcs.ansp import PlanRequest, encode
+
+    t = Topics("dup")
+    async with run_ansp(small, _connect(mosquitto, "ansp"), tmp_path, airspace="dup") as runner:
+        async with OperatorClient(_connect(mosquitto, "alice"), small, "alice", t) as alice:
+            await alice.wait_synced(0, timeout=20)
+            request = encode(PlanRequest("dup-1", "d1", 0, np.array([[0, 0, 0], [1, 1, 0]])))
+            for _ in range(3):  # what a QoS 1 redelivery or a re-send after a reconnect looks like
+                await alice.send_raw(request)
+            await alice.plan((0, 4), (3, 4), 0, op_id="a1", timeout=20)  # processed after the three
+            assert runner.messages_in >= 4 and runner.service.seq == 2
+            assert runner.service.ansp.ledger.ops["d1"].seq == 1
+            await alice.wait_synced(2, timeout=20)
+            assert alice.replica.ledger.d.tobytes() == runner.service.ansp.ledger.d.tobytes()
