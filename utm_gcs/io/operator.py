@@ -22,7 +22,7 @@ from contextlib import AbstractAsyncContextManager
 from mission.params import PlannerParams
 from mission.planners import Operation, Plan, plan_operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import BusClosed, BusTimeout, PlanRejected, ReplicaDiverged, SchemaError, StoreError
+from utm_gcs.ansp.errors import BusClosed, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
 from utm_gcs.ansp.ledger import snapshot_seq
 from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, PlanRequest, Rejected, Released,
                                    ReleaseRequest, Reply, SyncRequest, decode_reply, encode)
@@ -217,7 +217,7 @@ class OperatorClient:
                         await self._dispatch(bus, topic, payload)
             except (BusClosed, BusTimeout, OSError) as exc:
                 log.info("%s: bus connection lost (%s); reconnecting", self.name, exc)
-            except (ReplicaDiverged, StoreError) as exc:
+            except (LedgerError, StoreError) as exc:  # a replica that cannot follow the log must not plan
                 self._failure = exc
                 async with self._changed:
                     self._changed.notify_all()
@@ -253,7 +253,11 @@ class OperatorClient:
         elif topic == self.topics.snapshot:
             # A fresh snapshot also says "the ANSP is (re)connected at seq": what we sent while it
             # was away is lost, so ask again (a repeated request gets the same answer).
-            seq = snapshot_seq(payload)
+            try:
+                seq = snapshot_seq(payload)
+            except StoreError as exc:
+                log.warning("%s: unreadable snapshot ignored: %s", self.name, exc)
+                return
             if rep.seq == 0 and seq > 0:
                 rep.load_snapshot(payload)
             if seq > rep.seq or rep.gap is not None:
