@@ -51,9 +51,10 @@ async def test_arm_takeoff_guided_target_and_telemetry() -> None:
 async def test_refusals_carry_the_vehicles_reason() -> None:
     async with _fleet(boot_s=1000.0) as sim, MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \
             MavRouter(conn) as router, router.session(1) as v:
-        with pytest.raises(CommandFailed, match=r"MAV_CMD_DO_SET_MODE: COMMAND_ACK FAILED \(Mode change to GUIDED "
-                                                r"failed: requires position\)"):
-            await v.set_mode("GUIDED")
+        await v.set_mode("GUIDED")  # while disarmed ArduCopter takes any mode (checks are skipped)
+        with pytest.raises((CommandFailed, CommandDenied), match=r"MAV_CMD_COMPONENT_ARM_DISARM: COMMAND_ACK \w+ "
+                                                                 r"\(.*Need Position Estimate"):
+            await v.arm()
         with pytest.raises(ValueError, match="unknown ArduCopter mode 'WARP'"):
             await v.set_mode("WARP")
     async with _fleet() as sim, MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \

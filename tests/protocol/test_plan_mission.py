@@ -13,6 +13,8 @@ from plan_flight import Flight, fly, fly_guided
 
 from mission.grid import Grid
 from mission.planners import plan_sequence
+import dataclasses
+
 from mission.scenario import load_scenario
 from mission.errors import InfeasibleTrajectory
 from mission.trajectory import DesignLimits, Trajectory, VehicleLimits, build_trajectory
@@ -32,7 +34,9 @@ SMALL_RED = np.zeros(SMALL.shape, dtype=bool)
 
 @pytest.fixture(scope="module")
 def fig1() -> tuple[object, list[Trajectory], np.ndarray]:
-    sc = load_scenario("fig1")
+    # fig1's plans at 5 s per step (the file now has 10 s steps): the figures in README were measured so
+    base = load_scenario("fig1")
+    sc = dataclasses.replace(base, grid=dataclasses.replace(base.grid, dt_s=5.0))
     plans = plan_sequence(sc.costmap(), sc.operations, planner="exact", pp=sc.planner)
     red = sc.airspace().red
     return sc, [build_trajectory(p.cells, sc.grid, red, limits=DESIGN) for p in plans], red
