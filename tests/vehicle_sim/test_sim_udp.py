@@ -187,9 +187,15 @@ async def test_full_flight_20_item_mission_with_change_speed_limits_download_and
     assert acc.max() <= 2 * 2.5 + 0.3  # WPNAV_ACCEL_C = 2 * WPNAV_ACCEL in corners
     # after the DO_CHANGE_SPEED (item 7, run as NAV item 6 starts) the speed stays at 4 m/s
     ll = np.array([[m.lat, m.lon] for m in pos])[keep] / 1e7
-    t_change = [tt for tt, m in gcs.log if m.get_type() == "STATUSTEXT" and m.text == "Mission: 7 ChangeSpeed"][0]
-    wall = np.array([tt for tt, m in gcs.log if m.get_type() == "GLOBAL_POSITION_INT" and tt >= t_start])[keep]
-    late = speed[wall > t_change + 0.3]
+    # the change's simulated time: the last position report before its STATUSTEXT (log order, not
+    # wall time, so a loaded machine cannot shift it); jerk-limited braking 10 -> 4 m/s takes about 5 s
+    boot_at_change = 0.0
+    for _, m in gcs.log:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            boot_at_change = m.time_boot_ms / 1000.0
+        elif m.get_type() == "STATUSTEXT" and m.text == "Mission: 7 ChangeSpeed":
+            break
+    late = speed[t > boot_at_change + 6.0]
     assert late.max() <= 4.0 + 0.05 and late.max() > 3.5
     # corners: distance of the flown path to the 90° corner at (80 E, 100 N) is within WPNAV_RADIUS
     m_lat = 111_320.0
