@@ -352,8 +352,9 @@ class MavlinkConnection:
         if not self._open and self._queue.empty():
             raise LinkClosed(f"{self.spec}: connection is closed")
         try:
-            msg = await asyncio.wait_for(self._queue.get(), timeout)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(timeout):  # not wait_for: see VehicleSession.positions
+                msg = await self._queue.get()
+        except TimeoutError:
             raise IoTimeout(f"{self.spec}: nothing received within {timeout:g} s") from None
         if msg is None:
             raise LinkClosed(f"{self.spec}: connection closed")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from utm_gcs.io.connection import IoError, IoTimeout, LinkClosed, MavlinkConnection
-from utm_gcs.protocol import (CommandError, CommandSender, LinkMonitor, MissionClearer, MissionDownloader,
+from utm_gcs.protocol import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandSender, LinkMonitor, MissionClearer, MissionDownloader,
                               MissionItem, MissionUploader, PeerLost, mavlink)
 
 __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
@@ -117,8 +117,9 @@ class MavRouter:
             left = None if end is None else end - loop.time()
             if left is not None and left <= 0:
                 raise IoTimeout(f"{self.connection.spec}: {len(alive)} of {count} vehicles heard within {timeout:g} s")
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._heard.wait(), left)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(left):
+                    await self._heard.wait()
 
     # -- internals ----------------------------------------------------------------------------
     def _attach(self, session: VehicleSession) -> None:
@@ -290,8 +291,9 @@ class VehicleSession:
         entry = (predicate, fut)
         self._message_waiters.append(entry)
         try:
-            return await asyncio.wait_for(fut, timeout)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(timeout):
+                return await fut
+        except TimeoutError:
             raise IoTimeout(f"system {self.system_id}: no matching message within {timeout:g} s") from None
         finally:
             self._message_waiters.remove(entry)
@@ -312,8 +314,9 @@ class VehicleSession:
                 deadline = machine.next_deadline()
                 waits = [d - now for d in (deadline, end) if d is not None]
                 self._wake.clear()
-                with contextlib.suppress(asyncio.TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), max(0.0, min(waits)) if waits else None)
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(max(0.0, min(waits)) if waits else None):
+                        await self._wake.wait()
                 machine.handle_timeout(loop.time())
                 self._flush(machine)
         finally:
@@ -391,6 +394,20 @@ class VehicleSession:
         if not self.armed:
             await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128, timeout=timeout)
 
+    async def arm_when_ready(self, *, timeout: float = 120.0, retry_s: float = 0.5) -> None:
+        """Arm, retrying while the vehicle refuses (EKF still converging, PreArm checks); the
+        last refusal is raised when ``timeout`` runs out."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout
+        while True:
+            try:
+                await self.arm(timeout=min(5.0, max(0.1, end - loop.time())))
+                return
+            except (CommandFailed, CommandDenied, CommandRejected):
+                if loop.time() + retry_s >= end:
+                    raise
+                await asyncio.sleep(retry_s)
+
     async def disarm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
         await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout=timeout)
 
@@ -447,8 +464,11 @@ class VehicleSession:
                 if self._lost_reason is not None and q.empty():
                     raise VehicleLost(f"system {self.system_id}: {self._lost_reason}")
                 try:
-                    item = await asyncio.wait_for(q.get(), timeout)
-                except asyncio.TimeoutError:
+                    # asyncio.timeout, not wait_for: on Python 3.11 wait_for can swallow a
+                    # cancellation that races with a ready item, and the iterator never stops
+                    async with asyncio.timeout(timeout):
+                        item = await q.get()
+                except TimeoutError:
                     raise IoTimeout(f"system {self.system_id}: no position within {timeout:g} s") from None
                 if item is None:
                     raise VehicleLost(f"system {self.system_id}: {self._lost_reason or 'session closed'}")

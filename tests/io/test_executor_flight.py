@@ -1,0 +1,84 @@
+"""Flying the fig1 plans with the time-critical outer loop: 4 simulated copters over real UDP."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mission.airspace import Zone
+from mission.planners import Plan, plan_sequence
+from mission.scenario import load_scenario
+from mission.timecritical import ControllerParams, neighbour_matrix
+from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from utm_gcs.io.connection import MavlinkConnection
+from utm_gcs.io.executor import EventKind, FleetExecutor, Flight, FlightOptions
+from utm_gcs.io.session import MavRouter
+from vehicle_sim import SimConfig, SimRunner, VehicleConfig
+
+pytestmark = pytest.mark.integration
+
+
+def _fig1():
+    sc = load_scenario("fig1")
+    cm = sc.costmap()
+    plans = [r for r in plan_sequence(cm, sc.operations, planner="exact", pp=sc.planner) if isinstance(r, Plan)]
+    red = sc.zones == Zone.RED
+    vehicle = VehicleLimits()
+    trajs = [build_trajectory(p.cells, sc.grid, red, limits=DesignLimits.from_vehicle(vehicle)) for p in plans]
+    return sc, plans, trajs, vehicle
+
+
+async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] | None = None, theta_s: float = 10.0):
+    sc, plans, trajs, vehicle = _fig1()
+    g = sc.grid
+    config = SimConfig(count=len(plans), home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), seed=3, wind_m_s=wind,
+                       wind_from_deg=250.0, gust_m_s=wind / 4, noise_m_s2=noise, vehicle=VehicleConfig(boot_s=1.0))
+    events = []
+    async with SimRunner(config, speedup=8, udp=("127.0.0.1", 0), shared=True) as sim, \
+            MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, MavRouter(conn) as router:
+        sessions = [router.session(k + 1) for k in range(len(plans))]
+        for s in sessions:
+            await s.__aenter__()
+        try:
+            flights = [Flight(p.op_id, p.cells, t, s) for p, t, s in zip(plans, trajs, sessions)]
+            params = ControllerParams.for_vehicle(vehicle, theta_s=theta_s)
+            adj = neighbour_matrix([p.cells for p in plans], r_cells=2, m_steps=2)
+            ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=events.append)
+            if hold is not None:
+                sysid, seconds = hold
+                orig = ex._emit
+
+                def emit(kind, k, t_s, reason="", _orig=orig):
+                    _orig(kind, k, t_s, reason)
+                    if kind is EventKind.STARTED and k == sysid - 1:
+                        sim.sim.inject_hold(sysid, seconds)  # the vehicle gets stuck right after it starts
+
+                ex._emit = emit  # type: ignore[method-assign]
+            reports = await ex.run(timeout=60)
+        finally:
+            for s in sessions:
+                await s.__aexit__(None, None, None)
+    return reports, events, plans
+
+
+async def test_guided_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
+    reports, events, plans = await _fly("guided", wind=3.0, noise=0.3)
+    for rep, plan in zip(reports, plans):
+        assert rep.status == "completed", rep
+        assert rep.steps_total == plan.n_steps
+        assert rep.conformance >= 0.99, (rep.op_id, rep.steps_in_cell, rep.steps_total)
+        assert rep.max_schedule_error_s < 2.0
+    kinds = [(e.kind, e.op_id) for e in events]
+    for plan in plans:
+        assert (EventKind.STARTED, plan.op_id) in kinds and (EventKind.COMPLETED, plan.op_id) in kinds
+
+
+async def test_a_stuck_vehicle_is_aborted_and_reported() -> None:
+    reports, events, plans = await _fly("guided", wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
+    stuck = reports[1]
+    assert stuck.status == "aborted" and "abort rule (9)" in stuck.reason
+    aborted = [e for e in events if e.kind is EventKind.ABORTED]
+    assert [e.op_id for e in aborted] == [plans[1].op_id]
+    assert 8.0 < aborted[0].t_s - plans[1].cells[0, 0] * 10.0 < 12.0  # θ after it stuck at its start
+    for k in (0, 2, 3):
+        assert reports[k].status == "completed"

@@ -1,0 +1,335 @@
+"""Flying planned operations with the time-critical controller as the outer loop.
+
+Theory of operation
+-------------------
+A :class:`FleetExecutor` flies a set of :class:`Flight` objects (one planned operation and its
+trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSession`:
+
+1. **Prepare** every vehicle: GUIDED, arm, take off to the flight layer, fly to the centre of
+   its start cell and hold there (these legs come before the plan starts and are not part of it).
+2. **Anchor the plan clock** on the vehicles' own clocks (design.md): at one instant each
+   vehicle's ``time_boot_ms`` is tied to plan time ``min(t_i^0) − lead_s``; from then on
+   ``t = anchor + (time_boot − time_boot_at_anchor)``. A simulator at 10× runs the loop 10× faster
+   in wall time and nothing else changes.
+3. **Outer loop** on that clock, at ``rate_hz`` of plan time, driven by the vehicles' position
+   telemetry: the :class:`~mission.timecritical.TimeCriticalController` steps every operation with
+   the measured positions (the neighbour term couples them), and the ground station sends
+   ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED). The AUTO path
+   (``DO_CHANGE_SPEED`` with ``ζ̇‖p'(ζ)‖`` when it moves by more than ``speed_deadband_m_s``, at most
+   every ``speed_interval_s``) is written but not yet wired to mission upload, so FlightOptions
+   refuses ``mode="auto"`` for now.
+4. **Conformance**: at every plan step t_j of an operation, the first position at or after t_j
+   is checked against the reserved cell x_j.
+5. **Endings**: an operation whose ζ reaches its end is *completed* (the vehicle then lands, or
+   RTLs); one that breaks (9) is *aborted* (LOITER or RTL, configurable); a vehicle whose link
+   is lost is *aborted* with that reason. Each ending is reported through ``on_event`` as an
+   :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mission.grid import Grid
+from mission.timecritical import ControllerParams, OpStatus, TimeCriticalController
+from mission.trajectory import Trajectory, TrajectoryBundle
+from utm_gcs.io.connection import IoError, IoTimeout
+from utm_gcs.io.session import Position, VehicleLost, VehicleSession
+
+__all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightReport", "FleetExecutor"]
+
+
+class EventKind(str, enum.Enum):
+    STARTED = "started"
+    COMPLETED = "completed"
+    ABORTED = "aborted"
+
+
+@dataclass(frozen=True)
+class ExecutorEvent:
+    """What the executor tells the ANSP: an operation started, completed, or aborted (with why)."""
+
+    kind: EventKind
+    op_id: str
+    t_s: float
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One planned operation to fly: its plan cells ``[step, i, j]``, trajectory and vehicle."""
+
+    op_id: str
+    cells: np.ndarray
+    trajectory: Trajectory
+    session: VehicleSession
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How to fly (see the module notes)."""
+
+    mode: str = "guided"
+    alt_m: float = 30.0
+    rate_hz: float = 10.0
+    lead_s: float = 2.0
+    abort_action: str = "LOITER"
+    final_action: str = "LAND"
+    position_tolerance_m: float = 1.5
+    prepare_timeout_s: float = 120.0
+    speed_deadband_m_s: float = 0.25
+    speed_interval_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.mode == "auto":
+            raise NotImplementedError("flying AUTO missions under the outer loop is not built yet: use mode='guided' "
+                                      "(utm_gcs.protocol.plan_mission builds the missions)")
+        if self.mode != "guided":
+            raise ValueError(f"mode must be 'guided', got {self.mode!r}")
+        if self.abort_action.upper() not in ("LOITER", "RTL", "LAND", "BRAKE"):
+            raise ValueError(f"abort_action must be LOITER, RTL, LAND or BRAKE, got {self.abort_action!r}")
+        if self.final_action.upper() not in ("LAND", "RTL", "LOITER"):
+            raise ValueError(f"final_action must be LAND, RTL or LOITER, got {self.final_action!r}")
+        if not (self.rate_hz >= 5.0 and math.isfinite(self.rate_hz)):
+            raise ValueError(f"rate_hz must be at least 5 (ArduPilot's GUIDED needs a steady stream), got {self.rate_hz}")
+        if not self.alt_m > 0:
+            raise ValueError(f"alt_m must be positive, got {self.alt_m}")
+
+
+@dataclass
+class FlightReport:
+    """The outcome of one flight."""
+
+    op_id: str
+    system_id: int
+    status: str = "pending"
+    reason: str = ""
+    steps_total: int = 0
+    steps_in_cell: int = 0
+    max_schedule_error_s: float = 0.0
+    track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
+    zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
+    speed_commands: int = 0
+
+    @property
+    def conformance(self) -> float:
+        return self.steps_in_cell / self.steps_total if self.steps_total else 1.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"id": self.op_id, "system_id": self.system_id, "status": self.status, "reason": self.reason,
+                "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
+                "max_schedule_error_s": self.max_schedule_error_s, "speed_commands": self.speed_commands}
+
+
+class FleetExecutor:
+    """Fly ``flights`` together (see the module notes).
+
+    Parameters
+    ----------
+    grid : Grid
+        The plans' grid (its origin ties cells to WGS84).
+    flights : sequence of Flight
+    params : ControllerParams
+    adjacency : (n, n) bool array-like
+        Neighbour sets N_i (``mission.timecritical.neighbour_matrix``).
+    options : FlightOptions
+    on_event : callable(ExecutorEvent), optional
+    """
+
+    def __init__(self, grid: Grid, flights: Sequence[Flight], params: ControllerParams, adjacency: Any,
+                 options: FlightOptions | None = None, *,
+                 on_event: Callable[[ExecutorEvent], None] | None = None) -> None:
+        if not flights:
+            raise ValueError("no flights to fly")
+        self.grid = grid
+        self.flights = list(flights)
+        self.options = options or FlightOptions()
+        self.controller = TimeCriticalController(TrajectoryBundle([f.trajectory for f in flights]), adjacency, params)
+        self.on_event = on_event
+        self.reports = [FlightReport(f.op_id, f.session.system_id) for f in flights]
+        self.events: list[ExecutorEvent] = []
+        self._anchor_t = 0.0
+        self._anchor_boot: list[float] = []
+        self._next_step = [0] * len(flights)
+        self._step_times = [grid.step_time_s(f.cells[:, 0]) for f in flights]
+        self._last_speed = [math.nan] * len(flights)
+        self._last_speed_t = [-math.inf] * len(flights)
+        self._tasks: set[asyncio.Task[Any]] = set()
+
+    # -- geometry ------------------------------------------------------------------------------
+    def _enu(self, p: Position) -> np.ndarray:
+        return self.grid.geodetic_to_enu([p.lat_deg, p.lon_deg, 0.0])[:2]
+
+    def _latlon(self, enu: np.ndarray) -> tuple[float, float]:
+        lla = self.grid.enu_to_geodetic([float(enu[0]), float(enu[1]), 0.0])
+        return float(lla[0]), float(lla[1])
+
+    def _emit(self, kind: EventKind, k: int, t_s: float, reason: str = "") -> None:
+        event = ExecutorEvent(kind, self.flights[k].op_id, t_s, reason)
+        self.events.append(event)
+        if self.on_event is not None:
+            self.on_event(event)
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    # -- 1. prepare ----------------------------------------------------------------------------
+    async def _prepare(self, k: int) -> None:
+        f, o = self.flights[k], self.options
+        v = f.session
+        await v.request_streams(max(o.rate_hz, 10.0))
+        await v.set_mode("GUIDED")
+        await v.arm_when_ready(timeout=o.prepare_timeout_s)
+        await v.takeoff(o.alt_m, timeout=o.prepare_timeout_s)
+        start = f.trajectory.position([f.trajectory.start_s])[0]
+        lat, lon = self._latlon(start)
+        loop = asyncio.get_running_loop()
+        end = loop.time() + o.prepare_timeout_s
+        async for p in v.positions(timeout=5.0):
+            v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
+            d = float(np.linalg.norm(self._enu(p) - start))
+            if d < 0.5 and math.hypot(p.vn_m_s, p.ve_m_s) < 0.3:
+                return
+            if loop.time() > end:
+                raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
+                                f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
+
+    # -- 2.-5. fly -----------------------------------------------------------------------------
+    async def run(self, *, timeout: float | None = None) -> list[FlightReport]:
+        """Prepare, fly and end every flight; returns their reports (also in ``self.reports``)."""
+        loop = asyncio.get_running_loop()
+        await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))))
+        for f in self.flights:
+            if f.session.position is None:
+                raise IoError(f"{f.op_id}: no position from vehicle {f.session.system_id}")
+        self._anchor_t = float(min(f.trajectory.start_s for f in self.flights)) - self.options.lead_s
+        self._anchor_boot = [f.session.position.time_boot_s for f in self.flights]  # type: ignore[union-attr]
+        queue: asyncio.Queue[tuple[int, Position | Exception]] = asyncio.Queue()
+
+        async def feed(k: int) -> None:
+            try:
+                async for p in self.flights[k].session.positions(timeout=5.0):
+                    queue.put_nowait((k, p))
+            except (VehicleLost, IoTimeout) as exc:
+                queue.put_nowait((k, exc))
+            except Exception as exc:  # surfaced to the loop, never lost
+                queue.put_nowait((k, exc))
+                raise
+            except Exception as exc:  # pragma: no cover - surfaced to the loop, never lost
+                queue.put_nowait((k, exc))
+                raise
+
+        feeders = [loop.create_task(feed(k)) for k in range(len(self.flights))]
+        try:
+            await asyncio.wait_for(self._loop(queue), timeout)
+        finally:
+            for t in feeders:
+                t.cancel()
+            for t in feeders:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            if self._tasks:
+                await asyncio.gather(*list(self._tasks), return_exceptions=True)
+        return self.reports
+
+    def _plan_time(self, k: int, p: Position) -> float:
+        return self._anchor_t + (p.time_boot_s - self._anchor_boot[k])
+
+    async def _loop(self, queue: asyncio.Queue[tuple[int, Position | Exception]]) -> None:
+        n = len(self.flights)
+        ctl = self.controller
+        state = ctl.initial_state()
+        period = 1.0 / self.options.rate_hz
+        latest = np.full((n, 2), np.nan)
+        t_last: float | None = None
+        started = [False] * n
+        finished = [False] * n
+        while not all(finished):
+            k, item = await queue.get()
+            if isinstance(item, Exception):
+                if not finished[k]:
+                    finished[k] = True
+                    state.status[k] = OpStatus.ABORTED
+                    self.reports[k].status, self.reports[k].reason = "aborted", f"link lost: {item}"
+                    self._emit(EventKind.ABORTED, k, t_last or self._anchor_t, f"link lost: {item}")
+                continue
+            t = self._plan_time(k, item)
+            enu = self._enu(item)
+            latest[k] = enu
+            self._conformance(k, t, enu, state)
+            if t_last is not None and t - t_last < period - 1e-9:
+                continue
+            dt = period if t_last is None else t - t_last
+            t_last = t
+            state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=latest)
+            for a in cmd.aborts:
+                finished[a.op] = True
+                self.reports[a.op].status, self.reports[a.op].reason = "aborted", a.reason
+                self._emit(EventKind.ABORTED, a.op, t, a.reason)
+                self._spawn(self._safe(self.flights[a.op].session.set_mode(self.options.abort_action.upper())))
+            for i in range(n):
+                if finished[i]:
+                    continue
+                status = OpStatus(int(cmd.status[i]))
+                if status == OpStatus.ACTIVE and not started[i]:
+                    started[i] = True
+                    self.reports[i].status = "flying"
+                    self._emit(EventKind.STARTED, i, t)
+                if status in (OpStatus.ACTIVE, OpStatus.PENDING):
+                    self._command(i, cmd)
+                    self.reports[i].zeta.append((t, float(cmd.zeta_s[i])))
+                    if status == OpStatus.ACTIVE:
+                        self.reports[i].max_schedule_error_s = max(self.reports[i].max_schedule_error_s,
+                                                                   abs(float(cmd.zeta_s[i]) - t))
+                if OpStatus(int(state.status[i])) == OpStatus.DONE:
+                    finished[i] = True
+                    self.reports[i].status = "completed"
+                    self._emit(EventKind.COMPLETED, i, t)
+                    self._spawn(self._safe(self.flights[i].session.set_mode(self.options.final_action.upper())))
+
+    def _conformance(self, k: int, t: float, enu: np.ndarray, state: Any) -> None:
+        rep = self.reports[k]
+        if OpStatus(int(state.status[k])) in (OpStatus.ABORTED,):
+            return
+        rep.track.append((t, float(enu[0]), float(enu[1])))
+        times = self._step_times[k]
+        cells = self.flights[k].cells
+        j = self._next_step[k]
+        cell = self.grid.enu_to_cell(enu)
+        while j < len(times) and t >= times[j] - 1e-9:
+            rep.steps_total += 1
+            rep.steps_in_cell += int(cell[0] == cells[j, 1] and cell[1] == cells[j, 2])
+            j += 1
+        self._next_step[k] = j
+
+    def _command(self, i: int, cmd: Any) -> None:
+        v = self.flights[i].session
+        o = self.options
+        if o.mode == "guided":
+            lat, lon = self._latlon(cmd.position_m[i])
+            ve, vn = (float(x) for x in cmd.velocity_m_s[i])
+            v.send_position_target(lat, lon, o.alt_m, vn_m_s=vn, ve_m_s=ve)
+            return
+        speed = float(cmd.speed_m_s[i])
+        if OpStatus(int(cmd.status[i])) != OpStatus.ACTIVE or speed <= 0.05:
+            return
+        if (abs(speed - self._last_speed[i]) > o.speed_deadband_m_s or math.isnan(self._last_speed[i])) and \
+                cmd.t_s - self._last_speed_t[i] >= o.speed_interval_s:
+            self._last_speed[i], self._last_speed_t[i] = speed, cmd.t_s
+            self.reports[i].speed_commands += 1
+            self._spawn(self._safe(v.change_speed(speed)))
+
+    @staticmethod
+    async def _safe(coro: Any) -> None:
+        with contextlib.suppress(IoError, ConnectionError, TimeoutError, RuntimeError, PermissionError):
+            await coro
