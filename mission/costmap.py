@@ -208,17 +208,32 @@ class CostMap:
         if flat.size == 0:
             return
         k, i, j = np.unravel_index(flat, self.airspace.grid.shape)
-        h, w = 2 * self._m + 1, 2 * self._r + 1
         pad, kern = self._padded, self._kernel3
-        scratch = np.empty_like(kern)
-        for kk, ii, jj, df in zip(k.tolist(), i.tolist(), j.tolist(), delta_f.tolist()):
-            block = pad[kk:kk + h, ii:ii + w, jj:jj + w]
-            np.multiply(kern, df, out=scratch)
-            block += scratch
+        s0, s1, _ = (st // pad.itemsize for st in pad.strides)
+        # flat index in the padded buffer of each source's block corner (pad offsets cancel the
+        # kernel's half-widths), plus the spatial block's offsets
+        corner = k * s0 + i * s1 + j
+        w = 2 * self._r + 1
+        block = (np.arange(w)[:, None] * s1 + np.arange(w)[None, :]).ravel()
+        flat_pad = pad.reshape(-1)
+        if np.all(k[1:] > k[:-1]):
+            # A plan: one source per step, so for each temporal offset the targets never collide
+            # and a fancy-index addition is exact (no np.add.at needed).
+            for tau in range(2 * self._m + 1):
+                idx = (corner + tau * s0)[:, None] + block[None, :]
+                flat_pad[idx] += delta_f[:, None] * kern[tau].ravel()[None, :]
+        else:
+            for tau in range(2 * self._m + 1):
+                idx = (corner + tau * s0)[:, None] + block[None, :]
+                np.add.at(flat_pad, idx.ravel(), (delta_f[:, None] * kern[tau].ravel()[None, :]).ravel())
         if np.any(delta_f < 0):
             lowered = k[delta_f < 0]
-            steps = np.unique(np.clip(lowered[:, None] + np.arange(-self._m, self._m + 1), 0, len(self.floor) - 1))
-            self.floor[steps] = self.c_rep[steps].min(axis=(1, 2))
+            a, b = max(0, int(lowered.min()) - self._m), min(len(self.floor), int(lowered.max()) + self._m + 1)
+            if b - a <= 2 * (len(lowered) + 2 * self._m):  # a plan's steps are one contiguous run
+                self.floor[a:b] = self.c_rep[a:b].min(axis=(1, 2))
+            else:
+                steps = np.unique(np.clip(lowered[:, None] + np.arange(-self._m, self._m + 1), 0, len(self.floor) - 1))
+                self.floor[steps] = self.c_rep[steps].min(axis=(1, 2))
 
     def _apply(self, changed: NDArray[np.intp], update_state) -> None:
         if changed.size == 0:
