@@ -188,14 +188,17 @@ def test_horizon_too_short_is_reported_as_horizon() -> None:
     assert info.value.cause == "horizon"
 
 
-def test_greedy_stall_is_reported_not_looped() -> None:
-    # A U-shaped red pocket facing the start: (7) walks into it and can go no closer.
+def _u_pocket() -> tuple[CostMap, Operation]:
+    """A U-shaped red pocket facing the start: rule (7) walks into it and can go no closer."""
     zones = np.zeros((15, 15), np.uint8)
     zones[9, 3:12] = R
     zones[5:10, 3] = R
     zones[5:10, 11] = R
-    cm = _costmap(zones, 200)
-    op = Operation("u", 0, (6, 7), (13, 7))
+    return _costmap(zones, 200), Operation("u", 0, (6, 7), (13, 7))
+
+
+def test_greedy_stall_is_reported_not_looped() -> None:
+    cm, op = _u_pocket()
     with pytest.raises(PlannerStalled) as info:
         plan_greedy(cm, op, PlannerParams(stall_steps=8))
     assert info.value.steps == 8
@@ -231,12 +234,7 @@ def test_time_varying_red_zone_is_waited_out() -> None:
 
 
 def test_sequence_falls_back_to_exact_when_greedy_stalls() -> None:
-    zones = np.zeros((15, 15), np.uint8)
-    zones[9, 3:12] = R
-    zones[5:10, 3] = R
-    zones[5:10, 11] = R
-    cm = _costmap(zones, 200)
-    op = Operation("u", 0, (6, 7), (13, 7))
+    cm, op = _u_pocket()
     raw = plan_sequence(cm, [op], planner="greedy", pp=PlannerParams(stall_steps=8))
     assert isinstance(raw[0], PlanFailure) and "PlannerStalled" in raw[0].reason
     assert cm.airspace.d.sum() == 0  # a failure adds no demand
