@@ -1,0 +1,68 @@
+"""Mission upload and download through a loopback UDP proxy that drops 20 % of datagrams both ways."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from utm_gcs.io.connection import MavlinkConnection
+from utm_gcs.io.session import MavRouter
+from utm_gcs.protocol import MissionItem
+from vehicle_sim import SimConfig, SimRunner, VehicleConfig
+
+pytestmark = pytest.mark.integration
+
+
+class LossyProxy(asyncio.DatagramProtocol):
+    """Listens on a loopback port for the GCS and relays to the vehicle, dropping ``drop`` of each way."""
+
+    def __init__(self, vehicle: tuple[str, int], drop: float, seed: int = 0) -> None:
+        self.vehicle, self.drop = vehicle, drop
+        self.rng = np.random.default_rng(seed)
+        self.gcs: tuple[str, int] | None = None
+        self.transport: asyncio.DatagramTransport | None = None
+        self.dropped = {"up": 0, "down": 0}
+        self.passed = {"up": 0, "down": 0}
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        assert self.transport is not None
+        way = "down" if addr == self.vehicle else "up"
+        if way == "up":
+            self.gcs = addr
+        if self.rng.random() < self.drop:
+            self.dropped[way] += 1
+            return
+        self.passed[way] += 1
+        target = self.vehicle if way == "up" else self.gcs
+        if target is not None:
+            self.transport.sendto(data, target)
+
+
+async def test_mission_upload_survives_twenty_percent_loss_both_ways() -> None:
+    lat, lon, alt = -35.363261, 149.165230, 584.0
+    async with SimRunner(SimConfig(count=1, home=(lat, lon, alt), vehicle=VehicleConfig(boot_s=1.0)), speedup=20,
+                         udp=("127.0.0.1", 0), shared=True) as sim:
+        loop = asyncio.get_running_loop()
+        proxy = LossyProxy(("127.0.0.1", sim.endpoints[0].port), drop=0.2, seed=7)
+        transport, _ = await loop.create_datagram_endpoint(lambda: proxy, local_addr=("127.0.0.1", 0))
+        port = transport.get_extra_info("sockname")[1]
+        try:
+            async with MavlinkConnection(f"udpout:127.0.0.1:{port}") as conn, MavRouter(conn) as router, \
+                    router.session(1, heartbeat_timeout_s=10) as v:
+                items = [MissionItem.at(16, lat, lon, 0.0, frame=0), MissionItem.at(22, lat, lon, 20.0, frame=6)]
+                items += [MissionItem.at(16, lat + k * 2e-4, lon + (k % 3) * 1e-4, 20.0, frame=6) for k in range(1, 19)]
+                items.append(MissionItem(21, frame=6))
+                await v.upload_mission(items, timeout=60)
+                back = await v.download_mission(timeout=60)
+        finally:
+            transport.close()
+    assert [(b.command, b.x, b.y, b.z) for b in back[1:]] == [(a.command, a.x, a.y, a.z) for a in items[1:]]
+    # the loss really happened, both ways, at about the rate asked for
+    for way in ("up", "down"):
+        total = proxy.dropped[way] + proxy.passed[way]
+        assert proxy.dropped[way] > 0 and 0.1 < proxy.dropped[way] / total < 0.3, (way, proxy.dropped, proxy.passed)
