@@ -153,6 +153,39 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
 
 @_command
+def _add_fly(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fly", help="fly planned operations on connected vehicles with the time-critical outer loop",
+                       description="Fly the planned operations of PLANS (from utm-gcs plan) in GUIDED on the "
+                                   "vehicles at --connect, operation k on system id k+1 unless --sysid says "
+                                   "otherwise; events and reports go to --log (JSON lines), MAVLink to --tlog.")
+    p.add_argument("plans", type=Path, help="plans.json written by utm-gcs plan")
+    p.add_argument("--connect", required=True,
+                   help="MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or DEVICE[,BAUD]")
+    p.add_argument("--op", action="append", help="fly only this operation id (repeatable)")
+    p.add_argument("--sysid", type=int, action="append", help="system id for each flown operation, in order")
+    p.add_argument("--log", type=Path, default=Path("flight.jsonl"), help="flight log (JSON lines)")
+    p.add_argument("--tlog", type=Path, default=Path("flight.tlog"), help="MAVLink telemetry log")
+    p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds of flying")
+    p.set_defaults(handler=_fly)
+
+
+def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    from utm_gcs.fly import run_fly
+    from utm_gcs.io.connection import IoError
+    from utm_gcs.protocol.errors import ProtocolError
+
+    try:
+        reports = run_fly(args, env.stdout)
+    except (IoError, ProtocolError) as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    except OSError as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
+
+
+@_command
 def _add_experiment(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run one of the paper's experiments and write summary.json and figures",
                        description="fig1, fig2, fig2-dense, city (or a scenario file): every planner × cost-map "

@@ -1,0 +1,113 @@
+"""``utm-gcs fly``: fly the operations of a plans.json on connected vehicles (GUIDED, outer loop).
+
+The scenario named in plans.json (a shipped name or the file it was planned from) gives the grid
+and the red cells; each vehicle's WPNAV_SPEED/WPNAV_ACCEL (or WP_SPD/WP_ACC on 2026 firmware) are
+read first, and a plan that the vehicle cannot fly within them is refused with the segment named.
+Operations go to system ids in order (``--sysid`` overrides). Every event (started, completed,
+aborted) and each flight's report go to a JSON-lines log; every MAVLink message to a tlog.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from mission.airspace import Zone
+from mission.errors import MissionError
+from mission.scenario import load_scenario
+from mission.timecritical import ControllerParams, neighbour_matrix
+from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from utm_gcs.io.connection import IoTimeout, MavlinkConnection
+from utm_gcs.io.executor import ExecutorEvent, FleetExecutor, Flight, FlightOptions
+from utm_gcs.io.session import MavRouter
+
+__all__ = ["fly_plans", "read_plans"]
+
+
+def read_plans(path: Path, op_ids: Sequence[str] = ()) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The plans.json document and its planned operations (only ``op_ids`` when given)."""
+    try:
+        doc = json.loads(path.read_text())
+        ops = [op for op in doc["operations"] if op.get("status") == "planned"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise MissionError(f"{path}: not a plans.json written by utm-gcs plan ({exc})") from None
+    if op_ids:
+        known = {op["id"] for op in ops}
+        missing = [o for o in op_ids if o not in known]
+        if missing:
+            raise MissionError(f"{path}: no planned operation {', '.join(missing)}")
+        ops = [op for op in ops if op["id"] in op_ids]
+    if not ops:
+        raise MissionError(f"{path}: no planned operation to fly")
+    return doc, ops
+
+
+async def _limits(session: Any) -> VehicleLimits:
+    try:
+        speed = await session.param_get("WPNAV_SPEED", timeout=2.0)
+        accel = await session.param_get("WPNAV_ACCEL", timeout=2.0)
+    except IoTimeout:  # ArduPilot master (2026): SI names
+        speed = 100.0 * await session.param_get("WP_SPD", timeout=2.0)
+        accel = 100.0 * await session.param_get("WP_ACC", timeout=2.0)
+    return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel)
+
+
+async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),
+                    log_path: Path, tlog_path: Path | None, out: TextIO, timeout_s: float | None = None,
+                    options: FlightOptions | None = None) -> list[dict[str, Any]]:
+    """Fly the planned operations; returns the flight reports as dicts."""
+    doc, ops = read_plans(plans_path, op_ids)
+    sc = load_scenario(doc["scenario"])
+    grid, red = sc.grid, sc.zones == Zone.RED
+    ids = list(sysids) or list(range(1, len(ops) + 1))
+    if len(ids) != len(ops):
+        raise MissionError(f"--sysid names {len(ids)} vehicles for {len(ops)} operations")
+    options = options or FlightOptions(alt_m=sc.alt_m)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with log_path.open("w") as log:
+        def on_event(e: ExecutorEvent) -> None:
+            log.write(json.dumps({"event": e.kind.value, "op": e.op_id, "t_s": e.t_s, "reason": e.reason}) + "\n")
+            log.flush()
+            print(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}", file=out)
+
+        async with MavlinkConnection(connect, tlog=tlog_path) as conn, MavRouter(conn) as router:
+            sessions = [router.session(s, heartbeat_timeout_s=15.0) for s in ids]
+            for s in sessions:
+                await s.__aenter__()
+            try:
+                limits = [await _limits(s) for s in sessions]
+                flights = []
+                for op, s, lim in zip(ops, sessions, limits):
+                    cells = np.asarray(op["cells"], dtype=np.int64)
+                    try:
+                        traj = build_trajectory(cells, grid, red, limits=DesignLimits.from_vehicle(lim))
+                    except MissionError as exc:
+                        raise MissionError(f"operation {op['id']} cannot be flown by vehicle {s.system_id} "
+                                           f"(WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, WPNAV_ACCEL "
+                                           f"{lim.wpnav_accel_cm_s2:g} cm/s²): {exc}") from exc
+                    flights.append(Flight(op["id"], cells, traj, s))
+                params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
+                adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
+                print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
+                ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event)
+                reports = await ex.run(timeout=timeout_s)
+            finally:
+                for s in sessions:
+                    await s.__aexit__(None, None, None)
+        result = [r.to_dict() for r in reports]
+        for r in result:
+            log.write(json.dumps({"report": r}) + "\n")
+    for r in result:
+        print(f"{r['id']}: {r['status']}, {r['steps_in_cell']}/{r['steps']} steps in cell "
+              f"({100 * r['conformance']:.1f} %), max |ζ − t| {r['max_schedule_error_s']:.2f} s", file=out)
+    return result
+
+
+def run_fly(args: Any, out: TextIO) -> list[dict[str, Any]]:
+    return asyncio.run(fly_plans(args.plans, args.connect, op_ids=args.op or (), sysids=args.sysid or (),
+                                 log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout))
