@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 import pytest
 
@@ -82,3 +84,29 @@ async def test_a_stuck_vehicle_is_aborted_and_reported() -> None:
     assert 8.0 < aborted[0].t_s - plans[1].cells[0, 0] * 10.0 < 12.0  # θ after it stuck at its start
     for k in (0, 2, 3):
         assert reports[k].status == "completed"
+
+
+async def test_link_loss_mid_flight_becomes_an_abort_event() -> None:
+    sc, plans, trajs, vehicle = _fig1()
+    g = sc.grid
+    config = SimConfig(count=1, home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), vehicle=VehicleConfig(boot_s=1.0))
+    sim = SimRunner(config, speedup=8, udp=("127.0.0.1", 0), shared=True)
+    await sim.__aenter__()
+    events = []
+
+    def on_event(e) -> None:
+        events.append(e)
+        if e.kind is EventKind.STARTED:
+            asyncio.get_running_loop().create_task(sim.__aexit__(None, None, None))  # the vehicle goes silent
+
+    try:
+        async with MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \
+                MavRouter(conn, link_timeout_s=1.0) as router, router.session(1) as v:
+            flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
+            ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
+                               FlightOptions(alt_m=sc.alt_m), on_event=on_event)
+            (report,) = await ex.run(timeout=60)
+    finally:
+        await sim.__aexit__(None, None, None)
+    assert report.status == "aborted" and report.reason.startswith("link lost")
+    assert [e.kind for e in events] == [EventKind.STARTED, EventKind.ABORTED]
