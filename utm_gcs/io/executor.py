@@ -14,10 +14,9 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 3. **Outer loop** on that clock, at ``rate_hz`` of plan time, driven by the vehicles' position
    telemetry: the :class:`~mission.timecritical.TimeCriticalController` steps every operation with
    the measured positions (the neighbour term couples them), and the ground station sends
-   ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED). The AUTO path
-   (``DO_CHANGE_SPEED`` with ``ζ̇‖p'(ζ)‖`` when it moves by more than ``speed_deadband_m_s``, at most
-   every ``speed_interval_s``) is written but not yet wired to mission upload, so FlightOptions
-   refuses ``mode="auto"`` for now.
+   ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED). AUTO (a mission from
+   ``utm_gcs.protocol.plan_mission`` with ``DO_CHANGE_SPEED`` ``ζ̇‖p'(ζ)‖`` from the loop) is not built
+   yet, so FlightOptions refuses ``mode="auto"``.
 4. **Conformance**: at every plan step t_j of an operation, the first position at or after t_j
    is checked against the reserved cell x_j.
 5. **Endings**: an operation whose ζ reaches its end is *completed* (the vehicle then lands, or
@@ -85,8 +84,6 @@ class FlightOptions:
     final_action: str = "LAND"
     position_tolerance_m: float = 1.5
     prepare_timeout_s: float = 120.0
-    speed_deadband_m_s: float = 0.25
-    speed_interval_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode == "auto":
@@ -117,7 +114,6 @@ class FlightReport:
     max_schedule_error_s: float = 0.0
     track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
     zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
-    speed_commands: int = 0
 
     @property
     def conformance(self) -> float:
@@ -126,7 +122,7 @@ class FlightReport:
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.op_id, "system_id": self.system_id, "status": self.status, "reason": self.reason,
                 "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
-                "max_schedule_error_s": self.max_schedule_error_s, "speed_commands": self.speed_commands}
+                "max_schedule_error_s": self.max_schedule_error_s}
 
 
 class FleetExecutor:
@@ -160,8 +156,6 @@ class FleetExecutor:
         self._anchor_boot: list[float] = []
         self._next_step = [0] * len(flights)
         self._step_times = [grid.step_time_s(f.cells[:, 0]) for f in flights]
-        self._last_speed = [math.nan] * len(flights)
-        self._last_speed_t = [-math.inf] * len(flights)
         self._tasks: set[asyncio.Task[Any]] = set()
 
     # -- geometry ------------------------------------------------------------------------------
@@ -313,21 +307,11 @@ class FleetExecutor:
         self._next_step[k] = j
 
     def _command(self, i: int, cmd: Any) -> None:
+        """GUIDED: the setpoint p(ζ) with velocity p'(ζ) ζ̇ (held by the vehicle until the next one)."""
         v = self.flights[i].session
-        o = self.options
-        if o.mode == "guided":
-            lat, lon = self._latlon(cmd.position_m[i])
-            ve, vn = (float(x) for x in cmd.velocity_m_s[i])
-            v.send_position_target(lat, lon, o.alt_m, vn_m_s=vn, ve_m_s=ve)
-            return
-        speed = float(cmd.speed_m_s[i])
-        if OpStatus(int(cmd.status[i])) != OpStatus.ACTIVE or speed <= 0.05:
-            return
-        if (abs(speed - self._last_speed[i]) > o.speed_deadband_m_s or math.isnan(self._last_speed[i])) and \
-                cmd.t_s - self._last_speed_t[i] >= o.speed_interval_s:
-            self._last_speed[i], self._last_speed_t[i] = speed, cmd.t_s
-            self.reports[i].speed_commands += 1
-            self._spawn(self._safe(v.change_speed(speed)))
+        lat, lon = self._latlon(cmd.position_m[i])
+        ve, vn = (float(x) for x in cmd.velocity_m_s[i])
+        v.send_position_target(lat, lon, self.options.alt_m, vn_m_s=vn, ve_m_s=ve)
 
     @staticmethod
     async def _safe(coro: Any) -> None:
