@@ -473,13 +473,16 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
 PLANNERS: dict[str, Callable[..., Plan]] = {"exact": plan_exact, "greedy": plan_greedy}
 
 
+def _planner(name: str) -> Callable[..., Plan]:
+    try:
+        return PLANNERS[name]
+    except KeyError:
+        raise ValueError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}") from None
+
+
 def plan_operation(cm: CostMap, op: Operation, planner: str = "exact", pp: PlannerParams | None = None) -> Plan:
     """Plan one operation with the named planner (``"exact"`` or ``"greedy"``)."""
-    try:
-        fn = PLANNERS[planner]
-    except KeyError:
-        raise ValueError(f"unknown planner {planner!r}; choose from {sorted(PLANNERS)}") from None
-    return fn(cm, op, pp)
+    return _planner(planner)(cm, op, pp)
 
 
 def plan_sequence(cm: CostMap, ops: Iterable[Operation], *, planner: str = "exact",
@@ -493,20 +496,19 @@ def plan_sequence(cm: CostMap, ops: Iterable[Operation], *, planner: str = "exac
     recorded as a :class:`PlanFailure` and adds no demand.
     """
     pp = pp or PlannerParams()
-    for name in (planner, fallback):
-        if name is not None and name not in PLANNERS:
-            raise ValueError(f"unknown planner {name!r}; choose from {sorted(PLANNERS)}")
+    first = _planner(planner)
+    second = None if fallback is None else _planner(fallback)
     mv = _Moves(cm, pp)
     out: list[Plan | PlanFailure] = []
     for op in ops:
         result: Plan | PlanFailure
         try:
             try:
-                result = PLANNERS[planner](cm, op, pp, _mv=mv)
+                result = first(cm, op, pp, _mv=mv)
             except PlannerStalled:
-                if fallback is None:
+                if second is None:
                     raise
-                result = PLANNERS[fallback](cm, op, pp, _mv=mv)
+                result = second(cm, op, pp, _mv=mv)
             cm.add_plan(result.cells)
         except PlanningError as exc:
             result = PlanFailure(op.op_id, exc)

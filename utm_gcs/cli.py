@@ -124,10 +124,15 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
     cm = sc.costmap(args.mode)
     ops = sc.operations
     with _Progress(env, f"planning {sc.name}") as bar:
+        done = 0
+
+        def tick(_result: object) -> None:
+            nonlocal done
+            done += 1
+            bar.update(f"planning {sc.name}", done, len(ops))
+
         results = plan_sequence(cm, ops, planner=args.planner, pp=sc.planner,
-                                fallback=None if args.fallback == "none" else args.fallback,
-                                on_result=lambda _r, n=[0]: (n.__setitem__(0, n[0] + 1),
-                                                             bar.update(f"planning {sc.name}", n[0], len(ops))))
+                                fallback=None if args.fallback == "none" else args.fallback, on_result=tick)
     entries = []
     for op, r in zip(ops, results):
         entry = {"id": op.op_id, "t0": op.t0, "start": list(op.start), "goal": list(op.goal)}

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from utm_gcs.io.connection import IoError, IoTimeout, LinkClosed, MavlinkConnection
+from utm_gcs.protocol.plan_mission import GuidedSetpoint
 from utm_gcs.protocol import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandSender, LinkMonitor, MissionClearer, MissionDownloader,
                               MissionItem, MissionUploader, PeerLost, mavlink)
 
@@ -435,11 +436,11 @@ class VehicleSession:
                              vn_m_s: float = 0.0, ve_m_s: float = 0.0, vd_m_s: float = 0.0,
                              use_velocity: bool = True) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT (frame GLOBAL_RELATIVE_ALT_INT): position, optionally velocity."""
-        ignore_accel_yaw = 0b110111000000  # AX AY AZ, (force), YAW, YAW_RATE ignored
-        mask = ignore_accel_yaw | (0 if use_velocity else 0b111000)
-        self.send(mavlink.MAVLink_set_position_target_global_int_message(
-            0, self.system_id, self.component_id, 6, mask, round(lat_deg * 1e7), round(lon_deg * 1e7),
-            relative_alt_m, vn_m_s, ve_m_s, vd_m_s, 0, 0, 0, 0, 0))
+        msg = GuidedSetpoint(round(lat_deg * 1e7), round(lon_deg * 1e7), relative_alt_m, vn_m_s, ve_m_s,
+                             vd_m_s).to_message(self.system_id, self.component_id)
+        if not use_velocity:
+            msg.type_mask |= 0b111000  # ignore vx, vy, vz as well: a plain position target
+        self.send(msg)
 
     # -- missions -------------------------------------------------------------------------------
     async def upload_mission(self, items: Sequence[MissionItem], *, timeout: float | None = 30.0) -> None:
