@@ -158,6 +158,60 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
 
 @_command
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the whole system end to end: ANSP, operators, a simulated fleet, flight, report",
+                       description="Start the ANSP and operators, plan every operation of SCENARIO on the RFTT cost "
+                                   "map through the ANSP, fly the plans on a vehicle-sim fleet over loopback UDP (or "
+                                   "the vehicles at --connect) with the time-critical outer loop, and write "
+                                   "OUT/report.html with figures, summary.json, plans.json, tlogs, QGC .plan files "
+                                   "and GeoJSON.")
+    p.add_argument("--scenario", default="city", help="fig1, fig2, fig2-dense, city (default) or a .toml/.json file")
+    p.add_argument("--vehicles", type=int, default=None, help="fly the first N operations, one vehicle each "
+                                                               "(default: all of the scenario's)")
+    p.add_argument("--speedup", type=float, default=10.0, help="simulated seconds per wall second (default 10)")
+    p.add_argument("--mode", choices=("guided", "auto"), default="guided",
+                   help="GUIDED setpoints or AUTO missions under the outer loop (default guided)")
+    p.add_argument("--mqtt", default=None, metavar="URL", help="run the ANSP and operators on this MQTT broker "
+                                                               "(mqtt://[user:password@]host[:port]) instead of in-process")
+    p.add_argument("--password-file", type=Path, default=None, help="broker password for every identity")
+    p.add_argument("--connect", action="append", default=[], metavar="URL",
+                   help="fly external vehicles (e.g. ArduPilot SITL: tcp:127.0.0.1:5760) instead of the built-in "
+                        "fleet; repeatable, one link per vehicle or one link carrying several")
+    p.add_argument("--operators", type=int, default=3, help="number of operator clients (default 3)")
+    p.add_argument("--planner", choices=("exact", "greedy"), default="exact")
+    p.add_argument("--seed", type=int, default=None, help="re-seed the scenario's random operations")
+    p.add_argument("--wind", type=float, default=3.0, help="built-in fleet: mean wind, m/s (default 3)")
+    p.add_argument("--noise", type=float, default=0.3, help="built-in fleet: control noise, m/s² (default 0.3)")
+    p.add_argument("--timeout", type=float, default=None, help="give up flying after this many wall seconds")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    p.set_defaults(handler=_demo)
+
+
+def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    import asyncio
+
+    from utm_gcs.demo import DemoOptions, run_demo
+    from utm_gcs.io.connection import IoError
+    from utm_gcs.protocol.errors import ProtocolError
+
+    password = args.password_file.read_text().splitlines()[0] if args.password_file else None
+    options = DemoOptions(scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
+                          mqtt=args.mqtt, password=password, connect=tuple(args.connect), out=args.out,
+                          operators=args.operators, planner=args.planner, seed=args.seed, wind_m_s=args.wind,
+                          noise_m_s2=args.noise, timeout_s=args.timeout)
+    try:
+        run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
+    except (IoError, ProtocolError, OSError) as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    done = sum(o.status == "completed" for o in run.ops)
+    print(f"demo {run.scenario.name}: {len(run.ops)} operations, {done} completed, "
+          f"{sum(o.status == 'aborted' for o in run.ops)} aborted, {sum(o.status == 'rejected' for o in run.ops)} "
+          f"rejected -> {args.out / 'report.html'}", file=env.stdout)
+    return ExitStatus.SUCCESS
+
+
+@_command
 def _add_fly(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fly", help="fly planned operations on connected vehicles with the time-critical outer loop",
                        description="Fly the planned operations of PLANS (from utm-gcs plan) in GUIDED on the "

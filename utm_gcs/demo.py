@@ -1,0 +1,502 @@
+"""``utm-gcs demo``: the whole system end to end on one machine.
+
+1. **Fleet.** A ``vehicle-sim`` process with one vehicle per operation, each on its own loopback
+   UDP port (as ArduPilot SITL instances are), or the external vehicles at ``--connect``. Every
+   vehicle gets its own MAVLink connection and tlog.
+2. **ANSP and operators.** The ANSP (Algorithm 1, event log in ``OUT/ansp``) runs in this process
+   on the in-process bus, or on an MQTT broker with ``--mqtt``; ``--operators`` operator clients
+   plan the scenario's operations concurrently on their replicas' RFTT cost maps and ask the ANSP
+   to accept them (stale plans are replanned).
+3. **Baselines.** The same operations planned sequentially offline on the two RFTT-off cost maps
+   (zones-only, time-collapsed), for the report's congestion comparison.
+4. **Flight.** Each accepted plan becomes a trajectory within the vehicle's own WPNAV limits (read
+   from it) and a mission (QGC ``.plan`` files are written); the
+   :class:`~utm_gcs.io.executor.FleetExecutor` flies them all with the time-critical controller as
+   outer loop. Each completion or abort is released at the ANSP by its operator.
+5. **Report.** :func:`utm_gcs.report.write_report` writes ``report.html``, the PNG figures,
+   ``summary.json`` and GeoJSON; ``plans.json`` (readable by ``utm-gcs fly``) is written here.
+
+A rich live view on stderr shows the phase, the counts of operations planned / airborne /
+completed / aborted, the plan time, the current maximum congestion, and one row per vehicle.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import re
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from mission.airspace import Zone, congestion
+from mission.errors import MissionError, PlanningError
+from mission.planners import Operation, Plan, plan_sequence
+from mission.scenario import Scenario, load_scenario
+from mission.timecritical import ControllerParams, neighbour_matrix
+from mission.trajectory import DesignLimits, Trajectory, VehicleLimits, build_trajectory
+from utm_gcs.ansp.errors import AnspError
+from utm_gcs.ansp.machine import AnspConfig
+from utm_gcs.demo_data import DemoOp, DemoRun
+from utm_gcs.io.bus import InProcessBroker
+from utm_gcs.io.connection import IoError, MavlinkConnection
+from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions, FlightReport
+from utm_gcs.io.operator import OperatorClient
+from utm_gcs.io.serve import Connect, serve_ansp
+from utm_gcs.io.session import MavRouter, VehicleSession
+from utm_gcs.io.topics import Topics, acl_allows
+from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
+
+__all__ = ["DemoOptions", "run_demo", "SimFleet", "read_limits"]
+
+AIRSPACE = "demo"
+BASELINES = ("zones-only", "time-collapsed")
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """The demo's knobs (the ``utm-gcs demo`` flags)."""
+
+    scenario: str = "city"
+    vehicles: int | None = None          # fly the first N operations (default: all of the scenario's)
+    speedup: float = 10.0                # of the built-in fleet
+    mode: str = "guided"
+    mqtt: str | None = None              # broker URL; default: the in-process bus
+    password: str | None = None          # broker password (every identity), if not in the URL
+    connect: tuple[str, ...] = ()        # external vehicles instead of the built-in fleet
+    out: Path = Path("out/demo")
+    operators: int = 3
+    planner: str = "exact"
+    seed: int | None = None
+    wind_m_s: float = 3.0
+    noise_m_s2: float = 0.3
+    timeout_s: float | None = None       # wall seconds for the flight phase
+
+    def __post_init__(self) -> None:
+        if self.vehicles is not None and self.vehicles < 1:
+            raise MissionError(f"--vehicles must be at least 1, got {self.vehicles}")
+        if not (self.speedup > 0 and np.isfinite(self.speedup)):
+            raise MissionError(f"--speedup must be a positive number, got {self.speedup}")
+        if self.mode not in ("auto", "guided"):
+            raise MissionError(f"--mode must be auto or guided, got {self.mode!r}")
+        if self.operators < 1:
+            raise MissionError(f"--operators must be at least 1, got {self.operators}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        d["connect"] = list(self.connect)
+        d.pop("password")
+        return d
+
+
+# -- the built-in fleet ------------------------------------------------------------------------------
+class SimFleet:
+    """A ``vehicle-sim`` process: ``count`` vehicles at ``home`` on their own loopback UDP ports.
+
+    ``endpoints`` are ``(system id, "udpout:127.0.0.1:PORT")`` once entered; the process's output
+    goes to ``log``.
+    """
+
+    def __init__(self, count: int, home: tuple[float, float, float], *, speedup: float, wind_m_s: float = 0.0,
+                 noise_m_s2: float = 0.0, seed: int = 0, log: Path | None = None, boot_s: float = 1.0) -> None:
+        self.argv = [sys.executable, "-m", "vehicle_sim", "--count", str(count), "--udp", "127.0.0.1:0",
+                     "--home", ",".join(f"{v:.7f}" for v in home), "--speedup", f"{speedup:g}",
+                     "--boot-time", f"{boot_s:g}", "--seed", str(seed),
+                     "--wind", f"{wind_m_s:g},250", "--gust", f"{wind_m_s / 4:g}", "--noise", f"{noise_m_s2:g}"]
+        self.log = log
+        self.endpoints: list[tuple[int, str]] = []
+        self._proc: asyncio.subprocess.Process | None = None
+
+    async def __aenter__(self) -> SimFleet:
+        import vehicle_sim
+
+        root = str(Path(vehicle_sim.__file__).resolve().parent.parent)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+        err = self.log.open("w") if self.log is not None else asyncio.subprocess.DEVNULL
+        try:
+            self._proc = await asyncio.create_subprocess_exec(*self.argv, stdout=asyncio.subprocess.PIPE, stderr=err,
+                                                              env=env)
+        finally:
+            if self.log is not None:
+                err.close()  # type: ignore[union-attr]
+        assert self._proc.stdout is not None
+        try:
+            async with asyncio.timeout(30):
+                while True:
+                    line = (await self._proc.stdout.readline()).decode()
+                    if not line:
+                        raise IoError(f"vehicle-sim exited before it was ready (see {self.log})")
+                    m = re.match(r"endpoint udp:([\d.]+):(\d+) \(sysid (\d+)\)", line)
+                    if m:
+                        self.endpoints.append((int(m.group(3)), f"udpout:{m.group(1)}:{m.group(2)}"))
+                    if line.startswith("ready"):
+                        break
+        except TimeoutError:
+            await self.__aexit__(None, None, None)
+            raise IoError("vehicle-sim did not become ready within 30 s") from None
+        except BaseException:
+            await self.__aexit__(None, None, None)
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        p = self._proc
+        if p is None or p.returncode is not None:
+            return
+        p.terminate()
+        try:
+            async with asyncio.timeout(10):
+                await p.wait()
+        except TimeoutError:
+            p.kill()
+            await p.wait()
+
+
+async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointNav]:
+    """The vehicle's waypoint speed and acceleration (WPNAV_* or, on 2026 firmware, WP_SPD/WP_ACC)
+    and its waypoint navigation settings."""
+    from utm_gcs.io.connection import IoTimeout
+
+    try:
+        speed = await session.param_get("WPNAV_SPEED", timeout=2.0)
+        accel = await session.param_get("WPNAV_ACCEL", timeout=2.0)
+        radius = await session.param_get("WPNAV_RADIUS", timeout=2.0)
+        params = {"WPNAV_SPEED": speed, "WPNAV_ACCEL": accel, "WPNAV_RADIUS": radius}
+    except IoTimeout:  # ArduPilot master (2026): SI names
+        speed = 100.0 * await session.param_get("WP_SPD", timeout=2.0)
+        accel = 100.0 * await session.param_get("WP_ACC", timeout=2.0)
+        params = {"WP_SPD": speed / 100.0, "WP_ACC": accel / 100.0}
+        with contextlib.suppress(IoTimeout):
+            params["WP_RADIUS_M"] = await session.param_get("WP_RADIUS_M", timeout=2.0)
+    return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel), WaypointNav.from_params(params)
+
+
+# -- the live view --------------------------------------------------------------------------------
+@dataclass
+class _Progress:
+    phase: str = "starting"
+    total: int = 0
+    planned: int = 0
+    rejected: int = 0
+    executor: FleetExecutor | None = None
+    airspace: Any = None           # the ANSP replica's Airspace (for the current max congestion)
+    lines: list[str] = field(default_factory=list)
+
+    def counts(self) -> dict[str, int]:
+        reps = self.executor.reports if self.executor else []
+        return {"airborne": sum(r.status == "flying" for r in reps),
+                "completed": sum(r.status == "completed" for r in reps),
+                "aborted": sum(r.status == "aborted" for r in reps)}
+
+    def plan_time(self) -> float | None:
+        reps = self.executor.reports if self.executor else []
+        ts = [r.zeta[-1][0] for r in reps if r.zeta]
+        return max(ts) if ts else None
+
+    def max_kappa_now(self) -> float | None:
+        t = self.plan_time()
+        a = self.airspace
+        if t is None or a is None:
+            return None
+        s = int(np.clip(np.floor(a.grid.time_to_step(t)), 0, a.grid.n_steps - 1))
+        k = congestion(a.d[s], a.q[s], a.eps1, a.eps2)
+        free = a.zones[s] != Zone.RED
+        return float(k[free].max()) if free.any() else 0.0
+
+
+def _row(r: FlightReport) -> tuple[str, ...]:
+    lag = f"{r.zeta[-1][1] - r.zeta[-1][0]:+.1f}" if r.zeta else "–"
+    conf = f"{r.steps_in_cell}/{r.steps_total}" if r.steps_total else "–"
+    return (r.op_id, str(r.system_id), r.status, lag, conf, r.reason[:40])
+
+
+def _render(p: _Progress) -> Any:
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    c = p.counts()
+    t = p.plan_time()
+    k = p.max_kappa_now()
+    head = Text.assemble((f"{p.phase}", "bold"), f"   planned {p.planned}/{p.total}  rejected {p.rejected}  "
+                         f"airborne {c['airborne']}  completed {c['completed']}  aborted {c['aborted']}",
+                         f"   plan time {t:7.1f} s" if t is not None else "",
+                         f"   max κ now {k:.3f}" if k is not None else "")
+    if p.executor is None:
+        return head
+    table = Table(box=None, pad_edge=False)
+    for col in ("op", "sysid", "state", "ζ − t (s)", "steps in cell", "reason"):
+        table.add_column(col)
+    for r in p.executor.reports:
+        table.add_row(*_row(r), style={"completed": "green", "aborted": "red"}.get(r.status))
+    return Group(head, table)
+
+
+class _View:
+    """Rich live view on a terminal; plain lines otherwise."""
+
+    def __init__(self, progress: _Progress, err: TextIO, *, live: bool) -> None:
+        self.p = progress
+        self.err = err
+        self.live = None
+        if live:
+            from rich.console import Console
+            from rich.live import Live
+
+            self.live = Live(console=Console(file=err), refresh_per_second=4, get_renderable=lambda: _render(self.p))
+
+    def __enter__(self) -> _View:
+        if self.live is not None:
+            self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.live is not None:
+            self.live.__exit__(None, None, None)
+
+    def say(self, text: str) -> None:
+        if self.live is not None:
+            self.live.console.print(text)
+        else:
+            print(text, file=self.err, flush=True)
+
+    def phase(self, text: str) -> None:
+        self.p.phase = text
+        self.say(f"== {text}")
+
+
+# -- the run -------------------------------------------------------------------------------------
+def _connector(o: DemoOptions) -> Connect:
+    if o.mqtt is None:
+        broker = InProcessBroker(acl=acl_allows)
+        return lambda user: (lambda: broker.client(user))
+    from utm_gcs.io.mqtt import MqttSettings
+    from utm_gcs.io.serve import mqtt_connector
+
+    try:
+        settings = MqttSettings.from_url(o.mqtt)
+    except ValueError as exc:
+        raise MissionError(f"--mqtt: {exc}") from None
+    return mqtt_connector(settings, o.password)
+
+
+def _baselines(sc: Scenario, ops: Sequence[Operation], planner: str) -> dict[str, list[np.ndarray]]:
+    out: dict[str, list[np.ndarray]] = {}
+    for mode in BASELINES:
+        res = plan_sequence(sc.costmap(mode), ops, planner=planner, pp=sc.planner, fallback="exact")
+        out[mode] = [r.cells for r in res if isinstance(r, Plan)]
+    return out
+
+
+async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequence[OperatorClient],
+                           progress: _Progress, view: _View) -> dict[str, DemoOp]:
+    result: dict[str, DemoOp] = {}
+
+    async def plan_all(c: OperatorClient, mine: Sequence[Operation]) -> None:
+        for op in mine:
+            try:
+                plan = await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=120)
+            except (PlanningError, AnspError) as exc:
+                why = getattr(exc, "reason", None) or getattr(exc, "cause", None) or type(exc).__name__
+                result[op.op_id] = DemoOp(op.op_id, c.name, "rejected", f"{why}: {exc}")
+                progress.rejected += 1
+                view.say(f"{op.op_id}: not planned ({why})")
+                continue
+            result[op.op_id] = DemoOp(op.op_id, c.name, "planned", cells=np.asarray(plan.cells))
+            progress.planned += 1
+
+    for c in clients:
+        await c.wait_synced(0, timeout=60)
+    await asyncio.gather(*(plan_all(c, ops[n::len(clients)]) for n, c in enumerate(clients)))
+    return {op.op_id: result[op.op_id] for op in ops}
+
+
+def _plans_doc(sc: Scenario, scenario_ref: str, ops: Sequence[Operation], demo_ops: dict[str, DemoOp],
+               planner: str) -> dict[str, Any]:
+    entries = []
+    for op in ops:
+        d = demo_ops[op.op_id]
+        e: dict[str, Any] = {"id": op.op_id, "t0": op.t0, "start": list(op.start), "goal": list(op.goal),
+                             "operator": d.operator}
+        if d.cells is not None:
+            e.update({"status": "planned", "planner": planner, "cells": d.cells.tolist()})
+        else:
+            e.update({"status": "failed", "reason": d.reason})
+        entries.append(e)
+    return {"scenario": scenario_ref, "planner": planner, "mode": "rftt", "grid": sc.to_dict()["grid"],
+            "operations": entries}
+
+
+async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | None = None) -> DemoRun:
+    """Run the demo (module notes) and write its outputs into ``o.out``; returns the run."""
+    from utm_gcs.report import write_report
+
+    wall0 = time.monotonic()
+    sc = load_scenario(o.scenario, seed=o.seed)
+    scenario_ref = o.scenario if o.scenario in (sc.name,) else str(Path(o.scenario).resolve())
+    ops = list(sc.operations)
+    if o.vehicles is not None:
+        ops = ops[:o.vehicles]
+    if not ops:
+        raise MissionError(f"scenario {sc.name} has no operations")
+    out = o.out
+    out.mkdir(parents=True, exist_ok=True)
+    for sub in ("ansp", "tlogs", "missions"):
+        shutil.rmtree(out / sub, ignore_errors=True)  # a previous run's outputs in this folder
+    (out / "tlogs").mkdir()
+    (out / "missions").mkdir()
+    progress = _Progress(total=len(ops))
+    stats: dict[str, Any] = {}
+    live = bool(getattr(err, "isatty", lambda: False)()) if live is None else live
+    g = sc.grid
+    red = sc.zones == Zone.RED
+    connect = _connector(o)
+    with _View(progress, err, live=live) as view:
+        async with contextlib.AsyncExitStack() as stack:
+            # 1. the fleet (it boots while we plan)
+            if o.connect:
+                urls = list(o.connect)
+                view.phase(f"connecting to {len(urls)} link(s): {', '.join(urls)}")
+            else:
+                view.phase(f"starting vehicle-sim: {len(ops)} vehicles at {o.speedup:g}× speed-up")
+                fleet = await stack.enter_async_context(SimFleet(
+                    len(ops), (g.origin_lat_deg, g.origin_lon_deg, 10.0), speedup=o.speedup, wind_m_s=o.wind_m_s,
+                    noise_m_s2=o.noise_m_s2, seed=o.seed or 0, log=out / "vehicle-sim.log"))
+                urls = [u for _, u in fleet.endpoints]
+            tlogs = [out / "tlogs" / (f"link{n + 1}.tlog" if o.connect else f"vehicle{n + 1}.tlog")
+                     for n in range(len(urls))]
+            routers = []
+            for url, tlog in zip(urls, tlogs):
+                conn = await stack.enter_async_context(MavlinkConnection(url, tlog=tlog))
+                routers.append(await stack.enter_async_context(MavRouter(conn)))
+            # 2. the ANSP and the operators
+            view.phase("ANSP up; operators planning on the RFTT cost map")
+            stop = asyncio.Event()
+            ansp = asyncio.create_task(serve_ansp(sc, connect, airspace=AIRSPACE, store_dir=str(out / "ansp"),
+                                                  config=AnspConfig(), stop=stop.wait))
+
+            async def stop_ansp() -> None:
+                stop.set()
+                with contextlib.suppress(Exception):
+                    stats["ansp_seq"] = await ansp
+
+            stack.push_async_callback(stop_ansp)
+            topics = Topics(AIRSPACE)
+            clients = [await stack.enter_async_context(
+                OperatorClient(connect(f"operator{k + 1}"), sc, f"operator{k + 1}", topics, planner=o.planner))
+                for k in range(min(o.operators, len(ops)))]
+            progress.airspace = clients[0].replica.ledger.airspace
+            t_plan = time.monotonic()
+            demo_ops = await _plan_on_the_bus(sc, ops, clients, progress, view)
+            stats["planning_wall_s"] = time.monotonic() - t_plan
+            stats["stale_rejections"] = sum(c.stale_rejections for c in clients)
+            plans_doc = _plans_doc(sc, scenario_ref, ops, demo_ops, o.planner)
+            (out / "plans.json").write_text(json.dumps(plans_doc, indent=1))
+            view.say(f"planned {progress.planned} of {len(ops)} operations "
+                     f"({stats['stale_rejections']} stale replans) in {stats['planning_wall_s']:.1f} s -> {out / 'plans.json'}")
+            view.phase("planning the RFTT-off baselines offline")
+            baseline = _baselines(sc, ops, o.planner)
+            # 3. vehicles for the planned operations
+            planned = [d for d in demo_ops.values() if d.cells is not None]
+            owner = {d.op_id: next(c for c in clients if c.name == d.operator) for d in planned}
+            releases: list[asyncio.Task[Any]] = []
+
+            def release(op_id: str, reason: str) -> None:
+                releases.append(asyncio.get_running_loop().create_task(owner[op_id].release(op_id, reason, timeout=30)))
+
+            flights: list[Flight] = []
+            if planned:
+                view.phase("waiting for the vehicles' heartbeats")
+                sessions = await _sessions(routers, len(planned), stack)
+                limits = [await read_limits(s) for s in sessions]
+                for d, s, (lim, nav) in zip(planned, sessions, limits):
+                    d.system_id = s.system_id
+                    traj = _trajectory(d, sc, red, lim)
+                    if traj is None:
+                        release(d.op_id, "aborted")
+                        continue
+                    _write_mission(out / "missions", d, traj, red, sc.alt_m, nav)
+                    flights.append(Flight(d.op_id, d.cells, traj, s))
+                    d.tlog = tlogs[routers.index(s.router)]
+            # 4. fly
+            if flights:
+                params = ControllerParams.for_vehicle(min((lim for lim, _ in limits), key=lambda v: v.wpnav_speed_cm_s))
+                adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
+
+                def on_event(e: ExecutorEvent) -> None:
+                    view.say(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}")
+                    if e.kind is EventKind.COMPLETED:
+                        release(e.op_id, "completed")
+                    elif e.kind is EventKind.ABORTED:
+                        release(e.op_id, "aborted")
+
+                try:
+                    options = FlightOptions(mode=o.mode, alt_m=sc.alt_m)
+                except NotImplementedError as exc:
+                    raise MissionError(f"--mode {o.mode}: {exc}") from None
+                ex = FleetExecutor(g, flights, params, adj, options, on_event=on_event)
+                progress.executor = ex
+                view.phase(f"flying {len(flights)} operation(s) in {o.mode.upper()} with the time-critical outer loop")
+                t_fly = time.monotonic()
+                reports = await ex.run(timeout=o.timeout_s)
+                stats["flight_wall_s"] = time.monotonic() - t_fly
+                for r in reports:
+                    d = demo_ops[r.op_id]
+                    d.status, d.reason = r.status, r.reason
+                    d.steps_total, d.steps_in_cell = r.steps_total, r.steps_in_cell
+                    d.max_schedule_error_s = r.max_schedule_error_s
+                    d.track = np.asarray(r.track, dtype=float).reshape(-1, 3)
+                    d.zeta = np.asarray(r.zeta, dtype=float).reshape(-1, 2)
+            if releases:
+                for res in await asyncio.gather(*releases, return_exceptions=True):
+                    if isinstance(res, BaseException):
+                        view.say(f"release failed at the ANSP: {res}")
+            view.phase("writing the report")
+        stats["wall_s"] = time.monotonic() - wall0
+        run = DemoRun(sc, list(demo_ops.values()), settings=o.to_dict(), baseline=baseline, stats=stats)
+        write_report(run, out)
+        view.phase(f"done in {stats['wall_s']:.0f} s: {out / 'report.html'}")
+    return run
+
+
+async def _sessions(routers: Sequence[MavRouter], count: int, stack: contextlib.AsyncExitStack) -> list[VehicleSession]:
+    """One session per vehicle heard on the links (sysids in link order), ``count`` of them."""
+    heard: list[tuple[MavRouter, int]] = []
+    for r in routers:
+        ids = await r.wait_systems(1, timeout=30)
+        heard.extend((r, s) for s in ids)
+    if len(heard) < count:
+        raise IoError(f"{count} planned operations but only {len(heard)} vehicle(s) on the links")
+    sessions = []
+    for r, s in heard[:count]:
+        sessions.append(await stack.enter_async_context(r.session(s, heartbeat_timeout_s=15.0)))
+    return sessions
+
+
+def _trajectory(d: DemoOp, sc: Scenario, red: np.ndarray, lim: VehicleLimits) -> Trajectory | None:
+    try:
+        return build_trajectory(d.cells, sc.grid, red, limits=DesignLimits.from_vehicle(lim))
+    except MissionError as exc:
+        d.status = "aborted"
+        d.reason = (f"not flyable by vehicle {d.system_id} (WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, "
+                    f"WPNAV_ACCEL {lim.wpnav_accel_cm_s2:g} cm/s²): {exc}")
+        return None
+
+
+def _write_mission(folder: Path, d: DemoOp, traj: Trajectory, red: np.ndarray, alt_m: float, nav: WaypointNav) -> None:
+    """The operation's AUTO mission as a QGroundControl .plan file (skipped, with a note, if it cannot be built)."""
+    try:
+        mission = build_mission(traj, red, alt_m=alt_m, nav=nav)
+    except MissionError as exc:
+        (folder / f"{d.op_id}.txt").write_text(f"no AUTO mission for {d.op_id}: {exc}\n")
+        return
+    (folder / f"{d.op_id}.plan").write_text(json.dumps(mission.to_qgc_plan(), indent=1))
