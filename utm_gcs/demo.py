@@ -31,13 +31,13 @@ import shutil
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
-from mission.airspace import Zone, congestion
+from mission.airspace import Zone
 from mission.errors import MissionError, PlanningError
 from mission.planners import Operation, Plan, plan_sequence
 from mission.scenario import Scenario, load_scenario
@@ -48,14 +48,15 @@ from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.io.connection import IoError, MavlinkConnection
-from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions, FlightReport
+from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.operator import OperatorClient
 from utm_gcs.io.serve import Connect, serve_ansp
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.io.topics import Topics, acl_allows
+from utm_gcs.live import FleetProgress, FleetView
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
 
-__all__ = ["DemoOptions", "run_demo", "SimFleet", "read_limits"]
+__all__ = ["DemoOptions", "SimFleet", "read_limits", "run_demo"]
 
 AIRSPACE = "demo"
 BASELINES = ("zones-only", "time-collapsed")
@@ -180,100 +181,6 @@ async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointN
     return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel), WaypointNav.from_params(params)
 
 
-# -- the live view --------------------------------------------------------------------------------
-@dataclass
-class _Progress:
-    phase: str = "starting"
-    total: int = 0
-    planned: int = 0
-    rejected: int = 0
-    executor: FleetExecutor | None = None
-    airspace: Any = None           # the ANSP replica's Airspace (for the current max congestion)
-    lines: list[str] = field(default_factory=list)
-
-    def counts(self) -> dict[str, int]:
-        reps = self.executor.reports if self.executor else []
-        return {"airborne": sum(r.status == "flying" for r in reps),
-                "completed": sum(r.status == "completed" for r in reps),
-                "aborted": sum(r.status == "aborted" for r in reps)}
-
-    def plan_time(self) -> float | None:
-        reps = self.executor.reports if self.executor else []
-        ts = [r.zeta[-1][0] for r in reps if r.zeta]
-        return max(ts) if ts else None
-
-    def max_kappa_now(self) -> float | None:
-        t = self.plan_time()
-        a = self.airspace
-        if t is None or a is None:
-            return None
-        s = int(np.clip(np.floor(a.grid.time_to_step(t)), 0, a.grid.n_steps - 1))
-        k = congestion(a.d[s], a.q[s], a.eps1, a.eps2)
-        free = a.zones[s] != Zone.RED
-        return float(k[free].max()) if free.any() else 0.0
-
-
-def _row(r: FlightReport) -> tuple[str, ...]:
-    lag = f"{r.zeta[-1][1] - r.zeta[-1][0]:+.1f}" if r.zeta else "–"
-    conf = f"{r.steps_in_cell}/{r.steps_total}" if r.steps_total else "–"
-    return (r.op_id, str(r.system_id), r.status, lag, conf, r.reason[:40])
-
-
-def _render(p: _Progress) -> Any:
-    from rich.console import Group
-    from rich.table import Table
-    from rich.text import Text
-
-    c = p.counts()
-    t = p.plan_time()
-    k = p.max_kappa_now()
-    head = Text.assemble((f"{p.phase}", "bold"), f"   planned {p.planned}/{p.total}  rejected {p.rejected}  "
-                         f"airborne {c['airborne']}  completed {c['completed']}  aborted {c['aborted']}",
-                         f"   plan time {t:7.1f} s" if t is not None else "",
-                         f"   max κ now {k:.3f}" if k is not None else "")
-    if p.executor is None:
-        return head
-    table = Table(box=None, pad_edge=False)
-    for col in ("op", "sysid", "state", "ζ − t (s)", "steps in cell", "reason"):
-        table.add_column(col)
-    for r in p.executor.reports:
-        table.add_row(*_row(r), style={"completed": "green", "aborted": "red"}.get(r.status))
-    return Group(head, table)
-
-
-class _View:
-    """Rich live view on a terminal; plain lines otherwise."""
-
-    def __init__(self, progress: _Progress, err: TextIO, *, live: bool) -> None:
-        self.p = progress
-        self.err = err
-        self.live = None
-        if live:
-            from rich.console import Console
-            from rich.live import Live
-
-            self.live = Live(console=Console(file=err), refresh_per_second=4, get_renderable=lambda: _render(self.p))
-
-    def __enter__(self) -> _View:
-        if self.live is not None:
-            self.live.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.live is not None:
-            self.live.__exit__(None, None, None)
-
-    def say(self, text: str) -> None:
-        if self.live is not None:
-            self.live.console.print(text)
-        else:
-            print(text, file=self.err, flush=True)
-
-    def phase(self, text: str) -> None:
-        self.p.phase = text
-        self.say(f"== {text}")
-
-
 # -- the run -------------------------------------------------------------------------------------
 def _connector(o: DemoOptions) -> Connect:
     if o.mqtt is None:
@@ -298,7 +205,7 @@ def _baselines(sc: Scenario, ops: Sequence[Operation], planner: str) -> dict[str
 
 
 async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequence[OperatorClient],
-                           progress: _Progress, view: _View) -> dict[str, DemoOp]:
+                           progress: FleetProgress, view: FleetView) -> dict[str, DemoOp]:
     result: dict[str, DemoOp] = {}
 
     async def plan_all(c: OperatorClient, mine: Sequence[Operation]) -> None:
@@ -354,13 +261,13 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
         shutil.rmtree(out / sub, ignore_errors=True)  # a previous run's outputs in this folder
     (out / "tlogs").mkdir()
     (out / "missions").mkdir()
-    progress = _Progress(total=len(ops))
+    progress = FleetProgress(total=len(ops))
     stats: dict[str, Any] = {}
     live = bool(getattr(err, "isatty", lambda: False)()) if live is None else live
     g = sc.grid
     red = sc.zones == Zone.RED
     connect = _connector(o)
-    with _View(progress, err, live=live) as view:
+    with FleetView(progress, err, live=live) as view:
         async with contextlib.AsyncExitStack() as stack:
             # 1. the fleet (it boots while we plan)
             if o.connect:
@@ -417,6 +324,8 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             if planned:
                 view.phase("waiting for the vehicles' heartbeats")
                 sessions = await _sessions(routers, len(planned), stack)
+                for s in sessions:
+                    await _check_near(s, g)
                 limits = [await read_limits(s) for s in sessions]
                 for d, s, (lim, nav) in zip(planned, sessions, limits):
                     d.system_id = s.system_id
@@ -480,6 +389,20 @@ async def _sessions(routers: Sequence[MavRouter], count: int, stack: contextlib.
     for r, s in heard[:count]:
         sessions.append(await stack.enter_async_context(r.session(s, heartbeat_timeout_s=15.0)))
     return sessions
+
+
+async def _check_near(session: VehicleSession, grid: Any, *, margin_m: float = 1000.0) -> None:
+    """Refuse a vehicle that is far from the scenario's grid (a SITL started at its default home)."""
+    await session.request_streams(10.0)
+    async for p in session.positions(timeout=10.0):
+        e, n = grid.geodetic_to_enu([p.lat_deg, p.lon_deg, 0.0])[:2]
+        out = max(-e, e - grid.nx * grid.cell_m, -n, n - grid.ny * grid.cell_m, 0.0)
+        if out > margin_m:
+            o = grid.enu_to_geodetic([grid.nx * grid.cell_m / 2, grid.ny * grid.cell_m / 2, 0.0])
+            raise IoError(f"vehicle {session.system_id} is at {p.lat_deg:.5f}, {p.lon_deg:.5f}, {out / 1000:.1f} km "
+                          f"outside the scenario's grid; start it near {o[0]:.5f},{o[1]:.5f} (SITL: --home "
+                          f"{o[0]:.5f},{o[1]:.5f},0,0)")
+        return
 
 
 def _trajectory(d: DemoOp, sc: Scenario, red: np.ndarray, lim: VehicleLimits) -> Trajectory | None:

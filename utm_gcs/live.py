@@ -1,0 +1,112 @@
+"""The live view of a fleet in flight (``utm-gcs demo`` and ``utm-gcs fly``).
+
+A rich ``Live`` on a terminal, redrawn four times a second from the executor's reports: the phase,
+the counts of operations planned / airborne / completed / aborted, the plan time, the current
+maximum congestion of the airspace, and one row per vehicle (state, ζ − t, steps in cell, speed
+command, reason). Off a terminal, the same events as plain lines.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+import numpy as np
+
+from mission.airspace import Zone, congestion
+from utm_gcs.io.executor import FleetExecutor, FlightReport
+
+__all__ = ["FleetProgress", "FleetView"]
+
+
+@dataclass
+class FleetProgress:
+    phase: str = "starting"
+    total: int = 0
+    planned: int = 0
+    rejected: int = 0
+    executor: FleetExecutor | None = None
+    airspace: Any = None           # the ANSP replica's Airspace (for the current max congestion)
+    lines: list[str] = field(default_factory=list)
+
+    def counts(self) -> dict[str, int]:
+        reps = self.executor.reports if self.executor else []
+        return {"airborne": sum(r.status == "flying" for r in reps),
+                "completed": sum(r.status == "completed" for r in reps),
+                "aborted": sum(r.status == "aborted" for r in reps)}
+
+    def plan_time(self) -> float | None:
+        reps = self.executor.reports if self.executor else []
+        ts = [r.zeta[-1][0] for r in reps if r.zeta]
+        return max(ts) if ts else None
+
+    def max_kappa_now(self) -> float | None:
+        t = self.plan_time()
+        a = self.airspace
+        if t is None or a is None:
+            return None
+        s = int(np.clip(np.floor(a.grid.time_to_step(t)), 0, a.grid.n_steps - 1))
+        k = congestion(a.d[s], a.q[s], a.eps1, a.eps2)
+        free = a.zones[s] != Zone.RED
+        return float(k[free].max()) if free.any() else 0.0
+
+
+def _row(r: FlightReport) -> tuple[str, ...]:
+    lag = f"{r.zeta[-1][1] - r.zeta[-1][0]:+.1f}" if r.zeta else "–"
+    conf = f"{r.steps_in_cell}/{r.steps_total}" if r.steps_total else "–"
+    return (r.op_id, str(r.system_id), r.status, lag, conf, r.reason[:40])
+
+
+def _render(p: FleetProgress) -> Any:
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    c = p.counts()
+    t = p.plan_time()
+    k = p.max_kappa_now()
+    head = Text.assemble((f"{p.phase}", "bold"), f"   planned {p.planned}/{p.total}  rejected {p.rejected}  "
+                         f"airborne {c['airborne']}  completed {c['completed']}  aborted {c['aborted']}",
+                         f"   plan time {t:7.1f} s" if t is not None else "",
+                         f"   max κ now {k:.3f}" if k is not None else "")
+    if p.executor is None:
+        return head
+    table = Table(box=None, pad_edge=False)
+    for col in ("op", "sysid", "state", "ζ − t (s)", "steps in cell", "reason"):
+        table.add_column(col)
+    for r in p.executor.reports:
+        table.add_row(*_row(r), style={"completed": "green", "aborted": "red"}.get(r.status))
+    return Group(head, table)
+
+
+class FleetView:
+    """Rich live view on a terminal; plain lines otherwise."""
+
+    def __init__(self, progress: FleetProgress, err: TextIO, *, live: bool) -> None:
+        self.p = progress
+        self.err = err
+        self.live = None
+        if live:
+            from rich.console import Console
+            from rich.live import Live
+
+            self.live = Live(console=Console(file=err), refresh_per_second=4, get_renderable=lambda: _render(self.p))
+
+    def __enter__(self) -> FleetView:
+        if self.live is not None:
+            self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.live is not None:
+            self.live.__exit__(None, None, None)
+
+    def say(self, text: str) -> None:
+        if self.live is not None:
+            self.live.console.print(text)
+        else:
+            print(text, file=self.err, flush=True)
+
+    def phase(self, text: str) -> None:
+        self.p.phase = text
+        self.say(f"== {text}")
