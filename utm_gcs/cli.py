@@ -177,6 +177,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="URL",
                    help="fly external vehicles (e.g. ArduPilot SITL: tcp:127.0.0.1:5760) instead of the built-in "
                         "fleet; repeatable, one link per vehicle or one link carrying several")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set this vehicle parameter on every vehicle before flying (e.g. WPNAV_ACCEL=500 for "
+                        "the 5 s steps of fig2); repeatable")
     p.add_argument("--operators", type=int, default=3, help="number of operator clients (default 3)")
     p.add_argument("--planner", choices=("exact", "greedy"), default="exact")
     p.add_argument("--seed", type=int, default=None, help="re-seed the scenario's random operations")
@@ -195,7 +198,16 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.protocol.errors import ProtocolError
 
     password = args.password_file.read_text().splitlines()[0] if args.password_file else None
-    options = DemoOptions(scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
+    params = []
+    for text in args.param:
+        name, sep, value = text.partition("=")
+        try:
+            params.append((name.strip().upper(), float(value)))
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise UsageError(f"utm-gcs demo: --param wants NAME=VALUE with a number, got {text!r}")
+    options = DemoOptions(params=tuple(params), scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
                           mqtt=args.mqtt, password=password, connect=tuple(args.connect), out=args.out,
                           operators=args.operators, planner=args.planner, seed=args.seed, wind_m_s=args.wind,
                           noise_m_s2=args.noise, timeout_s=args.timeout)

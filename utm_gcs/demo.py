@@ -80,6 +80,7 @@ class DemoOptions:
     wind_m_s: float = 3.0
     noise_m_s2: float = 0.3
     timeout_s: float | None = None       # wall seconds for the flight phase
+    params: tuple[tuple[str, float], ...] = ()  # set on every vehicle before its limits are read
 
     def __post_init__(self) -> None:
         if self.vehicles is not None and self.vehicles < 1:
@@ -95,6 +96,7 @@ class DemoOptions:
         d = asdict(self)
         d["out"] = str(self.out)
         d["connect"] = list(self.connect)
+        d["params"] = dict(self.params)
         d.pop("password")
         return d
 
@@ -326,6 +328,10 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 sessions = await _sessions(routers, len(planned), stack)
                 for s in sessions:
                     await _check_near(s, g)
+                    for name, value in o.params:
+                        got = await s.param_set(name, value)
+                        if abs(got - value) > 1e-4 * max(1.0, abs(value)):
+                            raise IoError(f"vehicle {s.system_id} kept {name} at {got:g} (asked for {value:g})")
                 limits = [await read_limits(s) for s in sessions]
                 for d, s, (lim, nav) in zip(planned, sessions, limits):
                     d.system_id = s.system_id
