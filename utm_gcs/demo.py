@@ -269,6 +269,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     g = sc.grid
     red = sc.zones == Zone.RED
     connect = _connector(o)
+    failure: BaseException | None = None
     with FleetView(progress, err, live=live) as view:
         async with contextlib.AsyncExitStack() as stack:
             # 1. the fleet (it boots while we plan)
@@ -362,11 +363,18 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 progress.executor = ex
                 view.phase(f"flying {len(flights)} operation(s) in {o.mode.upper()} with the time-critical outer loop")
                 t_fly = time.monotonic()
-                reports = await ex.run(timeout=o.timeout_s)
+                try:
+                    await ex.run(timeout=o.timeout_s)
+                except (Exception, asyncio.CancelledError) as exc:  # keep what was flown: partial report
+                    failure = exc
+                    view.say(f"flight stopped: {_why(exc, o)}")
                 stats["flight_wall_s"] = time.monotonic() - t_fly
-                for r in reports:
+                for r in ex.reports:
                     d = demo_ops[r.op_id]
                     d.status, d.reason = r.status, r.reason
+                    if r.status not in ("completed", "aborted"):
+                        d.status, d.reason = "aborted", f"demo stopped before the end: {_why(failure, o)}"
+                        release(d.op_id, "aborted")
                     d.steps_total, d.steps_in_cell = r.steps_total, r.steps_in_cell
                     d.max_schedule_error_s = r.max_schedule_error_s
                     d.track = np.asarray(r.track, dtype=float).reshape(-1, 3)
@@ -379,8 +387,20 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
         stats["wall_s"] = time.monotonic() - wall0
         run = DemoRun(sc, list(demo_ops.values()), settings=o.to_dict(), baseline=baseline, stats=stats)
         write_report(run, out)
-        view.phase(f"done in {stats['wall_s']:.0f} s: {out / 'report.html'}")
+        view.phase(f"{'stopped' if failure else 'done'} in {stats['wall_s']:.0f} s: {out / 'report.html'}")
+    if isinstance(failure, TimeoutError):
+        raise IoError(f"{_why(failure, o)}; the partial report is in {out / 'report.html'}")
+    if failure is not None:
+        raise failure
     return run
+
+
+def _why(exc: BaseException | None, o: DemoOptions) -> str:
+    if isinstance(exc, TimeoutError):
+        return f"the flight did not finish within --timeout {o.timeout_s:g} s"
+    if isinstance(exc, asyncio.CancelledError):
+        return "interrupted"
+    return str(exc) or type(exc).__name__
 
 
 async def _sessions(routers: Sequence[MavRouter], count: int, stack: contextlib.AsyncExitStack) -> list[VehicleSession]:
