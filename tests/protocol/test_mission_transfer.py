@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from mission_link import Link
+from memlink import Link
 
 from utm_gcs.protocol import (
     MavCodec,

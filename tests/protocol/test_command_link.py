@@ -1,0 +1,183 @@
+"""Command/ack and liveness machines against vehicle-role counterparts over a faulty in-memory link.
+
+Each case scripts one fault (drop, duplicate, delay = reorder) on real MAVLink bytes and a fake
+clock, and checks what the GCS machine concludes and what the vehicle did.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+from memlink import Fault, Group, Link
+from vehicle_roles import CommandResponder, HeartbeatSource
+
+from utm_gcs.protocol import mavlink
+from utm_gcs.protocol.command import (CommandFailed, CommandResult, CommandSender, CommandState, CommandTimeout)
+from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
+
+ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+CALIBRATE = mavlink.MAV_CMD_PREFLIGHT_CALIBRATION
+FAILED = 4
+
+
+def _sent(link: Link, kind: str = "COMMAND_LONG") -> int:
+    return sum(1 for who, k in link.log if who == "gcs" and k == kind)
+
+
+def _arm(**kw: Any) -> CommandSender:
+    cmd = CommandSender(1, 1, ARM, 1, retry_s=1.0, retries=3, **kw)
+    cmd.start(0.0)
+    return cmd
+
+
+def test_dropped_command_is_retried_with_confirmation_and_acked_once_executed() -> None:
+    vehicle = CommandResponder()
+    cmd = _arm()
+    link = Link(cmd, vehicle, faults=(Fault("gcs", "COMMAND_LONG", 1),))
+    link.run(10.0)
+    assert cmd.state is CommandState.DONE and cmd.result is CommandResult.ACCEPTED
+    assert vehicle.executed == [(ARM, 1, pytest.approx(1.0))]  # only the retry got there
+    assert link.now == pytest.approx(1.05)
+
+
+@pytest.mark.parametrize(("dedupe", "runs"), [(False, 2), (True, 1)])
+def test_lost_ack_means_a_retry_the_vehicle_may_run_twice(dedupe: bool, runs: int) -> None:
+    # ArduPilot ignores `confirmation` (dedupe=False): the arm runs twice; harmless for idempotent
+    # commands, which is why the GCS retries only those it can repeat. The GCS sees one success.
+    vehicle = CommandResponder(dedupe=dedupe)
+    cmd = _arm()
+    link = Link(cmd, vehicle, faults=(Fault("vehicle", "COMMAND_ACK", 1),))
+    link.run(10.0)
+    assert cmd.state is CommandState.DONE and _sent(link) == 2
+    assert vehicle.executions(ARM) == runs
+    assert [c for _, c, _ in vehicle.executed] == [0, 1][:runs]
+
+
+def test_duplicate_acks_change_nothing_after_the_first() -> None:
+    vehicle = CommandResponder(results={ARM: FAILED})
+    cmd = _arm()
+    link = Link(cmd, vehicle, faults=(Fault("vehicle", "COMMAND_ACK", 1, "duplicate", 0.5),))
+    link.run(10.0)
+    assert isinstance(cmd.error, CommandFailed) and cmd.result is CommandResult.FAILED
+    error = cmd.error
+    for _ in range(40):  # the copy arrives 0.5 s later; the timer stays off and no retry goes out
+        link.step()
+    assert [k for who, k in link.log if who == "vehicle"] == ["COMMAND_ACK", "COMMAND_ACK"]
+    assert cmd.error is error and cmd.next_deadline() is None and _sent(link) == 1
+
+
+def test_a_stale_ack_for_another_command_is_ignored() -> None:
+    vehicle = CommandResponder(results={ARM: FAILED})
+    mode = CommandSender(1, 1, SET_MODE, 1, 4, retry_s=1.0)
+    mode.start(0.0)
+    # the first SET_MODE ack is held for 2 s: the retry's ack finishes SET_MODE at ~1.05 s
+    link = Link(mode, vehicle, faults=(Fault("vehicle", "COMMAND_ACK", 1, "delay", 2.0),
+                                       Fault("vehicle", "COMMAND_ACK", 3)))  # ARM's first ack is lost
+    link.run(10.0)
+    assert mode.state is CommandState.DONE and link.now == pytest.approx(1.05)
+    arm = CommandSender(1, 1, ARM, 1, retry_s=1.0)
+    arm.start(link.now)
+    link.gcs = arm
+    link.run(10.0)
+    # the stale SET_MODE ACCEPTED arrived at ~2.05 s while ARM waited; ARM kept waiting for its own
+    assert ("vehicle", "COMMAND_ACK") in link.log and vehicle.executions(ARM) == 2
+    assert isinstance(arm.error, CommandFailed) and arm.error.command == ARM
+    assert link.now > 2.05
+
+
+def test_an_ack_reordered_behind_a_later_command_still_finishes_its_own_command() -> None:
+    vehicle = CommandResponder(results={ARM: FAILED})
+    mode = CommandSender(1, 1, SET_MODE, 1, 4, retry_s=1.0)
+    arm = CommandSender(1, 1, ARM, 1, retry_s=1.0)
+    mode.start(0.0)
+    link = Link(Group(mode, arm), vehicle, faults=(Fault("vehicle", "COMMAND_ACK", 1, "delay", 0.6),))
+    link.step()
+    arm.start(link.now)
+    done_at: dict[str, float] = {}
+    while not link.gcs.finished and link.now < 5.0:
+        link.step()
+        for name, machine in (("mode", mode), ("arm", arm)):
+            if machine.finished:
+                done_at.setdefault(name, link.now)
+    assert done_at["arm"] < done_at["mode"] == pytest.approx(0.65)  # ARM's ack overtook SET_MODE's
+    assert mode.result is CommandResult.ACCEPTED and isinstance(arm.error, CommandFailed)
+    assert _sent(link) == 2  # the held ack came before the retry timer: nothing resent
+
+
+def test_in_progress_then_accepted_outlasts_the_retry_budget_without_resending() -> None:
+    vehicle = CommandResponder(slow={CALIBRATE: 3.0})
+    cmd = CommandSender(1, 1, CALIBRATE, retry_s=1.0, retries=1)  # would time out at 2 s unheard
+    cmd.start(0.0)
+    # an early IN_PROGRESS is held until after the final ACCEPTED: it must not reopen the command
+    link = Link(cmd, vehicle, faults=(Fault("vehicle", "COMMAND_ACK", 2, "delay", 3.5),))
+    link.run(10.0)
+    assert cmd.state is CommandState.DONE and cmd.result is CommandResult.ACCEPTED
+    assert link.now == pytest.approx(3.05, abs=0.06) and _sent(link) == 1 and vehicle.executions(CALIBRATE) == 1
+    assert 0 < cmd.progress < 100
+    for _ in range(40):
+        link.step()
+    assert cmd.state is CommandState.DONE and cmd.next_deadline() is None and _sent(link) == 1
+
+
+@pytest.mark.parametrize("lost", ["COMMAND_LONG", "COMMAND_ACK"])
+def test_deadline_exceeded_is_a_typed_error_naming_the_command(lost: str) -> None:
+    vehicle = CommandResponder()
+    cmd = _arm()
+    sender = "gcs" if lost == "COMMAND_LONG" else "vehicle"
+    link = Link(cmd, vehicle, faults=tuple(Fault(sender, lost, n) for n in range(1, 5)))
+    link.run(10.0)
+    assert isinstance(cmd.error, CommandTimeout) and isinstance(cmd.error, TimeoutError)
+    assert cmd.error.command == ARM and cmd.error.result is None
+    assert str(cmd.error).startswith("MAV_CMD_COMPONENT_ARM_DISARM: no COMMAND_ACK after 4 attempt(s)")
+    assert link.now == pytest.approx(4.0, abs=0.06)
+    # with every ack lost the vehicle armed four times yet the GCS must report failure
+    assert vehicle.executions(ARM) == (0 if lost == "COMMAND_LONG" else 4)
+
+
+# -- liveness -------------------------------------------------------------------------------------
+
+def _events(link: Link, monitor: LinkMonitor, until_s: float) -> list[PeerUp | PeerLost]:
+    link.run(until_s)
+    return monitor.pop_events()
+
+
+def test_one_dropped_heartbeat_inside_the_timeout_loses_nothing() -> None:
+    monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
+    monitor.start(0.0)
+    link = Link(monitor, HeartbeatSource(), faults=(Fault("vehicle", "HEARTBEAT", 3),))
+    events = _events(link, monitor, 10.0)
+    assert [type(e) for e in events] == [PeerUp] and monitor.is_alive(1)
+
+
+def test_duplicated_heartbeats_bring_the_peer_up_once() -> None:
+    monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
+    monitor.start(0.0)
+    faults = tuple(Fault("vehicle", "HEARTBEAT", n, "duplicate") for n in range(1, 6))
+    link = Link(monitor, HeartbeatSource(), faults=faults)
+    events = _events(link, monitor, 5.0)
+    assert sum(1 for who, k in link.log if who == "vehicle" and k == "HEARTBEAT") == 10
+    assert [type(e) for e in events] == [PeerUp]
+
+
+def test_three_lost_heartbeats_lose_the_peer_once_and_the_next_brings_it_back() -> None:
+    monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
+    monitor.start(0.0)
+    faults = tuple(Fault("vehicle", "HEARTBEAT", n) for n in (2, 3, 4))
+    link = Link(monitor, HeartbeatSource(), faults=faults)
+    events = _events(link, monitor, 6.0)
+    assert [type(e) for e in events] == [PeerUp, PeerLost, PeerUp]
+    lost = events[1]
+    assert isinstance(lost, PeerLost) and lost.silent_s == pytest.approx(3.0, abs=0.06)
+    assert lost.at_s == pytest.approx(3.05, abs=0.06) and events[2].at_s == pytest.approx(4.05, abs=0.06)
+
+
+def test_gcs_heartbeats_keep_a_one_second_cadence_at_the_vehicle_despite_a_delayed_one() -> None:
+    monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
+    monitor.start(0.0)
+    vehicle = HeartbeatSource()
+    link = Link(monitor, vehicle, faults=(Fault("gcs", "HEARTBEAT", 3, "delay", 1.5),))
+    link.run(5.5)
+    # sent at 0..5 s; the one from 2 s arrives at 3.5 s, behind the one from 3 s
+    assert vehicle.heard == pytest.approx([0.0, 1.0, 3.0, 3.5, 4.0, 5.0], abs=0.06)

@@ -1,0 +1,113 @@
+"""Minimal vehicle-role counterparts for the GCS command and liveness machines (tests only).
+
+vehicle_sim's autopilot answers commands inside a whole simulated vehicle (fleet arrays, modes,
+parameters); these are the bare protocol behaviour, so a test can count executions and script
+IN_PROGRESS. ArduPilot converts COMMAND_LONG to COMMAND_INT, which has no ``confirmation`` field,
+and runs it again [libraries/GCS_MAVLink/GCS_Common.cpp handle_command_long, as summarised in
+ardupilot-behaviour.md §6]: a retry after a lost ACK is executed twice. ``dedupe=True`` models a
+vehicle that honours ``confirmation`` instead: a repeat (confirmation > 0) of the command it last
+ran, with the same params, gets the same result again without running it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from utm_gcs.protocol import mavlink
+
+ACCEPTED, IN_PROGRESS = 0, 5
+
+
+@dataclass
+class CommandResponder:
+    """Answers COMMAND_LONG with COMMAND_ACK; ``results`` maps command id → MAV_RESULT (else ACCEPTED).
+
+    ``slow`` maps command id → seconds of work: the vehicle answers IN_PROGRESS at once and every
+    ``progress_every_s`` (progress 0..99), then the final result when the work is done.
+    """
+
+    own_system: int = 1
+    results: dict[int, int] = field(default_factory=dict)
+    slow: dict[int, float] = field(default_factory=dict)
+    dedupe: bool = False
+    progress_every_s: float = 0.5
+    executed: list[tuple[int, int, float]] = field(default_factory=list)  # (command, confirmation, now)
+    _out: list[Any] = field(default_factory=list)
+    _last: tuple[int, tuple[float, ...], int] | None = None  # (command, params, result)
+    _work: dict[int, tuple[float, float, Any]] = field(default_factory=dict)  # cmd -> (start, next report, msg)
+
+    def receive(self, msg: Any, now: float) -> None:
+        if msg.get_type() != "COMMAND_LONG" or msg.target_system not in (0, self.own_system):
+            return
+        cmd = int(msg.command)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        if self.dedupe and msg.confirmation > 0 and self._last is not None and self._last[:2] == (cmd, params):
+            self._ack(msg, cmd, self._last[2])
+            return
+        self.executed.append((cmd, int(msg.confirmation), now))
+        if cmd in self.slow:
+            if cmd not in self._work:
+                self._work[cmd] = (now, now + self.progress_every_s, msg)
+            self._ack(msg, cmd, IN_PROGRESS, self._progress(cmd, now))
+            return
+        result = self.results.get(cmd, ACCEPTED)
+        self._last = (cmd, params, result)
+        self._ack(msg, cmd, result)
+
+    def next_deadline(self) -> float | None:
+        return min((w[1] for w in self._work.values()), default=None)
+
+    def handle_timeout(self, now: float) -> None:
+        for cmd, (start, due, msg) in list(self._work.items()):
+            if now < due:
+                continue
+            if now >= start + self.slow[cmd]:
+                del self._work[cmd]
+                self._ack(msg, cmd, self.results.get(cmd, ACCEPTED), 100)
+            else:
+                self._work[cmd] = (start, due + self.progress_every_s, msg)
+                self._ack(msg, cmd, IN_PROGRESS, self._progress(cmd, now))
+
+    def pop_outgoing(self) -> list[Any]:
+        out, self._out = self._out, []
+        return out
+
+    def executions(self, command: int) -> int:
+        return sum(1 for c, _, _ in self.executed if c == command)
+
+    def _progress(self, cmd: int, now: float) -> int:
+        return min(99, int(100 * (now - self._work[cmd][0]) / self.slow[cmd]))
+
+    def _ack(self, msg: Any, command: int, result: int, progress: int = 0) -> None:
+        self._out.append(mavlink.MAVLink_command_ack_message(command, result, progress, 0, msg.get_srcSystem(),
+                                                             msg.get_srcComponent()))
+
+
+@dataclass
+class HeartbeatSource:
+    """A vehicle that sends HEARTBEAT every ``period_s`` (from t = 0) and records the GCS's ones."""
+
+    own_system: int = 1
+    period_s: float = 1.0
+    silent: bool = False
+    heard: list[float] = field(default_factory=list)
+    _next: float = 0.0
+    _out: list[Any] = field(default_factory=list)
+
+    def receive(self, msg: Any, now: float) -> None:
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 255:
+            self.heard.append(now)
+
+    def next_deadline(self) -> float:
+        return self._next
+
+    def handle_timeout(self, now: float) -> None:
+        while self._next <= now:
+            self._next = round(self._next + self.period_s, 9)
+        if not self.silent:
+            self._out.append(mavlink.MAVLink_heartbeat_message(2, 3, 81, 0, 3, 3))
+
+    def pop_outgoing(self) -> list[Any]:
+        out, self._out = self._out, []
+        return out
