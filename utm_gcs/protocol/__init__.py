@@ -1,7 +1,7 @@
 """utm_gcs.protocol: sans-I/O MAVLink shared by the ground station and the simulator.
 
 - :class:`MavCodec`: datagram → list of messages, message → bytes (pymavlink's ardupilotmega
-  dialect, MAVLink 2).
+  dialect, MAVLink 2), optionally signed with a :class:`LinkSigning` key per link.
 - :class:`MissionItem`: one mission item as a frozen value.
 - Mission transfer: :class:`MissionServer` (vehicle role), :class:`MissionUploader`,
   :class:`MissionDownloader`, :class:`MissionClearer` (GCS role).
@@ -13,7 +13,7 @@
 - Errors: :class:`ProtocolError` and the :class:`MissionError` family, one per MISSION_ACK result.
 """
 
-from utm_gcs.protocol.codec import MavCodec, mavlink
+from utm_gcs.protocol.codec import LinkSigning, MavCodec, SigningCounts, mavlink, signing_timestamp
 from utm_gcs.protocol.command import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandResult,
                                       CommandSender, CommandTimeout, CommandUnsupported, command_name)
 from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
@@ -79,6 +79,9 @@ __all__ = [
     "to_qgc_plan",
     "to_wpl",
     "MavCodec",
+    "LinkSigning",
+    "SigningCounts",
+    "signing_timestamp",
     "MissionCancelled",
     "MissionCleared",
     "MissionClearer",
