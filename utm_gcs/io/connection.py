@@ -17,6 +17,13 @@ message addressed to a system to that address (or to every peer when the target 
 Every message in and out can be written to a telemetry log in pymavlink's tlog format (each
 frame preceded by a big-endian 64-bit microsecond UNIX timestamp), which MAVExplorer and
 ``mavlogdump.py`` read.
+
+MAVLink 2 signing is optional, one secret key per connection (``signing_key=``, 32 bytes; see
+:func:`parse_signing_key` for the ``HEX`` / ``@FILE`` text form a command line takes). With a key,
+everything sent is signed and incoming frames without a good signature are dropped (RADIO_STATUS
+excepted) and counted in :attr:`MavlinkConnection.signing_counts`. The vehicle must hold the same
+key: ArduPilot takes it from a GCS with MAVProxy's ``signing setup PASSPHRASE`` (the key is the
+SHA-256 of the passphrase) or a SETUP_SIGNING message, and stores it across reboots.
 """
 
 from __future__ import annotations
@@ -33,10 +40,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from utm_gcs.protocol import MavCodec
+from utm_gcs.protocol import LinkSigning, MavCodec, SigningCounts, signing_timestamp
 
 __all__ = ["ConnectionSpec", "ConnectionError_", "ConnectionStringError", "LinkClosed", "MavlinkConnection",
-           "parse_connection", "IoError", "IoTimeout"]
+           "parse_connection", "parse_signing_key", "IoError", "IoTimeout"]
 
 
 class IoError(Exception):
@@ -113,6 +120,36 @@ def parse_connection(text: str) -> ConnectionSpec:
     return ConnectionSpec("serial", device=device, baud=rate)
 
 
+def parse_signing_key(text: str) -> bytes:
+    """The 32-byte MAVLink signing key written as 64 hex digits, or ``@FILE`` holding either
+    64 hex digits (surrounding whitespace ignored) or the 32 raw bytes.
+
+    A MAVProxy passphrase becomes its key as ``hashlib.sha256(passphrase.encode()).hexdigest()``.
+
+    Examples
+    --------
+    >>> parse_signing_key("00" * 31 + "ff")[-1]
+    255
+    """
+    if text.startswith("@"):
+        path = Path(text[1:])
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise ValueError(f"signing key file {str(path)!r}: {exc.strerror or exc}") from None
+        if len(raw) == 32:
+            return raw
+        try:
+            return parse_signing_key(raw.decode("ascii").strip())
+        except (UnicodeDecodeError, ValueError):
+            raise ValueError(f"signing key file {str(path)!r}: expected 32 raw bytes or 64 hex digits, "
+                             f"got {len(raw)} bytes") from None
+    hexdigits = text.strip()
+    if len(hexdigits) != 64 or not re.fullmatch(r"[0-9A-Fa-f]*", hexdigits):
+        raise ValueError(f"a signing key is 64 hex digits (32 bytes) or @FILE, got {len(hexdigits)} characters")
+    return bytes.fromhex(hexdigits)
+
+
 class _Tlog:
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -153,12 +190,21 @@ class MavlinkConnection:
         The ids this end stamps on what it sends (a GCS is 255/190 by convention).
     tlog : path or None
         Append every frame in and out to this tlog.
+    signing_key : bytes or None
+        32-byte MAVLink 2 signing key: sign what is sent, drop what arrives without a good
+        signature (see the module docstring). None: no signing.
+    signing_link_id : int
+        Link id stamped on this end's signatures (0..255).
     """
 
     def __init__(self, spec: ConnectionSpec | str, *, system_id: int = 255, component_id: int = 190,
-                 tlog: str | Path | None = None) -> None:
+                 tlog: str | Path | None = None, signing_key: bytes | None = None,
+                 signing_link_id: int = 0) -> None:
         self.spec = parse_connection(spec) if isinstance(spec, str) else spec
-        self._tx = MavCodec(system_id, component_id)
+        self._signing = (None if signing_key is None else
+                         LinkSigning(signing_key, link_id=signing_link_id,
+                                     initial_timestamp=signing_timestamp(time.time())))
+        self._tx = MavCodec(system_id, component_id, signing=self._signing)
         self._queue: asyncio.Queue[Any] = asyncio.Queue()
         self._peers: dict[int, Any] = {}
         self._tlog_path = Path(tlog) if tlog is not None else None
@@ -256,7 +302,7 @@ class MavlinkConnection:
             os.close(fd)
             raise OSError(errno.EINVAL, f"cannot configure serial port: {exc}") from exc
         self._fd = fd
-        codec = MavCodec(255, 0, datagram_mode=False)
+        codec = MavCodec(255, 0, datagram_mode=False, signing=self._signing)
 
         def readable() -> None:
             try:
@@ -275,7 +321,7 @@ class MavlinkConnection:
     # -- TCP ------------------------------------------------------------------------------------
     def _adopt(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._writers.add(writer)
-        codec = MavCodec(255, 0, datagram_mode=False)
+        codec = MavCodec(255, 0, datagram_mode=False, signing=self._signing)
 
         async def pump() -> None:
             try:
@@ -303,7 +349,10 @@ class MavlinkConnection:
             self._queue.put_nowait(msg)
 
     def _rx_codec(self) -> MavCodec:
-        return self._stream_codecs.setdefault(0, MavCodec(255, 0))
+        codec = self._stream_codecs.get(0)
+        if codec is None:
+            codec = self._stream_codecs[0] = MavCodec(255, 0, signing=self._signing)
+        return codec
 
     def _closed(self) -> None:
         if self._open:
@@ -316,10 +365,17 @@ class MavlinkConnection:
         """System ids heard on this connection, in the order first heard."""
         return list(self._peers)
 
+    @property
+    def signing_counts(self) -> SigningCounts | None:
+        """Signing outcomes so far (frames rejected, unsigned accepted...), None without a key."""
+        return None if self._signing is None else self._signing.counts
+
     def send(self, msg: Any, target_system: int | None = None) -> None:
         """Encode and send ``msg`` to ``target_system`` (or to every peer when None or 0)."""
         if not self._open:
             raise LinkClosed(f"{self.spec}: connection is closed")
+        if self._signing is not None:  # keep the signing clock near wall time, as MAVLink asks
+            self._signing.advance(signing_timestamp(time.time()))
         frame = self._tx.encode(msg)
         if self._tlog is not None:
             self._tlog.write(frame)
