@@ -181,3 +181,44 @@ def test_gcs_heartbeats_keep_a_one_second_cadence_at_the_vehicle_despite_a_delay
     link.run(5.5)
     # sent at 0..5 s; the one from 2 s arrives at 3.5 s, behind the one from 3 s
     assert vehicle.heard == pytest.approx([0.0, 1.0, 3.0, 3.5, 4.0, 5.0], abs=0.06)
+
+
+def _gaps(times: list[float], after_s: float) -> list[float]:
+    later = [t for t in times if t >= after_s]
+    return [b - a for a, b in zip(later, later[1:])]
+
+
+@pytest.mark.parametrize("stream_s", [None, 0.1])  # heartbeat rate only, or time_boot_ms too
+def test_gcs_heartbeat_follows_a_vehicle_clock_running_eight_times_faster(stream_s: float | None) -> None:
+    monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
+    monitor.start(0.0)
+    vehicle = HeartbeatSource(time_scale=8.0, stream_s=stream_s)
+    link = Link(monitor, vehicle, tick_s=0.01)
+    link.run(4.0)
+    assert monitor.time_scale == pytest.approx(8.0, rel=0.1)
+    gaps = _gaps(vehicle.heard, after_s=1.0)
+    assert len(gaps) >= 20 and max(gaps) * 8.0 <= 1.0 + 0.1  # one per vehicle second (± a tick)
+
+
+def test_a_fixed_time_scale_or_a_real_time_vehicle_keeps_one_heartbeat_per_second() -> None:
+    for monitor, scale in ((LinkMonitor(period_s=1.0, time_scale=1.0), 8.0), (LinkMonitor(period_s=1.0), 1.0)):
+        monitor.start(0.0)
+        vehicle = HeartbeatSource(time_scale=scale, stream_s=0.1)
+        Link(monitor, vehicle, tick_s=0.01).run(4.5)
+        assert monitor.time_scale == pytest.approx(1.0, abs=0.05)
+        assert _gaps(vehicle.heard, after_s=0.0) == pytest.approx([1.0] * 4, abs=0.02)
+
+
+def test_a_slower_vehicle_never_slows_the_heartbeat_below_one_per_second_and_a_reboot_resets() -> None:
+    monitor = LinkMonitor(period_s=1.0, max_time_scale=20.0)
+    monitor.start(0.0)
+    vehicle = HeartbeatSource(time_scale=0.5, stream_s=0.1)
+    link = Link(monitor, vehicle, tick_s=0.01)
+    link.run(3.0)
+    assert monitor.time_scale == 1.0
+    vehicle.time_scale, vehicle.booted_at = 4.0, link.now  # rebooted as a faster sim: time_boot_ms restarts
+    link.run(3.5)
+    assert monitor.time_scale == pytest.approx(4.0, rel=0.05)  # pre-reboot samples were dropped
+    vehicle.time_scale = 100.0
+    link.run(6.0)
+    assert monitor.time_scale == 20.0  # clipped at max_time_scale

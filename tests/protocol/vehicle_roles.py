@@ -86,13 +86,19 @@ class CommandResponder:
 
 @dataclass
 class HeartbeatSource:
-    """A vehicle that sends HEARTBEAT every ``period_s`` (from t = 0) and records the GCS's ones."""
+    """A vehicle whose clock runs ``time_scale`` × the link's: HEARTBEAT every ``period_s`` of its own
+    time (from t = 0), ATTITUDE with its ``time_boot_ms`` every ``stream_s`` of link time if set;
+    records when it hears the GCS's heartbeats."""
 
     own_system: int = 1
     period_s: float = 1.0
+    time_scale: float = 1.0
+    stream_s: float | None = None
     silent: bool = False
+    booted_at: float = 0.0  # link time its time_boot_ms counts from
     heard: list[float] = field(default_factory=list)
     _next: float = 0.0
+    _next_stream: float = 0.0
     _out: list[Any] = field(default_factory=list)
 
     def receive(self, msg: Any, now: float) -> None:
@@ -100,13 +106,18 @@ class HeartbeatSource:
             self.heard.append(now)
 
     def next_deadline(self) -> float:
-        return self._next
+        return self._next if self.stream_s is None else min(self._next, self._next_stream)
 
     def handle_timeout(self, now: float) -> None:
-        while self._next <= now:
-            self._next = round(self._next + self.period_s, 9)
-        if not self.silent:
-            self._out.append(mavlink.MAVLink_heartbeat_message(2, 3, 81, 0, 3, 3))
+        if now >= self._next:
+            while self._next <= now:
+                self._next = round(self._next + self.period_s / self.time_scale, 9)
+            if not self.silent:
+                self._out.append(mavlink.MAVLink_heartbeat_message(2, 3, 81, 0, 3, 3))
+        if self.stream_s is not None and now >= self._next_stream:
+            self._next_stream = round(now + self.stream_s, 9)
+            if not self.silent:
+                self._out.append(mavlink.MAVLink_attitude_message(round((now - self.booted_at) * self.time_scale * 1e3), 0, 0, 0, 0, 0, 0))
 
     def pop_outgoing(self) -> list[Any]:
         out, self._out = self._out, []

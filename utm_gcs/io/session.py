@@ -6,6 +6,10 @@ Theory of operation
 whole fleet). A reader task hands each message to the inbox of the session for its source system
 and to a :class:`~utm_gcs.protocol.LinkMonitor`; a ticker sends the GCS heartbeat (1 Hz, which
 ArduPilot's GCS failsafe counts) and declares a system lost after ``link_timeout_s`` of silence.
+The heartbeat period is in *vehicle* seconds: the monitor measures how fast the vehicles' clocks
+run against the event loop's (``time_boot_ms``, else their own heartbeat rate), so a simulator at
+speed-up 8 gets 8 heartbeats per wall second and its FS_GCS_TIMEOUT (5 s) is not tripped;
+``time_scale=`` fixes the ratio instead. ``link_timeout_s`` stays in wall seconds.
 
 :class:`VehicleSession` is the async face of one vehicle. It keeps the latest HEARTBEAT,
 GLOBAL_POSITION_INT, HOME_POSITION and STATUSTEXTs, and runs the sans-I/O protocol machines
@@ -71,12 +75,23 @@ class Position:
 
 
 class MavRouter:
-    """One MAVLink connection shared by many :class:`VehicleSession` objects (async context manager)."""
+    """One MAVLink connection shared by many :class:`VehicleSession` objects (async context manager).
+
+    Parameters
+    ----------
+    connection : MavlinkConnection
+    heartbeat_period_s : float or None
+        GCS heartbeat period in vehicle seconds (None: send none).
+    link_timeout_s : float
+        Wall seconds of silence after which a vehicle is lost.
+    time_scale : float or None
+        Vehicle seconds per wall second; None measures it from the vehicles (module notes).
+    """
 
     def __init__(self, connection: MavlinkConnection, *, heartbeat_period_s: float | None = 1.0,
-                 link_timeout_s: float = 3.0) -> None:
+                 link_timeout_s: float = 3.0, time_scale: float | None = None) -> None:
         self.connection = connection
-        self.monitor = LinkMonitor(timeout_s=link_timeout_s, period_s=heartbeat_period_s)
+        self.monitor = LinkMonitor(timeout_s=link_timeout_s, period_s=heartbeat_period_s, time_scale=time_scale)
         self._sessions: dict[int, VehicleSession] = {}
         self._heard: asyncio.Event | None = None
         self._tasks: list[asyncio.Task[None]] = []
