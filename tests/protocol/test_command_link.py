@@ -6,6 +6,7 @@ clock, and checks what the GCS machine concludes and what the vehicle did.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import pytest
@@ -13,7 +14,7 @@ from memlink import Fault, Group, Link
 from vehicle_roles import CommandResponder, HeartbeatSource
 
 from utm_gcs.protocol import mavlink
-from utm_gcs.protocol.command import (CommandFailed, CommandResult, CommandSender, CommandState, CommandTimeout)
+from utm_gcs.protocol.command import CommandFailed, CommandResult, CommandSender, CommandState, CommandTimeout
 from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
 
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -185,7 +186,7 @@ def test_gcs_heartbeats_keep_a_one_second_cadence_at_the_vehicle_despite_a_delay
 
 def _gaps(times: list[float], after_s: float) -> list[float]:
     later = [t for t in times if t >= after_s]
-    return [b - a for a, b in zip(later, later[1:])]
+    return [b - a for a, b in itertools.pairwise(later)]
 
 
 @pytest.mark.parametrize("stream_s", [None, 0.1])  # heartbeat rate only, or time_boot_ms too

@@ -20,7 +20,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["MavCodec", "LinkSigning", "SigningCounts", "signing_timestamp", "mavlink"]
+__all__ = ["LinkSigning", "MavCodec", "SigningCounts", "mavlink", "signing_timestamp"]
 
 _IGNORED_TYPES = ("BAD_DATA",)
 _REJECTED = "Invalid signature"  # pymavlink's BAD_DATA reason when signing refuses a frame
