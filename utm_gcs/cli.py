@@ -180,6 +180,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set this vehicle parameter on every vehicle before flying (e.g. WPNAV_ACCEL=500 for "
                         "the 5 s steps of fig2); repeatable")
+    p.add_argument("--signing-key", default=None, metavar="HEX|@FILE",
+                   help="MAVLink 2 signing key of the --connect links: 64 hex digits, or @FILE holding them "
+                        "(or the 32 raw bytes)")
     p.add_argument("--operators", type=int, default=3, help="number of operator clients (default 3)")
     p.add_argument("--planner", choices=("exact", "greedy"), default="exact")
     p.add_argument("--seed", type=int, default=None, help="re-seed the scenario's random operations")
@@ -207,7 +210,15 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
             sep = ""
         if not sep or not name.strip():
             raise UsageError(f"utm-gcs demo: --param wants NAME=VALUE with a number, got {text!r}")
-    options = DemoOptions(params=tuple(params), scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
+    key = None
+    if args.signing_key is not None:
+        from utm_gcs.io.connection import parse_signing_key
+
+        try:
+            key = parse_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise UsageError(f"utm-gcs demo: --signing-key: {exc}") from None
+    options = DemoOptions(params=tuple(params), signing_key=key, scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
                           mqtt=args.mqtt, password=password, connect=tuple(args.connect), out=args.out,
                           operators=args.operators, planner=args.planner, seed=args.seed, wind_m_s=args.wind,
                           noise_m_s2=args.noise, timeout_s=args.timeout)

@@ -81,6 +81,7 @@ class DemoOptions:
     noise_m_s2: float = 0.3
     timeout_s: float | None = None       # wall seconds for the flight phase
     params: tuple[tuple[str, float], ...] = ()  # set on every vehicle before its limits are read
+    signing_key: bytes | None = None     # MAVLink 2 signing on the --connect links
 
     def __post_init__(self) -> None:
         if self.vehicles is not None and self.vehicles < 1:
@@ -91,6 +92,8 @@ class DemoOptions:
             raise MissionError(f"--mode must be auto or guided, got {self.mode!r}")
         if self.operators < 1:
             raise MissionError(f"--operators must be at least 1, got {self.operators}")
+        if self.signing_key is not None and not self.connect:
+            raise MissionError("--signing-key signs the --connect links; the built-in vehicle-sim does not sign")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -98,6 +101,7 @@ class DemoOptions:
         d["connect"] = list(self.connect)
         d["params"] = dict(self.params)
         d.pop("password")
+        d["signing"] = d.pop("signing_key") is not None
         return d
 
 
@@ -286,7 +290,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                      for n in range(len(urls))]
             routers = []
             for url, tlog in zip(urls, tlogs):
-                conn = await stack.enter_async_context(MavlinkConnection(url, tlog=tlog))
+                conn = await stack.enter_async_context(MavlinkConnection(url, tlog=tlog, signing_key=o.signing_key))
                 routers.append(await stack.enter_async_context(MavRouter(conn)))
             # 2. the ANSP and the operators
             view.phase("ANSP up; operators planning on the RFTT cost map")
