@@ -424,7 +424,9 @@ async def _sessions(routers: Sequence[MavRouter], count: int, stack: contextlib.
 async def _check_near(session: VehicleSession, grid: Any, *, margin_m: float = 1000.0) -> None:
     """Refuse a vehicle that is far from the scenario's grid (a SITL started at its default home)."""
     await session.request_streams(10.0)
-    async for p in session.positions(timeout=10.0):
+    async for p in session.positions(timeout=30.0):
+        if p.lat_deg == 0.0 and p.lon_deg == 0.0:  # ArduPilot sends 0, 0 until its EKF has an origin
+            continue
         e, n = grid.geodetic_to_enu([p.lat_deg, p.lon_deg, 0.0])[:2]
         out = max(-e, e - grid.nx * grid.cell_m, -n, n - grid.ny * grid.cell_m, 0.0)
         if out > margin_m:
