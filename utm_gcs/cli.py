@@ -171,6 +171,8 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, default=Path("flight.jsonl"), help="flight log (JSON lines)")
     p.add_argument("--tlog", type=Path, default=Path("flight.tlog"), help="MAVLink telemetry log")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds of flying")
+    p.add_argument("--mode", choices=("guided", "auto"), default="guided",
+                   help="guided: stream setpoints (default); auto: upload missions, loop corrects speed")
     p.set_defaults(handler=_fly)
 
 

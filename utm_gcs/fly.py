@@ -1,8 +1,10 @@
-"""``utm-gcs fly``: fly the operations of a plans.json on connected vehicles (GUIDED, outer loop).
+"""``utm-gcs fly``: fly the operations of a plans.json on connected vehicles (GUIDED or AUTO, outer loop).
 
 The scenario named in plans.json (a shipped name or the file it was planned from) gives the grid
 and the red cells; each vehicle's WPNAV_SPEED/WPNAV_ACCEL (or WP_SPD/WP_ACC on 2026 firmware) are
 read first, and a plan that the vehicle cannot fly within them is refused with the segment named.
+``--mode auto`` uploads each operation as an AUTO mission (``utm_gcs.protocol.plan_mission``) and
+corrects its speed with DO_CHANGE_SPEED; ``guided`` (the default) streams setpoints.
 Operations go to system ids in order (``--sysid`` overrides). Every event (started, completed,
 aborted) and each flight's report go to a JSON-lines log; every MAVLink message to a tlog.
 """
@@ -59,7 +61,7 @@ async def _limits(session: Any) -> VehicleLimits:
 
 async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),
                     log_path: Path, tlog_path: Path | None, out: TextIO, timeout_s: float | None = None,
-                    options: FlightOptions | None = None) -> list[dict[str, Any]]:
+                    options: FlightOptions | None = None, mode: str = "guided") -> list[dict[str, Any]]:
     """Fly the planned operations; returns the flight reports as dicts."""
     doc, ops = read_plans(plans_path, op_ids)
     sc = load_scenario(doc["scenario"])
@@ -67,7 +69,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
     ids = list(sysids) or list(range(1, len(ops) + 1))
     if len(ids) != len(ops):
         raise MissionError(f"--sysid names {len(ids)} vehicles for {len(ops)} operations")
-    options = options or FlightOptions(alt_m=sc.alt_m)
+    options = options or FlightOptions(mode=mode, alt_m=sc.alt_m)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with log_path.open("w") as log:
         def on_event(e: ExecutorEvent) -> None:
@@ -94,7 +96,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
                 params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
                 adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
                 print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
-                ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event)
+                ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)
                 reports = await ex.run(timeout=timeout_s)
             finally:
                 for s in sessions:
@@ -110,4 +112,5 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
 
 def run_fly(args: Any, out: TextIO) -> list[dict[str, Any]]:
     return asyncio.run(fly_plans(args.plans, args.connect, op_ids=args.op or (), sysids=args.sysid or (),
-                                 log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout))
+                                 log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout,
+                                 mode=args.mode))

@@ -1,4 +1,5 @@
-"""Flying the fig1 plans with the time-critical outer loop: 4 simulated copters over real UDP."""
+"""Flying the fig1 plans with the time-critical outer loop: 4 simulated copters over real UDP, in GUIDED
+(streamed setpoints) and in AUTO (uploaded missions, DO_CHANGE_SPEED from the loop)."""
 
 from __future__ import annotations
 
@@ -27,11 +28,11 @@ def _fig1():
     red = sc.zones == Zone.RED
     vehicle = VehicleLimits()
     trajs = [build_trajectory(p.cells, sc.grid, red, limits=DesignLimits.from_vehicle(vehicle)) for p in plans]
-    return sc, plans, trajs, vehicle
+    return sc, plans, trajs, vehicle, red
 
 
 async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] | None = None, theta_s: float = 10.0):
-    sc, plans, trajs, vehicle = _fig1()
+    sc, plans, trajs, vehicle, red = _fig1()
     g = sc.grid
     config = SimConfig(count=len(plans), home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), seed=3, wind_m_s=wind,
                        wind_from_deg=250.0, gust_m_s=wind / 4, noise_m_s2=noise, vehicle=VehicleConfig(boot_s=1.0))
@@ -45,7 +46,8 @@ async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] 
             flights = [Flight(p.op_id, p.cells, t, s) for p, t, s in zip(plans, trajs, sessions)]
             params = ControllerParams.for_vehicle(vehicle, theta_s=theta_s)
             adj = neighbour_matrix([p.cells for p in plans], r_cells=2, m_steps=2)
-            ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=events.append)
+            ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=events.append,
+                               red=red)
             if hold is not None:
                 sysid, seconds = hold
                 orig = ex._emit
@@ -60,11 +62,29 @@ async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] 
         finally:
             for s in sessions:
                 await s.__aexit__(None, None, None)
-    return reports, events, plans
+    return reports, events, plans, ex
 
 
 async def test_guided_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
-    reports, events, plans = await _fly("guided", wind=3.0, noise=0.3)
+    reports, events, plans, _ = await _fly("guided", wind=3.0, noise=0.3)
+    _assert_all_flew_their_cells(reports, events, plans)
+
+
+async def test_auto_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
+    reports, events, plans, ex = await _fly("auto", wind=3.0, noise=0.3)
+    _assert_all_flew_their_cells(reports, events, plans)
+    for rep, flight, mission in zip(reports, ex.flights, ex.missions):
+        assert mission is not None
+        # the loop corrected the speed, within its rate limit (≤ 2 per second of plan time) and without refusals
+        assert 0 < rep.speed_commands <= 2 * (plan_s := float(flight.trajectory.end_s - flight.trajectory.start_s))
+        assert rep.speed_rejected == 0
+        # the vehicle flew its uploaded mission: AUTO, past the waypoints, towards the final LAND
+        v = flight.session
+        assert v.mode == "AUTO"
+        assert set(mission.waypoint_seq[:-1].tolist()) <= set(v.items_reached), (v.items_reached, plan_s)
+
+
+def _assert_all_flew_their_cells(reports, events, plans) -> None:
     for rep, plan in zip(reports, plans):
         assert rep.status == "completed", rep
         assert rep.steps_total == plan.n_steps
@@ -75,8 +95,10 @@ async def test_guided_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
         assert (EventKind.STARTED, plan.op_id) in kinds and (EventKind.COMPLETED, plan.op_id) in kinds
 
 
-async def test_a_stuck_vehicle_is_aborted_and_reported() -> None:
-    reports, events, plans = await _fly("guided", wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
+@pytest.mark.parametrize("mode", ["guided", "auto"])
+async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str) -> None:
+    reports, events, plans, ex = await _fly(mode, wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
+    assert ex.flights[1].session.mode == "LOITER"  # the abort action took it out of AUTO/GUIDED
     stuck = reports[1]
     assert stuck.status == "aborted" and "abort rule (9)" in stuck.reason
     aborted = [e for e in events if e.kind is EventKind.ABORTED]
@@ -87,7 +109,7 @@ async def test_a_stuck_vehicle_is_aborted_and_reported() -> None:
 
 
 async def test_link_loss_mid_flight_becomes_an_abort_event() -> None:
-    sc, plans, trajs, vehicle = _fig1()
+    sc, plans, trajs, vehicle, _ = _fig1()
     g = sc.grid
     config = SimConfig(count=1, home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), vehicle=VehicleConfig(boot_s=1.0))
     sim = SimRunner(config, speedup=8, udp=("127.0.0.1", 0), shared=True)

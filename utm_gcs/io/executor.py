@@ -7,6 +7,7 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 
 1. **Prepare** every vehicle: GUIDED, arm, take off to the flight layer, fly to the centre of
    its start cell and hold there (these legs come before the plan starts and are not part of it).
+   In AUTO the mission is built and uploaded first, and waypoint 0 made current (see "AUTO").
 2. **Anchor the plan clock** on the vehicles' own clocks (design.md): at one instant each
    vehicle's ``time_boot_ms`` is tied to plan time ``min(t_i^0) − lead_s``; from then on
    ``t = anchor + (time_boot − time_boot_at_anchor)``. A simulator at 10× runs the loop 10× faster
@@ -14,15 +15,47 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 3. **Outer loop** on that clock, at ``rate_hz`` of plan time, driven by the vehicles' position
    telemetry: the :class:`~mission.timecritical.TimeCriticalController` steps every operation with
    the measured positions (the neighbour term couples them), and the ground station sends
-   ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED). AUTO (a mission from
-   ``utm_gcs.protocol.plan_mission`` with ``DO_CHANGE_SPEED`` ``ζ̇‖p'(ζ)‖`` from the loop) is not built
-   yet, so FlightOptions refuses ``mode="auto"``.
+   ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED), or corrects the
+   mission's speed with ``DO_CHANGE_SPEED`` (AUTO, below).
 4. **Conformance**: at every plan step t_j of an operation, the first position at or after t_j
    is checked against the reserved cell x_j.
+   A completed operation is watched until its last step time has passed, so every step counts.
 5. **Endings**: an operation whose ζ reaches its end is *completed* (the vehicle then lands, or
-   RTLs); one that breaks (9) is *aborted* (LOITER or RTL, configurable); a vehicle whose link
-   is lost is *aborted* with that reason. Each ending is reported through ``on_event`` as an
-   :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
+   RTLs; in AUTO the mission's own last item, LAND or RTL, does it, and LOITER is a mode change);
+   one that breaks (9) is *aborted* (LOITER or RTL, configurable: a mode change, so it leaves AUTO
+   too); a vehicle whose link is lost is *aborted* with that reason. Each ending is reported
+   through ``on_event`` as an :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
+
+AUTO
+----
+The mission is :func:`~utm_gcs.protocol.plan_mission.build_mission` of the trajectory, checked
+against ``red``, for the vehicle's own WPNAV_SPEED and WPNAV_RADIUS (read after setting
+``FlightOptions.wpnav_params``, if any): straight legs between cell centres at the turns, each
+leg's planned speed as a DO_CHANGE_SPEED item, LAND (or RTL) at the end. After the GUIDED
+preparation, DO_SET_MISSION_CURRENT makes waypoint 0 (the start cell, where the vehicle holds) the
+resume point; at ``t_i^0 − auto_start_lead_s`` of plan time the loop switches to AUTO, and the
+mission starts at once in the air (ardupilot-behaviour.md §3): the leg to waypoint 0 has length 0,
+so the vehicle leaves its start cell then. The lead (1 s) pays for the jerk-limited start: from
+the hover ArduCopter needs about ``2·sqrt(v/WPNAV_JERK)`` ≈ 3 s to reach 2 m/s, half of it lost.
+
+Open loop the vehicle falls behind: it slows into every corner and accelerates out with WPNAV_JERK
+(and wind and noise add up); on fig1 (10 s steps, wind 3 m/s, noise 0.3) it was 7-10 s late at the
+end and 56-68 % of its steps in the reserved cell. The outer loop speeds it up: on every tick of
+an active operation it asks for
+
+    v = ζ̇ ‖p'(ζ + look-ahead)‖ + k · p̂'(ζ)ᵀ (p(ζ) − y),
+
+the planned speed along the curve a little ahead (``speed_lookahead_s``, 1 s: the S-curve reaches
+a new speed about that much later) plus ``speed_gain_1_s`` (k = 0.5 /s) times the along-track gap
+from the vehicle ``y`` to its virtual target ``p(ζ)``. The gap term is what GUIDED's position
+controller does with the setpoint ``p(ζ)``; without it the vehicle flies ``ζ̇‖p'‖`` while ζ
+(held back by ᾱ) waits for it, and the lateness of each corner is never made up (measured: all
+four aborted by (9) at θ = 10 s). The value is clamped to [0.2 m/s, WPNAV_SPEED] and sent as
+MAV_CMD_DO_CHANGE_SPEED only when it differs from the override in force by more than
+``speed_deadband_m_s`` and at most once per ``speed_min_interval_s`` of plan time, one at a time
+per vehicle, in a task whose ack is checked (refusals counted in the report, never awaited by the
+loop). The mission's own speed items replace the override when the vehicle runs them
+(MISSION_ITEM_REACHED of their seq), and the loop then compares against that value.
 """
 
 from __future__ import annotations
@@ -42,8 +75,14 @@ from mission.timecritical import ControllerParams, OpStatus, TimeCriticalControl
 from mission.trajectory import Trajectory, TrajectoryBundle
 from utm_gcs.io.connection import IoError, IoTimeout
 from utm_gcs.io.session import Position, VehicleLost, VehicleSession
+from utm_gcs.protocol import CommandError
+from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav, build_mission
 
 __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightReport", "FleetExecutor"]
+
+
+_DO_CHANGE_SPEED = 178
+_MIN_AUTO_SPEED_M_S = 0.2  # ArduCopter applies no horizontal speed below 0.1 m/s in AUTO (§4); keep moving
 
 
 class EventKind(str, enum.Enum):
@@ -85,12 +124,22 @@ class FlightOptions:
     position_tolerance_m: float = 1.5
     prepare_timeout_s: float = 120.0
 
+    # AUTO only (see the module notes, "AUTO")
+    auto_start_lead_s: float = 1.0
+    speed_lookahead_s: float = 1.0
+    speed_deadband_m_s: float = 0.1
+    speed_min_interval_s: float = 0.5
+    speed_gain_1_s: float = 0.5
+    wpnav_params: tuple[tuple[str, float], ...] = ()
+
     def __post_init__(self) -> None:
-        if self.mode == "auto":
-            raise NotImplementedError("flying AUTO missions under the outer loop is not built yet: use mode='guided' "
-                                      "(utm_gcs.protocol.plan_mission builds the missions)")
-        if self.mode != "guided":
-            raise ValueError(f"mode must be 'guided', got {self.mode!r}")
+        if self.mode not in ("guided", "auto"):
+            raise ValueError(f"mode must be 'guided' or 'auto', got {self.mode!r}")
+        for name in ("auto_start_lead_s", "speed_lookahead_s", "speed_deadband_m_s", "speed_min_interval_s",
+                     "speed_gain_1_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.abort_action.upper() not in ("LOITER", "RTL", "LAND", "BRAKE"):
             raise ValueError(f"abort_action must be LOITER, RTL, LAND or BRAKE, got {self.abort_action!r}")
         if self.final_action.upper() not in ("LAND", "RTL", "LOITER"):
@@ -112,6 +161,8 @@ class FlightReport:
     steps_total: int = 0
     steps_in_cell: int = 0
     max_schedule_error_s: float = 0.0
+    speed_commands: int = 0  # AUTO: DO_CHANGE_SPEED sent by the outer loop
+    speed_rejected: int = 0  # ... of which refused or unanswered
     track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
     zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
 
@@ -122,7 +173,21 @@ class FlightReport:
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.op_id, "system_id": self.system_id, "status": self.status, "reason": self.reason,
                 "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
-                "max_schedule_error_s": self.max_schedule_error_s}
+                "max_schedule_error_s": self.max_schedule_error_s, "speed_commands": self.speed_commands,
+                "speed_rejected": self.speed_rejected}
+
+
+@dataclass
+class _AutoSpeed:
+    """Per-vehicle state of the AUTO speed loop."""
+
+    nav: WaypointNav = field(default_factory=WaypointNav)
+    speed_items: dict[int, float] = field(default_factory=dict)  # mission seq -> its DO_CHANGE_SPEED m/s
+    switched: bool = False  # AUTO requested
+    in_force_m_s: float | None = None  # the speed override the vehicle flies (ours or the mission's)
+    last_sent_t: float = -math.inf  # plan time of our last DO_CHANGE_SPEED
+    busy: bool = False  # one awaiting its ack
+    reached: int = 0  # MISSION_ITEM_REACHED seen so far
 
 
 class FleetExecutor:
@@ -138,11 +203,13 @@ class FleetExecutor:
         Neighbour sets N_i (``mission.timecritical.neighbour_matrix``).
     options : FlightOptions
     on_event : callable(ExecutorEvent), optional
+    red : (n_steps, nx, ny) bool array-like, optional
+        Red cells; AUTO missions check their legs and corner cuts against them (``build_mission``).
     """
 
     def __init__(self, grid: Grid, flights: Sequence[Flight], params: ControllerParams, adjacency: Any,
                  options: FlightOptions | None = None, *,
-                 on_event: Callable[[ExecutorEvent], None] | None = None) -> None:
+                 on_event: Callable[[ExecutorEvent], None] | None = None, red: Any = None) -> None:
         if not flights:
             raise ValueError("no flights to fly")
         self.grid = grid
@@ -157,6 +224,11 @@ class FleetExecutor:
         self._next_step = [0] * len(flights)
         self._step_times = [grid.step_time_s(f.cells[:, 0]) for f in flights]
         self._tasks: set[asyncio.Task[Any]] = set()
+        self._latest: np.ndarray | None = None  # the latest measured positions, ENU (n, 2)
+        self.red = None if red is None else np.asarray(red, dtype=bool)
+        n = len(self.flights)
+        self.missions: list[PlannedMission | None] = [None] * n  # AUTO: what each vehicle flies
+        self._auto = [_AutoSpeed() for _ in range(n)]
 
     # -- geometry ------------------------------------------------------------------------------
     def _enu(self, p: Position) -> np.ndarray:
@@ -182,6 +254,8 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         await v.request_streams(max(o.rate_hz, 10.0))
+        if o.mode == "auto":
+            await self._upload(k)
         await v.set_mode("GUIDED")
         await v.arm_when_ready(timeout=o.prepare_timeout_s)
         await v.takeoff(o.alt_m, timeout=o.prepare_timeout_s)
@@ -193,10 +267,31 @@ class FleetExecutor:
             v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
             d = float(np.linalg.norm(self._enu(p) - start))
             if d < 0.5 and math.hypot(p.vn_m_s, p.ve_m_s) < 0.3:
+                if self.missions[k] is not None:  # AUTO will begin at waypoint 0, the start cell
+                    await v.set_mission_current(self.missions[k].first_waypoint_seq)  # type: ignore[union-attr]
                 return
             if loop.time() > end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
+
+    async def _upload(self, k: int) -> None:
+        """AUTO: set the options' WPNAV parameters, build the mission for this vehicle's own
+        waypoint speed and radius, and upload it."""
+        f, o = self.flights[k], self.options
+        v = f.session
+        for name, value in o.wpnav_params:
+            await v.param_set(name, value)
+        try:
+            params = {n: await v.param_get(n, timeout=2.0) for n in ("WPNAV_SPEED", "WPNAV_RADIUS")}
+        except IoTimeout:  # ArduPilot master (2026): SI names
+            params = {n: await v.param_get(n, timeout=2.0) for n in ("WP_SPD", "WP_RADIUS_M")}
+        nav = WaypointNav.from_params(params)
+        end = "rtl" if o.final_action.upper() == "RTL" else "land"
+        mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
+        await v.upload_mission(mission.wire_items())
+        self.missions[k] = mission
+        self._auto[k] = _AutoSpeed(nav, {seq: float(it.param2) for seq, it in enumerate(mission.wire_items())
+                                         if it.command == _DO_CHANGE_SPEED})
 
     # -- 2.-5. fly -----------------------------------------------------------------------------
     async def run(self, *, timeout: float | None = None) -> list[FlightReport]:
@@ -216,9 +311,6 @@ class FleetExecutor:
                     queue.put_nowait((k, p))
             except (VehicleLost, IoTimeout) as exc:
                 queue.put_nowait((k, exc))
-            except Exception as exc:  # surfaced to the loop, never lost
-                queue.put_nowait((k, exc))
-                raise
             except Exception as exc:  # pragma: no cover - surfaced to the loop, never lost
                 queue.put_nowait((k, exc))
                 raise
@@ -244,13 +336,20 @@ class FleetExecutor:
         ctl = self.controller
         state = ctl.initial_state()
         period = 1.0 / self.options.rate_hz
-        latest = np.full((n, 2), np.nan)
+        latest = self._latest = np.full((n, 2), np.nan)
         t_last: float | None = None
         started = [False] * n
         finished = [False] * n
-        while not all(finished):
+        silent = [False] * n
+
+        def settled(k: int) -> bool:  # a completed operation is watched until its last step time has passed
+            return finished[k] and (silent[k] or self.reports[k].status != "completed"
+                                    or self._next_step[k] >= len(self._step_times[k]))
+
+        while not all(settled(k) for k in range(n)):
             k, item = await queue.get()
             if isinstance(item, Exception):
+                silent[k] = True
                 if not finished[k]:
                     finished[k] = True
                     state.status[k] = OpStatus.ABORTED
@@ -267,7 +366,7 @@ class FleetExecutor:
             t_last = t
             state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=latest)
             for a in cmd.aborts:
-                finished[a.op] = True
+                finished[a.op] = True  # the abort action below takes the vehicle out of AUTO too
                 self.reports[a.op].status, self.reports[a.op].reason = "aborted", a.reason
                 self._emit(EventKind.ABORTED, a.op, t, a.reason)
                 self._spawn(self._safe(self.flights[a.op].session.set_mode(self.options.abort_action.upper())))
@@ -280,7 +379,7 @@ class FleetExecutor:
                     self.reports[i].status = "flying"
                     self._emit(EventKind.STARTED, i, t)
                 if status in (OpStatus.ACTIVE, OpStatus.PENDING):
-                    self._command(i, cmd)
+                    self._command(i, cmd, t)
                     self.reports[i].zeta.append((t, float(cmd.zeta_s[i])))
                     if status == OpStatus.ACTIVE:
                         self.reports[i].max_schedule_error_s = max(self.reports[i].max_schedule_error_s,
@@ -289,7 +388,9 @@ class FleetExecutor:
                     finished[i] = True
                     self.reports[i].status = "completed"
                     self._emit(EventKind.COMPLETED, i, t)
-                    self._spawn(self._safe(self.flights[i].session.set_mode(self.options.final_action.upper())))
+                    final = self.options.final_action.upper()
+                    if self.missions[i] is None or final == "LOITER":  # AUTO: the mission ends with LAND/RTL
+                        self._spawn(self._safe(self.flights[i].session.set_mode(final)))
 
     def _conformance(self, k: int, t: float, enu: np.ndarray, state: Any) -> None:
         rep = self.reports[k]
@@ -306,12 +407,58 @@ class FleetExecutor:
             j += 1
         self._next_step[k] = j
 
-    def _command(self, i: int, cmd: Any) -> None:
-        """GUIDED: the setpoint p(ζ) with velocity p'(ζ) ζ̇ (held by the vehicle until the next one)."""
+    def _command(self, i: int, cmd: Any, t: float) -> None:
+        """GUIDED: the setpoint p(ζ) with velocity p'(ζ) ζ̇ (held by the vehicle until the next one).
+        AUTO: GUIDED hold at the start until ``auto_start_lead_s`` before t_i^0, then AUTO and the speed loop."""
+        if self.missions[i] is not None:
+            a = self._auto[i]
+            if not a.switched and t >= float(self.flights[i].trajectory.start_s) - self.options.auto_start_lead_s:
+                a.switched = True
+                self._spawn(self._safe(self.flights[i].session.set_mode("AUTO")))
+            if a.switched:
+                if OpStatus(int(cmd.status[i])) == OpStatus.ACTIVE:
+                    self._command_speed(i, cmd, t)
+                return
         v = self.flights[i].session
         lat, lon = self._latlon(cmd.position_m[i])
         ve, vn = (float(x) for x in cmd.velocity_m_s[i])
         v.send_position_target(lat, lon, self.options.alt_m, vn_m_s=vn, ve_m_s=ve)
+
+    def _command_speed(self, i: int, cmd: Any, t: float) -> None:
+        """AUTO: DO_CHANGE_SPEED ζ̇·‖p'(ζ + look-ahead)‖, past a deadband, rate-limited, never awaited here."""
+        a, v, o = self._auto[i], self.flights[i].session, self.options
+        while a.reached < len(v.items_reached):  # the mission's own speed items replace our override
+            seq = v.items_reached[a.reached]
+            a.reached += 1
+            if seq in a.speed_items:
+                a.in_force_m_s = a.speed_items[seq]
+        traj = self.flights[i].trajectory
+        zeta = float(cmd.zeta_s[i])
+        ahead = min(zeta + o.speed_lookahead_s, float(traj.end_s))
+        want = float(cmd.rate[i]) * float(np.linalg.norm(traj.velocity([ahead])[0]))
+        # the gap to the virtual target p(ζ) along the path, positive when the vehicle is behind it
+        tangent = cmd.velocity_m_s[i]
+        norm = float(np.linalg.norm(tangent))
+        if norm > 1e-6 and self._latest is not None:
+            want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - self._latest[i])) / norm
+        want = min(max(want, _MIN_AUTO_SPEED_M_S), a.nav.speed_m_s)
+        if a.busy or t - a.last_sent_t < o.speed_min_interval_s:
+            return
+        if a.in_force_m_s is not None and abs(want - a.in_force_m_s) <= o.speed_deadband_m_s:
+            return
+        a.busy, a.last_sent_t, a.in_force_m_s = True, t, want
+        self.reports[i].speed_commands += 1
+        self._spawn(self._send_speed(i, want))
+
+    async def _send_speed(self, i: int, speed_m_s: float) -> None:
+        a, rep = self._auto[i], self.reports[i]
+        try:
+            await self.flights[i].session.change_speed(speed_m_s)
+        except (CommandError, IoError, ConnectionError):
+            rep.speed_rejected += 1
+            a.in_force_m_s = None  # unknown: the next tick sends again
+        finally:
+            a.busy = False
 
     @staticmethod
     async def _safe(coro: Any) -> None:

@@ -426,6 +426,10 @@ class VehicleSession:
     async def start_mission(self, *, timeout: float | None = 5.0) -> None:
         await self.command(mavlink.MAV_CMD_MISSION_START, 0, 0, timeout=timeout, explain=("Missing", "Mission"))
 
+    async def set_mission_current(self, seq: int, *, timeout: float | None = 5.0) -> None:
+        """DO_SET_MISSION_CURRENT: AUTO starts (or resumes) at item ``seq``; outside AUTO only the resume point moves."""
+        await self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq, 0, timeout=timeout)
+
     async def return_to_launch(self, *, timeout: float | None = 5.0) -> None:
         await self.set_mode("RTL", timeout=timeout)
 
