@@ -48,18 +48,21 @@ def fleet():
         proc.stdout.close()  # type: ignore[union-attr]
 
 
-def test_fly_fig1_on_a_simulated_fleet(fleet: int, tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["guided", "auto"])
+def test_fly_fig1_on_a_simulated_fleet(fleet: int, tmp_path: Path, mode: str) -> None:
     plans = tmp_path / "plans.json"
     status, _, err = _cli("plan", "fig1", "--out", str(plans))
     assert status is ExitStatus.SUCCESS, err
     status, out, err = _cli("fly", str(plans), "--connect", f"udpout:127.0.0.1:{fleet}", "--log",
-                            str(tmp_path / "flight.jsonl"), "--tlog", str(tmp_path / "flight.tlog"), "--timeout", "120")
+                            str(tmp_path / "flight.jsonl"), "--tlog", str(tmp_path / "flight.tlog"), "--timeout", "120",
+                            "--mode", mode)
     assert status is ExitStatus.SUCCESS, out + err
     lines = [json.loads(x) for x in (tmp_path / "flight.jsonl").read_text().splitlines()]
     reports = [x["report"] for x in lines if "report" in x]
     assert [r["id"] for r in reports] == ["a", "b", "c", "d"]
     for r in reports:
         assert r["status"] == "completed" and r["conformance"] >= 0.99, r
+        assert (r["speed_commands"] > 0) == (mode == "auto"), r
     events = [(x["event"], x["op"]) for x in lines if "event" in x]
     assert ("started", "a") in events and ("completed", "d") in events
     assert (tmp_path / "flight.tlog").stat().st_size > 10_000

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 
-import numpy as np
 import pytest
 
 from mission.airspace import Zone
@@ -78,6 +77,7 @@ async def test_auto_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
         # the loop corrected the speed, within its rate limit (≤ 2 per second of plan time) and without refusals
         assert 0 < rep.speed_commands <= 2 * (plan_s := float(flight.trajectory.end_s - flight.trajectory.start_s))
         assert rep.speed_rejected == 0
+        assert rep.min_cell_margin_m > 1.0, rep.op_id  # well inside, not just scraping the edges (measured ≥ 3 m)
         # the vehicle flew its uploaded mission: AUTO, past the waypoints, towards the final LAND
         v = flight.session
         assert v.mode == "AUTO"
@@ -108,8 +108,9 @@ async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str) -> None:
         assert reports[k].status == "completed"
 
 
-async def test_link_loss_mid_flight_becomes_an_abort_event() -> None:
-    sc, plans, trajs, vehicle, _ = _fig1()
+@pytest.mark.parametrize("mode", ["guided", "auto"])
+async def test_link_loss_mid_flight_becomes_an_abort_event(mode: str) -> None:
+    sc, plans, trajs, vehicle, red = _fig1()
     g = sc.grid
     config = SimConfig(count=1, home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), vehicle=VehicleConfig(boot_s=1.0))
     sim = SimRunner(config, speedup=8, udp=("127.0.0.1", 0), shared=True)
@@ -126,7 +127,7 @@ async def test_link_loss_mid_flight_becomes_an_abort_event() -> None:
                 MavRouter(conn, link_timeout_s=1.0) as router, router.session(1) as v:
             flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
             ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
-                               FlightOptions(alt_m=sc.alt_m), on_event=on_event)
+                               FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=on_event, red=red)
             (report,) = await ex.run(timeout=60)
     finally:
         await sim.__aexit__(None, None, None)

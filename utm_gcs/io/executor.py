@@ -39,8 +39,8 @@ so the vehicle leaves its start cell then. The lead (1 s) pays for the jerk-limi
 the hover ArduCopter needs about ``2·sqrt(v/WPNAV_JERK)`` ≈ 3 s to reach 2 m/s, half of it lost.
 
 Open loop the vehicle falls behind: it slows into every corner and accelerates out with WPNAV_JERK
-(and wind and noise add up); on fig1 (10 s steps, wind 3 m/s, noise 0.3) it was 7-10 s late at the
-end and 56-68 % of its steps in the reserved cell. The outer loop speeds it up: on every tick of
+(and wind and noise add up); on fig1 (10 s steps, wind 3 m/s, noise 0.3) it ended 6-9 s late,
+with 44-68 % of its steps in the reserved cell (closed loop: 100 %, see README). The outer loop speeds it up: on every tick of
 an active operation it asks for
 
     v = ζ̇ ‖p'(ζ + look-ahead)‖ + k · p̂'(ζ)ᵀ (p(ζ) − y),
@@ -127,7 +127,7 @@ class FlightOptions:
     # AUTO only (see the module notes, "AUTO")
     auto_start_lead_s: float = 1.0
     speed_lookahead_s: float = 1.0
-    speed_deadband_m_s: float = 0.1
+    speed_deadband_m_s: float = 0.15
     speed_min_interval_s: float = 0.5
     speed_gain_1_s: float = 0.5
     wpnav_params: tuple[tuple[str, float], ...] = ()
@@ -161,6 +161,7 @@ class FlightReport:
     steps_total: int = 0
     steps_in_cell: int = 0
     max_schedule_error_s: float = 0.0
+    min_cell_margin_m: float = math.inf  # closest approach to the reserved cell's edge at a step (< 0: outside)
     speed_commands: int = 0  # AUTO: DO_CHANGE_SPEED sent by the outer loop
     speed_rejected: int = 0  # ... of which refused or unanswered
     track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
@@ -173,7 +174,8 @@ class FlightReport:
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.op_id, "system_id": self.system_id, "status": self.status, "reason": self.reason,
                 "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
-                "max_schedule_error_s": self.max_schedule_error_s, "speed_commands": self.speed_commands,
+                "max_schedule_error_s": self.max_schedule_error_s, "min_cell_margin_m": self.min_cell_margin_m if self.steps_total else None,
+                "speed_commands": self.speed_commands,
                 "speed_rejected": self.speed_rejected}
 
 
@@ -404,6 +406,9 @@ class FleetExecutor:
         while j < len(times) and t >= times[j] - 1e-9:
             rep.steps_total += 1
             rep.steps_in_cell += int(cell[0] == cells[j, 1] and cell[1] == cells[j, 2])
+            half = self.grid.cell_m / 2
+            off = np.abs(enu - self.grid.cell_center_enu(cells[j, 1:])[:2])
+            rep.min_cell_margin_m = min(rep.min_cell_margin_m, float(half - off.max()))
             j += 1
         self._next_step[k] = j
 
