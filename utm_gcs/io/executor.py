@@ -46,9 +46,9 @@ an active operation it asks for
     v = ζ̇ ‖p'(ζ + look-ahead)‖ + k · p̂'(ζ)ᵀ (p(ζ) − y),
 
 the planned speed along the curve a little ahead (``speed_lookahead_s``, 1 s: the S-curve reaches
-a new speed about that much later) plus ``speed_gain_1_s`` (k = 0.5 /s) times the along-track gap
+a new speed about that much later) plus ``speed_gain_1_s`` (k = 1 /s) times the along-track gap
 from the vehicle ``y`` to its virtual target ``p(ζ)``. The gap term is what GUIDED's position
-controller does with the setpoint ``p(ζ)``; without it the vehicle flies ``ζ̇‖p'‖`` while ζ
+controller does with the setpoint ``p(ζ)`` (its gain PSC_POSXY_P is 1 /s too); without it the vehicle flies ``ζ̇‖p'‖`` while ζ
 (held back by ᾱ) waits for it, and the lateness of each corner is never made up (measured: all
 four aborted by (9) at θ = 10 s). The value is clamped to [0.2 m/s, WPNAV_SPEED] and sent as
 MAV_CMD_DO_CHANGE_SPEED only when it differs from the override in force by more than
@@ -129,8 +129,8 @@ class FlightOptions:
     speed_lookahead_s: float = 1.0
     speed_deadband_m_s: float = 0.15
     speed_min_interval_s: float = 0.5
-    speed_gain_1_s: float = 0.5
-    wpnav_params: tuple[tuple[str, float], ...] = ()
+    speed_gain_1_s: float = 1.0
+    wpnav_params: tuple[tuple[str, float], ...] = ()  # param_set on every vehicle first, e.g. (("WPNAV_ACCEL", 500.0),)
 
     def __post_init__(self) -> None:
         if self.mode not in ("guided", "auto"):
@@ -256,6 +256,8 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         await v.request_streams(max(o.rate_hz, 10.0))
+        for name, value in o.wpnav_params:
+            await v.param_set(name, value)
         if o.mode == "auto":
             await self._upload(k)
         await v.set_mode("GUIDED")
@@ -277,12 +279,9 @@ class FleetExecutor:
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
 
     async def _upload(self, k: int) -> None:
-        """AUTO: set the options' WPNAV parameters, build the mission for this vehicle's own
-        waypoint speed and radius, and upload it."""
+        """AUTO: build the mission for this vehicle's own waypoint speed and radius, and upload it."""
         f, o = self.flights[k], self.options
         v = f.session
-        for name, value in o.wpnav_params:
-            await v.param_set(name, value)
         try:
             params = {n: await v.param_get(n, timeout=2.0) for n in ("WPNAV_SPEED", "WPNAV_RADIUS")}
         except IoTimeout:  # ArduPilot master (2026): SI names
