@@ -77,36 +77,31 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
             log.flush()
             print(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}", file=out)
 
-        async with MavlinkConnection(connect, tlog=tlog_path) as conn, MavRouter(conn) as router:
-            sessions = [router.session(s, heartbeat_timeout_s=15.0) for s in ids]
-            for s in sessions:
-                await s.__aenter__()
-            try:
-                limits = [await _limits(s) for s in sessions]
-                flights = []
-                for op, s, lim in zip(ops, sessions, limits):
-                    cells = np.asarray(op["cells"], dtype=np.int64)
-                    try:
-                        traj = build_trajectory(cells, grid, red, limits=DesignLimits.from_vehicle(lim))
-                    except MissionError as exc:
-                        raise MissionError(f"operation {op['id']} cannot be flown by vehicle {s.system_id} "
-                                           f"(WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, WPNAV_ACCEL "
-                                           f"{lim.wpnav_accel_cm_s2:g} cm/s²): {exc}") from exc
-                    flights.append(Flight(op["id"], cells, traj, s))
-                params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
-                adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
-                print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
-                ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)
-                reports = await ex.run(timeout=timeout_s)
-            finally:
-                for s in sessions:
-                    await s.__aexit__(None, None, None)
+        async with MavlinkConnection(connect, tlog=tlog_path) as conn, MavRouter(conn) as router, \
+                router.sessions(ids, heartbeat_timeout_s=15.0) as sessions:
+            limits = [await _limits(s) for s in sessions]
+            flights = []
+            for op, s, lim in zip(ops, sessions, limits):
+                cells = np.asarray(op["cells"], dtype=np.int64)
+                try:
+                    traj = build_trajectory(cells, grid, red, limits=DesignLimits.from_vehicle(lim))
+                except MissionError as exc:
+                    raise MissionError(f"operation {op['id']} cannot be flown by vehicle {s.system_id} "
+                                       f"(WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, WPNAV_ACCEL "
+                                       f"{lim.wpnav_accel_cm_s2:g} cm/s²): {exc}") from exc
+                flights.append(Flight(op["id"], cells, traj, s))
+            params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
+            adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
+            print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
+            ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)
+            reports = await ex.run(timeout=timeout_s)
         result = [r.to_dict() for r in reports]
         for r in result:
             log.write(json.dumps({"report": r}) + "\n")
     for r in result:
         print(f"{r['id']}: {r['status']}, {r['steps_in_cell']}/{r['steps']} steps in cell "
-              f"({100 * r['conformance']:.1f} %), max |ζ − t| {r['max_schedule_error_s']:.2f} s", file=out)
+              f"({100 * r['conformance']:.1f} %), max |ζ − t| {r['max_schedule_error_s']:.2f} s"
+              + (f", {r['speed_commands']} DO_CHANGE_SPEED" if r["speed_commands"] else ""), file=out)
     return result
 
 

@@ -37,30 +37,24 @@ async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] 
                        wind_from_deg=250.0, gust_m_s=wind / 4, noise_m_s2=noise, vehicle=VehicleConfig(boot_s=1.0))
     events = []
     async with SimRunner(config, speedup=8, udp=("127.0.0.1", 0), shared=True) as sim, \
-            MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, MavRouter(conn) as router:
-        sessions = [router.session(k + 1) for k in range(len(plans))]
-        for s in sessions:
-            await s.__aenter__()
-        try:
-            flights = [Flight(p.op_id, p.cells, t, s) for p, t, s in zip(plans, trajs, sessions)]
-            params = ControllerParams.for_vehicle(vehicle, theta_s=theta_s)
-            adj = neighbour_matrix([p.cells for p in plans], r_cells=2, m_steps=2)
-            ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=events.append,
-                               red=red)
-            if hold is not None:
-                sysid, seconds = hold
-                orig = ex._emit
+            MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, MavRouter(conn) as router, \
+            router.sessions(range(1, len(plans) + 1)) as sessions:
+        flights = [Flight(p.op_id, p.cells, t, s) for p, t, s in zip(plans, trajs, sessions)]
+        params = ControllerParams.for_vehicle(vehicle, theta_s=theta_s)
+        adj = neighbour_matrix([p.cells for p in plans], r_cells=2, m_steps=2)
+        ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=events.append,
+                           red=red)
+        if hold is not None:
+            sysid, seconds = hold
+            orig = ex._emit
 
-                def emit(kind, k, t_s, reason="", _orig=orig):
-                    _orig(kind, k, t_s, reason)
-                    if kind is EventKind.STARTED and k == sysid - 1:
-                        sim.sim.inject_hold(sysid, seconds)  # the vehicle gets stuck right after it starts
+            def emit(kind, k, t_s, reason="", _orig=orig):
+                _orig(kind, k, t_s, reason)
+                if kind is EventKind.STARTED and k == sysid - 1:
+                    sim.sim.inject_hold(sysid, seconds)  # the vehicle gets stuck right after it starts
 
-                ex._emit = emit  # type: ignore[method-assign]
-            reports = await ex.run(timeout=60)
-        finally:
-            for s in sessions:
-                await s.__aexit__(None, None, None)
+            ex._emit = emit  # type: ignore[method-assign]
+        reports = await ex.run(timeout=60)
     return reports, events, plans, ex
 
 

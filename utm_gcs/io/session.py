@@ -105,6 +105,12 @@ class MavRouter:
         """A new (not yet entered) session for ``system_id`` on this router."""
         return VehicleSession(self, system_id, **options)
 
+    @contextlib.asynccontextmanager
+    async def sessions(self, system_ids: Sequence[int], **options: Any) -> AsyncIterator[list[VehicleSession]]:
+        """Entered sessions for ``system_ids`` (in that order), all closed on exit."""
+        async with contextlib.AsyncExitStack() as stack:
+            yield [await stack.enter_async_context(self.session(s, **options)) for s in system_ids]
+
     async def wait_systems(self, count: int, *, timeout: float | None = 10.0) -> list[int]:
         """Wait until ``count`` systems have sent a heartbeat; return their ids (sorted)."""
         loop = asyncio.get_running_loop()
