@@ -40,22 +40,22 @@ the hover ArduCopter needs about ``2·sqrt(v/WPNAV_JERK)`` ≈ 3 s to reach 2 m/
 
 Open loop the vehicle falls behind: it slows into every corner and accelerates out with WPNAV_JERK
 (and wind and noise add up); on fig1 (10 s steps, wind 3 m/s, noise 0.3) it ended 6-9 s late,
-with 44-68 % of its steps in the reserved cell (closed loop: 100 %, see README). The outer loop speeds it up: on every tick of
-an active operation it asks for
+with 44-68 % of its steps in the reserved cell (closed loop: 100 %, see README). The outer loop
+speeds it up: on every tick of an active operation it asks for
 
     v = ζ̇ ‖p'(ζ + look-ahead)‖ + k · p̂'(ζ)ᵀ (p(ζ) − y),
 
 the planned speed along the curve a little ahead (``speed_lookahead_s``, 1 s: the S-curve reaches
 a new speed about that much later) plus ``speed_gain_1_s`` (k = 1 /s) times the along-track gap
 from the vehicle ``y`` to its virtual target ``p(ζ)``. The gap term is what GUIDED's position
-controller does with the setpoint ``p(ζ)`` (its gain PSC_POSXY_P is 1 /s too); without it the vehicle flies ``ζ̇‖p'‖`` while ζ
-(held back by ᾱ) waits for it, and the lateness of each corner is never made up (measured: all
-four aborted by (9) at θ = 10 s). The value is clamped to [0.2 m/s, WPNAV_SPEED] and sent as
-MAV_CMD_DO_CHANGE_SPEED only when it differs from the override in force by more than
-``speed_deadband_m_s`` and at most once per ``speed_min_interval_s`` of plan time, one at a time
-per vehicle, in a task whose ack is checked (refusals counted in the report, never awaited by the
-loop). The mission's own speed items replace the override when the vehicle runs them
-(MISSION_ITEM_REACHED of their seq), and the loop then compares against that value.
+controller does with the setpoint ``p(ζ)`` (its gain PSC_POSXY_P is 1 /s too); without it the
+vehicle flies ``ζ̇‖p'‖`` while ζ (held back by ᾱ) waits for it, and the lateness of each corner
+is never made up (measured: all four aborted by (9) at θ = 10 s). The value is clamped to
+[0.2 m/s, WPNAV_SPEED] and sent as MAV_CMD_DO_CHANGE_SPEED only when it differs from the override
+in force by more than ``speed_deadband_m_s`` and at most once per ``speed_min_interval_s`` of plan
+time, one at a time per vehicle, in a task whose ack is checked (refusals counted in the report,
+never awaited by the loop). The mission's own speed items replace the override when the vehicle
+runs them (MISSION_ITEM_REACHED of their seq), and the loop then compares against that value.
 """
 
 from __future__ import annotations
@@ -130,7 +130,8 @@ class FlightOptions:
     speed_deadband_m_s: float = 0.15
     speed_min_interval_s: float = 0.5
     speed_gain_1_s: float = 1.0
-    wpnav_params: tuple[tuple[str, float], ...] = ()  # param_set on every vehicle first, e.g. (("WPNAV_ACCEL", 500.0),)
+    # param_set on every vehicle first (both modes), e.g. (("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0))
+    wpnav_params: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in ("guided", "auto"):
@@ -174,9 +175,9 @@ class FlightReport:
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.op_id, "system_id": self.system_id, "status": self.status, "reason": self.reason,
                 "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
-                "max_schedule_error_s": self.max_schedule_error_s, "min_cell_margin_m": self.min_cell_margin_m if self.steps_total else None,
-                "speed_commands": self.speed_commands,
-                "speed_rejected": self.speed_rejected}
+                "max_schedule_error_s": self.max_schedule_error_s,
+                "min_cell_margin_m": self.min_cell_margin_m if self.steps_total else None,
+                "speed_commands": self.speed_commands, "speed_rejected": self.speed_rejected}
 
 
 @dataclass
@@ -441,7 +442,7 @@ class FleetExecutor:
         ahead = min(zeta + o.speed_lookahead_s, float(traj.end_s))
         want = float(cmd.rate[i]) * float(np.linalg.norm(traj.velocity([ahead])[0]))
         # the gap to the virtual target p(ζ) along the path, positive when the vehicle is behind it
-        tangent = cmd.velocity_m_s[i]
+        tangent = traj.velocity([zeta])[0]
         norm = float(np.linalg.norm(tangent))
         if norm > 1e-6 and self._latest is not None:
             want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - self._latest[i])) / norm
