@@ -1,8 +1,10 @@
-"""``utm-gcs fly``: fly the operations of a plans.json on connected vehicles (GUIDED, outer loop).
+"""``utm-gcs fly``: fly the operations of a plans.json on connected vehicles (GUIDED or AUTO, outer loop).
 
 The scenario named in plans.json (a shipped name or the file it was planned from) gives the grid
 and the red cells; each vehicle's WPNAV_SPEED/WPNAV_ACCEL (or WP_SPD/WP_ACC on 2026 firmware) are
 read first, and a plan that the vehicle cannot fly within them is refused with the segment named.
+``--mode auto`` uploads each operation as an AUTO mission (``utm_gcs.protocol.plan_mission``) and
+corrects its speed with DO_CHANGE_SPEED; ``guided`` (the default) streams setpoints.
 Operations go to system ids in order (``--sysid`` overrides). Every event (started, completed,
 aborted) and each flight's report go to a JSON-lines log; every MAVLink message to a tlog.
 """
@@ -59,7 +61,7 @@ async def _limits(session: Any) -> VehicleLimits:
 
 async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),
                     log_path: Path, tlog_path: Path | None, out: TextIO, timeout_s: float | None = None,
-                    options: FlightOptions | None = None) -> list[dict[str, Any]]:
+                    options: FlightOptions | None = None, mode: str = "guided") -> list[dict[str, Any]]:
     """Fly the planned operations; returns the flight reports as dicts."""
     doc, ops = read_plans(plans_path, op_ids)
     sc = load_scenario(doc["scenario"])
@@ -67,7 +69,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
     ids = list(sysids) or list(range(1, len(ops) + 1))
     if len(ids) != len(ops):
         raise MissionError(f"--sysid names {len(ids)} vehicles for {len(ops)} operations")
-    options = options or FlightOptions(alt_m=sc.alt_m)
+    options = options or FlightOptions(mode=mode, alt_m=sc.alt_m)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with log_path.open("w") as log:
         def on_event(e: ExecutorEvent) -> None:
@@ -75,39 +77,35 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
             log.flush()
             print(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}", file=out)
 
-        async with MavlinkConnection(connect, tlog=tlog_path) as conn, MavRouter(conn) as router:
-            sessions = [router.session(s, heartbeat_timeout_s=15.0) for s in ids]
-            for s in sessions:
-                await s.__aenter__()
-            try:
-                limits = [await _limits(s) for s in sessions]
-                flights = []
-                for op, s, lim in zip(ops, sessions, limits):
-                    cells = np.asarray(op["cells"], dtype=np.int64)
-                    try:
-                        traj = build_trajectory(cells, grid, red, limits=DesignLimits.from_vehicle(lim))
-                    except MissionError as exc:
-                        raise MissionError(f"operation {op['id']} cannot be flown by vehicle {s.system_id} "
-                                           f"(WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, WPNAV_ACCEL "
-                                           f"{lim.wpnav_accel_cm_s2:g} cm/s²): {exc}") from exc
-                    flights.append(Flight(op["id"], cells, traj, s))
-                params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
-                adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
-                print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
-                ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event)
-                reports = await ex.run(timeout=timeout_s)
-            finally:
-                for s in sessions:
-                    await s.__aexit__(None, None, None)
+        async with MavlinkConnection(connect, tlog=tlog_path) as conn, MavRouter(conn) as router, \
+                router.sessions(ids, heartbeat_timeout_s=15.0) as sessions:
+            limits = [await _limits(s) for s in sessions]
+            flights = []
+            for op, s, lim in zip(ops, sessions, limits):
+                cells = np.asarray(op["cells"], dtype=np.int64)
+                try:
+                    traj = build_trajectory(cells, grid, red, limits=DesignLimits.from_vehicle(lim))
+                except MissionError as exc:
+                    raise MissionError(f"operation {op['id']} cannot be flown by vehicle {s.system_id} "
+                                       f"(WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, WPNAV_ACCEL "
+                                       f"{lim.wpnav_accel_cm_s2:g} cm/s²): {exc}") from exc
+                flights.append(Flight(op["id"], cells, traj, s))
+            params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
+            adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
+            print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
+            ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)
+            reports = await ex.run(timeout=timeout_s)
         result = [r.to_dict() for r in reports]
         for r in result:
             log.write(json.dumps({"report": r}) + "\n")
     for r in result:
         print(f"{r['id']}: {r['status']}, {r['steps_in_cell']}/{r['steps']} steps in cell "
-              f"({100 * r['conformance']:.1f} %), max |ζ − t| {r['max_schedule_error_s']:.2f} s", file=out)
+              f"({100 * r['conformance']:.1f} %), max |ζ − t| {r['max_schedule_error_s']:.2f} s"
+              + (f", {r['speed_commands']} DO_CHANGE_SPEED" if r["speed_commands"] else ""), file=out)
     return result
 
 
 def run_fly(args: Any, out: TextIO) -> list[dict[str, Any]]:
     return asyncio.run(fly_plans(args.plans, args.connect, op_ids=args.op or (), sysids=args.sysid or (),
-                                 log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout))
+                                 log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout,
+                                 mode=args.mode))

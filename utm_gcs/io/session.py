@@ -120,6 +120,12 @@ class MavRouter:
         """A new (not yet entered) session for ``system_id`` on this router."""
         return VehicleSession(self, system_id, **options)
 
+    @contextlib.asynccontextmanager
+    async def sessions(self, system_ids: Sequence[int], **options: Any) -> AsyncIterator[list[VehicleSession]]:
+        """Entered sessions for ``system_ids`` (in that order), all closed on exit."""
+        async with contextlib.AsyncExitStack() as stack:
+            yield [await stack.enter_async_context(self.session(s, **options)) for s in system_ids]
+
     async def wait_systems(self, count: int, *, timeout: float | None = 10.0) -> list[int]:
         """Wait until ``count`` systems have sent a heartbeat; return their ids (sorted)."""
         loop = asyncio.get_running_loop()
@@ -440,6 +446,10 @@ class VehicleSession:
 
     async def start_mission(self, *, timeout: float | None = 5.0) -> None:
         await self.command(mavlink.MAV_CMD_MISSION_START, 0, 0, timeout=timeout, explain=("Missing", "Mission"))
+
+    async def set_mission_current(self, seq: int, *, timeout: float | None = 5.0) -> None:
+        """DO_SET_MISSION_CURRENT: AUTO starts (or resumes) at item ``seq``; outside AUTO only the resume point moves."""
+        await self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq, 0, timeout=timeout)
 
     async def return_to_launch(self, *, timeout: float | None = 5.0) -> None:
         await self.set_mode("RTL", timeout=timeout)
