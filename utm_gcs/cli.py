@@ -180,9 +180,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set this vehicle parameter on every vehicle before flying (e.g. WPNAV_ACCEL=500 for "
                         "the 5 s steps of fig2); repeatable")
-    p.add_argument("--signing-key", default=None, metavar="HEX|@FILE",
-                   help="MAVLink 2 signing key of the --connect links: 64 hex digits, or @FILE holding them "
-                        "(or the 32 raw bytes)")
+    _signing_arg(p)
     p.add_argument("--operators", type=int, default=3, help="number of operator clients (default 3)")
     p.add_argument("--planner", choices=("exact", "greedy"), default="exact")
     p.add_argument("--seed", type=int, default=None, help="re-seed the scenario's random operations")
@@ -210,16 +208,8 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
             sep = ""
         if not sep or not name.strip():
             raise UsageError(f"utm-gcs demo: --param wants NAME=VALUE with a number, got {text!r}")
-    key = None
-    if args.signing_key is not None:
-        from utm_gcs.io.connection import parse_signing_key
-
-        try:
-            key = parse_signing_key(args.signing_key)
-        except ValueError as exc:
-            raise UsageError(f"utm-gcs demo: --signing-key: {exc}") from None
-    options = DemoOptions(params=tuple(params), signing_key=key, scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
-                          mqtt=args.mqtt, password=password, connect=tuple(args.connect), out=args.out,
+    options = DemoOptions(scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
+                          params=tuple(params), signing_key=args.signing_key, mqtt=args.mqtt, password=password, connect=tuple(args.connect), out=args.out,
                           operators=args.operators, planner=args.planner, seed=args.seed, wind_m_s=args.wind,
                           noise_m_s2=args.noise, timeout_s=args.timeout)
     try:
@@ -232,6 +222,21 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
           f"{sum(o.status == 'aborted' for o in run.ops)} aborted, {sum(o.status == 'rejected' for o in run.ops)} "
           f"rejected -> {args.out / 'report.html'}", file=env.stdout)
     return ExitStatus.SUCCESS
+
+
+def _signing_key(text: str) -> bytes:
+    from utm_gcs.io.connection import parse_signing_key
+
+    try:
+        return parse_signing_key(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _signing_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--signing-key", type=_signing_key, default=None, metavar="HEX|@FILE",
+                   help="MAVLink 2 signing key of the vehicle links: 64 hex digits, or @FILE holding them "
+                        "(or the 32 raw bytes); unsigned frames are then dropped")
 
 
 @_command
@@ -250,6 +255,7 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds of flying")
     p.add_argument("--mode", choices=("guided", "auto"), default="guided",
                    help="guided: stream setpoints (default); auto: upload missions, loop corrects speed")
+    _signing_arg(p)
     p.set_defaults(handler=_fly)
 
 
@@ -259,7 +265,7 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.protocol.errors import ProtocolError
 
     try:
-        reports = run_fly(args, env.stdout)
+        reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
     except (IoError, ProtocolError) as exc:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.ERROR

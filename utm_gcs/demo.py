@@ -47,6 +47,7 @@ from utm_gcs.ansp.errors import AnspError
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.io.bus import InProcessBroker
+from utm_gcs.fly import read_limits
 from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.operator import OperatorClient
@@ -56,7 +57,7 @@ from utm_gcs.io.topics import Topics, acl_allows
 from utm_gcs.live import FleetProgress, FleetView
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
 
-__all__ = ["DemoOptions", "SimFleet", "read_limits", "run_demo"]
+__all__ = ["DemoOptions", "SimFleet", "run_demo"]
 
 AIRSPACE = "demo"
 BASELINES = ("zones-only", "time-collapsed")
@@ -166,25 +167,6 @@ class SimFleet:
         except TimeoutError:
             p.kill()
             await p.wait()
-
-
-async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointNav]:
-    """The vehicle's waypoint speed and acceleration (WPNAV_* or, on 2026 firmware, WP_SPD/WP_ACC)
-    and its waypoint navigation settings."""
-    from utm_gcs.io.connection import IoTimeout
-
-    try:
-        speed = await session.param_get("WPNAV_SPEED", timeout=2.0)
-        accel = await session.param_get("WPNAV_ACCEL", timeout=2.0)
-        radius = await session.param_get("WPNAV_RADIUS", timeout=2.0)
-        params = {"WPNAV_SPEED": speed, "WPNAV_ACCEL": accel, "WPNAV_RADIUS": radius}
-    except IoTimeout:  # ArduPilot master (2026): SI names
-        speed = 100.0 * await session.param_get("WP_SPD", timeout=2.0)
-        accel = 100.0 * await session.param_get("WP_ACC", timeout=2.0)
-        params = {"WP_SPD": speed / 100.0, "WP_ACC": accel / 100.0}
-        with contextlib.suppress(IoTimeout):
-            params["WP_RADIUS_M"] = await session.param_get("WP_RADIUS_M", timeout=2.0)
-    return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel), WaypointNav.from_params(params)
 
 
 # -- the run -------------------------------------------------------------------------------------
@@ -363,7 +345,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                     options = FlightOptions(mode=o.mode, alt_m=sc.alt_m)
                 except NotImplementedError as exc:
                     raise MissionError(f"--mode {o.mode}: {exc}") from None
-                ex = FleetExecutor(g, flights, params, adj, options, on_event=on_event)
+                ex = FleetExecutor(g, flights, params, adj, options, on_event=on_event, red=red)
                 progress.executor = ex
                 view.phase(f"flying {len(flights)} operation(s) in {o.mode.upper()} with the time-critical outer loop")
                 t_fly = time.monotonic()

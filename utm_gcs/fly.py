@@ -26,9 +26,11 @@ from mission.timecritical import ControllerParams, neighbour_matrix
 from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
 from utm_gcs.io.connection import IoTimeout, MavlinkConnection
 from utm_gcs.io.executor import ExecutorEvent, FleetExecutor, Flight, FlightOptions
-from utm_gcs.io.session import MavRouter
+from utm_gcs.io.session import MavRouter, VehicleSession
+from utm_gcs.live import FleetProgress, FleetView
+from utm_gcs.protocol.plan_mission import WaypointNav
 
-__all__ = ["fly_plans", "read_plans"]
+__all__ = ["fly_plans", "read_limits", "read_plans"]
 
 
 def read_plans(path: Path, op_ids: Sequence[str] = ()) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -49,20 +51,32 @@ def read_plans(path: Path, op_ids: Sequence[str] = ()) -> tuple[dict[str, Any], 
     return doc, ops
 
 
-async def _limits(session: Any) -> VehicleLimits:
+async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointNav]:
+    """The vehicle's waypoint speed and acceleration (WPNAV_* or, on 2026 firmware, WP_SPD/WP_ACC)
+    and its waypoint navigation settings."""
     try:
         speed = await session.param_get("WPNAV_SPEED", timeout=2.0)
         accel = await session.param_get("WPNAV_ACCEL", timeout=2.0)
+        radius = await session.param_get("WPNAV_RADIUS", timeout=2.0)
+        params = {"WPNAV_SPEED": speed, "WPNAV_ACCEL": accel, "WPNAV_RADIUS": radius}
     except IoTimeout:  # ArduPilot master (2026): SI names
         speed = 100.0 * await session.param_get("WP_SPD", timeout=2.0)
         accel = 100.0 * await session.param_get("WP_ACC", timeout=2.0)
-    return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel)
+        params = {"WP_SPD": speed / 100.0, "WP_ACC": accel / 100.0}
+        with contextlib.suppress(IoTimeout):
+            params["WP_RADIUS_M"] = await session.param_get("WP_RADIUS_M", timeout=2.0)
+    return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel), WaypointNav.from_params(params)
 
 
 async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),
                     log_path: Path, tlog_path: Path | None, out: TextIO, timeout_s: float | None = None,
-                    options: FlightOptions | None = None, mode: str = "guided") -> list[dict[str, Any]]:
-    """Fly the planned operations; returns the flight reports as dicts."""
+                    options: FlightOptions | None = None, mode: str = "guided", err: TextIO | None = None,
+                    live: bool = False, signing_key: bytes | None = None) -> list[dict[str, Any]]:
+    """Fly the planned operations; returns the flight reports as dicts.
+
+    With ``live`` a rich table of every vehicle (state, ζ − t, steps in cell, speed commands) is
+    drawn on ``err`` while they fly; events go to ``out`` either way.
+    """
     doc, ops = read_plans(plans_path, op_ids)
     sc = load_scenario(doc["scenario"])
     grid, red = sc.grid, sc.zones == Zone.RED
@@ -71,15 +85,19 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
         raise MissionError(f"--sysid names {len(ids)} vehicles for {len(ops)} operations")
     options = options or FlightOptions(mode=mode, alt_m=sc.alt_m)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    with log_path.open("w") as log:
+    progress = FleetProgress(phase=f"flying {sc.name}", total=len(ops), planned=len(ops))
+    with log_path.open("w") as log, FleetView(progress, err or out, live=live) as view:
         def on_event(e: ExecutorEvent) -> None:
             log.write(json.dumps({"event": e.kind.value, "op": e.op_id, "t_s": e.t_s, "reason": e.reason}) + "\n")
             log.flush()
-            print(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}", file=out)
+            text = f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}"
+            if live:
+                view.say(text)
+            print(text, file=out)
 
-        async with MavlinkConnection(connect, tlog=tlog_path) as conn, MavRouter(conn) as router, \
+        async with MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key) as conn, MavRouter(conn) as router, \
                 router.sessions(ids, heartbeat_timeout_s=15.0) as sessions:
-            limits = [await _limits(s) for s in sessions]
+            limits = [(await read_limits(s))[0] for s in sessions]
             flights = []
             for op, s, lim in zip(ops, sessions, limits):
                 cells = np.asarray(op["cells"], dtype=np.int64)
@@ -94,6 +112,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
             adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
             print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
             ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)
+            progress.executor = ex
             reports = await ex.run(timeout=timeout_s)
         result = [r.to_dict() for r in reports]
         for r in result:
@@ -105,7 +124,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
     return result
 
 
-def run_fly(args: Any, out: TextIO) -> list[dict[str, Any]]:
+def run_fly(args: Any, out: TextIO, err: TextIO | None = None, *, live: bool = False) -> list[dict[str, Any]]:
     return asyncio.run(fly_plans(args.plans, args.connect, op_ids=args.op or (), sysids=args.sysid or (),
                                  log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout,
-                                 mode=args.mode))
+                                 mode=args.mode, err=err, live=live, signing_key=args.signing_key))

@@ -54,7 +54,9 @@ class FleetProgress:
 def _row(r: FlightReport) -> tuple[str, ...]:
     lag = f"{r.zeta[-1][1] - r.zeta[-1][0]:+.1f}" if r.zeta else "–"
     conf = f"{r.steps_in_cell}/{r.steps_total}" if r.steps_total else "–"
-    return (r.op_id, str(r.system_id), r.status, lag, conf, r.reason[:40])
+    speed = "–" if np.isnan(r.speed_cmd_m_s) else f"{r.speed_cmd_m_s:.1f}"
+    sent = f" ({r.speed_commands} sent)" if r.speed_commands else ""
+    return (r.op_id, str(r.system_id), r.status, lag, speed + sent, conf, r.reason[:40])
 
 
 def _render(p: FleetProgress) -> Any:
@@ -72,7 +74,7 @@ def _render(p: FleetProgress) -> Any:
     if p.executor is None:
         return head
     table = Table(box=None, pad_edge=False)
-    for col in ("op", "sysid", "state", "ζ − t (s)", "steps in cell", "reason"):
+    for col in ("op", "sysid", "state", "ζ − t (s)", "speed cmd (m/s)", "steps in cell", "reason"):
         table.add_column(col)
     for r in p.executor.reports:
         table.add_row(*_row(r), style={"completed": "green", "aborted": "red"}.get(r.status))

@@ -165,6 +165,7 @@ class FlightReport:
     min_cell_margin_m: float = math.inf  # closest approach to the reserved cell's edge at a step (< 0: outside)
     speed_commands: int = 0  # AUTO: DO_CHANGE_SPEED sent by the outer loop
     speed_rejected: int = 0  # ... of which refused or unanswered
+    speed_cmd_m_s: float = math.nan  # the latest speed asked of the vehicle (GUIDED ‖ṗ‖, AUTO DO_CHANGE_SPEED)
     track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
     zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
 
@@ -428,6 +429,7 @@ class FleetExecutor:
         lat, lon = self._latlon(cmd.position_m[i])
         ve, vn = (float(x) for x in cmd.velocity_m_s[i])
         v.send_position_target(lat, lon, self.options.alt_m, vn_m_s=vn, ve_m_s=ve)
+        self.reports[i].speed_cmd_m_s = math.hypot(ve, vn)
 
     def _command_speed(self, i: int, cmd: Any, t: float) -> None:
         """AUTO: DO_CHANGE_SPEED ζ̇·‖p'(ζ + look-ahead)‖, past a deadband, rate-limited, never awaited here."""
@@ -453,6 +455,7 @@ class FleetExecutor:
             return
         a.busy, a.last_sent_t, a.in_force_m_s = True, t, want
         self.reports[i].speed_commands += 1
+        self.reports[i].speed_cmd_m_s = want
         self._spawn(self._send_speed(i, want))
 
     async def _send_speed(self, i: int, speed_m_s: float) -> None:
