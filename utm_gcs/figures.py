@@ -18,7 +18,8 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-__all__ = ["ZONE_CMAP", "plot_zone_paths", "plot_congestion_curves", "draw_zones"]
+__all__ = ["ZONE_CMAP", "STATUS_COLORS", "plot_zone_paths", "plot_congestion_curves", "plot_schedule_error",
+           "plot_conformance", "draw_zones"]
 
 ZONE_CMAP = ListedColormap(["#b7e4a7", "#ffe680", "#e8686a"])  # green, yellow, red
 _ZONE_LEGEND = [Patch(color="#b7e4a7", label="green (permissible)"), Patch(color="#ffe680", label="yellow (restricted)"),
@@ -36,34 +37,54 @@ def draw_zones(ax, zones2d: np.ndarray, cell_m: float) -> None:
 
 
 def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapping[str, Sequence[np.ndarray]], *,
-                    title: str, flown: Mapping[str, Sequence[np.ndarray]] | None = None) -> Path:
-    """Fig. 1 style: one panel per entry of ``panels`` (title → list of plans' ``[step, i, j]`` arrays).
+                    title: str, flown: Mapping[str, Sequence[np.ndarray | None]] | None = None,
+                    labels: Sequence[str] | None = None) -> Path:
+    """Fig. 1 / Fig. 4 style: one panel per entry of ``panels`` (title → list of plans' ``[step, i, j]`` arrays).
 
-    ``flown`` optionally gives, per panel, (n, 2) ENU metre tracks drawn dashed over the plans.
+    ``flown`` optionally gives, per panel, one (n, 2) ENU metre track per plan (same order; None or
+    empty for a plan not flown), drawn thin and dashed over its plan (black, or in the plan's colour
+    beyond 12 plans), with an × where it ends short of the goal cell. ``labels`` names the plans
+    (one legend entry each, when there are at most 12).
     """
     n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 5.4), squeeze=False)
+    few = max((len(p) for p in panels.values()), default=0) <= 12
+    side = n == 1  # one panel: the legends go in a column to its right
+    fig, axes = plt.subplots(1, n, figsize=(10.0, 7.2) if side else (5.2 * n, 5.6), squeeze=False)
     colors = plt.get_cmap("tab10")
+    lw, ms, alpha = (1.8, 5, 0.9) if few else (0.7, 2, 0.55)
     for ax, (name, plans) in zip(axes[0], panels.items()):
         draw_zones(ax, zones2d, cell_m)
+        tracks = list(flown.get(name, ())) if flown else []
         for k, cells in enumerate(plans):
             xy = (np.asarray(cells)[:, 1:] + 0.5) * cell_m
             c = colors(k % 10)
-            lw = 1.8 if len(plans) <= 10 else 0.7
-            ax.plot(xy[:, 0], xy[:, 1], "-", color=c, lw=lw, alpha=0.9 if len(plans) <= 10 else 0.55)
-            ax.plot(xy[0, 0], xy[0, 1], "o", color=c, ms=4 if len(plans) <= 10 else 2)
-            ax.plot(xy[-1, 0], xy[-1, 1], "s", color=c, ms=4 if len(plans) <= 10 else 2)
-        if flown and name in flown:
-            for k, track in enumerate(flown[name]):
-                t = np.asarray(track)
-                ax.plot(t[:, 0], t[:, 1], "--", color="k", lw=0.8, alpha=0.7)
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=c, lw=lw, alpha=alpha)
+            ax.plot(xy[0, 0], xy[0, 1], "o", color=c, ms=ms, mec="k", mew=0.5)
+            ax.plot(xy[-1, 0], xy[-1, 1], "s", color=c, ms=ms, mec="k", mew=0.5)
+            track = tracks[k] if k < len(tracks) else None
+            if track is None or len(track) == 0:
+                continue
+            t = np.asarray(track)
+            # few: thin black over the coloured plan; many: the plan's colour, or black would hide the plans
+            ax.plot(t[:, 0], t[:, 1], color="k" if few else c, lw=max(lw * 0.55, 0.5), alpha=0.85, dashes=(2.5, 1.5))
+            if np.any(np.floor(t[-1] / cell_m) != np.asarray(cells)[-1, 1:]):
+                ax.plot(t[-1, 0], t[-1, 1], "x", color="k", ms=ms + 4, mew=2.2)
         ax.set_title(name)
-    handles = _ZONE_LEGEND + [plt.Line2D([], [], color="k", marker="o", ls="-", label="planned path (o start, □ goal)")]
+    handles = _ZONE_LEGEND + [plt.Line2D([], [], color="0.3", marker="o", ls="-", label="planned path (o start, □ goal)")]
     if flown:
-        handles.append(plt.Line2D([], [], color="k", ls="--", label="flown track"))
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.suptitle(textwrap.fill(title, 40 * n), fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+        handles += [plt.Line2D([], [], color="k", dashes=(2.5, 1.5), label="flown track"),
+                    plt.Line2D([], [], color="k", marker="x", ls="", mew=2, label="flight ended short (abort)")]
+    if labels and few:
+        handles += [plt.Line2D([], [], color=colors(k % 10), lw=2.5, label=f"operation {lab}")
+                    for k, lab in enumerate(labels)]
+    if side:
+        axes[0, 0].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.03, 1.0), fontsize=9, frameon=False)
+        fig.suptitle(textwrap.fill(title, 100), fontsize=10)
+        fig.tight_layout(rect=(0, 0, 1, 0.96))
+    else:
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+        fig.suptitle(textwrap.fill(title, 40 * n), fontsize=10)
+        fig.tight_layout(rect=(0, 0.06 * (1 + (len(handles) - 1) // 6), 1, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -76,7 +97,7 @@ def plot_congestion_curves(path: Path, dt_s: float, curves: Mapping[str, Mapping
     ``curves[name]`` holds ``"cumulative"`` and ``"maximum"`` (n_steps,) arrays (means over seeds).
     """
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8.5, 6.4), sharex=True)
-    styles = {"rftt": ("C0", "-"), "zones-only": ("C3", "--"), "time-collapsed": ("C1", "-.")}
+    styles = {"rftt": ("C0", "-"), "zones-only": ("C3", "--"), "time-collapsed": ("C1", "-."), "flown": ("k", ":")}
     n = max(len(c["cumulative"]) for c in curves.values())
     if last_step is None:
         nz = [np.flatnonzero(c["cumulative"] > 1e-12) for c in curves.values()]
@@ -94,8 +115,73 @@ def plot_congestion_curves(path: Path, dt_s: float, curves: Mapping[str, Mapping
     a2.set_ylim(0, 1.02)
     for a in (a1, a2):
         a.grid(alpha=0.3)
-        a.legend(fontsize=8)
+    # one legend under both panels: inside either it hides the curves
+    handles, names = a1.get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 2), fontsize=8, frameon=False)
     fig.suptitle(textwrap.fill(title, 90), fontsize=10)
+    fig.tight_layout(rect=(0, 0.025 * (1 + (len(names) + 1) // 2), 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+STATUS_COLORS = {"completed": "#2e8b57", "aborted": "#d62728", "rejected": "#8c8c8c"}
+
+
+def plot_schedule_error(path: Path, series: Mapping[str, np.ndarray], *, title: str,
+                        aborted: Sequence[str] = ()) -> Path:
+    """ζ − t of each operation over plan time: ``series[op id]`` is an (n, 2) array of (t s, ζ s).
+
+    The last sample of an operation named in ``aborted`` is marked with an ×.
+    """
+    fig, ax = plt.subplots(figsize=(8.5, 4.6))
+    colors = plt.get_cmap("tab10")
+    few = len(series) <= 12
+    for k, (op_id, z) in enumerate(series.items()):
+        z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
+        if not len(z):
+            continue
+        c = colors(k % 10)
+        ax.plot(z[:, 0], z[:, 1] - z[:, 0], "-", color=c, lw=1.4 if few else 0.6, label=op_id if few else None)
+        if op_id in aborted:
+            ax.plot(z[-1, 0], z[-1, 1] - z[-1, 0], "x", color="k", ms=9, mew=2)
+    ax.axhline(0.0, color="0.4", lw=0.8)
+    ax.set_xlabel("plan time t (s)")
+    ax.set_ylabel("ζ − t (s)")
+    ax.set_title("schedule error of the virtual time ζ (0 = on schedule)", fontsize=9)
+    ax.grid(alpha=0.3)
+    handles, _ = ax.get_legend_handles_labels()
+    if aborted:
+        handles.append(plt.Line2D([], [], color="k", marker="x", ls="", mew=2, label="abort"))
+    if not few:
+        handles.insert(0, plt.Line2D([], [], color="0.5", label=f"{len(series)} operations, one line each"))
+    ax.legend(handles=handles, fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+    fig.suptitle(textwrap.fill(title, 90), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_conformance(path: Path, op_ids: Sequence[str], conformance: Sequence[float], statuses: Sequence[str], *,
+                     title: str) -> Path:
+    """Per-operation conformance (share of plan steps in the reserved cell), bars coloured by status."""
+    n = len(op_ids)
+    fig, ax = plt.subplots(figsize=(min(max(6.0, 0.35 * n + 2.0), 16.0), 4.2))
+    x = np.arange(n)
+    ax.bar(x, np.asarray(conformance, dtype=np.float64) * 100.0,
+           color=[STATUS_COLORS.get(s, "C0") for s in statuses], width=0.8)
+    step = max(1, int(np.ceil(n / 40)))
+    ax.set_xticks(x[::step], [op_ids[k] for k in range(0, n, step)], rotation=90 if n > 12 else 0, fontsize=7)
+    ax.set_xlim(-0.6, n - 0.4)
+    ax.set_ylim(0, 118)  # head-room for the legend above the 100 % bars
+    ax.set_xlabel("operation")
+    ax.set_ylabel("steps in reserved cell (%)")
+    ax.grid(axis="y", alpha=0.3)
+    present = [s for s in STATUS_COLORS if s in statuses]
+    ax.legend(handles=[Patch(color=STATUS_COLORS[s], label=s) for s in present], fontsize=8, loc="upper right",
+              ncol=len(present))
+    fig.suptitle(textwrap.fill(title, 100), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
