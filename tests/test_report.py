@@ -262,3 +262,14 @@ def test_city_report_has_ten_operations_in_its_figures(tmp_path) -> None:
 def test_docstring_examples() -> None:
     result = doctest.testmod(utm_gcs.report)
     assert result.attempted >= 2 and result.failed == 0
+
+
+def test_tracks_and_zeta_given_as_lists_of_tuples_like_the_executor_reports(tmp_path) -> None:
+    run = demo_run("fig1", baselines=False)
+    arrays = write_report(run, tmp_path / "arrays")
+    for op in run.flown:
+        op.track = [tuple(r) for r in op.track.tolist()]
+        op.zeta = [tuple(r) for r in op.zeta.tolist()]
+    lists = write_report(run, tmp_path / "lists")
+    assert lists["congestion"] == arrays["congestion"] and lists["operations"] == arrays["operations"]
+    assert (tmp_path / "lists" / "tracks.geojson").read_text() == (tmp_path / "arrays" / "tracks.geojson").read_text()

@@ -164,13 +164,20 @@ def plot_schedule_error(path: Path, series: Mapping[str, np.ndarray], *, title: 
 
 
 def plot_conformance(path: Path, op_ids: Sequence[str], conformance: Sequence[float], statuses: Sequence[str], *,
-                     title: str) -> Path:
-    """Per-operation conformance (share of plan steps in the reserved cell), bars coloured by status."""
+                     title: str, counts: Sequence[tuple[int, int]] | None = None) -> Path:
+    """Per-operation conformance (share of plan steps in the reserved cell), bars coloured by status.
+
+    ``counts`` optionally gives each bar's (steps in cell, steps checked), written on it (up to 20 bars).
+    """
     n = len(op_ids)
     fig, ax = plt.subplots(figsize=(min(max(6.0, 0.35 * n + 2.0), 16.0), 4.2))
     x = np.arange(n)
     ax.bar(x, np.asarray(conformance, dtype=np.float64) * 100.0,
            color=[STATUS_COLORS.get(s, "C0") for s in statuses], width=0.8)
+    if counts is not None and n <= 20:
+        for k, ((inside, total), share) in enumerate(zip(counts, conformance)):
+            ax.text(k, 2.0, f"{inside}/{total}\nsteps", ha="center", va="bottom", fontsize=7,
+                    color="w" if share >= 0.15 else "k")  # white on the bar, black on an empty one
     step = max(1, int(np.ceil(n / 40)))
     ax.set_xticks(x[::step], [op_ids[k] for k in range(0, n, step)], rotation=90 if n > 12 else 0, fontsize=7)
     ax.set_xlim(-0.6, n - 0.4)
@@ -181,7 +188,7 @@ def plot_conformance(path: Path, op_ids: Sequence[str], conformance: Sequence[fl
     present = [s for s in STATUS_COLORS if s in statuses]
     ax.legend(handles=[Patch(color=STATUS_COLORS[s], label=s) for s in present], fontsize=8, loc="upper right",
               ncol=len(present))
-    fig.suptitle(textwrap.fill(title, 100), fontsize=10)
+    fig.suptitle(textwrap.fill(title, int(12 * fig.get_figwidth())), fontsize=10)  # ~12 chars/inch
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

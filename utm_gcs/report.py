@@ -107,9 +107,14 @@ def flown_metrics(run: DemoRun) -> CongestionMetrics:
     return _metrics(run.scenario, [_op_flown(run.scenario.grid, o) for o in run.flown if o.cells is not None])
 
 
+def _track(op: DemoOp) -> NDArray[np.float64]:
+    """``op.track`` as an (n, 3) array (the executor's reports hold lists of tuples)."""
+    return np.asarray(op.track, dtype=np.float64).reshape(-1, 3)
+
+
 def _op_flown(grid: Grid, op: DemoOp) -> NDArray[np.int64]:
     assert op.cells is not None
-    return flown_cells(op.track, grid, op.cells[:, 0])
+    return flown_cells(_track(op), grid, op.cells[:, 0])
 
 
 # -- summary --------------------------------------------------------------------------------------
@@ -234,10 +239,9 @@ def tracks_geojson(run: DemoRun) -> dict[str, Any]:
     """One LineString per flown track (ops with at least one sample)."""
     g = run.scenario.grid
     return _collection([
-        _line(g, o.track[:, 1:3], {"id": o.op_id, "system_id": o.system_id, "status": o.status,
-                                   "conformance": o.conformance, "t_start_s": float(o.track[0, 0]),
-                                   "t_end_s": float(o.track[-1, 0])})
-        for o in run.flown if len(o.track)])
+        _line(g, t[:, 1:3], {"id": o.op_id, "system_id": o.system_id, "status": o.status,
+                             "conformance": o.conformance, "t_start_s": float(t[0, 0]), "t_end_s": float(t[-1, 0])})
+        for o in run.flown if len(t := _track(o))])
 
 
 # -- figures --------------------------------------------------------------------------------------
@@ -262,7 +266,7 @@ def _figures(run: DemoRun, out_dir: Path, planned: CongestionMetrics, flown: Con
 
     plot_zone_paths(out_dir / "map.png", sc.zones[0], g.cell_m, {"accepted plans and flown tracks": [
         o.cells for o in with_plan]}, flown={"accepted plans and flown tracks": [
-            o.track[:, 1:3] if id(o) in flown_ids else None for o in with_plan]},
+            _track(o)[:, 1:3] if id(o) in flown_ids else None for o in with_plan]},
         labels=[o.op_id for o in with_plan], title=f"{sc.name}: planned paths (solid) and flown tracks (dashed) "
                                                      f"({params})")
     figs["map.png"] = {"ops": [o.op_id for o in with_plan],
@@ -279,14 +283,15 @@ def _figures(run: DemoRun, out_dir: Path, planned: CongestionMetrics, flown: Con
                               "caption": "Per-step cumulative and maximum congestion over the non-red cells (Fig. 2 "
                                          "of the paper)."}
 
-    plot_schedule_error(out_dir / "schedule.png", {o.op_id: o.zeta for o in flown_ops},
+    plot_schedule_error(out_dir / "schedule.png", {o.op_id: np.asarray(o.zeta, dtype=np.float64).reshape(-1, 2) for o in flown_ops},
                         aborted=[o.op_id for o in flown_ops if o.status == "aborted"],
                         title=f"{sc.name}: virtual time ζ against plan time t per vehicle ({params})")
     figs["schedule.png"] = {"ops": [o.op_id for o in flown_ops],
                             "caption": "ζ − t of the time-critical controller per flown operation; × marks an abort."}
 
     plot_conformance(out_dir / "conformance.png", [o.op_id for o in flown_ops], [o.conformance for o in flown_ops],
-                     [o.status for o in flown_ops], title=f"{sc.name}: conformance to the reserved cells ({params})")
+                     [o.status for o in flown_ops], title=f"{sc.name}: conformance to the reserved cells ({params})",
+                     counts=[(o.steps_in_cell, o.steps_total) for o in flown_ops])
     figs["conformance.png"] = {"ops": [o.op_id for o in flown_ops],
                                "caption": "Share of each flown operation's plan steps with its vehicle in the reserved "
                                           "cell (the executor's conformance monitor)."}
