@@ -9,8 +9,6 @@ from __future__ import annotations
 import doctest
 import json
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +20,7 @@ from mission.metrics import congestion_metrics
 from mission.scenario import load_scenario
 from utm_gcs.report import flown_cells, flown_metrics, plan_metrics, write_report, zone_rectangles
 
-sys.path.insert(0, str(Path(__file__).parent))
-from report_runs import demo_run  # noqa: E402
+from report_runs import demo_run  # tests/ is on sys.path (pytest's rootdir-relative import)
 
 REASON = "stale: conflicts with <seq 3> & was not replanned"
 

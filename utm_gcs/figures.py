@@ -129,10 +129,11 @@ STATUS_COLORS = {"completed": "#2e8b57", "aborted": "#d62728", "rejected": "#8c8
 
 
 def plot_schedule_error(path: Path, series: Mapping[str, np.ndarray], *, title: str,
-                        aborted: Sequence[str] = ()) -> Path:
+                        aborted: Sequence[str] = (), theta_s: float | None = None) -> Path:
     """ζ − t of each operation over plan time: ``series[op id]`` is an (n, 2) array of (t s, ζ s).
 
-    The last sample of an operation named in ``aborted`` is marked with an ×.
+    The last sample of an operation named in ``aborted`` is marked with an ×; ``theta_s``, the
+    abort threshold θ of (9), is drawn at ±θ when given and reached by half.
     """
     fig, ax = plt.subplots(figsize=(8.5, 4.6))
     colors = plt.get_cmap("tab10")
@@ -146,6 +147,13 @@ def plot_schedule_error(path: Path, series: Mapping[str, np.ndarray], *, title: 
         if op_id in aborted:
             ax.plot(z[-1, 0], z[-1, 1] - z[-1, 0], "x", color="k", ms=9, mew=2)
     ax.axhline(0.0, color="0.4", lw=0.8)
+    peak = max((float(np.max(np.abs(z[:, 1] - z[:, 0]))) for z in map(np.asarray, series.values()) if len(z)),
+               default=0.0)
+    if theta_s is not None and peak >= theta_s / 2:
+        for sign in (1, -1):
+            ax.axhline(sign * theta_s, color="C3", lw=0.8, ls="--", label="±θ (abort threshold)" if sign > 0 else None)
+    elif theta_s is not None:  # far below θ: drawing ±θ would flatten every line
+        ax.plot([], [], " ", label=f"θ = {theta_s:g} s (off the scale)")
     ax.set_xlabel("plan time t (s)")
     ax.set_ylabel("ζ − t (s)")
     ax.set_title("schedule error of the virtual time ζ (0 = on schedule)", fontsize=9)

@@ -112,6 +112,14 @@ def _track(op: DemoOp) -> NDArray[np.float64]:
     return np.asarray(op.track, dtype=np.float64).reshape(-1, 3)
 
 
+def _active_zeta(grid: Grid, op: DemoOp) -> NDArray[np.float64]:
+    """``op.zeta`` from the plan's first step on: before it the vehicle waits, ζ held at t0, and ζ − t
+    (up to t0 minus the take-off time) would dwarf the schedule error in flight."""
+    assert op.cells is not None
+    z = np.asarray(op.zeta, dtype=np.float64).reshape(-1, 2)
+    return z[z[:, 0] >= grid.step_time_s(op.cells[0, 0]) - _T_TOL_S]
+
+
 def _op_flown(grid: Grid, op: DemoOp) -> NDArray[np.int64]:
     assert op.cells is not None
     return flown_cells(_track(op), grid, op.cells[:, 0])
@@ -283,11 +291,13 @@ def _figures(run: DemoRun, out_dir: Path, planned: CongestionMetrics, flown: Con
                               "caption": "Per-step cumulative and maximum congestion over the non-red cells (Fig. 2 "
                                          "of the paper)."}
 
-    plot_schedule_error(out_dir / "schedule.png", {o.op_id: np.asarray(o.zeta, dtype=np.float64).reshape(-1, 2) for o in flown_ops},
+    plot_schedule_error(out_dir / "schedule.png", {o.op_id: _active_zeta(g, o) for o in flown_ops},
                         aborted=[o.op_id for o in flown_ops if o.status == "aborted"],
+                        theta_s=run.settings.get("theta_s"),
                         title=f"{sc.name}: virtual time ζ against plan time t per vehicle ({params})")
     figs["schedule.png"] = {"ops": [o.op_id for o in flown_ops],
-                            "caption": "ζ − t of the time-critical controller per flown operation; × marks an abort."}
+                            "caption": "ζ − t of the time-critical controller per flown operation from its first "
+                                       "plan step on; × marks an abort."}
 
     plot_conformance(out_dir / "conformance.png", [o.op_id for o in flown_ops], [o.conformance for o in flown_ops],
                      [o.status for o in flown_ops], title=f"{sc.name}: conformance to the reserved cells ({params})",
@@ -390,7 +400,9 @@ def write_report(run: DemoRun, out_dir: Path) -> dict[str, Any]:
     """Write the report of ``run`` into ``out_dir`` (created if missing); return the summary it wrote.
 
     See the module notes for the files. The summary's ``figures`` names, per PNG, the operations
-    whose data it shows (a rejected operation is in none).
+    whose data it shows (a rejected operation is in none). ``run.settings`` goes into the summary
+    as it is; of its keys the figures read ``planner``, ``seed`` and ``speedup`` (in the titles) and
+    ``theta_s`` (the abort threshold θ, drawn on the ζ − t figure), each only when present.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
