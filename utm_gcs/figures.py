@@ -72,7 +72,8 @@ def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapp
         ax.set_title(name)
     handles = _ZONE_LEGEND + [plt.Line2D([], [], color="0.3", marker="o", ls="-", label="planned path (o start, □ goal)")]
     if flown:
-        handles += [plt.Line2D([], [], color="k", dashes=(2.5, 1.5), label="flown track"),
+        handles += [plt.Line2D([], [], color="k" if few else "0.5", dashes=(2.5, 1.5),
+                               label="flown track" if few else "flown track (its plan's colour)"),
                     plt.Line2D([], [], color="k", marker="x", ls="", mew=2, label="flight ended short (abort)")]
     if labels and few:
         handles += [plt.Line2D([], [], color=colors(k % 10), lw=2.5, label=f"operation {lab}")
