@@ -172,7 +172,7 @@ def test_geojson_files_are_lon_lat_inside_the_grid(fig1_report, name) -> None:
     doc = json.loads((out / name).read_text())
     assert doc["type"] == "FeatureCollection" and doc["features"]
     b = run.scenario.grid.bounds_geodetic()  # (lat, lon) corners
-    tol = 1e-9
+    tol = 1e-7  # the files round to 1e-7°: a corner of the grid may round just outside it
     for f in doc["features"]:
         assert f["type"] == "Feature"
         p = _positions(f["geometry"])
@@ -190,7 +190,7 @@ def test_geojson_counts_and_properties_match_the_run(fig1_report) -> None:
     assert a["geometry"]["type"] == "LineString" and len(a["geometry"]["coordinates"]) == len(run.ops[0].cells)
     assert a["properties"]["step_times_s"] == g.step_time_s(run.ops[0].cells[:, 0]).tolist()
     first = g.cell_center_geodetic(run.ops[0].cells[0, 1:])
-    assert a["geometry"]["coordinates"][0] == pytest.approx([first[1], first[0]], abs=1e-8)
+    assert a["geometry"]["coordinates"][0] == pytest.approx([first[1], first[0]], abs=1e-7)
     tracks = json.loads((out / "tracks.geojson").read_text())["features"]
     assert [(f["properties"]["id"], f["properties"]["status"]) for f in tracks] == [
         ("a", "completed"), ("b", "completed"), ("c", "aborted")]

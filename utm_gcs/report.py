@@ -174,7 +174,7 @@ def _jsonable(x: Any) -> Any:
 # -- GeoJSON --------------------------------------------------------------------------------------
 def _lonlat(grid: Grid, en: ArrayLike) -> list[list[float]]:
     lla = grid.enu_to_geodetic(np.asarray(en, dtype=np.float64).reshape(-1, 2))
-    return np.round(lla[:, 1::-1], 8).tolist()
+    return np.round(lla[:, 1::-1], 7).tolist()  # 1e-7° is about 1 cm
 
 
 def _collection(features: list[dict[str, Any]]) -> dict[str, Any]:
