@@ -270,3 +270,20 @@ def test_tracks_and_zeta_given_as_lists_of_tuples_like_the_executor_reports(tmp_
     lists = write_report(run, tmp_path / "lists")
     assert lists["congestion"] == arrays["congestion"] and lists["operations"] == arrays["operations"]
     assert (tmp_path / "lists" / "tracks.geojson").read_text() == (tmp_path / "arrays" / "tracks.geojson").read_text()
+
+
+def test_an_accepted_operation_never_flown_is_planned_demand_but_not_flown(tmp_path) -> None:
+    run = demo_run("fig1", baselines=False)
+    b = run.ops[1]
+    b.status, b.steps_total, b.steps_in_cell = "planned", 0, 0
+    b.track, b.zeta = np.zeros((0, 3)), np.zeros((0, 2))
+    s = write_report(run, tmp_path)
+    row = s["operations"][1]
+    assert (row["status"], row["conformance"], row["planned_steps"]) == ("planned", None, len(b.cells))
+    assert s["totals"]["not_flown"] == 1 and s["totals"]["planned"] == 4 and s["totals"]["completed"] == 3
+    assert "b" in s["figures"]["map.png"]["ops"]
+    assert "b" not in s["figures"]["schedule.png"]["ops"] and "b" not in s["figures"]["conformance.png"]["ops"]
+    others = [o.cells for o in run.ops if o is not b]
+    assert s["congestion"]["planned"] == _metrics_of(run, [o.cells for o in run.ops]).scalars()
+    assert s["congestion"]["flown"] == _metrics_of(run, others).scalars()
+    assert '<tr class="planned">' in (tmp_path / "report.html").read_text(encoding="utf-8")

@@ -126,7 +126,8 @@ def plot_congestion_curves(path: Path, dt_s: float, curves: Mapping[str, Mapping
     return path
 
 
-STATUS_COLORS = {"completed": "#2e8b57", "aborted": "#d62728", "rejected": "#8c8c8c"}
+# "planned": accepted but never flown (no trajectory for the vehicle, or the demo stopped first)
+STATUS_COLORS = {"completed": "#2e8b57", "aborted": "#d62728", "planned": "#4a78b5", "rejected": "#8c8c8c"}
 
 
 def plot_schedule_error(path: Path, series: Mapping[str, np.ndarray], *, title: str,

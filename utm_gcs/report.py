@@ -155,6 +155,8 @@ def _totals(run: DemoRun) -> dict[str, Any]:
     steps = sum(o.steps_total for o in run.flown)
     in_cell = sum(o.steps_in_cell for o in run.flown)
     count = {s: sum(o.status == s for o in run.ops) for s in ("completed", "aborted", "rejected")}
+    flown = {id(o) for o in run.flown}
+    count["not_flown"] = sum(o.cells is not None and id(o) not in flown for o in run.ops)  # accepted, never flown
     return {"operations": len(run.ops), "planned": sum(o.cells is not None for o in run.ops), **count,
             "steps": steps, "steps_in_cell": in_cell, "conformance": in_cell / steps if steps else None}
 
@@ -258,7 +260,7 @@ def _param_line(run: DemoRun) -> str:
     parts = [f"N={len(run.ops)}", f"ρ={sc.rho if isinstance(sc.rho, int) else 'map'}", f"q_max={sc.q_max}",
              f"l={sc.planner.l:g}", f"m={sc.cost.m}", f"{sc.grid.nx}×{sc.grid.ny} cells of {sc.grid.cell_m:g} m",
              f"dt={sc.grid.dt_s:g} s"]
-    parts += [f"{k}={st[k]}" for k in ("planner", "seed", "speedup") if k in st]
+    parts += [f"{k}={st[k]}" for k in ("planner", "seed", "speedup") if st.get(k) is not None]
     return ", ".join(parts)
 
 
@@ -293,7 +295,7 @@ def _figures(run: DemoRun, out_dir: Path, planned: CongestionMetrics, flown: Con
 
     plot_schedule_error(out_dir / "schedule.png", {o.op_id: _active_zeta(g, o) for o in flown_ops},
                         aborted=[o.op_id for o in flown_ops if o.status == "aborted"],
-                        theta_s=run.settings.get("theta_s"),
+                        theta_s=run.settings.get("theta_s", run.stats.get("theta_s")),
                         title=f"{sc.name}: virtual time ζ against plan time t per vehicle ({params})")
     figs["schedule.png"] = {"ops": [o.op_id for o in flown_ops],
                             "caption": "ζ − t of the time-critical controller per flown operation from its first "
@@ -402,7 +404,9 @@ def write_report(run: DemoRun, out_dir: Path) -> dict[str, Any]:
     See the module notes for the files. The summary's ``figures`` names, per PNG, the operations
     whose data it shows (a rejected operation is in none). ``run.settings`` goes into the summary
     as it is; of its keys the figures read ``planner``, ``seed`` and ``speedup`` (in the titles) and
-    ``theta_s`` (the abort threshold θ, drawn on the ζ − t figure), each only when present.
+    ``theta_s`` (the abort threshold θ, drawn on the ζ − t figure; else from ``run.stats``), each only
+    when present. An accepted operation that was never flown (status ``"planned"``) is drawn on the
+    map and counted in the planned demand, and counted as ``not_flown`` in the totals.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
