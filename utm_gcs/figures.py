@@ -52,6 +52,7 @@ def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapp
     fig, axes = plt.subplots(1, n, figsize=(10.0, 7.2) if side else (5.2 * n, 5.6), squeeze=False)
     colors = plt.get_cmap("tab10")
     lw, ms, alpha = (1.8, 5, 0.9) if few else (0.7, 2, 0.55)
+    short = False  # some flight ended short of its goal: the × gets a legend entry
     for ax, (name, plans) in zip(axes[0], panels.items()):
         draw_zones(ax, zones2d, cell_m)
         tracks = list(flown.get(name, ())) if flown else []
@@ -68,13 +69,15 @@ def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapp
             # few: thin black over the coloured plan; many: the plan's colour, or black would hide the plans
             ax.plot(t[:, 0], t[:, 1], color="k" if few else c, lw=max(lw * 0.55, 0.5), alpha=0.85, dashes=(2.5, 1.5))
             if np.any(np.floor(t[-1] / cell_m) != np.asarray(cells)[-1, 1:]):
+                short = True
                 ax.plot(t[-1, 0], t[-1, 1], "x", color="k", ms=ms + 4, mew=2.2)
         ax.set_title(name)
     handles = _ZONE_LEGEND + [plt.Line2D([], [], color="0.3", marker="o", ls="-", label="planned path (o start, □ goal)")]
     if flown:
         handles += [plt.Line2D([], [], color="k" if few else "0.5", dashes=(2.5, 1.5),
-                               label="flown track" if few else "flown track (its plan's colour)"),
-                    plt.Line2D([], [], color="k", marker="x", ls="", mew=2, label="flight ended short (abort)")]
+                               label="flown track" if few else "flown track (its plan's colour)")]
+    if short:
+        handles.append(plt.Line2D([], [], color="k", marker="x", ls="", mew=2, label="flight ended short (abort)"))
     if labels and few:
         handles += [plt.Line2D([], [], color=colors(k % 10), lw=2.5, label=f"operation {lab}")
                     for k, lab in enumerate(labels)]
