@@ -24,7 +24,7 @@ from mission.errors import MissionError
 from mission.scenario import load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
 from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
-from utm_gcs.io.connection import IoTimeout, MavlinkConnection
+from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.executor import ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.live import FleetProgress, FleetView
@@ -52,20 +52,14 @@ def read_plans(path: Path, op_ids: Sequence[str] = ()) -> tuple[dict[str, Any], 
 
 
 async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointNav]:
-    """The vehicle's waypoint speed and acceleration (WPNAV_* or, on 2026 firmware, WP_SPD/WP_ACC)
-    and its waypoint navigation settings."""
-    try:
-        speed = await session.param_get("WPNAV_SPEED", timeout=2.0)
-        accel = await session.param_get("WPNAV_ACCEL", timeout=2.0)
-        radius = await session.param_get("WPNAV_RADIUS", timeout=2.0)
-        params = {"WPNAV_SPEED": speed, "WPNAV_ACCEL": accel, "WPNAV_RADIUS": radius}
-    except IoTimeout:  # ArduPilot master (2026): SI names
-        speed = 100.0 * await session.param_get("WP_SPD", timeout=2.0)
-        accel = 100.0 * await session.param_get("WP_ACC", timeout=2.0)
-        params = {"WP_SPD": speed / 100.0, "WP_ACC": accel / 100.0}
-        with contextlib.suppress(IoTimeout):
-            params["WP_RADIUS_M"] = await session.param_get("WP_RADIUS_M", timeout=2.0)
-    return VehicleLimits(wpnav_speed_cm_s=speed, wpnav_accel_cm_s2=accel), WaypointNav.from_params(params)
+    """The vehicle's waypoint speed and acceleration (the trajectory's limits) and its waypoint
+    navigation settings (the mission's), read from it."""
+    p = await session.waypoint_params()
+    if "WPNAV_SPEED" in p:
+        lim = VehicleLimits(wpnav_speed_cm_s=p["WPNAV_SPEED"], wpnav_accel_cm_s2=p["WPNAV_ACCEL"])
+    else:
+        lim = VehicleLimits(wpnav_speed_cm_s=100.0 * p["WP_SPD"], wpnav_accel_cm_s2=100.0 * p["WP_ACC"])
+    return lim, WaypointNav.from_params(p)
 
 
 async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),

@@ -85,6 +85,9 @@ _DO_CHANGE_SPEED = 178
 _MIN_AUTO_SPEED_M_S = 0.2  # ArduCopter applies no horizontal speed below 0.1 m/s in AUTO (§4); keep moving
 
 
+_BOOTING = (0, 1)  # MAV_STATE_UNINIT, MAV_STATE_BOOT
+
+
 class EventKind(str, enum.Enum):
     STARTED = "started"
     COMPLETED = "completed"
@@ -262,8 +265,7 @@ class FleetExecutor:
             await v.param_set(name, value)
         if o.mode == "auto":
             await self._upload(k)
-        await v.set_mode("GUIDED")
-        await v.arm_when_ready(timeout=o.prepare_timeout_s)
+        await self._arm_in_guided(k)
         await v.takeoff(o.alt_m, timeout=o.prepare_timeout_s)
         start = f.trajectory.position([f.trajectory.start_s])[0]
         lat, lon = self._latlon(start)
@@ -280,15 +282,31 @@ class FleetExecutor:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
 
+    async def _arm_in_guided(self, k: int) -> None:
+        """Arm in GUIDED. ArduCopter ends its boot by switching to INITIAL_MODE, undoing a mode set
+        while its heartbeat still says BOOT (seen on SITL), so wait for the boot to end first, and
+        set GUIDED again before every attempt: a vehicle that armed in another mode is disarmed."""
+        f, o = self.flights[k], self.options
+        v = f.session
+        loop = asyncio.get_running_loop()
+        end = loop.time() + o.prepare_timeout_s
+        if v.heartbeat is None or int(v.heartbeat.system_status) in _BOOTING:
+            await v.wait_message(lambda m: m.get_type() == "HEARTBEAT" and int(m.system_status) not in _BOOTING,
+                                 timeout=o.prepare_timeout_s)
+        while True:
+            await v.set_mode("GUIDED")
+            await v.arm_when_ready(timeout=max(1.0, end - loop.time()))
+            if v.mode == "GUIDED":
+                return
+            await v.disarm()
+            if loop.time() >= end:
+                raise IoError(f"{f.op_id}: vehicle {v.system_id} armed in {v.mode}, not GUIDED")
+
     async def _upload(self, k: int) -> None:
         """AUTO: build the mission for this vehicle's own waypoint speed and radius, and upload it."""
         f, o = self.flights[k], self.options
         v = f.session
-        try:
-            params = {n: await v.param_get(n, timeout=2.0) for n in ("WPNAV_SPEED", "WPNAV_RADIUS")}
-        except IoTimeout:  # ArduPilot master (2026): SI names
-            params = {n: await v.param_get(n, timeout=2.0) for n in ("WP_SPD", "WP_RADIUS_M")}
-        nav = WaypointNav.from_params(params)
+        nav = WaypointNav.from_params(await v.waypoint_params())
         end = "rtl" if o.final_action.upper() == "RTL" else "land"
         mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
         await v.upload_mission(mission.wire_items())
@@ -300,7 +318,13 @@ class FleetExecutor:
     async def run(self, *, timeout: float | None = None) -> list[FlightReport]:
         """Prepare, fly and end every flight; returns their reports (also in ``self.reports``)."""
         loop = asyncio.get_running_loop()
-        await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))))
+        try:
+            await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))))
+        except BaseException:
+            # never leave a vehicle armed (or hovering) behind a failed preparation: LAND disarms it
+            await asyncio.gather(*(self._safe(f.session.set_mode("LAND")) for f in self.flights if f.session.armed),
+                                 return_exceptions=True)
+            raise
         for f in self.flights:
             if f.session.position is None:
                 raise IoError(f"{f.op_id}: no position from vehicle {f.session.system_id}")

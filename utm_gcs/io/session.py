@@ -392,6 +392,18 @@ class VehicleSession:
                                     "(unknown parameter?)") from None
 
     # -- flight ---------------------------------------------------------------------------------
+    async def waypoint_params(self, *, timeout: float | None = 2.0) -> dict[str, float]:
+        """The waypoint navigation parameters, by whichever names the firmware has: WPNAV_SPEED,
+        WPNAV_ACCEL, WPNAV_RADIUS (cm), or WP_SPD, WP_ACC (SI) and WP_RADIUS_M on ArduPilot master
+        (2026). For :meth:`WaypointNav.from_params` and the trajectory's vehicle limits."""
+        try:
+            return {n: await self.param_get(n, timeout=timeout) for n in ("WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_RADIUS")}
+        except IoTimeout:
+            params = {n: await self.param_get(n, timeout=timeout) for n in ("WP_SPD", "WP_ACC")}
+            with contextlib.suppress(IoTimeout):
+                params["WP_RADIUS_M"] = await self.param_get("WP_RADIUS_M", timeout=timeout)
+            return params
+
     async def request_streams(self, rate_hz: float = 10.0, *, timeout: float | None = 5.0) -> None:
         """Ask for GLOBAL_POSITION_INT at ``rate_hz`` and the mission/system messages at 2 Hz."""
         for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, rate_hz),
