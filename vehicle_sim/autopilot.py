@@ -719,6 +719,12 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     def _boot(self, now: float) -> None:
         if not self._booted_texts and now >= 0.5:
             self._booted_texts = True
+            if self.mode is not Mode.STABILIZE and not self.armed:
+                # ArduCopter ends init_ardupilot() in INITIAL_MODE (STABILIZE), undoing a mode a GCS set
+                # while the heartbeat still said BOOT (seen on SITL, ArduCopter/system.cpp)
+                previous, self.mode = self.mode, Mode.STABILIZE
+                self._enter_mode(Mode.STABILIZE, previous, now)
+            self.text(SEV_INFO, "ArduPilot Ready")
             self.text(SEV_INFO, "EKF3 IMU0 tilt alignment complete")
             self.text(SEV_INFO, "EKF3 IMU0 MAG0 initial yaw alignment complete")
             self._next_prearm_text_s = now

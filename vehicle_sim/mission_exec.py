@@ -1,7 +1,10 @@
 """AUTO mode: running the stored mission the way ArduCopter's mode_auto and AP_Mission do.
 
-Rules followed (ardupilot-behaviour.md §2-§4): a NAV item starts, then the DO items after it run
-at once (DO_CHANGE_SPEED completes immediately); a WAYPOINT with no delay whose next NAV item is a
+Rules followed (ardupilot-behaviour.md §2-§4, and AP_Mission::advance_current_nav_cmd as seen on
+SITL): the DO items after NAV item n run when n *completes*, just before the next NAV item starts
+("Reached command #6", "Mission: 7 ChangeSpeed", "Mission: 8 WP"; DO_CHANGE_SPEED completes at
+once), and a waypoint and the DO items run as it completes send one MISSION_ITEM_REACHED, the last
+DO item's seq (ArduPilot queues one reached index per link, overwritten in the same loop); a WAYPOINT with no delay whose next NAV item is a
 WAYPOINT/SPLINE/LOITER in the same altitude frame gets a *next leg* (pass-through, blended corner),
 otherwise the vehicle stops there and the waypoint counts once the profile has finished and the
 vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
@@ -131,7 +134,7 @@ class AutoMixin:
             return
         self._start_nav(seq, now)
 
-    def _run_do(self: Vehicle, seq: int, now: float) -> int:
+    def _run_do(self: Vehicle, seq: int, now: float, *, merge: bool = False) -> int:
         """Execute the DO/CONDITION item ``seq``; return the seq to look at next."""
         item = self._item(seq)
         if item.command == 177:  # DO_JUMP
@@ -145,12 +148,17 @@ class AutoMixin:
         if item.command == 178:
             if item.param2 > 0:
                 self.change_speed(int(item.param1), float(item.param2), now, from_mission=True)
-        self._reached(seq, announce=False)
+        self._reached(seq, announce=False, merge=merge)
         return seq + 1
 
-    def _reached(self: Vehicle, seq: int, *, announce: bool = True) -> None:
+    def _reached(self: Vehicle, seq: int, *, announce: bool = True, merge: bool = False) -> None:
         if announce:
             self.text(6, f"Reached command #{seq}")
+        if merge:  # one reached index per link: a DO item completing with its NAV item overwrites it
+            for k in range(len(self.outbox) - 1, -1, -1):
+                if self.outbox[k].get_type() == "MISSION_ITEM_REACHED":
+                    del self.outbox[k]
+                    break
         self.outbox.append(mavlink.MAVLink_mission_item_reached_message(seq))
 
     def _next_nav(self: Vehicle, seq: int, *, peek: bool) -> int | None:
@@ -256,12 +264,6 @@ class AutoMixin:
             self.text(4, f"Skipping invalid cmd #{cmd}")
             self._nav_done(now)
             return
-        # DO items after this NAV item run now
-        j = seq + 1
-        while j <= len(self.mission.items) and self._item(j).command not in NAV_COMMANDS:
-            if self._item(j).command == 177:
-                break
-            j = self._run_do(j, now)
 
     def _attach_next_leg(self: Vehicle, seq: int, item: MissionItem, dest: NDArray[np.float64]) -> None:
         f, i = self.fleet, self.index
@@ -407,8 +409,10 @@ class AutoMixin:
     def _nav_done(self: Vehicle, now: float) -> None:
         seq = self.nav_seq
         self._reached(seq)
-        nxt = self._next_nav(seq, peek=False)
-        if nxt is None:
+        nxt = seq + 1  # the DO items after this NAV item run now, then the next NAV item starts
+        while nxt <= len(self.mission.items) and self._item(nxt).command not in NAV_COMMANDS:
+            nxt = self._run_do(nxt, now, merge=True)
+        if nxt > len(self.mission.items):
             self._complete(now)
             return
         if self._preloaded_seq and self._preloaded_seq != nxt:

@@ -88,7 +88,7 @@ def _boot_ms(now: float) -> int:
 
 
 def _global_position_int(v: Vehicle, now: float) -> Any:
-    lat, lon, alt = v.lla
+    lat, lon, alt = v.lla if v.ekf_ready else (0.0, 0.0, 0.0)  # ArduPilot sends 0, 0 until the EKF has an origin
     vel = v.fleet.vel[v.index]
     hdg = int(math.degrees(v.fleet.yaw_rad[v.index]) * 100) % 36000
     return mavlink.MAVLink_global_position_int_message(

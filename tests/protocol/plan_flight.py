@@ -76,7 +76,8 @@ def fly(mission: PlannedMission, traj: Trajectory, *, params: dict[str, float] |
     while sim.time_s < end_s:
         sim.advance_to(sim.time_s + dt_s)
         for m in _out(sim):
-            if m.get_type() == "MISSION_ITEM_REACHED" and m.seq == mission.first_waypoint_seq and start is None:
+            # reached seq s: everything up to s is done (a waypoint and its DO items share one report)
+            if m.get_type() == "MISSION_ITEM_REACHED" and m.seq >= mission.first_waypoint_seq and start is None:
                 start = sim.time_s
         ts.append(sim.time_s)
         pos.append(grid.geodetic_to_enu(vehicle.lla))

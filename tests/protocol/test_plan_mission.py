@@ -107,20 +107,17 @@ def test_waypoint_nav_reads_classic_and_2026_names() -> None:
 
 # -- layout ----------------------------------------------------------------------------------------
 def _speed_in_force_per_leg(m: PlannedMission) -> list[float]:
-    """Replays ArduPilot's rule: DO items after NAV n run when n starts (the leg into n); a speed
-    set when leg k begins also reaches the attached next leg."""
-    speed, per_leg = None, []
-    seq_of_wp = {int(s): n for n, s in enumerate(m.waypoint_seq)}
-    starts: dict[int, float | None] = {}
-    for seq, item in enumerate(m.items, start=1):
-        if item.command == 16:
-            current_wp = seq_of_wp[seq]
+    """Replays ArduPilot's rule (AP_Mission, seen on SITL): the DO items after NAV n run when n
+    completes, so the speed in force as leg n (waypoint n -> n+1) begins is the last one set before
+    waypoint n+1's item."""
+    speed, per_leg, seen = None, [], 0
+    for item in m.items:
         if item.command == 178:
             speed = item.param2
-        if item.command == 16 or item.command == 178:
-            starts[current_wp] = speed
-    for k in range(len(m.waypoint_seq) - 1):
-        per_leg.append(starts[k + 1] if k >= 1 else starts[0])
+        elif item.command == 16:
+            if seen:
+                per_leg.append(speed)
+            seen += 1
     return per_leg  # type: ignore[return-value]
 
 
@@ -143,7 +140,10 @@ def test_layout_takeoff_first_land_last_speeds_per_leg(fig1) -> None:
         assert np.allclose(_speed_in_force_per_leg(m), m.leg_speed_m_s)
         speeds = [it for it in m.items if it.command == 178]
         assert all(s.param1 == 1 for s in speeds)
-        assert all(abs(a.param2 - b.param2) > 0.01 for a, b in zip(speeds, speeds[1:]))  # no repeats
+        # no repeats, but for leg 0's speed twice: after the takeoff (the approach to waypoint 0) and after
+        # waypoint 0 (where AUTO starts when the vehicle is already there)
+        assert speeds[0].param2 == speeds[1].param2
+        assert all(abs(a.param2 - b.param2) > 0.01 for a, b in zip(speeds[1:], speeds[2:]))
         assert m.count == len(m.items) + 1 < 650
 
 
@@ -171,7 +171,7 @@ def test_merge_collinear_and_capacity(fig1) -> None:
     assert (merged.step_seq == -1).sum() == merged.merged
     # only as many merges as the capacity needs
     fit = build_mission(trajs[0], red, alt_m=sc.alt_m, merge_collinear=False, capacity_items=full.count - 2)
-    assert fit.merged == 2 and fit.count == full.count - 2
+    assert fit.count <= full.count - 2 and 1 <= fit.merged < merged.merged
     with pytest.raises(MissionCapacityError) as err:
         build_mission(trajs[0], red, alt_m=sc.alt_m, capacity_items=merged.count - 1)
     assert err.value.needed == merged.count and err.value.capacity == merged.count - 1

@@ -28,9 +28,10 @@ trajectory ``p(ζ)`` at times where a straight leg is a good stand-in for it:
    in whole seconds (a hold forces a stop; ArduPilot counts the delay from arrival).
 4. **Speeds.** Leg ``k`` (waypoint ``k`` to ``k+1``) is flown at its planned average speed
    ``|chord| / (t_{k+1} − t_k)`` with DO_CHANGE_SPEED (param1 = 1 ground speed, param2 m/s). DO
-   items after NAV item ``m`` run when ``m`` starts, which is when the vehicle begins the leg *into*
-   ``m``; so the speed of leg ``k`` goes right after waypoint ``k + 1``, and the first one also
-   after waypoint 0, so the first leg is attached with it. A speed item is only written when the
+   items after NAV item ``m`` run when ``m`` *completes* (AP_Mission; checked on ArduCopter SITL
+   4.7-dev: "Reached command #6", "Mission: 7 ChangeSpeed", "Mission: 8 WP"), which is when the
+   vehicle begins the leg *out of* ``m``; so the speed of leg ``k`` goes right after waypoint ``k``,
+   and the first one also right after the takeoff, for the approach to waypoint 0. A speed item is only written when the
    speed changes (by more than ``speed_tol_m_s``). A leg faster than the vehicle's waypoint speed
    (WPNAV_SPEED cm/s, or WP_SPD m/s on 2026 firmware) is refused with :class:`PlanSpeedError`
    naming the leg: DO_CHANGE_SPEED has no upper clamp in ArduPilot, but the plan was made for
@@ -442,8 +443,10 @@ def build_mission(
 
 
 def _count(speeds: NDArray[np.float64], live: NDArray[np.bool_], tol: float) -> int:
-    """Items on the wire for the live waypoints: home, TAKEOFF, waypoints, speed items, LAND/RTL."""
-    return 1 + 1 + int(live.sum()) + len(_speed_changes(_live_speeds(speeds, live), tol)) + 1
+    """Items on the wire for the live waypoints: home, TAKEOFF, leg 0's speed for the approach,
+    waypoints, speed items, LAND/RTL."""
+    legs = _live_speeds(speeds, live)
+    return 1 + 1 + int(len(legs) > 0) + int(live.sum()) + len(_speed_changes(legs, tol)) + 1
 
 
 def _live_speeds(speeds: NDArray[np.float64], live: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -491,16 +494,17 @@ def _layout(traj, wp, speeds, delay_s, live, alt_m, nav, end, tol):  # type: ign
     lla = grid.enu_to_geodetic(np.concatenate([wp[idx], np.zeros((idx.size, 1))], axis=1))
     items: list[MissionItem] = [MissionItem(MAV_CMD_NAV_TAKEOFF, frame=FRAME_GLOBAL_RELATIVE_ALT_INT, z=float(alt_m))]
     seqs = []
+    if len(leg_speed):  # the approach to waypoint 0 from the takeoff at leg 0's speed, not WPNAV_SPEED
+        items.append(_speed_item(leg_speed[0]))
     for n in range(idx.size):
         delay = float(delay_s[idx[n]])
         items.append(MissionItem.at(MAV_CMD_NAV_WAYPOINT, float(lla[n, 0]), float(lla[n, 1]), float(alt_m),
                                     frame=FRAME_GLOBAL_RELATIVE_ALT_INT, param1=delay, param2=nav.radius_m))
         seqs.append(len(items))  # wire seq: home is 0
-        # DO items after NAV n run when the leg into n begins, which is leg n-1; leg 0 also goes
-        # after waypoint 0 so that it is attached (as the next leg) with its own speed
-        leg = 0 if n == 0 else n - 1
-        if leg in writes and n != 1:
-            items.append(_speed_item(leg_speed[leg]))
+        # AP_Mission runs the DO items after NAV n when n completes, i.e. as leg n (n -> n+1) begins
+        # (seen on SITL: with them one leg early every leg was flown at its predecessor's speed)
+        if n in writes and n < len(leg_speed):
+            items.append(_speed_item(leg_speed[n]))
     if end == "land":
         items.append(MissionItem.at(MAV_CMD_NAV_LAND, float(lla[-1, 0]), float(lla[-1, 1]), 0.0,
                                     frame=FRAME_GLOBAL_RELATIVE_ALT_INT))
