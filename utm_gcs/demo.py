@@ -333,6 +333,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             if flights:
                 params = ControllerParams.for_vehicle(min((lim for lim, _ in limits), key=lambda v: v.wpnav_speed_cm_s))
                 adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
+                stats["theta_s"] = params.theta_s
 
                 def on_event(e: ExecutorEvent) -> None:
                     view.say(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 
+import numpy as np
 import pytest
 
 from mission.airspace import Zone
@@ -12,9 +13,11 @@ from mission.planners import Plan, plan_sequence
 from mission.scenario import load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
 from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.executor import EventKind, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter
+from utm_gcs.report import write_report
 from vehicle_sim import SimConfig, SimRunner, VehicleConfig
 
 pytestmark = pytest.mark.integration
@@ -58,9 +61,10 @@ async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] 
     return reports, events, plans, ex
 
 
-async def test_guided_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
+async def test_guided_fleet_stays_in_its_cells_under_wind_and_noise(tmp_path) -> None:
     reports, events, plans, _ = await _fly("guided", wind=3.0, noise=0.3)
     _assert_all_flew_their_cells(reports, events, plans)
+    _assert_report_reads_the_monitored_cells(reports, plans, tmp_path)
 
 
 async def test_auto_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
@@ -75,7 +79,11 @@ async def test_auto_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
         # the vehicle flew its uploaded mission: AUTO, past the waypoints, towards the final LAND
         v = flight.session
         assert v.mode == "AUTO"
-        assert set(mission.waypoint_seq[:-1].tolist()) <= set(v.items_reached), (v.items_reached, plan_s)
+        # every waypoint was reached: its own seq, or that of the DO items run as it completed (ArduPilot
+        # keeps one reached index, so a waypoint followed by DO_CHANGE_SPEED is reported as the latter)
+        wps = mission.waypoint_seq.tolist()
+        for w, nxt in zip(wps[:-1], wps[1:]):
+            assert any(w <= r < nxt for r in v.items_reached), (w, v.items_reached, plan_s)
 
 
 def _assert_all_flew_their_cells(reports, events, plans) -> None:
@@ -89,8 +97,21 @@ def _assert_all_flew_their_cells(reports, events, plans) -> None:
         assert (EventKind.STARTED, plan.op_id) in kinds and (EventKind.COMPLETED, plan.op_id) in kinds
 
 
+def _assert_report_reads_the_monitored_cells(reports, plans, tmp_path):
+    """The demo report's flown cells, read from the tracks, are the very cells the conformance monitor checked."""
+    ops = [DemoOp(r.op_id, operator="operator", status=r.status, reason=r.reason, cells=p.cells,
+                  system_id=r.system_id, steps_total=r.steps_total, steps_in_cell=r.steps_in_cell,
+                  max_schedule_error_s=r.max_schedule_error_s, track=np.asarray(r.track), zeta=np.asarray(r.zeta))
+           for r, p in zip(reports, plans)]
+    s = write_report(DemoRun(load_scenario("fig1"), ops, settings={"theta_s": 8.0}), tmp_path)
+    for row, rep in zip(s["operations"], reports):
+        assert (row["track_steps"], row["track_steps_in_cell"]) == (rep.steps_total, rep.steps_in_cell), rep.op_id
+    assert s["totals"]["conformance"] == sum(r.steps_in_cell for r in reports) / sum(r.steps_total for r in reports)
+    return s
+
+
 @pytest.mark.parametrize("mode", ["guided", "auto"])
-async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str) -> None:
+async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str, tmp_path) -> None:
     reports, events, plans, ex = await _fly(mode, wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
     assert ex.flights[1].session.mode == "LOITER"  # the abort action took it out of AUTO/GUIDED
     stuck = reports[1]
@@ -100,6 +121,10 @@ async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str) -> None:
     assert 8.0 < aborted[0].t_s - plans[1].cells[0, 0] * 10.0 < 12.0  # θ after it stuck at its start
     for k in (0, 2, 3):
         assert reports[k].status == "completed"
+    s = _assert_report_reads_the_monitored_cells(reports, plans, tmp_path)
+    row = s["operations"][1]
+    assert row["status"] == "aborted" and row["track_steps"] < row["planned_steps"]
+    assert s["congestion"]["flown"]["cumulative"] < s["congestion"]["planned"]["cumulative"]
 
 
 @pytest.mark.parametrize("mode", ["guided", "auto"])
