@@ -90,6 +90,9 @@ class _TcpLink:
                 w.write(data)
 
 
+_MAX_LAG_S = 0.25  # simulated seconds the runner may run behind its clock before it slips it
+
+
 class SimRunner:
     """Run a :class:`Simulation` in real time × ``speedup`` behind loopback sockets.
 
@@ -175,10 +178,13 @@ class SimRunner:
     def _catch_up(self) -> None:
         loop = asyncio.get_running_loop()
         target = (loop.time() - self._t0) * self.speedup
-        self.sim.advance_to(target, max_steps=max(1, int(0.5 / self.sim.config.dt_s)))
+        self.sim.advance_to(target, max_steps=max(1, int(_MAX_LAG_S / self.sim.config.dt_s)))
         self.lag_s = max(0.0, target - self.sim.time_s)
-        if self.lag_s > 1.0:  # cannot keep up: slip the clock rather than spiral
-            self._t0 += (self.lag_s - 1.0) / self.speedup
+        if self.lag_s > _MAX_LAG_S:
+            # behind (a stall of this process or the machine): slip the clock rather than burst
+            # through the lost time, which would fly the vehicles blind for speedup × the stall
+            # (at 10×, a 0.1 s stall was a second without setpoints and a missed cell in the demo)
+            self._t0 += (self.lag_s - _MAX_LAG_S) / self.speedup
 
     def _flush(self) -> None:
         for index, data in self.sim.pop_datagrams():
