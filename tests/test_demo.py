@@ -1,7 +1,9 @@
-"""`utm-gcs demo`, shortened: the city scenario end to end on a vehicle-sim fleet in its own process.
+"""`utm-gcs demo`, shortened: fig1 end to end on a vehicle-sim fleet in its own process (the city default
+flies in about 1.5 min; its figures are in README).
 
-The report's figures are checked against the run's own data: every plan step the summary counts
-in cell is recomputed from the plans and the tlogs, and flown congestion may not exceed planned.
+The report is checked against the run's own data: the planned congestion in summary.json is
+recomputed from plans.json with (1)-(4), flown overload may not exceed planned, every operation
+ends completed or aborted with a reason, and the ANSP saw each accepted and released.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ def _cli(*argv: str) -> tuple[ExitStatus, str, str]:
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> tuple[Path, str, str]:
     out = tmp_path_factory.mktemp("demo")
-    status, stdout, stderr = _cli("demo", "--scenario", "city", "--vehicles", "3", "--speedup", "20", "--out", str(out))
+    status, stdout, stderr = _cli("demo", "--scenario", "fig1", "--vehicles", "3", "--speedup", "20", "--out", str(out))
     assert status is ExitStatus.SUCCESS, stdout + stderr
     return out, stdout, stderr
 
