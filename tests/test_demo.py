@@ -31,8 +31,10 @@ def _cli(*argv: str) -> tuple[ExitStatus, str, str]:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> tuple[Path, str, str]:
+    # 8×, as the executor's flight tests: at 20× under a full suite's load one step in 75 was missed
+    # (a wall-clock hiccup of the ground station is 20× as long for the vehicle)
     out = tmp_path_factory.mktemp("demo")
-    status, stdout, stderr = _cli("demo", "--scenario", "fig1", "--vehicles", "3", "--speedup", "20", "--out", str(out))
+    status, stdout, stderr = _cli("demo", "--scenario", "fig1", "--vehicles", "3", "--speedup", "8", "--out", str(out))
     assert status is ExitStatus.SUCCESS, stdout + stderr
     return out, stdout, stderr
 

@@ -86,6 +86,7 @@ async def test_udpout_to_a_listening_vehicle_with_tlog(tmp_path: Path) -> None:
     kinds = []
     while (m := log.recv_match()) is not None:
         kinds.append((m.get_srcSystem(), m.get_type()))
+    log.close()
     assert (255, "COMMAND_LONG") in kinds and (1, "HEARTBEAT") in kinds and (1, "COMMAND_ACK") in kinds
 
 
