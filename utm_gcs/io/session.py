@@ -35,7 +35,7 @@ from typing import Any
 from utm_gcs.io.connection import IoError, IoTimeout, LinkClosed, MavlinkConnection
 from utm_gcs.protocol.plan_mission import GuidedSetpoint
 from utm_gcs.protocol import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandSender, LinkMonitor, MissionClearer, MissionDownloader,
-                              MissionItem, MissionUploader, PeerLost, mavlink)
+                              MissionItem, MissionTimeout, MissionUploader, PeerLost, mavlink)
 
 __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
 
@@ -480,9 +480,23 @@ class VehicleSession:
         self.send(msg)
 
     # -- missions -------------------------------------------------------------------------------
-    async def upload_mission(self, items: Sequence[MissionItem], *, timeout: float | None = 30.0) -> None:
-        """Upload ``items`` (item 0 is the home slot; send a placeholder, ArduPilot overwrites it)."""
-        await self._run(MissionUploader(self.system_id, list(items), self.component_id), timeout, "mission upload")
+    async def upload_mission(self, items: Sequence[MissionItem], *, timeout: float | None = 30.0,
+                             attempts: int = 3) -> None:
+        """Upload ``items`` (item 0 is the home slot; send a placeholder, ArduPilot overwrites it).
+
+        An upload whose every item went out but whose final MISSION_ACK never came is repeated from
+        the start, up to ``attempts`` times in all (an upload is idempotent, and ArduPilot answers a
+        repeated last item with ERROR, so a fresh upload is the only way to learn the outcome)."""
+        loop = asyncio.get_running_loop()
+        end = None if timeout is None else loop.time() + timeout
+        for attempt in range(1, attempts + 1):
+            machine = MissionUploader(self.system_id, list(items), self.component_id)
+            try:
+                await self._run(machine, None if end is None else max(0.1, end - loop.time()), "mission upload")
+                return
+            except MissionTimeout:
+                if attempt == attempts or not machine.all_sent or (end is not None and loop.time() >= end):
+                    raise
 
     async def download_mission(self, *, timeout: float | None = 30.0) -> list[MissionItem]:
         """The vehicle's mission, item 0 (home) included."""

@@ -429,8 +429,16 @@ class MissionUploader(_GcsMachine):
         self._highest_sent = max(self._highest_sent, seq)
         self._send(self.items[seq].to_item_int(self.target_system, self.target_component, seq), now)
         # The vehicle drives an upload; only its silence is our timeout, so wait longer than its 8 s.
-        self._deadline = now + max(self.retry_s * self.max_retries, 9.0)
+        # After the last item its MISSION_ACK comes at once: wait less, and let the caller re-upload
+        # (ArduPilot answers a repeated last item with ERROR, so that cannot recover a lost ACK).
+        last = seq == len(self.items) - 1
+        self._deadline = now + (2 * self.retry_s if last else max(self.retry_s * self.max_retries, 9.0))
         self._retries = self.max_retries
+
+    @property
+    def all_sent(self) -> bool:
+        """Every item went out: a timeout now means the final MISSION_ACK was lost (or never sent)."""
+        return self._highest_sent == len(self.items) - 1
 
     def _on_accepted(self, now: float) -> None:
         if self._highest_sent == len(self.items) - 1 or not self.items:
