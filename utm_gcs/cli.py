@@ -119,6 +119,7 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
     from mission.planners import Plan, plan_sequence
     from mission.scenario import load_scenario
+    from utm_gcs.fly import operation_entry, plans_document
 
     sc = load_scenario(args.scenario, seed=args.seed)
     cm = sc.costmap(args.mode)
@@ -133,13 +134,9 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
         results = plan_sequence(cm, ops, planner=args.planner, pp=sc.planner,
                                 fallback=None if args.fallback == "none" else args.fallback, on_result=tick)
-    entries = []
-    for op, r in zip(ops, results):
-        entry = {"id": op.op_id, "t0": op.t0, "start": list(op.start), "goal": list(op.goal)}
-        entry.update(r.to_dict())
-        entries.append(entry)
-    doc = {"scenario": sc.name, "planner": args.planner, "mode": args.mode, "seed": args.seed,
-           "grid": sc.to_dict()["grid"], "operations": entries}
+    entries = [operation_entry(op, **r.to_dict()) for op, r in zip(ops, results)]
+    doc = plans_document(sc, sc.name, entries, planner=args.planner, mode=args.mode,
+                         seed=args.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
     if args.maps is not None:

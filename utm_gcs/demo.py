@@ -47,14 +47,14 @@ from utm_gcs.ansp.errors import AnspError
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.io.bus import InProcessBroker
-from utm_gcs.fly import read_limits
+from utm_gcs.fly import operation_entry, plans_document, read_limits, scenario_ref
 from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.operator import OperatorClient
-from utm_gcs.io.serve import Connect, serve_ansp
+from utm_gcs.io.serve import Connect, failure_reason, serve_ansp
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.io.topics import Topics, acl_allows
-from utm_gcs.live import FleetProgress, FleetView
+from utm_gcs.live import FleetProgress, FleetView, event_line
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
 
 __all__ = ["DemoOptions", "SimFleet", "run_demo"]
@@ -201,7 +201,7 @@ async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequ
             try:
                 plan = await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=120)
             except (PlanningError, AnspError) as exc:
-                why = getattr(exc, "reason", None) or getattr(exc, "cause", None) or type(exc).__name__
+                why = failure_reason(exc)
                 result[op.op_id] = DemoOp(op.op_id, c.name, "rejected", f"{why}: {exc}")
                 progress.rejected += 1
                 view.say(f"{op.op_id}: not planned ({why})")
@@ -215,20 +215,15 @@ async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequ
     return {op.op_id: result[op.op_id] for op in ops}
 
 
-def _plans_doc(sc: Scenario, scenario_ref: str, ops: Sequence[Operation], demo_ops: dict[str, DemoOp],
-               planner: str) -> dict[str, Any]:
+def _plans_doc(sc: Scenario, ref: str, ops: Sequence[Operation], demo_ops: dict[str, DemoOp],
+               planner: str, seed: int | None) -> dict[str, Any]:
     entries = []
     for op in ops:
         d = demo_ops[op.op_id]
-        e: dict[str, Any] = {"id": op.op_id, "t0": op.t0, "start": list(op.start), "goal": list(op.goal),
-                             "operator": d.operator}
-        if d.cells is not None:
-            e.update({"status": "planned", "planner": planner, "cells": d.cells.tolist()})
-        else:
-            e.update({"status": "failed", "reason": d.reason})
-        entries.append(e)
-    return {"scenario": scenario_ref, "planner": planner, "mode": "rftt", "grid": sc.to_dict()["grid"],
-            "operations": entries}
+        outcome = ({"status": "planned", "planner": planner, "cells": d.cells.tolist()} if d.cells is not None
+                   else {"status": "failed", "reason": d.reason})
+        entries.append(operation_entry(op, operator=d.operator, **outcome))
+    return plans_document(sc, ref, entries, planner=planner, seed=seed)
 
 
 async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | None = None) -> DemoRun:
@@ -237,7 +232,6 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
 
     wall0 = time.monotonic()
     sc = load_scenario(o.scenario, seed=o.seed)
-    scenario_ref = o.scenario if o.scenario in (sc.name,) else str(Path(o.scenario).resolve())
     ops = list(sc.operations)
     if o.vehicles is not None:
         ops = ops[:o.vehicles]
@@ -295,7 +289,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             demo_ops = await _plan_on_the_bus(sc, ops, clients, progress, view)
             stats["planning_wall_s"] = time.monotonic() - t_plan
             stats["stale_rejections"] = sum(c.stale_rejections for c in clients)
-            plans_doc = _plans_doc(sc, scenario_ref, ops, demo_ops, o.planner)
+            plans_doc = _plans_doc(sc, scenario_ref(o.scenario, sc), ops, demo_ops, o.planner, o.seed)
             (out / "plans.json").write_text(json.dumps(plans_doc, indent=1))
             view.say(f"planned {progress.planned} of {len(ops)} operations "
                      f"({stats['stale_rejections']} stale replans) in {stats['planning_wall_s']:.1f} s -> {out / 'plans.json'}")
@@ -336,16 +330,13 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 stats["theta_s"] = params.theta_s
 
                 def on_event(e: ExecutorEvent) -> None:
-                    view.say(f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}")
+                    view.say(event_line(e))
                     if e.kind is EventKind.COMPLETED:
                         release(e.op_id, "completed")
                     elif e.kind is EventKind.ABORTED:
                         release(e.op_id, "aborted")
 
-                try:
-                    options = FlightOptions(mode=o.mode, alt_m=sc.alt_m)
-                except NotImplementedError as exc:
-                    raise MissionError(f"--mode {o.mode}: {exc}") from None
+                options = FlightOptions(mode=o.mode, alt_m=sc.alt_m)
                 ex = FleetExecutor(g, flights, params, adj, options, on_event=on_event, red=red)
                 progress.executor = ex
                 view.phase(f"flying {len(flights)} operation(s) in {o.mode.upper()} with the time-critical outer loop")

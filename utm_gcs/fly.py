@@ -21,16 +21,35 @@ import numpy as np
 
 from mission.airspace import Zone
 from mission.errors import MissionError
-from mission.scenario import load_scenario
+from mission.planners import Operation
+from mission.scenario import Scenario, load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
 from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.executor import ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter, VehicleSession
-from utm_gcs.live import FleetProgress, FleetView
+from utm_gcs.live import FleetProgress, FleetView, event_line
 from utm_gcs.protocol.plan_mission import WaypointNav
 
-__all__ = ["fly_plans", "read_limits", "read_plans"]
+__all__ = ["fly_plans", "operation_entry", "plans_document", "read_limits", "read_plans", "scenario_ref"]
+
+
+def scenario_ref(arg: str, sc: Scenario) -> str:
+    """How plans.json names its scenario so that :func:`read_plans`' caller loads the same one: the
+    shipped name as given, a scenario file by its absolute path (its ``name`` is only the file's)."""
+    return arg if arg == sc.name else str(Path(arg).resolve())
+
+
+def operation_entry(op: Operation, **fields: Any) -> dict[str, Any]:
+    """One operation of plans.json: id, t0, start, goal, then ``fields`` (status, cells or reason, ...)."""
+    return {"id": op.op_id, "t0": op.t0, "start": list(op.start), "goal": list(op.goal), **fields}
+
+
+def plans_document(sc: Scenario, ref: str, entries: Sequence[dict[str, Any]], *, planner: str, mode: str = "rftt",
+                   seed: int | None = None) -> dict[str, Any]:
+    """The plans.json document (written by ``utm-gcs plan`` and ``utm-gcs demo``, read by :func:`read_plans`)."""
+    return {"scenario": ref, "planner": planner, "mode": mode, "seed": seed, "grid": sc.to_dict()["grid"],
+            "operations": list(entries)}
 
 
 def read_plans(path: Path, op_ids: Sequence[str] = ()) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -84,7 +103,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
         def on_event(e: ExecutorEvent) -> None:
             log.write(json.dumps({"event": e.kind.value, "op": e.op_id, "t_s": e.t_s, "reason": e.reason}) + "\n")
             log.flush()
-            text = f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}"
+            text = event_line(e)
             if live:
                 view.say(text)
             print(text, file=out)

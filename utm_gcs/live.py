@@ -14,9 +14,14 @@ from typing import Any, TextIO
 import numpy as np
 
 from mission.airspace import Zone, congestion
-from utm_gcs.io.executor import FleetExecutor, FlightReport
+from utm_gcs.io.executor import ExecutorEvent, FleetExecutor, FlightReport
 
-__all__ = ["FleetProgress", "FleetView"]
+__all__ = ["FleetProgress", "FleetView", "event_line"]
+
+
+def event_line(e: ExecutorEvent) -> str:
+    """One executor event as the console shows it: ``t=   20.0 s  a: started``."""
+    return f"t={e.t_s:8.1f} s  {e.op_id}: {e.kind.value}{' — ' + e.reason if e.reason else ''}"
 
 
 @dataclass

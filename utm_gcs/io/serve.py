@@ -27,7 +27,7 @@ from utm_gcs.io.mqtt import MqttSettings, MqttTransport
 from utm_gcs.io.operator import OperatorClient
 from utm_gcs.io.topics import Topics, acl_allows
 
-__all__ = ["serve_ansp", "run_operators", "OperatorsResult"]
+__all__ = ["serve_ansp", "run_operators", "OperatorsResult", "failure_reason"]
 
 Connect = Callable[[str], Callable[[], AbstractAsyncContextManager[Transport]]]
 
@@ -108,6 +108,11 @@ class OperatorsResult:
                 "overload": self.overload, "t_start": self.t_start, "t_end": self.t_end}
 
 
+def failure_reason(exc: PlanningError | AnspError) -> str:
+    """The short why of a plan that was not accepted: the ANSP's reason, the planner's cause, or the error's kind."""
+    return getattr(exc, "reason", None) or getattr(exc, "cause", None) or type(exc).__name__
+
+
 async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[str], ops: Sequence[Operation], *,
                         airspace: str, planner: str = "exact", until_seq: int | None = None,
                         max_retries: int = 30, timeout_s: float = 300.0) -> OperatorsResult:
@@ -127,8 +132,8 @@ async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[st
                     result.accepted.append({"op": op.op_id, "operator": c.name,
                                             "seq": c.replica.ledger.ops[op.op_id].seq, "cells": plan.cells.tolist()})
                 except (PlanningError, AnspError) as exc:
-                    result.failed.append({"op": op.op_id, "operator": c.name, "reason": getattr(exc, "reason", None)
-                                          or getattr(exc, "cause", None) or type(exc).__name__, "detail": str(exc)})
+                    result.failed.append({"op": op.op_id, "operator": c.name, "reason": failure_reason(exc),
+                                          "detail": str(exc)})
 
         for c in clients:
             await c.wait_synced(0, timeout=timeout_s)
