@@ -46,8 +46,11 @@ def test_plan_reports_infeasible_operations_but_keeps_the_rest(tmp_path: Path) -
     status, _, err = run("plan", str(path), "--out", str(tmp_path / "p.json"))
     assert status is ExitStatus.INFEASIBLE
     assert "walled" in err and "unreachable" in err and "Traceback" not in err
-    ops = json.loads((tmp_path / "p.json").read_text())["operations"]
+    doc = json.loads((tmp_path / "p.json").read_text())
+    ops = doc["operations"]
     assert ops[0]["status"] == "planned" and ops[1]["status"] == "failed"
+    # a scenario file is named by its path, so `fly` loads this file and not a shipped scenario called "s"
+    assert doc["scenario"] == str(path.resolve())
 
 
 @pytest.mark.parametrize(

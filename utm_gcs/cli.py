@@ -119,7 +119,7 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
     from mission.planners import Plan, plan_sequence
     from mission.scenario import load_scenario
-    from utm_gcs.fly import operation_entry, plans_document
+    from utm_gcs.fly import operation_entry, plans_document, scenario_ref
 
     sc = load_scenario(args.scenario, seed=args.seed)
     cm = sc.costmap(args.mode)
@@ -135,7 +135,7 @@ def _plan(args: argparse.Namespace, env: Environment) -> ExitStatus:
         results = plan_sequence(cm, ops, planner=args.planner, pp=sc.planner,
                                 fallback=None if args.fallback == "none" else args.fallback, on_result=tick)
     entries = [operation_entry(op, **r.to_dict()) for op, r in zip(ops, results)]
-    doc = plans_document(sc, sc.name, entries, planner=args.planner, mode=args.mode,
+    doc = plans_document(sc, scenario_ref(args.scenario, sc), entries, planner=args.planner, mode=args.mode,
                          seed=args.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
