@@ -124,14 +124,18 @@ class AutoMixin:
     def _item(self: Vehicle, seq: int) -> MissionItem:
         return self.mission.items[seq - 1]
 
-    def _begin_at(self: Vehicle, seq: int, now: float) -> None:
-        """Run DO items from ``seq`` up to the first NAV item, then start that NAV item."""
+    def _begin_at(self: Vehicle, seq: int, now: float, *, after_nav: bool = False) -> None:
+        """Run DO items from ``seq`` up to the first NAV item, then start that NAV item. ``after_nav``:
+        they follow a NAV item that just completed (their MISSION_ITEM_REACHED replaces its, and a
+        leg preloaded for another item is dropped)."""
         n = len(self.mission.items)
         while seq <= n and self._item(seq).command not in NAV_COMMANDS:
-            seq = self._run_do(seq, now)
+            seq = self._run_do(seq, now, merge=after_nav)
         if seq > n:
             self._complete(now)
             return
+        if after_nav and self._preloaded_seq and self._preloaded_seq != seq:
+            self._preloaded_seq = 0
         self._start_nav(seq, now)
 
     def _run_do(self: Vehicle, seq: int, now: float, *, merge: bool = False) -> int:
@@ -161,8 +165,9 @@ class AutoMixin:
                     break
         self.outbox.append(mavlink.MAVLink_mission_item_reached_message(seq))
 
-    def _next_nav(self: Vehicle, seq: int, *, peek: bool) -> int | None:
-        """The seq of the NAV item after ``seq`` (following DO_JUMPs); DO items passed are not run."""
+    def _next_nav(self: Vehicle, seq: int) -> int | None:
+        """The seq of the NAV item after ``seq`` (following DO_JUMPs, without counting them); DO items
+        passed are not run."""
         n = len(self.mission.items)
         counts = dict(self._jump_counts)
         j, hops = seq + 1, 0
@@ -170,8 +175,6 @@ class AutoMixin:
             hops += 1
             item = self._item(j)
             if item.command in NAV_COMMANDS:
-                if not peek:
-                    self._jump_counts = counts
                 return j
             if item.command == 177:
                 target, repeat = int(item.param1), int(item.param2)
@@ -267,7 +270,7 @@ class AutoMixin:
 
     def _attach_next_leg(self: Vehicle, seq: int, item: MissionItem, dest: NDArray[np.float64]) -> None:
         f, i = self.fleet, self.index
-        nxt = self._next_nav(seq, peek=True)
+        nxt = self._next_nav(seq)
         if (item.command not in (16, 82) or int(item.param1) > 0 or nxt is None
                 or self._item(nxt).command not in _PASS_THROUGH_NEXT
                 or _alt_frame_class(self._item(nxt).frame) != _alt_frame_class(item.frame)):
@@ -308,7 +311,7 @@ class AutoMixin:
             return [dest]
         t0 = start_dir * length if start_dir is not None and np.linalg.norm(start_dir) > 0.5 else chord
         t1 = chord
-        nxt = self._next_nav(seq, peek=True)
+        nxt = self._next_nav(seq)
         if nxt is not None and int(item.param1) == 0 and self._item(nxt).command in (16, 82):
             self._nav_dest = dest
             ahead = self._loc(self._item(nxt)) - start
@@ -378,7 +381,7 @@ class AutoMixin:
                 return
             if self._nav_pass_through and f.promoted[i]:
                 f.promoted[i] = False
-                nxt = self._next_nav(self.nav_seq, peek=True)
+                nxt = self._next_nav(self.nav_seq)
                 self._preloaded_seq = nxt or 0
                 self._nav_done(now)
                 return
@@ -407,17 +410,8 @@ class AutoMixin:
                 self._nav_done(now)
 
     def _nav_done(self: Vehicle, now: float) -> None:
-        seq = self.nav_seq
-        self._reached(seq)
-        nxt = seq + 1  # the DO items after this NAV item run now, then the next NAV item starts
-        while nxt <= len(self.mission.items) and self._item(nxt).command not in NAV_COMMANDS:
-            nxt = self._run_do(nxt, now, merge=True)
-        if nxt > len(self.mission.items):
-            self._complete(now)
-            return
-        if self._preloaded_seq and self._preloaded_seq != nxt:
-            self._preloaded_seq = 0
-        self._start_nav(nxt, now)
+        self._reached(self.nav_seq)
+        self._begin_at(self.nav_seq + 1, now, after_nav=True)  # its DO items run now, then the next NAV item
 
     def _complete(self: Vehicle, now: float) -> None:
         self.mission_state = COMPLETE
