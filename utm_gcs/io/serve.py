@@ -109,7 +109,7 @@ class OperatorsResult:
 
 
 def failure_reason(exc: PlanningError | AnspError) -> str:
-    """The short why of a plan that was not accepted: the ANSP's reason, the planner's cause, or the error's kind."""
+    """The short why of ``exc``, a plan that was not accepted: the ANSP's reason, the planner's cause, or its kind."""
     return getattr(exc, "reason", None) or getattr(exc, "cause", None) or type(exc).__name__
 
 
