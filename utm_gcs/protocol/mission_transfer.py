@@ -346,7 +346,7 @@ class _GcsMachine(_Machine):
     origin = ""
 
     def __init__(self, target_system: int, target_component: int = 1, *, own_system: int = 255,
-                 own_component: int = 190, retry_s: float = 1.5, max_retries: int = 5) -> None:
+                 own_component: int = 190, retry_s: float = 1.5, max_retries: int = 10) -> None:
         super().__init__(own_system, own_component)
         self.target_system = target_system
         self.target_component = target_component
