@@ -14,6 +14,12 @@ Connection strings:
 One connection may carry many systems: :class:`MavlinkConnection` decodes every datagram with
 :class:`~utm_gcs.protocol.MavCodec`, remembers where each system id was heard from, and sends a
 message addressed to a system to that address (or to every peer when the target is 0/None).
+A reader takes messages either one at a time with :meth:`MavlinkConnection.recv` (a bounded queue:
+past ``max_queued`` unread messages the oldest are dropped and counted in ``dropped``), or, as the
+:class:`~utm_gcs.io.session.MavRouter` does, as a *sink*: :meth:`MavlinkConnection.set_sink` hands
+every decoded message to a callable in the same event-loop callback that read the datagram, so a
+burst of telemetry never waits in a queue behind the ground station (no backlog to act on).
+
 Every message in and out can be written to a telemetry log in pymavlink's tlog format (each
 frame preceded by a big-endian 64-bit microsecond UNIX timestamp), which MAVExplorer and
 ``mavlogdump.py`` read.
@@ -35,7 +41,8 @@ import os
 import re
 import struct
 import time
-from collections.abc import AsyncIterator
+from collections import deque
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -195,17 +202,24 @@ class MavlinkConnection:
         signature (see the module docstring). None: no signing.
     signing_link_id : int
         Link id stamped on this end's signatures (0..255).
+    max_queued : int
+        Unread messages :meth:`recv` keeps before it drops the oldest (no sink set).
     """
 
     def __init__(self, spec: ConnectionSpec | str, *, system_id: int = 255, component_id: int = 190,
                  tlog: str | Path | None = None, signing_key: bytes | None = None,
-                 signing_link_id: int = 0) -> None:
+                 signing_link_id: int = 0, max_queued: int = 10_000) -> None:
         self.spec = parse_connection(spec) if isinstance(spec, str) else spec
         self._signing = (None if signing_key is None else
                          LinkSigning(signing_key, link_id=signing_link_id,
                                      initial_timestamp=signing_timestamp(time.time())))
         self._tx = MavCodec(system_id, component_id, signing=self._signing)
-        self._queue: asyncio.Queue[Any] = asyncio.Queue()
+        self._pending: deque[Any] = deque()  # for recv(); None marks the end of the link
+        self._readable: asyncio.Event | None = None
+        self._max_queued = int(max_queued)
+        self._sink: Callable[[Any], None] | None = None
+        self._on_close: Callable[[], None] | None = None
+        self.dropped = 0  # messages recv() never saw: the queue was full
         self._peers: dict[int, Any] = {}
         self._tlog_path = Path(tlog) if tlog is not None else None
         self._tlog: _Tlog | None = None
@@ -284,7 +298,7 @@ class MavlinkConnection:
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
-        self._queue.put_nowait(None)
+        self._end()
 
     # -- serial -------------------------------------------------------------------------------
     def _open_serial(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -346,7 +360,25 @@ class MavlinkConnection:
             self._peers[msg.get_srcSystem()] = addr
             if self._tlog is not None:
                 self._tlog.write(bytes(msg.get_msgbuf()))
-            self._queue.put_nowait(msg)
+            if self._sink is not None:
+                self._sink(msg)
+            else:
+                self._put(msg)
+
+    def _put(self, item: Any) -> None:
+        if item is not None and len(self._pending) >= self._max_queued:
+            self._pending.popleft()
+            self.dropped += 1
+        self._pending.append(item)
+        if self._readable is not None:
+            self._readable.set()
+
+    def _end(self) -> None:
+        if self._sink is not None:
+            if self._on_close is not None:
+                self._on_close()
+        else:
+            self._put(None)
 
     def _rx_codec(self) -> MavCodec:
         codec = self._stream_codecs.get(0)
@@ -357,7 +389,7 @@ class MavlinkConnection:
     def _closed(self) -> None:
         if self._open:
             self._open = False
-            self._queue.put_nowait(None)
+            self._end()
 
     # -- public API ---------------------------------------------------------------------------
     @property
@@ -403,15 +435,27 @@ class MavlinkConnection:
                 for w in list(self._writers):
                     w.write(frame)
 
+    def set_sink(self, on_message: Callable[[Any], None] | None, on_close: Callable[[], None] | None = None) -> None:
+        """Hand every message to ``on_message`` as it is decoded (and call ``on_close`` when the
+        link closes) instead of queueing it for :meth:`recv`; None goes back to queueing."""
+        self._sink, self._on_close = on_message, (on_close if on_message is not None else None)
+
     async def recv(self, *, timeout: float | None = None) -> Any:
         """The next message (any system); raises :class:`LinkClosed` or :class:`IoTimeout`."""
-        if not self._open and self._queue.empty():
+        if self._sink is not None:
+            raise IoError(f"{self.spec}: messages go to a sink (set_sink), not to recv()")
+        if not self._open and not self._pending:
             raise LinkClosed(f"{self.spec}: connection is closed")
+        if self._readable is None:
+            self._readable = asyncio.Event()
         try:
             async with asyncio.timeout(timeout):  # not wait_for: see VehicleSession.positions
-                msg = await self._queue.get()
+                while not self._pending:
+                    self._readable.clear()
+                    await self._readable.wait()
         except TimeoutError:
             raise IoTimeout(f"{self.spec}: nothing received within {timeout:g} s") from None
+        msg = self._pending.popleft()
         if msg is None:
             raise LinkClosed(f"{self.spec}: connection closed")
         return msg
