@@ -3,8 +3,8 @@
 Theory of operation
 -------------------
 :class:`MavRouter` owns one :class:`~utm_gcs.io.connection.MavlinkConnection` (which may carry a
-whole fleet). A reader task hands each message to the inbox of the session for its source system
-and to a :class:`~utm_gcs.protocol.LinkMonitor`; a ticker sends the GCS heartbeat (1 Hz, which
+whole fleet). Every message is handed, in the event-loop callback that read it (the connection's sink, no
+queue), to the session for its source system and to a :class:`~utm_gcs.protocol.LinkMonitor`; a ticker sends the GCS heartbeat (1 Hz, which
 ArduPilot's GCS failsafe counts) and declares a system lost after ``link_timeout_s`` of silence.
 The heartbeat period is in *vehicle* seconds: the monitor measures how fast the vehicles' clocks
 run against the event loop's (``time_boot_ms``, else their own heartbeat rate), so a simulator at
@@ -33,9 +33,22 @@ from dataclasses import dataclass
 from typing import Any
 
 from utm_gcs.io.connection import IoError, IoTimeout, LinkClosed, MavlinkConnection
+from utm_gcs.protocol import (
+    CommandDenied,
+    CommandError,
+    CommandFailed,
+    CommandRejected,
+    CommandSender,
+    LinkMonitor,
+    MissionClearer,
+    MissionDownloader,
+    MissionItem,
+    MissionTimeout,
+    MissionUploader,
+    PeerLost,
+    mavlink,
+)
 from utm_gcs.protocol.plan_mission import GuidedSetpoint
-from utm_gcs.protocol import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandSender, LinkMonitor, MissionClearer, MissionDownloader,
-                              MissionItem, MissionTimeout, MissionUploader, PeerLost, mavlink)
 
 __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
 
@@ -102,11 +115,12 @@ class MavRouter:
         self._heard = asyncio.Event()
         self.monitor.start(loop.time())
         self._flush_monitor()
-        self._tasks = [loop.create_task(self._reader(), name="mav-router-reader"),
-                       loop.create_task(self._ticker(), name="mav-router-ticker")]
+        self.connection.set_sink(self._dispatch, self._link_closed)
+        self._tasks = [loop.create_task(self._ticker(), name="mav-router-ticker")]
         return self
 
     async def __aexit__(self, *exc: object) -> None:
+        self.connection.set_sink(None)
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -161,23 +175,21 @@ class MavRouter:
             if isinstance(event, PeerLost) and event.component == 1 and event.system in self._sessions:
                 self._sessions[event.system]._lost(f"no HEARTBEAT for {event.silent_s:.1f} s")
 
-    async def _reader(self) -> None:
-        loop = asyncio.get_running_loop()
-        try:
-            while True:
-                msg = await self.connection.recv()
-                now = loop.time()
-                self.monitor.receive(msg, now)
-                if msg.get_type() == "HEARTBEAT" and self._heard is not None:
-                    self._heard.set()
-                session = self._sessions.get(msg.get_srcSystem())
-                if session is not None:
-                    session._receive(msg, now)
-                self._flush_monitor()
-        except LinkClosed:
-            self.closed = True
-            for s in list(self._sessions.values()):
-                s._lost("the link closed")
+    def _dispatch(self, msg: Any) -> None:
+        """Every message, synchronously in the callback that read it (the connection's sink)."""
+        now = asyncio.get_running_loop().time()
+        self.monitor.receive(msg, now)
+        if msg.get_type() == "HEARTBEAT" and self._heard is not None:
+            self._heard.set()
+        session = self._sessions.get(msg.get_srcSystem())
+        if session is not None:
+            session._receive(msg, now)
+        self._flush_monitor()
+
+    def _link_closed(self) -> None:
+        self.closed = True
+        for s in list(self._sessions.values()):
+            s._lost("the link closed")
 
     async def _ticker(self) -> None:
         loop = asyncio.get_running_loop()
@@ -213,12 +225,15 @@ class VehicleSession:
         self.statustexts: deque[tuple[int, str]] = deque(maxlen=50)
         self.mission_current: int | None = None
         self.items_reached: list[int] = []
+        self.position_seq = 0  # GLOBAL_POSITION_INT received so far
+        self.position_rx_s: float | None = None  # loop time the latest one arrived
         self._machines: set[Any] = set()
         self._wake = asyncio.Event()
-        self._position_queues: set[asyncio.Queue[Position | None]] = set()
+        self._position_events: set[asyncio.Event] = set()
         self._message_waiters: list[tuple[Any, asyncio.Future[Any]]] = []
         self._lost_reason: str | None = None
         self._entered = False
+        self._closed = False
 
     # -- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> VehicleSession:
@@ -238,8 +253,9 @@ class VehicleSession:
     async def __aexit__(self, *exc: object) -> None:
         self.router._detach(self)
         self._entered = False
-        for q in list(self._position_queues):
-            q.put_nowait(None)
+        self._closed = True
+        for ev in list(self._position_events):
+            ev.set()
 
     # -- state ----------------------------------------------------------------------------------
     @property
@@ -256,6 +272,11 @@ class VehicleSession:
     def lost(self) -> bool:
         return self._lost_reason is not None
 
+    @property
+    def lost_reason(self) -> str | None:
+        """Why the vehicle is lost (None while it is not)."""
+        return self._lost_reason
+
     def last_text(self, *prefixes: str) -> str | None:
         """The latest STATUSTEXT starting with one of ``prefixes`` (any when none given)."""
         for _, text in reversed(self.statustexts):
@@ -271,8 +292,10 @@ class VehicleSession:
             self._lost_reason = None
         elif kind == "GLOBAL_POSITION_INT":
             self.position = Position.from_message(msg)
-            for q in self._position_queues:
-                q.put_nowait(self.position)
+            self.position_seq += 1
+            self.position_rx_s = now
+            for ev in self._position_events:
+                ev.set()
         elif kind == "STATUSTEXT":
             self.statustexts.append((int(msg.severity), str(msg.text)))
         elif kind == "HOME_POSITION":
@@ -291,8 +314,8 @@ class VehicleSession:
 
     def _lost(self, reason: str) -> None:
         self._lost_reason = reason
-        for q in list(self._position_queues):
-            q.put_nowait(None)
+        for ev in list(self._position_events):
+            ev.set()
         for _, fut in self._message_waiters:
             if not fut.done():
                 fut.set_exception(VehicleLost(f"system {self.system_id}: {reason}"))
@@ -363,46 +386,63 @@ class VehicleSession:
             raise
 
     # -- parameters -----------------------------------------------------------------------------
-    async def param_get(self, name: str, *, timeout: float | None = 3.0) -> float:
-        """Read a parameter (PARAM_REQUEST_READ, retried) and return its value."""
-        return await self._param(name, None, timeout)
+    async def param_get(self, name: str, *, timeout: float | None = 10.0) -> float:
+        """Read a parameter (PARAM_REQUEST_READ, re-sent every 0.7 s until ``timeout``) and return its value."""
+        return (await self.param_get_any((name,), timeout=timeout))[1]
 
-    async def param_set(self, name: str, value: float, *, timeout: float | None = 3.0) -> float:
+    async def param_get_any(self, names: Sequence[str], *, timeout: float | None = 10.0) -> tuple[str, float]:
+        """Read whichever of ``names`` the vehicle has: one request for each is sent (and re-sent every
+        0.7 s until ``timeout``), and the first PARAM_VALUE that answers one of them wins. The firmware's
+        naming is told by its answer, never by a timeout; a vehicle that answers none raises
+        :class:`IoTimeout` naming every parameter asked for and how long it waited."""
+        keys = [n.encode()[:16] for n in names]
+        wanted = set(names)
+        msg = await self._param_exchange(
+            lambda: [mavlink.MAVLink_param_request_read_message(self.system_id, self.component_id, k, -1) for k in keys],
+            lambda m: m.param_id in wanted, timeout, " or ".join(names))
+        return str(msg.param_id), float(msg.param_value)
+
+    async def param_set(self, name: str, value: float, *, timeout: float | None = 10.0) -> float:
         """Set a parameter and return the value the vehicle reports back."""
-        return await self._param(name, float(value), timeout)
-
-    async def _param(self, name: str, value: float | None, timeout: float | None) -> float:
-        loop = asyncio.get_running_loop()
-        end = None if timeout is None else loop.time() + timeout
         key = name.encode()[:16]
+        msg = await self._param_exchange(
+            lambda: [mavlink.MAVLink_param_set_message(self.system_id, self.component_id, key, float(value),
+                                                       mavlink.MAV_PARAM_TYPE_REAL32)],
+            lambda m: m.param_id == name, timeout, name)
+        return float(msg.param_value)
+
+    async def _param_exchange(self, requests: Any, answers: Any, timeout: float | None, what: str) -> Any:
+        loop = asyncio.get_running_loop()
+        start = loop.time()
+        end = None if timeout is None else start + timeout
         while True:
-            if value is None:
-                self.send(mavlink.MAVLink_param_request_read_message(self.system_id, self.component_id, key, -1))
-            else:
-                self.send(mavlink.MAVLink_param_set_message(self.system_id, self.component_id, key, value,
-                                                            mavlink.MAV_PARAM_TYPE_REAL32))
+            for m in requests():
+                self.send(m)
             left = None if end is None else end - loop.time()
             try:
-                msg = await self.wait_message(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
-                                              timeout=0.7 if left is None else max(0.01, min(0.7, left)))
-                return float(msg.param_value)
+                return await self.wait_message(lambda m: m.get_type() == "PARAM_VALUE" and answers(m),
+                                               timeout=0.7 if left is None else max(0.01, min(0.7, left)))
             except IoTimeout:
                 if end is not None and loop.time() >= end:
-                    raise IoTimeout(f"system {self.system_id}: no PARAM_VALUE for {name} within {timeout:g} s "
-                                    "(unknown parameter?)") from None
+                    raise IoTimeout(f"system {self.system_id}: no PARAM_VALUE for {what} within "
+                                    f"{loop.time() - start:.1f} s") from None
 
     # -- flight ---------------------------------------------------------------------------------
-    async def waypoint_params(self, *, timeout: float | None = 2.0) -> dict[str, float]:
+    async def waypoint_params(self, *, timeout: float | None = 10.0) -> dict[str, float]:
         """The waypoint navigation parameters, by whichever names the firmware has: WPNAV_SPEED,
         WPNAV_ACCEL, WPNAV_RADIUS (cm), or WP_SPD, WP_ACC (SI) and WP_RADIUS_M on ArduPilot master
-        (2026). For :meth:`WaypointNav.from_params` and the trajectory's vehicle limits."""
-        try:
-            return {n: await self.param_get(n, timeout=timeout) for n in ("WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_RADIUS")}
-        except IoTimeout:
-            params = {n: await self.param_get(n, timeout=timeout) for n in ("WP_SPD", "WP_ACC")}
-            with contextlib.suppress(IoTimeout):
-                params["WP_RADIUS_M"] = await self.param_get("WP_RADIUS_M", timeout=timeout)
+        (2026); the naming is the one the vehicle answers first. For :meth:`WaypointNav.from_params`
+        and the trajectory's vehicle limits. ``timeout`` applies to each parameter."""
+        first, value = await self.param_get_any(("WPNAV_SPEED", "WP_SPD"), timeout=timeout)
+        params = {first: value}
+        if first == "WPNAV_SPEED":
+            for n in ("WPNAV_ACCEL", "WPNAV_RADIUS"):
+                params[n] = await self.param_get(n, timeout=timeout)
             return params
+        params["WP_ACC"] = await self.param_get("WP_ACC", timeout=timeout)
+        with contextlib.suppress(IoTimeout):  # named WP_RADIUS_M only since 2026; older 2026-named builds lack it
+            params["WP_RADIUS_M"] = await self.param_get("WP_RADIUS_M", timeout=min(timeout or 3.0, 3.0))
+        return params
 
     async def request_streams(self, rate_hz: float = 10.0, *, timeout: float | None = 5.0) -> None:
         """Ask for GLOBAL_POSITION_INT at ``rate_hz`` and the mission/system messages at 2 Hz."""
@@ -471,10 +511,15 @@ class VehicleSession:
 
     def send_position_target(self, lat_deg: float, lon_deg: float, relative_alt_m: float, *,
                              vn_m_s: float = 0.0, ve_m_s: float = 0.0, vd_m_s: float = 0.0,
-                             use_velocity: bool = True) -> None:
-        """SET_POSITION_TARGET_GLOBAL_INT (frame GLOBAL_RELATIVE_ALT_INT): position, optionally velocity."""
+                             use_velocity: bool = True, time_boot_ms: int | None = None) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT (frame GLOBAL_RELATIVE_ALT_INT): position, optionally velocity.
+
+        ``time_boot_ms`` is the vehicle time of the data the setpoint was computed from (MAVLink's
+        use of the field: the setpoint's transport delay); default: the latest position's."""
+        if time_boot_ms is None:
+            time_boot_ms = 0 if self.position is None else round(self.position.time_boot_s * 1e3)
         msg = GuidedSetpoint(round(lat_deg * 1e7), round(lon_deg * 1e7), relative_alt_m, vn_m_s, ve_m_s,
-                             vd_m_s).to_message(self.system_id, self.component_id)
+                             vd_m_s).to_message(self.system_id, self.component_id, time_boot_ms=time_boot_ms)
         if not use_velocity:
             msg.type_mask |= 0b111000  # ignore vx, vy, vz as well: a plain position target
         self.send(msg)
@@ -507,23 +552,36 @@ class VehicleSession:
         await self._run(MissionClearer(self.system_id, self.component_id), timeout, "mission clear")
 
     # -- telemetry ------------------------------------------------------------------------------
+    def watch_positions(self, event: asyncio.Event) -> None:
+        """Set ``event`` at every new GLOBAL_POSITION_INT (and when the vehicle is lost or the
+        session closes); :meth:`unwatch_positions` stops it. The newest is :attr:`position`."""
+        self._position_events.add(event)
+
+    def unwatch_positions(self, event: asyncio.Event) -> None:
+        self._position_events.discard(event)
+
     async def positions(self, *, timeout: float | None = 5.0) -> AsyncIterator[Position]:
-        """Every GLOBAL_POSITION_INT from now on; raises :class:`VehicleLost` or :class:`IoTimeout`."""
-        q: asyncio.Queue[Position | None] = asyncio.Queue()
-        self._position_queues.add(q)
+        """The newest GLOBAL_POSITION_INT each time the consumer asks, from now on: positions that
+        arrived while the consumer was busy are coalesced into the latest (never a backlog of old
+        ones); raises :class:`VehicleLost` or :class:`IoTimeout`."""
+        ev = asyncio.Event()
+        seen = self.position_seq
+        self.watch_positions(ev)
         try:
             while True:
-                if self._lost_reason is not None and q.empty():
-                    raise VehicleLost(f"system {self.system_id}: {self._lost_reason}")
                 try:
                     # asyncio.timeout, not wait_for: on Python 3.11 wait_for can swallow a
                     # cancellation that races with a ready item, and the iterator never stops
                     async with asyncio.timeout(timeout):
-                        item = await q.get()
+                        while self.position_seq == seen and self._lost_reason is None and not self._closed:
+                            ev.clear()
+                            await ev.wait()
                 except TimeoutError:
                     raise IoTimeout(f"system {self.system_id}: no position within {timeout:g} s") from None
-                if item is None:
+                if self.position_seq == seen:
                     raise VehicleLost(f"system {self.system_id}: {self._lost_reason or 'session closed'}")
-                yield item
+                seen = self.position_seq
+                assert self.position is not None
+                yield self.position
         finally:
-            self._position_queues.discard(q)
+            self.unwatch_positions(ev)
