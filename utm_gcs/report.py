@@ -14,7 +14,7 @@ into ``out_dir``:
   ``out_dir`` (plans.json, tlogs, .plan files, GeoJSON, ...) by relative links.
 
 Flown demand: the cell a vehicle occupied at plan step t_j is the cell of its first track sample
-at or after t_j, exactly as the executor's conformance monitor reads it; steps with no sample at or
+at or after t_j (:func:`mission.conformance.flown_cells`, the rule the flight monitor applies); steps with no sample at or
 after them (after an abort, or a link loss) are not counted, nor are samples outside the grid.
 """
 
@@ -33,62 +33,26 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mission.airspace import Zone
+from mission.conformance import STEP_TOLERANCE_S, flown_cells
 from mission.grid import Grid
 from mission.metrics import CongestionMetrics, airspace_metrics
 from mission.scenario import Scenario
 from utm_gcs.demo_data import DemoOp, DemoRun
-from utm_gcs.figures import (STATUS_COLORS, plot_conformance, plot_congestion_curves, plot_schedule_error,
-                             plot_zone_paths)
+from utm_gcs.figures import (
+    STATUS_COLORS,
+    plot_conformance,
+    plot_congestion_curves,
+    plot_schedule_error,
+    plot_zone_paths,
+)
 
 __all__ = ["write_report", "flown_cells", "flown_metrics", "plan_metrics", "zone_rectangles", "zones_geojson",
            "plans_geojson", "tracks_geojson"]
 
-_T_TOL_S = 1e-9  # the executor's tolerance on "at or after t_j"
 _ZONE_NAMES = {Zone.YELLOW: "yellow", Zone.RED: "red"}
 
 
 # -- flown demand ---------------------------------------------------------------------------------
-def flown_cells(track: ArrayLike, grid: Grid, steps: ArrayLike) -> NDArray[np.int64]:
-    """The cells a vehicle occupied at plan steps ``steps``, read from its track.
-
-    Parameters
-    ----------
-    track : (n, 3) float array-like
-        Rows (plan time s, east m, north m) in the grid's ENU frame, time non-decreasing.
-    grid : Grid
-    steps : (m,) int array-like
-        The plan's steps t_j.
-
-    Returns
-    -------
-    (k, 3) int64 ndarray
-        Rows ``[step, i, j]``, k <= m: for each step, the cell of the first sample at or after
-        ``grid.step_time_s(step)``; a step with no such sample, or whose sample lies outside the
-        grid, has no row.
-
-    Examples
-    --------
-    >>> g = Grid(nx=4, ny=4, n_steps=10, cell_m=10.0, dt_s=2.0)
-    >>> flown_cells([[0.0, 5, 5], [1.0, 12, 5], [2.5, 25, 18]], g, [0, 1, 2]).tolist()
-    [[0, 0, 0], [1, 2, 1]]
-    """
-    t = np.asarray(track, dtype=np.float64)
-    if t.ndim != 2 or t.shape[1] != 3:
-        raise ValueError(f"track must have shape (n, 3) of (t s, east m, north m), got {t.shape}")
-    k = np.asarray(steps, dtype=np.int64).reshape(-1)
-    if t.size and np.any(np.diff(t[:, 0]) < 0):
-        raise ValueError("track times must be non-decreasing")
-    return _flown_cells(t, grid, k)
-
-
-def _flown_cells(t: NDArray[np.float64], grid: Grid, k: NDArray[np.int64]) -> NDArray[np.int64]:
-    at = np.searchsorted(t[:, 0], grid.step_time_s(k) - _T_TOL_S, side="left")
-    seen = at < len(t)
-    cell = grid.enu_to_cell(t[at[seen], 1:3])
-    rows = np.column_stack([k[seen], cell]).astype(np.int64).reshape(-1, 3)
-    return rows[grid.contains_cell(rows[:, 1], rows[:, 2])]
-
-
 def _metrics(scenario: Scenario, plans: Sequence[ArrayLike]) -> CongestionMetrics:
     airspace = scenario.airspace()
     for cells in plans:
@@ -117,7 +81,7 @@ def _active_zeta(grid: Grid, op: DemoOp) -> NDArray[np.float64]:
     (up to t0 minus the take-off time) would dwarf the schedule error in flight."""
     assert op.cells is not None
     z = np.asarray(op.zeta, dtype=np.float64).reshape(-1, 2)
-    return z[z[:, 0] >= grid.step_time_s(op.cells[0, 0]) - _T_TOL_S]
+    return z[z[:, 0] >= grid.step_time_s(op.cells[0, 0]) - STEP_TOLERANCE_S]
 
 
 def _op_flown(grid: Grid, op: DemoOp) -> NDArray[np.int64]:

@@ -57,7 +57,7 @@ async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] 
                     sim.sim.inject_hold(sysid, seconds)  # the vehicle gets stuck right after it starts
 
             ex._emit = emit  # type: ignore[method-assign]
-        reports = await ex.run(timeout=60)
+        reports = await ex.run(timeout=180)  # a hang guard: the paced simulator slows down on a busy machine
     return reports, events, plans, ex
 
 
@@ -147,7 +147,7 @@ async def test_link_loss_mid_flight_becomes_an_abort_event(mode: str) -> None:
             flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
             ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
                                FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=on_event, red=red)
-            (report,) = await ex.run(timeout=60)
+            (report,) = await ex.run(timeout=180)
     finally:
         await sim.__aexit__(None, None, None)
     assert report.status == "aborted" and report.reason.startswith("link lost")

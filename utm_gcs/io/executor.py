@@ -13,17 +13,22 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
    ``t = anchor + (time_boot − time_boot_at_anchor)``. A simulator at 10× runs the loop 10× faster
    in wall time and nothing else changes.
 3. **Outer loop** on that clock, at ``rate_hz`` of plan time, driven by the vehicles' position
-   telemetry: the :class:`~mission.timecritical.TimeCriticalController` steps every operation with
+   telemetry (the decisions are the pure :class:`~utm_gcs.monitor.FleetMonitor`'s; this module
+   only paces it: it wakes when a position arrives, hands the monitor the *newest* position of
+   each vehicle, never a queue of old ones, and carries out what the monitor returns): the :class:`~mission.timecritical.TimeCriticalController` steps every operation with
    the measured positions (the neighbour term couples them), and the ground station sends
    ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED), or corrects the
    mission's speed with ``DO_CHANGE_SPEED`` (AUTO, below).
 4. **Conformance**: at every plan step t_j of an operation, the first position at or after t_j
-   is checked against the reserved cell x_j.
+   is checked against the reserved cell x_j (:mod:`mission.conformance`, the rule the report and
+   the robustness experiment share).
    A completed operation is watched until its last step time has passed, so every step counts.
 5. **Endings**: an operation whose ζ reaches its end is *completed* (the vehicle then lands, or
    RTLs; in AUTO the mission's own last item, LAND or RTL, does it, and LOITER is a mode change);
    one that breaks (9) is *aborted* (LOITER or RTL, configurable: a mode change, so it leaves AUTO
-   too); a vehicle whose link is lost is *aborted* with that reason. Each ending is reported
+   too); a vehicle whose link is lost is *aborted* with that reason. A vehicle that fails its
+   preparation (no answer to a parameter read, a refused takeoff) is aborted alone, with its
+   system id and the reason; the others fly. Each ending is reported
    through ``on_event`` as an :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
 
 AUTO
@@ -62,46 +67,38 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import enum
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from mission.grid import Grid
-from mission.timecritical import ControllerParams, OpStatus, TimeCriticalController
-from mission.trajectory import Trajectory, TrajectoryBundle
+from mission.timecritical import ControllerParams
+from mission.trajectory import Trajectory
 from utm_gcs.io.connection import IoError, IoTimeout
-from utm_gcs.io.session import Position, VehicleLost, VehicleSession
+from utm_gcs.io.session import Position, VehicleSession
+from utm_gcs.monitor import (
+    ChangeSpeed,
+    EventKind,
+    ExecutorEvent,
+    FleetMonitor,
+    FlightOptions,
+    FlightReport,
+    MonitoredFlight,
+    Output,
+    SetMode,
+    Setpoint,
+)
 from utm_gcs.protocol import CommandError
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav, build_mission
 
 __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightReport", "FleetExecutor"]
 
 
-_DO_CHANGE_SPEED = 178
-_MIN_AUTO_SPEED_M_S = 0.2  # ArduCopter applies no horizontal speed below 0.1 m/s in AUTO (§4); keep moving
-
-
 _BOOTING = (0, 1)  # MAV_STATE_UNINIT, MAV_STATE_BOOT
-
-
-class EventKind(str, enum.Enum):
-    STARTED = "started"
-    COMPLETED = "completed"
-    ABORTED = "aborted"
-
-
-@dataclass(frozen=True)
-class ExecutorEvent:
-    """What the executor tells the ANSP: an operation started, completed, or aborted (with why)."""
-
-    kind: EventKind
-    op_id: str
-    t_s: float
-    reason: str = ""
+_IDLE_WAKE_S = 0.25  # the loop looks at the links at least this often (wall s) when no position comes
 
 
 @dataclass(frozen=True)
@@ -112,89 +109,6 @@ class Flight:
     cells: np.ndarray
     trajectory: Trajectory
     session: VehicleSession
-
-
-@dataclass(frozen=True)
-class FlightOptions:
-    """How to fly (see the module notes)."""
-
-    mode: str = "guided"
-    alt_m: float = 30.0
-    rate_hz: float = 10.0
-    lead_s: float = 2.0
-    abort_action: str = "LOITER"
-    final_action: str = "LAND"
-    position_tolerance_m: float = 1.5
-    prepare_timeout_s: float = 120.0
-
-    # AUTO only (see the module notes, "AUTO")
-    auto_start_lead_s: float = 1.0
-    speed_lookahead_s: float = 1.0
-    speed_deadband_m_s: float = 0.15
-    speed_min_interval_s: float = 0.5
-    speed_gain_1_s: float = 1.0
-    # param_set on every vehicle first (both modes), e.g. (("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0))
-    wpnav_params: tuple[tuple[str, float], ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("guided", "auto"):
-            raise ValueError(f"mode must be 'guided' or 'auto', got {self.mode!r}")
-        for name in ("auto_start_lead_s", "speed_lookahead_s", "speed_deadband_m_s", "speed_min_interval_s",
-                     "speed_gain_1_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if self.abort_action.upper() not in ("LOITER", "RTL", "LAND", "BRAKE"):
-            raise ValueError(f"abort_action must be LOITER, RTL, LAND or BRAKE, got {self.abort_action!r}")
-        if self.final_action.upper() not in ("LAND", "RTL", "LOITER"):
-            raise ValueError(f"final_action must be LAND, RTL or LOITER, got {self.final_action!r}")
-        if not (self.rate_hz >= 5.0 and math.isfinite(self.rate_hz)):
-            raise ValueError(f"rate_hz must be at least 5 (ArduPilot's GUIDED needs a steady stream), got {self.rate_hz}")
-        if not self.alt_m > 0:
-            raise ValueError(f"alt_m must be positive, got {self.alt_m}")
-
-
-@dataclass
-class FlightReport:
-    """The outcome of one flight."""
-
-    op_id: str
-    system_id: int
-    status: str = "pending"
-    reason: str = ""
-    steps_total: int = 0
-    steps_in_cell: int = 0
-    max_schedule_error_s: float = 0.0
-    min_cell_margin_m: float = math.inf  # closest approach to the reserved cell's edge at a step (< 0: outside)
-    speed_commands: int = 0  # AUTO: DO_CHANGE_SPEED sent by the outer loop
-    speed_rejected: int = 0  # ... of which refused or unanswered
-    speed_cmd_m_s: float = math.nan  # the latest speed asked of the vehicle (GUIDED ‖ṗ‖, AUTO DO_CHANGE_SPEED)
-    track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
-    zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
-
-    @property
-    def conformance(self) -> float:
-        return self.steps_in_cell / self.steps_total if self.steps_total else 1.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"id": self.op_id, "system_id": self.system_id, "status": self.status, "reason": self.reason,
-                "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
-                "max_schedule_error_s": self.max_schedule_error_s,
-                "min_cell_margin_m": self.min_cell_margin_m if self.steps_total else None,
-                "speed_commands": self.speed_commands, "speed_rejected": self.speed_rejected}
-
-
-@dataclass
-class _AutoSpeed:
-    """Per-vehicle state of the AUTO speed loop."""
-
-    nav: WaypointNav = field(default_factory=WaypointNav)
-    speed_items: dict[int, float] = field(default_factory=dict)  # mission seq -> its DO_CHANGE_SPEED m/s
-    switched: bool = False  # AUTO requested
-    in_force_m_s: float | None = None  # the speed override the vehicle flies (ours or the mission's)
-    last_sent_t: float = -math.inf  # plan time of our last DO_CHANGE_SPEED
-    busy: bool = False  # one awaiting its ack
-    reached: int = 0  # MISSION_ITEM_REACHED seen so far
 
 
 class FleetExecutor:
@@ -222,20 +136,23 @@ class FleetExecutor:
         self.grid = grid
         self.flights = list(flights)
         self.options = options or FlightOptions()
-        self.controller = TimeCriticalController(TrajectoryBundle([f.trajectory for f in flights]), adjacency, params)
+        self.params = params
+        n = len(self.flights)
+        self.adjacency = np.asarray(adjacency, dtype=bool).reshape(n, n)
         self.on_event = on_event
         self.reports = [FlightReport(f.op_id, f.session.system_id) for f in flights]
         self.events: list[ExecutorEvent] = []
-        self._anchor_t = 0.0
-        self._anchor_boot: list[float] = []
-        self._next_step = [0] * len(flights)
-        self._step_times = [grid.step_time_s(f.cells[:, 0]) for f in flights]
-        self._tasks: set[asyncio.Task[Any]] = set()
-        self._latest: np.ndarray | None = None  # the latest measured positions, ENU (n, 2)
         self.red = None if red is None else np.asarray(red, dtype=bool)
-        n = len(self.flights)
         self.missions: list[PlannedMission | None] = [None] * n  # AUTO: what each vehicle flies
-        self._auto = [_AutoSpeed() for _ in range(n)]
+        self._navs: list[WaypointNav | None] = [None] * n
+        self.monitor: FleetMonitor | None = None
+        self._index: list[int] = []  # monitor index -> flight index
+        self._tasks: set[asyncio.Task[Any]] = set()
+
+    @property
+    def ages_s(self) -> list[float]:
+        """Vehicle seconds between each position the loop acted on and the moment it acted."""
+        return [] if self.monitor is None else self.monitor.ages_s
 
     # -- geometry ------------------------------------------------------------------------------
     def _enu(self, p: Position) -> np.ndarray:
@@ -251,10 +168,12 @@ class FleetExecutor:
         if self.on_event is not None:
             self.on_event(event)
 
-    def _spawn(self, coro: Any) -> None:
+    def _spawn(self, coro: Any, done: Callable[[BaseException | None], None] | None = None) -> None:
         task = asyncio.get_running_loop().create_task(coro)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        if done is not None:
+            task.add_done_callback(lambda t: done(None if t.cancelled() else t.exception()))
 
     # -- 1. prepare ----------------------------------------------------------------------------
     async def _prepare(self, k: int) -> None:
@@ -265,8 +184,7 @@ class FleetExecutor:
             await v.param_set(name, value)
         if o.mode == "auto":
             await self._upload(k)
-        await self._arm_in_guided(k)
-        await v.takeoff(o.alt_m, timeout=o.prepare_timeout_s)
+        await self._arm_and_take_off(k)
         start = f.trajectory.position([f.trajectory.start_s])[0]
         lat, lon = self._latlon(start)
         loop = asyncio.get_running_loop()
@@ -281,6 +199,30 @@ class FleetExecutor:
             if loop.time() > end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
+
+    async def _arm_and_take_off(self, k: int) -> None:
+        """Arm in GUIDED and take off, judged by what the vehicle does: a refused takeoff of a vehicle
+        that disarmed meanwhile (ArduCopter's auto-disarm of a vehicle left on the ground, which a
+        slow ground station on a busy machine can provoke) arms again; one refused because the vehicle
+        is already climbing ("can't takeoff again" after a lost ack) is taken as done."""
+        f, o = self.flights[k], self.options
+        v = f.session
+        loop = asyncio.get_running_loop()
+        end = loop.time() + o.prepare_timeout_s
+        for attempt in range(1, 4):
+            await self._arm_in_guided(k)
+            try:
+                await v.takeoff(o.alt_m, wait=False)
+            except CommandError:
+                climbing = v.armed and v.position is not None and v.position.relative_alt_m > 0.5
+                if not climbing and (v.armed or attempt == 3 or loop.time() >= end):
+                    raise
+                if not climbing:
+                    continue  # disarmed between the arm and the takeoff: once more
+            left = max(1.0, end - loop.time())
+            await v.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt >= 950 * o.alt_m,
+                                 timeout=left)
+            return
 
     async def _arm_in_guided(self, k: int) -> None:
         """Arm in GUIDED. ArduCopter ends its boot by switching to INITIAL_MODE, undoing a mode set
@@ -311,188 +253,107 @@ class FleetExecutor:
         mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
         await v.upload_mission(mission.wire_items())
         self.missions[k] = mission
-        self._auto[k] = _AutoSpeed(nav, {seq: float(it.param2) for seq, it in enumerate(mission.wire_items())
-                                         if it.command == _DO_CHANGE_SPEED})
+        self._navs[k] = nav
 
     # -- 2.-5. fly -----------------------------------------------------------------------------
     async def run(self, *, timeout: float | None = None) -> list[FlightReport]:
         """Prepare, fly and end every flight; returns their reports (also in ``self.reports``)."""
+        ready = await self._prepare_all()
+        if not ready:
+            return self.reports
         loop = asyncio.get_running_loop()
+        flights = [self.flights[k] for k in ready]
+        self._index = ready
+        mon = self.monitor = FleetMonitor(
+            self.grid, [MonitoredFlight(f.op_id, f.session.system_id, f.cells, f.trajectory, self.missions[k],
+                                        self._navs[k]) for k, f in zip(ready, flights)],
+            self.params, self.adjacency[np.ix_(ready, ready)], self.options)
+        for j, k in enumerate(ready):
+            mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
+        mon.anchor([f.session.position.time_boot_s for f in flights], loop.time())  # type: ignore[union-attr]
+        wake = asyncio.Event()
+        for f in flights:
+            f.session.watch_positions(wake)
         try:
-            await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))))
-        except BaseException:
-            # never leave a vehicle armed (or hovering) behind a failed preparation: LAND disarms it
-            await asyncio.gather(*(self._safe(f.session.set_mode("LAND")) for f in self.flights if f.session.armed),
-                                 return_exceptions=True)
-            raise
-        for f in self.flights:
-            if f.session.position is None:
-                raise IoError(f"{f.op_id}: no position from vehicle {f.session.system_id}")
-        self._anchor_t = float(min(f.trajectory.start_s for f in self.flights)) - self.options.lead_s
-        self._anchor_boot = [f.session.position.time_boot_s for f in self.flights]  # type: ignore[union-attr]
-        queue: asyncio.Queue[tuple[int, Position | Exception]] = asyncio.Queue()
-
-        async def feed(k: int) -> None:
-            try:
-                async for p in self.flights[k].session.positions(timeout=5.0):
-                    queue.put_nowait((k, p))
-            except (VehicleLost, IoTimeout) as exc:
-                queue.put_nowait((k, exc))
-            except Exception as exc:  # pragma: no cover - surfaced to the loop, never lost
-                queue.put_nowait((k, exc))
-                raise
-
-        feeders = [loop.create_task(feed(k)) for k in range(len(self.flights))]
-        try:
-            await asyncio.wait_for(self._loop(queue), timeout)
+            async with asyncio.timeout(timeout):
+                await self._loop(mon, flights, wake)
         finally:
-            for t in feeders:
-                t.cancel()
-            for t in feeders:
-                with contextlib.suppress(asyncio.CancelledError):
-                    await t
+            for f in flights:
+                f.session.unwatch_positions(wake)
             if self._tasks:
                 await asyncio.gather(*list(self._tasks), return_exceptions=True)
         return self.reports
 
-    def _plan_time(self, k: int, p: Position) -> float:
-        return self._anchor_t + (p.time_boot_s - self._anchor_boot[k])
+    async def _prepare_all(self) -> list[int]:
+        """Prepare every vehicle at once; the indices of those ready to fly. One that fails is
+        aborted alone, with its system id and the reason, and landed if it was armed."""
+        results = await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))), return_exceptions=True)
+        fatal = next((r for r in results if isinstance(r, BaseException) and not isinstance(r, Exception)), None)
+        if fatal is not None:  # cancelled or interrupted: never leave a vehicle armed (or hovering) behind
+            await asyncio.gather(*(self._safe(f.session.set_mode("LAND")) for f in self.flights if f.session.armed),
+                                 return_exceptions=True)
+            raise fatal
+        ready = []
+        for k, (f, r) in enumerate(zip(self.flights, results)):
+            if isinstance(r, Exception):
+                rep = self.reports[k]
+                rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: {r}"
+                self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
+                if f.session.armed:
+                    await self._safe(f.session.set_mode("LAND"))
+            elif f.session.position is None:
+                rep = self.reports[k]
+                rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: no position"
+                self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
+            else:
+                ready.append(k)
+        return ready
 
-    async def _loop(self, queue: asyncio.Queue[tuple[int, Position | Exception]]) -> None:
-        n = len(self.flights)
-        ctl = self.controller
-        state = ctl.initial_state()
-        period = 1.0 / self.options.rate_hz
-        latest = self._latest = np.full((n, 2), np.nan)
-        t_last: float | None = None
-        started = [False] * n
-        finished = [False] * n
-        silent = [False] * n
-
-        def settled(k: int) -> bool:  # a completed operation is watched until its last step time has passed
-            return finished[k] and (silent[k] or self.reports[k].status != "completed"
-                                    or self._next_step[k] >= len(self._step_times[k]))
-
-        while not all(settled(k) for k in range(n)):
-            k, item = await queue.get()
-            if isinstance(item, Exception):
-                silent[k] = True
-                if not finished[k]:
-                    finished[k] = True
-                    state.status[k] = OpStatus.ABORTED
-                    self.reports[k].status, self.reports[k].reason = "aborted", f"link lost: {item}"
-                    self._emit(EventKind.ABORTED, k, t_last or self._anchor_t, f"link lost: {item}")
-                continue
-            t = self._plan_time(k, item)
-            enu = self._enu(item)
-            latest[k] = enu
-            self._conformance(k, t, enu, state)
-            if t_last is not None and t - t_last < period - 1e-9:
-                continue
-            dt = period if t_last is None else t - t_last
-            t_last = t
-            state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=latest)
-            for a in cmd.aborts:
-                finished[a.op] = True  # the abort action below takes the vehicle out of AUTO too
-                self.reports[a.op].status, self.reports[a.op].reason = "aborted", a.reason
-                self._emit(EventKind.ABORTED, a.op, t, a.reason)
-                self._spawn(self._safe(self.flights[a.op].session.set_mode(self.options.abort_action.upper())))
-            for i in range(n):
-                if finished[i]:
-                    continue
-                status = OpStatus(int(cmd.status[i]))
-                if status == OpStatus.ACTIVE and not started[i]:
-                    started[i] = True
-                    self.reports[i].status = "flying"
-                    self._emit(EventKind.STARTED, i, t)
-                if status in (OpStatus.ACTIVE, OpStatus.PENDING):
-                    self._command(i, cmd, t)
-                    self.reports[i].zeta.append((t, float(cmd.zeta_s[i])))
-                    if status == OpStatus.ACTIVE:
-                        self.reports[i].max_schedule_error_s = max(self.reports[i].max_schedule_error_s,
-                                                                   abs(float(cmd.zeta_s[i]) - t))
-                if OpStatus(int(state.status[i])) == OpStatus.DONE:
-                    finished[i] = True
-                    self.reports[i].status = "completed"
-                    self._emit(EventKind.COMPLETED, i, t)
-                    final = self.options.final_action.upper()
-                    if self.missions[i] is None or final == "LOITER":  # AUTO: the mission ends with LAND/RTL
-                        self._spawn(self._safe(self.flights[i].session.set_mode(final)))
-
-    def _conformance(self, k: int, t: float, enu: np.ndarray, state: Any) -> None:
-        rep = self.reports[k]
-        if OpStatus(int(state.status[k])) in (OpStatus.ABORTED,):
-            return
-        rep.track.append((t, float(enu[0]), float(enu[1])))
-        times = self._step_times[k]
-        cells = self.flights[k].cells
-        j = self._next_step[k]
-        cell = self.grid.enu_to_cell(enu)
-        while j < len(times) and t >= times[j] - 1e-9:
-            rep.steps_total += 1
-            rep.steps_in_cell += int(cell[0] == cells[j, 1] and cell[1] == cells[j, 2])
-            half = self.grid.cell_m / 2
-            off = np.abs(enu - self.grid.cell_center_enu(cells[j, 1:])[:2])
-            rep.min_cell_margin_m = min(rep.min_cell_margin_m, float(half - off.max()))
-            j += 1
-        self._next_step[k] = j
-
-    def _command(self, i: int, cmd: Any, t: float) -> None:
-        """GUIDED: the setpoint p(ζ) with velocity p'(ζ) ζ̇ (held by the vehicle until the next one).
-        AUTO: GUIDED hold at the start until ``auto_start_lead_s`` before t_i^0, then AUTO and the speed loop."""
-        if self.missions[i] is not None:
-            a = self._auto[i]
-            if not a.switched and t >= float(self.flights[i].trajectory.start_s) - self.options.auto_start_lead_s:
-                a.switched = True
-                self._spawn(self._safe(self.flights[i].session.set_mode("AUTO")))
-            if a.switched:
-                if OpStatus(int(cmd.status[i])) == OpStatus.ACTIVE:
-                    self._command_speed(i, cmd, t)
+    async def _loop(self, mon: FleetMonitor, flights: list[Flight], wake: asyncio.Event) -> None:
+        loop = asyncio.get_running_loop()
+        seen = [-1] * len(flights)
+        reached = [0] * len(flights)
+        while not mon.done:
+            wake.clear()
+            now = loop.time()
+            for j, f in enumerate(flights):
+                v = f.session
+                if v.position_seq != seen[j] and v.position is not None:
+                    seen[j] = v.position_seq
+                    p = v.position
+                    mon.observe(j, p.time_boot_s, p.lat_deg, p.lon_deg, v.position_rx_s or now)
+                while reached[j] < len(v.items_reached):
+                    mon.item_reached(j, v.items_reached[reached[j]])
+                    reached[j] += 1
+                if v.lost:
+                    mon.lost(j, f"system {v.system_id}: {v.lost_reason}")
+            scale = flights[0].session.router.monitor.time_scale
+            for out in mon.tick(now, time_scale=scale):
+                self._do(out, flights)
+            if mon.done:
                 return
-        v = self.flights[i].session
-        lat, lon = self._latlon(cmd.position_m[i])
-        ve, vn = (float(x) for x in cmd.velocity_m_s[i])
-        v.send_position_target(lat, lon, self.options.alt_m, vn_m_s=vn, ve_m_s=ve)
-        self.reports[i].speed_cmd_m_s = math.hypot(ve, vn)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(_IDLE_WAKE_S):
+                    await wake.wait()
 
-    def _command_speed(self, i: int, cmd: Any, t: float) -> None:
-        """AUTO: DO_CHANGE_SPEED ζ̇·‖p'(ζ + look-ahead)‖, past a deadband, rate-limited, never awaited here."""
-        a, v, o = self._auto[i], self.flights[i].session, self.options
-        while a.reached < len(v.items_reached):  # the mission's own speed items replace our override
-            seq = v.items_reached[a.reached]
-            a.reached += 1
-            if seq in a.speed_items:
-                a.in_force_m_s = a.speed_items[seq]
-        traj = self.flights[i].trajectory
-        zeta = float(cmd.zeta_s[i])
-        ahead = min(zeta + o.speed_lookahead_s, float(traj.end_s))
-        want = float(cmd.rate[i]) * float(np.linalg.norm(traj.velocity([ahead])[0]))
-        # the gap to the virtual target p(ζ) along the path, positive when the vehicle is behind it
-        tangent = traj.velocity([zeta])[0]
-        norm = float(np.linalg.norm(tangent))
-        if norm > 1e-6 and self._latest is not None:
-            want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - self._latest[i])) / norm
-        want = min(max(want, _MIN_AUTO_SPEED_M_S), a.nav.speed_m_s)
-        if a.busy or t - a.last_sent_t < o.speed_min_interval_s:
+    def _do(self, out: Output, flights: list[Flight]) -> None:
+        if isinstance(out, ExecutorEvent):
+            k = next(i for i in self._index if self.flights[i].op_id == out.op_id)
+            self._emit(out.kind, k, out.t_s, out.reason)
             return
-        if a.in_force_m_s is not None and abs(want - a.in_force_m_s) <= o.speed_deadband_m_s:
-            return
-        a.busy, a.last_sent_t, a.in_force_m_s = True, t, want
-        self.reports[i].speed_commands += 1
-        self.reports[i].speed_cmd_m_s = want
-        self._spawn(self._send_speed(i, want))
-
-    async def _send_speed(self, i: int, speed_m_s: float) -> None:
-        a, rep = self._auto[i], self.reports[i]
-        try:
-            await self.flights[i].session.change_speed(speed_m_s)
-        except (CommandError, IoError, ConnectionError):
-            rep.speed_rejected += 1
-            a.in_force_m_s = None  # unknown: the next tick sends again
-        finally:
-            a.busy = False
+        v = flights[out.k].session
+        if isinstance(out, Setpoint):
+            with contextlib.suppress(IoError, ConnectionError):
+                v.send_position_target(out.lat_deg, out.lon_deg, out.alt_m, vn_m_s=out.vn_m_s, ve_m_s=out.ve_m_s,
+                                       time_boot_ms=out.time_boot_ms)
+        elif isinstance(out, SetMode):
+            self._spawn(self._safe(v.set_mode(out.mode)))
+        elif isinstance(out, ChangeSpeed):
+            mon, j = self.monitor, out.k
+            assert mon is not None
+            self._spawn(v.change_speed(out.speed_m_s), lambda exc: mon.speed_done(j, exc is None))
 
     @staticmethod
     async def _safe(coro: Any) -> None:
-        with contextlib.suppress(IoError, ConnectionError, TimeoutError, RuntimeError, PermissionError):
+        with contextlib.suppress(IoError, ConnectionError, TimeoutError, RuntimeError, PermissionError, CommandError):
             await coro
