@@ -54,7 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tcp", type=_host_port, default=None, help="TCP HOST:PORT; vehicle i on PORT+10*i")
     p.add_argument("--shared", action="store_true", help="one endpoint (the base port) for the whole fleet")
     p.add_argument("--home", type=_floats(3), default=(-35.363261, 149.165230, 584.0), help="LAT,LON,ALT (AMSL m)")
-    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall-clock second")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall-clock second (at most)")
+    p.add_argument("--no-pace", dest="paced", action="store_false",
+                   help="run the clock free: do not hold it for a ground station that stamps its setpoints "
+                        "with vehicle time (utm-gcs does) when that ground station falls behind")
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbance generator")
     p.add_argument("--wind", type=_floats(2), default=(0.0, 0.0), help="SPEED,DIR: m/s and degrees (from)")
     p.add_argument("--gust", type=float, default=0.0, help="gust standard deviation, m/s")
@@ -76,11 +79,17 @@ async def _serve(args: argparse.Namespace, stdout: TextIO) -> None:
         loop.add_signal_handler(sig, stop.set)
     try:
         async with SimRunner(config, speedup=args.speedup, udp=udp, tcp=args.tcp, shared=args.shared,
-                             udp_out=args.udp_out) as runner:
+                             udp_out=args.udp_out, paced=args.paced) as runner:
             for ep in runner.endpoints:
                 print(f"endpoint {ep}", file=stdout)
-            print(f"ready: {args.count} vehicles, speedup {args.speedup:g}", file=stdout, flush=True)
+            print(f"ready: {args.count} vehicles, speedup {args.speedup:g}{' (paced)' if args.paced else ''}",
+                  file=stdout, flush=True)
+            wall0, sim0 = loop.time(), runner.sim_time_s
             await stop.wait()
+            wall = loop.time() - wall0
+            if wall >= 1.0:
+                print(f"achieved speed-up {(runner.sim_time_s - sim0) / wall:.2f} over {wall:.1f} s "
+                      f"(held {runner.paced_s:.1f} s for the ground station)", file=stdout, flush=True)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -7,12 +7,36 @@ addressed to it) and every vehicle's output goes to every peer. A base port of 0
 endpoint a free port chosen by the OS; read the real ones from :attr:`SimRunner.endpoints`.
 UDP endpoints answer the addresses that have sent to them (like ArduPilot's UDP server); with
 ``udp_out=True`` they also send from the start to ``host:port + 10 * i`` (a GCS listening there).
+
+Pacing
+------
+Free-running, simulated time follows the wall clock × ``speedup``; when this process
+falls behind by more than 0.25 s of simulated time it slips its clock rather than burst through
+the lost time. Paced (``paced=True``, the default) it also keeps from running away from its
+ground station: a
+simulator at 10× on a busy machine otherwise flies its vehicles blind for ten times every stall
+of the ground station. Two things hold the clock back, once a ground station has shown that it paces on vehicle time
+(sent an echo, below; MAVProxy, QGroundControl and MAVSDK do not, and fly a free-running clock):
+
+- the *echo*: a GUIDED setpoint (SET_POSITION_TARGET_*) carries in ``time_boot_ms`` the vehicle
+  time of the position it was computed from (it counts only if it is the time of a position the
+  vehicle did send); while setpoints come, simulated time may run at most ``pace_slack_s`` ahead
+  of the newest echo (all vehicles share one clock);
+- the *dead man*: at most ``pace_deadman_s`` of simulated time past the last message of any kind
+  from the ground station (its 1 Hz heartbeat keeps AUTO flights and idle vehicles going).
+
+A ground station silent for ``pace_release_s`` of wall time releases the clock (so the GCS
+failsafe of a vehicle whose ground station went away still happens). :attr:`SimRunner.achieved_speedup`
+is the rate really flown over the last few wall seconds, :attr:`SimRunner.paced_s` the wall time
+the clock was held. With real SITL or a real vehicle none of this exists: their clock is the truth.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -91,6 +115,9 @@ class _TcpLink:
 
 
 _MAX_LAG_S = 0.25  # simulated seconds the runner may run behind its clock before it slips it
+_SETPOINTS = frozenset(("SET_POSITION_TARGET_GLOBAL_INT", "SET_POSITION_TARGET_LOCAL_NED"))
+_STEER_GAP_S = 0.5  # wall seconds of other messages after the last setpoint: no longer steering
+_RATE_WINDOW_S = 3.0  # wall seconds over which achieved_speedup is measured
 
 
 class SimRunner:
@@ -102,9 +129,26 @@ class SimRunner:
     """
 
     def __init__(self, config: SimConfig, *, speedup: float = 1.0, udp: tuple[str, int] | None = ("127.0.0.1", 0),
-                 tcp: tuple[str, int] | None = None, shared: bool = False, udp_out: bool = False) -> None:
+                 tcp: tuple[str, int] | None = None, shared: bool = False, udp_out: bool = False,
+                 paced: bool = True, pace_slack_s: float = 0.15, pace_deadman_s: float = 2.0,
+                 pace_release_s: float = 3.0) -> None:
         if not speedup > 0:
             raise ValueError(f"speedup must be positive, got {speedup}")
+        for name, value in (("pace_slack_s", pace_slack_s), ("pace_deadman_s", pace_deadman_s),
+                            ("pace_release_s", pace_release_s)):
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+        self.paced = bool(paced)
+        self.pace_slack_s, self.pace_deadman_s, self.pace_release_s = pace_slack_s, pace_deadman_s, pace_release_s
+        self._echo_s = -math.inf  # the newest echo: vehicle time the ground station has acted on
+        self._echo_wall_s = -math.inf  # wall time it came
+        self._gcs_sim_s: float | None = None  # sim time of the last ground-station message
+        self._gcs_wall_s = -math.inf
+        self._rate: deque[tuple[float, float]] = deque()  # (wall, sim) samples
+        self.paced_s = 0.0  # wall seconds the clock was held for the ground station
+        self._alive_wall_s = self._alive_sim_s = 0.0
+        self._wake = asyncio.Event()
+        self._held_since: float | None = None
         self.sim = Simulation(config)
         self.speedup = float(speedup)
         self._udp_spec, self._tcp_spec, self.shared, self.udp_out = udp, tcp, shared, udp_out
@@ -120,6 +164,14 @@ class SimRunner:
     @property
     def sim_time_s(self) -> float:
         return self.sim.time_s
+
+    @property
+    def achieved_speedup(self) -> float | None:
+        """Simulated seconds per wall second over the last few wall seconds (None until measured)."""
+        if len(self._rate) < 2 or self._rate[-1][0] - self._rate[0][0] < 0.5:
+            return None
+        (w0, s0), (w1, s1) = self._rate[0], self._rate[-1]
+        return (s1 - s0) / (w1 - w0)
 
     async def __aenter__(self) -> SimRunner:
         loop = asyncio.get_running_loop()
@@ -170,14 +222,52 @@ class SimRunner:
                 await asyncio.wait_for(server.wait_closed(), 1.0)
 
     def _incoming(self, index: int | None, messages: list[Any]) -> None:
+        # delivered at the current simulated time (the clock advances in _run, not per datagram)
         if messages:
-            self._catch_up()
+            wall = asyncio.get_running_loop().time()
+            self._gcs_sim_s, self._gcs_wall_s = self.sim.time_s, wall
+            for m in messages:
+                if m.get_type() in _SETPOINTS and m.time_boot_ms:
+                    self._take_echo(int(m.target_system), int(m.time_boot_ms), wall)
             self.sim.deliver(index, messages)
             self._flush()
+            if self._held_since is not None:
+                self._wake.set()  # the clock waits for this ground station: let it go on at once
+
+    def _take_echo(self, sysid: int, time_boot_ms: int, wall: float) -> None:
+        """A setpoint's time_boot_ms counts as an echo only if it is the time of a position this
+        vehicle sent lately (another ground station's own clock in that field is not one)."""
+        if 1 <= sysid <= len(self.sim.sent_position_ms) and time_boot_ms in self.sim.sent_position_ms[sysid - 1]:
+            self._echo_s = max(self._echo_s, time_boot_ms / 1e3)
+            self._echo_wall_s = wall
+
+    def _pace_limit(self, wall: float) -> float:
+        """How far simulated time may go for the ground station (inf: free-running); see the notes."""
+        if (not self.paced or self._gcs_sim_s is None or self._echo_wall_s == -math.inf
+                or wall - self._gcs_wall_s > self.pace_release_s):
+            return math.inf  # no ground station that paces on vehicle time (or it went away)
+        limit = self._gcs_sim_s + self.pace_deadman_s
+        # steering: its setpoints still come (a ground station that goes on sending other messages
+        # for _STEER_GAP_S of wall time after its last setpoint has stopped steering; one that
+        # sends nothing at all has stalled, and the clock waits for it)
+        if self._gcs_wall_s - self._echo_wall_s <= _STEER_GAP_S:
+            limit = min(limit, self._echo_s + self.pace_slack_s)
+        return limit
 
     def _catch_up(self) -> None:
         loop = asyncio.get_running_loop()
-        target = (loop.time() - self._t0) * self.speedup
+        wall = loop.time()
+        target = (wall - self._t0) * self.speedup
+        limit = self._pace_limit(wall)
+        if target > limit:
+            # held for the ground station: slip the clock to the limit so that it does not burst later
+            self._t0 += (target - limit) / self.speedup
+            target = limit
+            if self._held_since is None:
+                self._held_since = wall
+        elif self._held_since is not None:
+            self.paced_s += wall - self._held_since
+            self._held_since = None
         self.sim.advance_to(target, max_steps=max(1, int(_MAX_LAG_S / self.sim.config.dt_s)))
         self.lag_s = max(0.0, target - self.sim.time_s)
         if self.lag_s > _MAX_LAG_S:
@@ -185,18 +275,36 @@ class SimRunner:
             # through the lost time, which would fly the vehicles blind for speedup × the stall
             # (at 10×, a 0.1 s stall was a second without setpoints and a missed cell in the demo)
             self._t0 += (self.lag_s - _MAX_LAG_S) / self.speedup
+        self._rate.append((wall, self.sim.time_s))
+        while len(self._rate) > 2 and wall - self._rate[0][0] > _RATE_WINDOW_S:
+            self._rate.popleft()
 
     def _flush(self) -> None:
         for index, data in self.sim.pop_datagrams():
             for link in self._links.get(None if self.shared else index, ()):
                 link.send(data)
 
+    def _keep_alive(self, wall: float) -> None:
+        """At least one HEARTBEAT per wall second from every vehicle while the clock runs slower than
+        real time (held for the ground station, or starved): a slow clock is not a dead link."""
+        if wall - self._alive_wall_s < 1.0:
+            return
+        if self.sim.time_s - self._alive_sim_s < 1.0:
+            for v in self.sim.vehicles:
+                v.outbox.append(v._heartbeat())
+        self._alive_wall_s, self._alive_sim_s = wall, self.sim.time_s
+
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         dt_wall = self.sim.config.dt_s / self.speedup
+        self._alive_wall_s, self._alive_sim_s = loop.time(), self.sim.time_s
         while True:
             self._catch_up()
+            self._keep_alive(loop.time())
             self._flush()
             next_sim = self.sim.time_s + self.sim.config.dt_s
             delay = self._t0 + next_sim / self.speedup - loop.time()
-            await asyncio.sleep(max(delay, 0.0) if delay < dt_wall * 4 else dt_wall)
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(max(delay, 0.0) if delay < dt_wall * 4 else dt_wall):
+                    await self._wake.wait()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,7 @@ from vehicle_sim.geo import Geo
 __all__ = ["SimConfig", "Simulation"]
 
 _MAX_DATAGRAM = 1400
+_POSITION_MESSAGES = frozenset(("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +81,9 @@ class Simulation:
             spawn = np.array([(i % 10) * config.spacing_m, (i // 10) * config.spacing_m, 0.0])
             self.vehicles.append(Vehicle(i, self.fleet, self.geo, spawn, config.vehicle))
             self._codecs.append(MavCodec(i + 1, 1))
+        # time_boot_ms of the position messages each vehicle sent lately: a setpoint that echoes one
+        # of them was computed by a ground station from that very position (SimRunner's pacing)
+        self.sent_position_ms: list[deque[int]] = [deque(maxlen=64) for _ in range(config.count)]
 
     def vehicle(self, sysid: int) -> Vehicle:
         return self.vehicles[sysid - 1]
@@ -121,7 +126,10 @@ class Simulation:
             if not v.outbox:
                 continue
             chunk = bytearray()
+            sent = self.sent_position_ms[v.index]
             for msg in v.outbox:
+                if msg.get_type() in _POSITION_MESSAGES:
+                    sent.append(int(msg.time_boot_ms))
                 try:
                     frame = codec.encode(msg)
                 except (struct.error, ValueError, TypeError):

@@ -7,6 +7,7 @@ import math
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -195,7 +196,12 @@ def test_cli_prints_endpoints_and_exits_cleanly_on_a_signal(sig: signal.Signals)
     assert [ln.startswith("endpoint udp:127.0.0.1:") for ln in lines[0:6:2]] == [True] * 3
     assert [ln.startswith("endpoint tcp:127.0.0.1:") for ln in lines[1:6:2]] == [True] * 3
     assert "(sysid 3)" in lines[5] and lines[6].startswith("ready: 3 vehicles")
+    time.sleep(1.2)
     proc.send_signal(sig)
     assert proc.wait(timeout=10) == 0
-    assert proc.stdout.read().strip() == "stopped"
+    *rest, last = proc.stdout.read().strip().splitlines()
+    assert last == "stopped"
+    # it says how fast it really ran (at most the 10× asked; a busy machine gives less)
+    assert len(rest) == 1 and rest[0].startswith("achieved speed-up "), rest
+    assert 0 < float(rest[0].split()[2]) <= 10.5
     proc.stdout.close()
