@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -165,7 +166,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="city", help="fig1, fig2, fig2-dense, city (default) or a .toml/.json file")
     p.add_argument("--vehicles", type=int, default=None, help="fly the first N operations, one vehicle each "
                                                                "(default: all of the scenario's)")
-    p.add_argument("--speedup", type=float, default=10.0, help="simulated seconds per wall second (default 10)")
+    p.add_argument("--speedup", type=_speedup, default=None, metavar="auto|S",
+                   help="built-in fleet: simulated seconds per wall second at most; auto (the default) runs as "
+                        "fast as this machine holds, up to 10; the simulator paces itself on the ground station")
     p.add_argument("--mode", choices=("guided", "auto"), default="guided",
                    help="GUIDED setpoints or AUTO missions under the outer loop (default guided)")
     p.add_argument("--mqtt", default=None, metavar="URL", help="run the ANSP and operators on this MQTT broker "
@@ -219,6 +222,18 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
           f"{sum(o.status == 'aborted' for o in run.ops)} aborted, {sum(o.status == 'rejected' for o in run.ops)} "
           f"rejected -> {args.out / 'report.html'}", file=env.stdout)
     return ExitStatus.SUCCESS
+
+
+def _speedup(text: str) -> float | None:
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected auto or a positive number, got {text!r}")
+    return value
 
 
 def _signing_key(text: str) -> bytes:

@@ -46,8 +46,8 @@ from mission.trajectory import DesignLimits, Trajectory, VehicleLimits, build_tr
 from utm_gcs.ansp.errors import AnspError
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
-from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.fly import operation_entry, plans_document, read_limits, scenario_ref
+from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.operator import OperatorClient
@@ -61,6 +61,7 @@ __all__ = ["DemoOptions", "SimFleet", "run_demo"]
 
 AIRSPACE = "demo"
 BASELINES = ("zones-only", "time-collapsed")
+AUTO_SPEEDUP = 10.0  # --speedup auto: the built-in fleet runs this fast at most, slower if the machine cannot hold it
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ class DemoOptions:
 
     scenario: str = "city"
     vehicles: int | None = None          # fly the first N operations (default: all of the scenario's)
-    speedup: float = 10.0                # of the built-in fleet
+    speedup: float | None = None         # of the built-in fleet; None: auto (up to AUTO_SPEEDUP, paced)
     mode: str = "guided"
     mqtt: str | None = None              # broker URL; default: the in-process bus
     password: str | None = None          # broker password (every identity), if not in the URL
@@ -87,8 +88,8 @@ class DemoOptions:
     def __post_init__(self) -> None:
         if self.vehicles is not None and self.vehicles < 1:
             raise MissionError(f"--vehicles must be at least 1, got {self.vehicles}")
-        if not (self.speedup > 0 and np.isfinite(self.speedup)):
-            raise MissionError(f"--speedup must be a positive number, got {self.speedup}")
+        if self.speedup is not None and not (self.speedup > 0 and np.isfinite(self.speedup)):
+            raise MissionError(f"--speedup must be a positive number or auto, got {self.speedup}")
         if self.mode not in ("auto", "guided"):
             raise MissionError(f"--mode must be auto or guided, got {self.mode!r}")
         if self.operators < 1:
@@ -111,7 +112,9 @@ class SimFleet:
     """A ``vehicle-sim`` process: ``count`` vehicles at ``home`` on their own loopback UDP ports.
 
     ``endpoints`` are ``(system id, "udpout:127.0.0.1:PORT")`` once entered; the process's output
-    goes to ``log``.
+    goes to ``log``. The simulator paces itself on the ground station (vehicle-sim's notes, "Pacing"):
+    ``speedup`` is the most it runs, a busy machine gets less. It runs in a session of its own, so a
+    terminal's Ctrl-C reaches the demo, which then stops it, not the vehicles first.
     """
 
     def __init__(self, count: int, home: tuple[float, float, float], *, speedup: float, wind_m_s: float = 0.0,
@@ -132,7 +135,7 @@ class SimFleet:
         err = self.log.open("w") if self.log is not None else asyncio.subprocess.DEVNULL
         try:
             self._proc = await asyncio.create_subprocess_exec(*self.argv, stdout=asyncio.subprocess.PIPE, stderr=err,
-                                                              env=env)
+                                                              env=env, start_new_session=True)
         finally:
             if self.log is not None:
                 err.close()  # type: ignore[union-attr]
@@ -257,9 +260,11 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 urls = list(o.connect)
                 view.phase(f"connecting to {len(urls)} link(s): {', '.join(urls)}")
             else:
-                view.phase(f"starting vehicle-sim: {len(ops)} vehicles at {o.speedup:g}× speed-up")
+                asked = f"auto (at most {AUTO_SPEEDUP:g}×)" if o.speedup is None else f"{o.speedup:g}×"
+                view.phase(f"starting vehicle-sim: {len(ops)} vehicles, speed-up {asked}, paced on the ground station")
                 fleet = await stack.enter_async_context(SimFleet(
-                    len(ops), (g.origin_lat_deg, g.origin_lon_deg, 10.0), speedup=o.speedup, wind_m_s=o.wind_m_s,
+                    len(ops), (g.origin_lat_deg, g.origin_lon_deg, 10.0), speedup=o.speedup or AUTO_SPEEDUP,
+                    wind_m_s=o.wind_m_s,
                     noise_m_s2=o.noise_m_s2, seed=o.seed or 0, log=out / "vehicle-sim.log"))
                 urls = [u for _, u in fleet.endpoints]
             tlogs = [out / "tlogs" / (f"link{n + 1}.tlog" if o.connect else f"vehicle{n + 1}.tlog")
@@ -309,13 +314,25 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 sessions = await _sessions(routers, len(planned), stack)
                 for s in sessions:
                     await _check_near(s, g)
+                if not o.connect:
+                    _say_speedup(view, o, stats, routers)
                     for name, value in o.params:
                         got = await s.param_set(name, value)
                         if abs(got - value) > 1e-4 * max(1.0, abs(value)):
                             raise IoError(f"vehicle {s.system_id} kept {name} at {got:g} (asked for {value:g})")
-                limits = [await read_limits(s) for s in sessions]
-                for d, s, (lim, nav) in zip(planned, sessions, limits):
+                read = await asyncio.gather(*(read_limits(s) for s in sessions), return_exceptions=True)
+                limits = []
+                for d, s, got in zip(planned, sessions, read):
                     d.system_id = s.system_id
+                    if isinstance(got, BaseException):
+                        if not isinstance(got, (IoError, ConnectionError, TimeoutError)):
+                            raise got
+                        d.status, d.reason = "aborted", f"vehicle {s.system_id}: {got}"  # this one only
+                        view.say(f"{d.op_id}: not flown: {d.reason}")
+                        release(d.op_id, "aborted")
+                        continue
+                    lim, nav = got
+                    limits.append(got)
                     traj = _trajectory(d, sc, red, lim)
                     if traj is None:
                         release(d.op_id, "aborted")
@@ -347,6 +364,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                     failure = exc
                     view.say(f"flight stopped: {_why(exc, o)}")
                 stats["flight_wall_s"] = time.monotonic() - t_fly
+                _flight_stats(stats, ex, view)
                 for r in ex.reports:
                     d = demo_ops[r.op_id]
                     d.status, d.reason = r.status, r.reason
@@ -371,6 +389,34 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     if failure is not None:
         raise failure
     return run
+
+
+def _say_speedup(view: FleetView, o: DemoOptions, stats: dict[str, Any], routers: Sequence[MavRouter]) -> None:
+    """Say how fast the built-in fleet's clock runs (measured from the vehicles' time_boot_ms while
+    they booted); warn once when an explicit --speedup is not held."""
+    measured = min(max(r.monitor.time_scale for r in routers), o.speedup or AUTO_SPEEDUP)  # a short window overshoots
+    stats["speedup_asked"] = o.speedup or "auto"
+    stats["speedup_boot"] = measured
+    if o.speedup is None:
+        view.say(f"speed-up: {measured:.1f}× (auto: as fast as this machine holds, at most {AUTO_SPEEDUP:g}×)")
+    elif measured < 0.8 * o.speedup:
+        view.say(f"warning: this machine holds {measured:.1f}×, not the --speedup {o.speedup:g} asked; the simulator "
+                 "paces itself on the ground station, so the flight holds, only slower (--speedup auto picks this)")
+
+
+def _flight_stats(stats: dict[str, Any], ex: FleetExecutor, view: FleetView) -> None:
+    """The speed-up really flown and the age of the positions the loop acted on (vehicle seconds)."""
+    mon = ex.monitor
+    ages = np.asarray(ex.ages_s, dtype=np.float64)
+    if ages.size:
+        stats["data_age_p50_s"], stats["data_age_p99_s"] = (float(x) for x in np.percentile(ages, [50, 99]))
+    plan = [t for r in ex.reports for t, *_ in r.track]
+    if mon is not None and plan and stats.get("flight_wall_s"):
+        stats["speedup_flight"] = (max(plan) - min(plan)) / stats["flight_wall_s"]
+    if "speedup_flight" in stats and "data_age_p99_s" in stats:
+        view.say(f"flown at {stats['speedup_flight']:.1f}× on average; positions acted on were "
+                 f"{1e3 * stats['data_age_p50_s']:.0f} ms old (p50), {1e3 * stats['data_age_p99_s']:.0f} ms (p99), "
+                 "in vehicle time")
 
 
 def _why(exc: BaseException | None, o: DemoOptions) -> str:
