@@ -39,6 +39,7 @@ import contextlib
 import errno
 import os
 import re
+import socket
 import struct
 import time
 from collections import deque
@@ -169,21 +170,78 @@ class _Tlog:
         self._f.close()
 
 
-class _Udp(asyncio.DatagramProtocol):
+class _Udp:
+    """A non-blocking UDP socket read by the event loop's selector, drained whole on every wake-up:
+    the datagrams that queued up in the kernel while the process was busy are all decoded before
+    anything else runs, so nothing acts on an older position while a newer one waits in the socket."""
+
+    _BATCH = 512  # datagrams at most per wake-up (other work gets its turn under a flood)
+
     def __init__(self, conn: MavlinkConnection) -> None:
         self.conn = conn
-        self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.dropped_tx = 0  # datagrams the kernel would not take (send buffer full)
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
+    async def open(self, host: str, port: int, *, connect: bool) -> Any:
+        loop = self.loop = asyncio.get_running_loop()
+        infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        if not infos:
+            raise OSError(errno.EADDRNOTAVAIL, f"cannot resolve {host}")
+        family, kind, proto, _, addr = infos[0]
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.setblocking(False)
+            if connect:
+                sock.connect(addr)
+            else:
+                sock.bind(addr)
+        except OSError:
+            sock.close()
+            raise
+        self.sock = sock
+        loop.add_reader(sock.fileno(), self._drain)
+        return sock.getsockname()
 
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.conn._incoming(data, addr)
+    def _drain(self) -> None:
+        sock = self.sock
+        if sock is None:
+            return
+        for _ in range(self._BATCH):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:  # ICMP port unreachable: the peer went away (for now)
+                continue
+            except OSError:
+                self.close()
+                return
+            self.conn._incoming(data, addr)
 
-    def error_received(self, exc: Exception) -> None:  # ICMP unreachable: the peer went away
-        pass
+    def sendto(self, frame: bytes, addr: Any = None) -> None:
+        if self.sock is None:
+            return
+        try:
+            if addr is None:
+                self.sock.send(frame)
+            else:
+                self.sock.sendto(frame, addr)
+        except (BlockingIOError, InterruptedError):
+            self.dropped_tx += 1  # UDP: a full send buffer loses the datagram, as the network would
+        except (ConnectionRefusedError, OSError) as exc:
+            if isinstance(exc, ConnectionRefusedError) or exc.errno in (errno.ECONNREFUSED, errno.ENETUNREACH,
+                                                                         errno.EHOSTUNREACH):
+                return
+            raise
 
-    def connection_lost(self, exc: Exception | None) -> None:
+    def close(self) -> None:
+        if self.sock is None:
+            return
+        if self.loop is not None and not self.loop.is_closed():
+            self.loop.remove_reader(self.sock.fileno())
+        self.sock.close()
+        self.sock = None
         self.conn._closed()
 
 
@@ -244,13 +302,9 @@ class MavlinkConnection:
         try:
             if s.kind in ("udpin", "udpout"):
                 self._udp = _Udp(self)
-                if s.kind == "udpin":
-                    await loop.create_datagram_endpoint(lambda: self._udp, local_addr=(s.host, s.port))
-                else:
-                    await loop.create_datagram_endpoint(lambda: self._udp, remote_addr=(s.host, s.port))
+                self.local_address = await self._udp.open(s.host, s.port, connect=s.kind == "udpout")
+                if s.kind == "udpout":
                     self._remote = (s.host, s.port)
-                assert self._udp.transport is not None
-                self.local_address = self._udp.transport.get_extra_info("sockname")
             elif s.kind == "tcp":
                 reader, writer = await asyncio.wait_for(asyncio.open_connection(s.host, s.port), 10.0)
                 self._adopt(reader, writer)
@@ -280,8 +334,8 @@ class MavlinkConnection:
             return
         self._entered = False
         self._open = False
-        if self._udp is not None and self._udp.transport is not None:
-            self._udp.transport.close()
+        if self._udp is not None:
+            self._udp.close()
         for w in list(self._writers):
             w.close()
         if self._server is not None:
@@ -416,15 +470,15 @@ class MavlinkConnection:
     def send_bytes(self, frame: bytes, target_system: int | None = None) -> None:
         s = self.spec
         if s.kind in ("udpin", "udpout"):
-            assert self._udp is not None and self._udp.transport is not None
+            assert self._udp is not None
             if s.kind == "udpout":
-                self._udp.transport.sendto(frame)
+                self._udp.sendto(frame)
                 return
             addrs = ({self._peers[target_system]} if target_system and target_system in self._peers
                      else set(self._peers.values()))
             for addr in addrs:
                 if addr is not None:
-                    self._udp.transport.sendto(frame, addr)
+                    self._udp.sendto(frame, addr)
         elif s.kind == "serial":
             assert self._fd is not None
             os.write(self._fd, frame)
