@@ -1,0 +1,275 @@
+"""The pure flight monitor on a fake clock: unit rules, and closed loops with the pure vehicle simulator
+over real MAVLink bytes, including stalls of the ground station of 0.5-5 s."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mission.airspace import Zone
+from mission.conformance import StepChecker
+from mission.grid import Grid
+from mission.planners import Plan, plan_sequence
+from mission.scenario import load_scenario
+from mission.timecritical import ControllerParams, neighbour_matrix
+from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from utm_gcs.monitor import (ChangeSpeed, EventKind, ExecutorEvent, FleetMonitor, FlightOptions, MonitoredFlight,
+                             SetMode, Setpoint)
+from utm_gcs.protocol import MavCodec, mavlink
+from utm_gcs.protocol.plan_mission import GuidedSetpoint
+from vehicle_sim import SimConfig, Simulation, VehicleConfig
+
+GCS = MavCodec(255, 190)
+
+
+def _fig1():
+    sc = load_scenario("fig1")
+    plans = [r for r in plan_sequence(sc.costmap(), sc.operations, planner="exact", pp=sc.planner)
+             if isinstance(r, Plan)]
+    red = sc.zones == Zone.RED
+    trajs = [build_trajectory(p.cells, sc.grid, red, limits=DesignLimits.from_vehicle(VehicleLimits()))
+             for p in plans]
+    return sc, plans, trajs
+
+
+SC, PLANS, TRAJS = _fig1()
+
+
+def _monitor(theta_s: float = 10.0, **options: float) -> FleetMonitor:
+    flights = [MonitoredFlight(p.op_id, k + 1, p.cells, t) for k, (p, t) in enumerate(zip(PLANS, TRAJS))]
+    adj = neighbour_matrix([p.cells for p in PLANS], r_cells=2, m_steps=2)
+    return FleetMonitor(SC.grid, flights, ControllerParams.for_vehicle(VehicleLimits(), theta_s=theta_s), adj,
+                        FlightOptions(alt_m=SC.alt_m, **options))
+
+
+def _latlon(east_m: float, north_m: float) -> tuple[float, float]:
+    lla = SC.grid.enu_to_geodetic([east_m, north_m, 0.0])
+    return float(lla[0]), float(lla[1])
+
+
+# -- the step rule ---------------------------------------------------------------------------------
+def test_step_checker_checks_every_step_once_with_the_first_sample_at_or_after_it() -> None:
+    g = Grid(nx=5, ny=5, n_steps=10, cell_m=10.0, dt_s=10.0)
+    c = StepChecker(g, [[0, 0, 0], [1, 1, 0], [2, 2, 0], [3, 2, 1]])
+    assert c.feed(-0.5, [5.0, 5.0]) == []  # before step 0
+    (s0,) = c.feed(0.0, [5.0, 5.0])
+    assert (s0.step, s0.in_cell, s0.margin_m) == (0, True, 5.0)
+    assert c.feed(9.99, [14.0, 5.0]) == []
+    # a stall: the next sample comes 21 s later; steps 1 and 2 are both checked against it, once each
+    s1, s2 = c.feed(21.0, [26.0, 3.0])
+    assert [(s.step, s.cell, s.in_cell) for s in (s1, s2)] == [(1, (2, 0), False), (2, (2, 0), True)]
+    assert s1.margin_m == pytest.approx(-6.0) and s2.margin_m == pytest.approx(3.0)  # centres (15, 5), (25, 5)
+    assert c.feed(21.5, [25.0, 15.0]) == [] and c.feed(30.0, [25.0, 15.0])[0].in_cell
+    assert (c.checked, c.inside, c.done, c.min_margin_m) == (4, 3, True, pytest.approx(-6.0))
+
+
+# -- the monitor's rules ----------------------------------------------------------------------------
+def _anchored(**kw: float) -> FleetMonitor:
+    mon = _monitor(**kw)
+    mon.anchor([100.0] * len(PLANS), now_s=0.0)
+    return mon
+
+
+def _start_positions() -> list[tuple[float, float]]:
+    return [_latlon(*t.position([t.start_s])[0]) for t in TRAJS]
+
+
+def test_the_plan_clock_runs_on_each_vehicles_own_time() -> None:
+    mon = _monitor()
+    mon.anchor([100.0, 5.0, 7.5, 0.0], now_s=0.0)
+    t0 = min(t.start_s for t in TRAJS) - 2.0  # lead_s
+    assert [mon.plan_time(k, b) for k, b in enumerate((101.0, 6.0, 7.5, 2.25))] == [t0 + 1, t0 + 1, t0, t0 + 2.25]
+
+
+def test_positions_older_than_the_newest_are_ignored_and_steps_come_at_the_control_rate() -> None:
+    mon = _anchored()
+    starts = _start_positions()
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 100.0, lat, lon, now_s=0.0)
+    first = mon.tick(0.0)
+    assert sorted(o.k for o in first if isinstance(o, Setpoint)) == [0, 1, 2, 3]  # pending: hold at the start
+    assert all(o.time_boot_ms == 100_000 for o in first if isinstance(o, Setpoint))
+    mon.observe(0, 100.05, *starts[0], now_s=0.01)
+    assert mon.tick(0.01) == []  # 0.05 s of plan time < one control period (0.1 s): no step
+    mon.observe(0, 99.0, *starts[0], now_s=0.02)  # reordered on the link
+    assert mon.plan_now_s == pytest.approx(mon.plan_time(0, 100.05))
+    mon.observe(0, 100.1, *starts[0], now_s=0.03)
+    assert any(isinstance(o, Setpoint) for o in mon.tick(0.03))
+
+
+def test_a_silent_vehicle_is_lost_after_the_position_timeout_with_its_id() -> None:
+    mon = _anchored(position_timeout_s=5.0)
+    starts = _start_positions()
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 100.0, lat, lon, now_s=0.0)
+    mon.tick(0.0)
+    for step in range(1, 60):
+        now = step * 0.1
+        for k in (0, 1, 2):  # vehicle 4 (index 3) says nothing more
+            mon.observe(k, 100.0 + now, *starts[k], now_s=now)
+        events = [o for o in mon.tick(now) if isinstance(o, ExecutorEvent) and o.kind is EventKind.ABORTED]
+        if events:
+            break
+    assert now == pytest.approx(5.1)
+    assert [(e.op_id, e.reason) for e in events] == [(PLANS[3].op_id, "link lost: system 4: no position within 5 s")]
+    assert mon.reports[3].status == "aborted"
+    mon.lost(2, "system 3: no HEARTBEAT for 3.0 s")
+    (e,) = [o for o in mon.tick(now + 0.1) if isinstance(o, ExecutorEvent)]
+    assert (e.op_id, e.reason) == (PLANS[2].op_id, "link lost: system 3: no HEARTBEAT for 3.0 s")
+
+
+def test_a_stalled_ground_station_is_not_a_lost_link_when_positions_are_waiting() -> None:
+    """5 s of the ground station's own clock pass between two ticks, but the position that was waiting
+    is observed first: no link loss; the age of what the step acted on is 0, the stall is not in it."""
+    mon = _anchored(position_timeout_s=3.0)
+    starts = _start_positions()
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 100.0, lat, lon, now_s=0.0)
+    mon.tick(0.0)
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 100.5, lat, lon, now_s=5.0)
+    out = mon.tick(5.0, time_scale=10.0)
+    assert not [o for o in out if isinstance(o, ExecutorEvent)]
+    assert mon.ages_s[-4:] == [0.0] * 4
+    # a position received 0.2 s before the step, on a clock running at 10x: 2 s of vehicle time old
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 100.7, lat, lon, now_s=5.0)
+    mon.tick(5.2, time_scale=10.0)
+    assert mon.ages_s[-4:] == [pytest.approx(2.0)] * 4
+
+
+def test_an_abort_by_rule_9_shows_its_lag_and_where_it_happened() -> None:
+    """A vehicle that never leaves its start cell is aborted by (9); its report's max |zeta - t| is at
+    least the lag in the abort's reason and its schedule ends at the abort."""
+    mon = _anchored(theta_s=5.0)
+    starts = _start_positions()
+    t0 = float(TRAJS[0].start_s)
+    aborts: list[ExecutorEvent] = []
+    for step in range(0, 400):
+        boot = 100.0 + step * 0.1
+        for k, (lat, lon) in enumerate(starts):
+            mon.observe(k, boot, lat, lon, now_s=step * 0.1)
+        out = mon.tick(step * 0.1)
+        aborts += [o for o in out if isinstance(o, ExecutorEvent) and o.kind is EventKind.ABORTED]
+        if any(e.op_id == PLANS[0].op_id for e in aborts):
+            assert SetMode(0, "LOITER") in out
+            break
+    (e,) = [e for e in aborts if e.op_id == PLANS[0].op_id]
+    assert "abort rule (9)" in e.reason and t0 < e.t_s < t0 + 20
+    lag = float(e.reason.split("= ")[1].split(" s")[0])
+    rep = mon.reports[0]
+    assert lag > 5.0 and rep.max_schedule_error_s >= lag - 1e-3
+    t_abort, zeta_abort = rep.zeta[-1]
+    assert t_abort == pytest.approx(e.t_s, abs=0.11) and abs(zeta_abort - t_abort) == pytest.approx(lag, abs=1e-3)
+
+
+# -- closed loops on the pure simulator ------------------------------------------------------------------
+def _send(sim: Simulation, msg: object, k: int) -> None:
+    sim.deliver(k, GCS.decode(GCS.encode(msg)))
+
+
+def _prepared_fleet() -> Simulation:
+    """Four simulated copters armed in GUIDED, at the flight layer, holding over their start cells."""
+    g = SC.grid
+    sim = Simulation(SimConfig(count=4, home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), seed=3, wind_m_s=3.0,
+                               wind_from_deg=250.0, gust_m_s=0.75, noise_m_s2=0.3, vehicle=VehicleConfig(boot_s=1.0)))
+    sim.advance_to(1.5)
+    for k in range(4):
+        for cmd, p in ((176, (1, 4)), (400, (1,)), (22, (0, 0, 0, 0, 0, 0, SC.alt_m))):
+            _send(sim, mavlink.MAVLink_command_long_message(k + 1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p)))), k)
+        _send(sim, mavlink.MAVLink_command_long_message(k + 1, 1, 511, 0, 33, 1e5, 0, 0, 0, 0, 0), k)  # 10 Hz
+    sim.advance_to(20.0)
+    for _ in range(600):  # fly to the start cells
+        for k, (lat, lon) in enumerate(_start_positions()):
+            m = GuidedSetpoint(round(lat * 1e7), round(lon * 1e7), SC.alt_m, 0, 0, 0).to_message(k + 1)
+            m.type_mask |= 0b111000
+            _send(sim, m, k)
+        sim.advance_to(sim.time_s + 0.1)
+    sim.pop_datagrams()
+    return sim
+
+
+def _fly_closed_loop(sim: Simulation, *, stall_at_s: float | None = None, stall_s: float = 0.0,
+                     paced: bool = True) -> FleetMonitor:
+    """The monitor flies the fleet: every 0.1 s of vehicle time it reads the positions the vehicles
+    sent and sends back what it decided. From plan time ``stall_at_s`` the ground station stalls for
+    ``stall_s`` of its own clock: a paced simulator waits for it; a free-running one (speed-up 1) flies
+    on blind and the ground station then sees only the newest position of each vehicle."""
+    mon = _monitor()
+    newest: dict[int, tuple[float, float, float]] = {}
+    now = 0.0  # the ground station's clock
+
+    def read(observe: bool = True) -> None:  # only the newest position of each vehicle counts
+        got: dict[int, tuple[float, float, float]] = {}
+        for k, data in sim.pop_datagrams():
+            for m in GCS.decode(data):
+                if m.get_type() == "GLOBAL_POSITION_INT":
+                    got[k] = (m.time_boot_ms / 1e3, m.lat / 1e7, m.lon / 1e7)
+        newest.update(got)
+        if observe:
+            for k in sorted(got):
+                mon.observe(k, *got[k], now)
+
+    read(observe=False)
+    sim.advance_to(sim.time_s + 0.1)
+    read(observe=False)
+    mon.anchor([newest[k][0] for k in range(4)], now)
+    for k in range(4):
+        mon.observe(k, *newest[k], now)
+    stalled = False
+    while not mon.done and sim.time_s < 2000:
+        t_plan = mon.plan_now_s
+        if stall_at_s is not None and not stalled and t_plan is not None and t_plan >= stall_at_s:
+            stalled = True
+            now += stall_s
+            if not paced:
+                sim.advance_to(sim.time_s + stall_s)  # the vehicles fly on, nobody steers them
+                read()
+        for out in mon.tick(now, time_scale=1.0):
+            if isinstance(out, Setpoint):
+                msg = GuidedSetpoint(round(out.lat_deg * 1e7), round(out.lon_deg * 1e7), out.alt_m, out.vn_m_s,
+                                     out.ve_m_s, 0).to_message(out.k + 1, time_boot_ms=out.time_boot_ms)
+                _send(sim, msg, out.k)
+            elif isinstance(out, SetMode):
+                mode = {"LAND": 9, "LOITER": 5, "RTL": 6}[out.mode]
+                _send(sim, mavlink.MAVLink_command_long_message(out.k + 1, 1, 176, 0, 1, mode, 0, 0, 0, 0, 0), out.k)
+            assert not isinstance(out, ChangeSpeed)
+        sim.advance_to(sim.time_s + 0.1)
+        now += 0.1
+        read()
+    assert mon.done
+    return mon
+
+
+@pytest.mark.slow
+def test_the_monitor_flies_fig1_in_its_cells_with_a_paced_stall() -> None:
+    """A 5 s stall of the ground station while the simulator waits for it changes nothing."""
+    mon = _fly_closed_loop(_prepared_fleet(), stall_at_s=60.0, stall_s=5.0, paced=True)
+    for rep, plan in zip(mon.reports, PLANS):
+        assert rep.status == "completed", rep.reason
+        assert (rep.steps_in_cell, rep.steps_total) == (plan.n_steps, plan.n_steps)
+        assert rep.max_schedule_error_s < 2.0
+    assert max(mon.ages_s) == pytest.approx(5.0)  # the step after the stall acted on a 5 s old position
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stall_s", [0.5, 5.0])
+def test_a_blind_stall_ends_every_operation_by_completion_or_rule_9(stall_s: float) -> None:
+    """The vehicles fly on without their ground station for 0.5-5 s: every operation still ends, completed
+    or aborted by rule (9) (never by a lost link: the positions were waiting), and each plan step is
+    checked once."""
+    mon = _fly_closed_loop(_prepared_fleet(), stall_at_s=60.0, stall_s=stall_s, paced=False)
+    for rep, plan in zip(mon.reports, PLANS):
+        assert rep.status in ("completed", "aborted"), rep
+        if rep.status == "aborted":
+            assert "abort rule (9)" in rep.reason, rep.reason
+        else:
+            assert rep.steps_total == plan.n_steps
+        assert rep.steps_total <= plan.n_steps
+    if stall_s <= 0.5:
+        assert all(r.status == "completed" for r in mon.reports)
+        assert sum(r.steps_in_cell for r in mon.reports) >= 0.97 * sum(p.n_steps for p in PLANS)
+    assert not math.isnan(mon.reports[0].speed_cmd_m_s)
+    assert np.all(np.asarray(mon.ages_s) >= 0.0)
