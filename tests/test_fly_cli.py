@@ -6,8 +6,10 @@ import io
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -78,3 +80,36 @@ def test_fly_refuses_bad_input(tmp_path: Path) -> None:
     assert status is not ExitStatus.SUCCESS and "is not a connection string" in err and "Traceback" not in err
     status, _, err = _cli("fly", str(plans), "--connect", "udpout:127.0.0.1:9", "--op", "zz")
     assert status is ExitStatus.BAD_INPUT and "no planned operation zz" in err
+
+
+def test_a_ground_station_stopped_for_2_s_mid_flight_still_ends_every_operation(fleet: int, tmp_path: Path) -> None:
+    """SIGSTOP the ground station process for 2 s of wall time mid-flight, then SIGCONT: every operation
+    completes or is aborted by rule (9) with that reason, none is lost to a link timeout, nothing hangs."""
+    plans = tmp_path / "plans.json"
+    assert _cli("plan", "fig1", "--out", str(plans))[0] is ExitStatus.SUCCESS
+    log = tmp_path / "flight.jsonl"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "utm_gcs", "fly", str(plans), "--connect",
+                             f"udpout:127.0.0.1:{fleet}", "--log", str(log), "--timeout", "150"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        started: list[str] = []
+        while len(started) < 2:  # mid-flight: two operations in the air
+            assert proc.poll() is None and time.monotonic() < deadline, "the flight did not start"
+            time.sleep(0.2)
+            if log.exists():
+                started = [x for x in log.read_text().splitlines() if '"started"' in x]
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(proc.pid, signal.SIGCONT)
+        out, _ = proc.communicate(timeout=200)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == ExitStatus.SUCCESS, out
+    reports = [json.loads(x)["report"] for x in log.read_text().splitlines() if '"report"' in x]
+    assert len(reports) == 4
+    for r in reports:
+        assert r["status"] == "completed" or (r["status"] == "aborted" and "abort rule (9)" in r["reason"]), r
