@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +36,10 @@ def _cli(*argv: str) -> tuple[ExitStatus, str, str]:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> tuple[Path, str, str]:
-    # 8×, as the executor's flight tests: at 20× under a full suite's load one step in 75 was missed
-    # (a wall-clock hiccup of the ground station is 20× as long for the vehicle)
+    # the default speed-up (auto): the simulator paces itself on the ground station, so a busy machine
+    # slows the run down instead of costing steps
     out = tmp_path_factory.mktemp("demo")
-    status, stdout, stderr = _cli("demo", "--scenario", "fig1", "--vehicles", "3", "--speedup", "8", "--out", str(out))
+    status, stdout, stderr = _cli("demo", "--scenario", "fig1", "--vehicles", "3", "--out", str(out))
     assert status is ExitStatus.SUCCESS, stdout + stderr
     return out, stdout, stderr
 
@@ -159,3 +164,41 @@ def test_demo_on_an_mqtt_broker(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert {r["operator"] for r in summary["operations"]} == {"operator1", "operator2"}
     assert summary["stats"]["ansp_seq"] == 4  # two accepted, two released, through the broker
+
+
+def test_ctrl_c_exits_130_with_the_report_written_and_the_vehicles_held(tmp_path: Path) -> None:
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it, mid-flight."""
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "utm_gcs", "demo", "--scenario", "fig1", "--vehicles", "2",
+                             "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, env=dict(os.environ, PYTHONPATH=str(root)))
+    try:
+        assert proc.stdout is not None
+        seen = []
+        for line in proc.stdout:
+            seen.append(line)
+            if ": started" in line:
+                break
+        assert seen and ": started" in seen[-1], "".join(seen)
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        rest, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, "".join(seen) + rest
+    assert "interrupted" in rest and "Traceback" not in rest
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert (tmp_path / "report.html").stat().st_size > 10_000
+    ops = summary["operations"]
+    assert len(ops) == 2 and all(o["status"] == "aborted" and "interrupted" in o["reason"] for o in ops), ops
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "tlogs" / "vehicle1.tlog"))
+    modes = []
+    while (m := log.recv_match(type="COMMAND_LONG")) is not None:
+        if m.command == 176:
+            modes.append(int(m.param2))
+    log.close()
+    assert modes[-1] == 5  # LOITER, the abort action, was the last mode asked of it

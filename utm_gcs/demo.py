@@ -121,7 +121,7 @@ class SimFleet:
                  noise_m_s2: float = 0.0, seed: int = 0, log: Path | None = None, boot_s: float = 1.0) -> None:
         self.argv = [sys.executable, "-m", "vehicle_sim", "--count", str(count), "--udp", "127.0.0.1:0",
                      "--home", ",".join(f"{v:.7f}" for v in home), "--speedup", f"{speedup:g}",
-                     "--boot-time", f"{boot_s:g}", "--seed", str(seed),
+                     "--boot-time", f"{boot_s:g}", "--seed", str(seed), "--exit-with-parent",
                      "--wind", f"{wind_m_s:g},250", "--gust", f"{wind_m_s / 4:g}", "--noise", f"{noise_m_s2:g}"]
         self.log = log
         self.endpoints: list[tuple[int, str]] = []

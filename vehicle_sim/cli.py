@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import enum
+import os
 import signal
 import sys
 from typing import TextIO
@@ -55,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shared", action="store_true", help="one endpoint (the base port) for the whole fleet")
     p.add_argument("--home", type=_floats(3), default=(-35.363261, 149.165230, 584.0), help="LAT,LON,ALT (AMSL m)")
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall-clock second (at most)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the process that started this one exits (for ground stations that run it)")
     p.add_argument("--no-pace", dest="paced", action="store_false",
                    help="run the clock free: do not hold it for a ground station that stamps its setpoints "
                         "with vehicle time (utm-gcs does) when that ground station falls behind")
@@ -85,6 +88,8 @@ async def _serve(args: argparse.Namespace, stdout: TextIO) -> None:
             print(f"ready: {args.count} vehicles, speedup {args.speedup:g}{' (paced)' if args.paced else ''}",
                   file=stdout, flush=True)
             wall0, sim0 = loop.time(), runner.sim_time_s
+            if args.exit_with_parent:
+                loop.create_task(_watch_parent(os.getppid(), stop))
             await stop.wait()
             wall = loop.time() - wall0
             if wall >= 1.0:
@@ -94,6 +99,12 @@ async def _serve(args: argparse.Namespace, stdout: TextIO) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     print("stopped", file=stdout, flush=True)
+
+
+async def _watch_parent(parent: int, stop: asyncio.Event) -> None:
+    while os.getppid() == parent:
+        await asyncio.sleep(0.5)
+    stop.set()  # the parent is gone (killed, or it crashed): nobody will stop us otherwise
 
 
 def main(argv: list[str] | None = None, stdout: TextIO | None = None, stderr: TextIO | None = None) -> ExitStatus:

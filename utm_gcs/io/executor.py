@@ -277,6 +277,14 @@ class FleetExecutor:
         try:
             async with asyncio.timeout(timeout):
                 await self._loop(mon, flights, wake)
+        except (asyncio.CancelledError, TimeoutError):
+            # interrupted or out of time: the vehicles still flying take the abort action, not the last setpoint
+            action = self.options.abort_action.upper()
+            flying = [f.session for f, r in zip(flights, mon.reports) if r.status in ("pending", "flying")]
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.gather(*(self._safe(v.set_mode(action, timeout=2.0)) for v in flying),
+                                                      return_exceptions=True), 3.0)
+            raise
         finally:
             for f in flights:
                 f.session.unwatch_positions(wake)
