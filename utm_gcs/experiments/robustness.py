@@ -51,6 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mission.airspace import demand
+from mission.conformance import flown_cells
 from mission.errors import InfeasibleTrajectory
 from mission.fleet_model import FleetParams, FleetState, KinematicFleet, ardupilot_clock_rate
 from mission.grid import Grid
@@ -297,19 +298,24 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
             break
 
     # conformance over reserved (step, cell) pairs not released by an abort
+    # (the step rule of mission.conformance, as the flight monitor and the demo report apply it, on the
+    # samples taken at each step time)
     hits = total = 0
     missed: list[tuple[str, int, int]] = []  # (operation, plan row, step) where the vehicle was elsewhere
+    steps_seen = np.array(sorted(at_step), dtype=np.int64)
+    t_seen = grid.step_time_s(steps_seen)
     for op, plan in enumerate(setup.plans):
-        for row, (k, i, j) in enumerate(plan):
-            tk = float(grid.step_time_s(k))
-            if tk > abort_t[op] or k not in at_step:
-                continue
+        keep = t_seen <= abort_t[op]
+        track = np.column_stack([t_seen[keep], np.array([at_step[int(k)][op] for k in steps_seen[keep]]).reshape(-1, 2)])
+        rows = [row for row, k in enumerate(plan[:, 0]) if int(k) in at_step and grid.step_time_s(k) <= abort_t[op]]
+        flown = {int(r[0]): (int(r[1]), int(r[2])) for r in flown_cells(track, grid, plan[rows, 0])}
+        for row in rows:
+            k, i, j = (int(x) for x in plan[row])
             total += 1
-            c = grid.enu_to_cell(at_step[k][op])
-            if c[0] == i and c[1] == j:
+            if flown.get(k) == (i, j):
                 hits += 1
             else:
-                missed.append((setup.op_ids[op], row, int(k)))
+                missed.append((setup.op_ids[op], row, k))
     d_plan = demand(grid, setup.plans)
     flown = np.array(flown_rows, dtype=np.int64).reshape(-1, 3)
     d_flown = demand(grid, [flown]) if flown_rows else np.zeros_like(d_plan)
