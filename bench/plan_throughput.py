@@ -5,7 +5,7 @@
 2. Total time to plan the fig2 scenario (100 operations) with each planner, beside the naive
    baseline that recomputes C_rep in full after every operation (target < 1 s each).
 3. Operations per second and peak memory planning N operations (default 10,000) on a
-   128 × 128 × 2,000 grid cut from the Berlin street map of shared/data (target >= 100 ops/s
+   128 × 128 × 2,000 grid cut from the shipped Berlin street map (mission/data/mapf) (target >= 100 ops/s
    with each planner, <= 2 GB). Each planner runs in its own process so its peak RSS is its own.
    Starts and goals are drawn from the main street network; the greedy rule runs raw here (its
    stalls in the real street map are counted, not re-planned).
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-BERLIN = ROOT.parent / "shared" / "data" / "mapf" / "Berlin_1_256.map"
+BERLIN = ROOT / "mission" / "data" / "mapf" / "Berlin_1_256.map"
 
 
 def _best_of(fn, repeat: int) -> float:

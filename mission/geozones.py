@@ -1,6 +1,6 @@
 """UAS geographical zones from EUROCAE ED-269 and ED-318 files, rasterised onto the grid.
 
-Formats read (both are JSON; the real files in ``shared/data/geozones/`` are the test set):
+Formats read (both are JSON; the real files shipped in ``mission/data/geozones/`` are the test set):
 
 * **ED-269** — either wrapper seen in published data: ``{title, description, features: [...]}``
   or ``{formatVersion, createdAt, UASZoneList: [...]}``. Each zone has ``identifier``,

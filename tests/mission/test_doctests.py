@@ -9,7 +9,7 @@ import inspect
 
 import pytest
 
-MODULES = ["mission.bezier", "mission.trajectory", "mission.timecritical", "mission.fleet_model"]
+MODULES = ["mission.bezier", "mission.trajectory", "mission.timecritical", "mission.fleet_model", "mission.datasets"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -1,4 +1,4 @@
-"""ED-269 / ED-318 geozones: the four real files of shared/data/geozones, and every schema error branch.
+"""ED-269 / ED-318 geozones: the four real files shipped in mission/data/geozones, and every schema error branch.
 
 Coverage counts are checked against an independent computation: the polygon's area from the
 shoelace formula on its vertices in local metres (or πr² for a circle) divided by the cell
@@ -18,18 +18,18 @@ import numpy as np
 import pytest
 
 from mission.airspace import Zone
+from mission.datasets import DATA_DIR
 from mission.errors import ScenarioError
 from mission.geozones import (rasterise_geozones, rasterise_geozones_over_time, read_ed269, read_ed318,
                               zones_from_ed269, zones_from_ed318)
 from mission.grid import Grid
 from mission.scenario import parse_scenario
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "geozones"
+DATA = DATA_DIR / "geozones"
 CHE1 = DATA / "ed269_interuss_geo-awareness-che-1.json"
 CIS269 = DATA / "ed269_interuss_cis_source_sample.json"
 CIS318 = DATA / "ed318_interuss_cis_source_sample_che.json"
 EXAMPLE318 = DATA / "ed318_uasgeozones_Example_Collection.json"
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared/data is laid beside the clone in CI and sessions")
 
 
 def _grid(lat: float, lon: float, half_m: float, cell_m: float, *, alt0_m: float = 0.0) -> Grid:
@@ -85,7 +85,6 @@ def _check_disc(z: np.ndarray, grid: Grid, lat: float, lon: float, radius_m: flo
 
 
 # -- the real files ---------------------------------------------------------------------------------
-@needs_data
 def test_all_four_real_files_read_with_their_zones() -> None:
     che = read_ed269(CHE1)
     assert [z.identifier for z in che] == ["Montreux Concert Area", "Flugplatz Reichenbach", "Lausanne Airport",
@@ -107,7 +106,6 @@ def test_all_four_real_files_read_with_their_zones() -> None:
     assert circle.zone == Zone.RED and circle.volumes[0].circle == (2.636866, 50.122901, 3500.0)
 
 
-@needs_data
 def test_lausanne_airport_polygons_by_flight_layer() -> None:
     che = read_ed269(CHE1)
     g = _grid(46.5456, 6.6177, 4000.0, 50.0)
@@ -125,7 +123,6 @@ def test_lausanne_airport_polygons_by_flight_layer() -> None:
     assert np.all(zones_from_ed269(CHE1, g, alt_m=121.0) == Zone.GREEN)
 
 
-@needs_data
 def test_circles_have_their_radius_and_stack_by_altitude() -> None:
     che = read_ed269(CHE1)
     lon, lat, _ = che[1].volumes[0].circle  # Flugplatz Reichenbach: 1000 m (0–120), 2500 (50–120), 3500 (100–120)
@@ -134,7 +131,6 @@ def test_circles_have_their_radius_and_stack_by_altitude() -> None:
         _check_disc(zones_from_ed269(CHE1, g, alt_m=alt), g, lat, lon, radius, Zone.RED)
 
 
-@needs_data
 def test_schedules_select_zones_at_a_utc_instant() -> None:
     che = read_ed269(CHE1)
     lon, lat, r = che[0].volumes[0].circle  # Montreux Concert Area: weekends 17:00–24:00 in 2022-06 … 2023-06
@@ -156,7 +152,6 @@ def test_schedules_select_zones_at_a_utc_instant() -> None:
     assert not (rasterise_geozones(che[:1], high_ground, alt_m=20.0) == Zone.RED).any()
 
 
-@needs_data
 def test_schedules_become_time_bounded_zones_on_the_plan_clock() -> None:
     che = read_ed269(CHE1)
     lon, lat, r = che[0].volumes[0].circle  # active Saturdays and Sundays from 17:00:00 to 23:59:59 UTC
@@ -182,7 +177,6 @@ def test_schedules_become_time_bounded_zones_on_the_plan_clock() -> None:
     assert np.all(z == Zone.YELLOW)
 
 
-@needs_data
 def test_gantrisch_feet_ceiling_and_most_restrictive_zone() -> None:
     che = read_ed269(CHE1)
     g = _grid(46.77, 7.40, 9000.0, 300.0)
@@ -195,7 +189,6 @@ def test_gantrisch_feet_ceiling_and_most_restrictive_zone() -> None:
     assert int((alone == Zone.GREEN).sum()) == int((z == Zone.YELLOW).sum())
 
 
-@needs_data
 def test_geneva_city_sample_with_null_ceiling() -> None:
     (lsxx,) = read_ed269(CIS269)
     g = _grid_over(lsxx.volumes[0].rings[0], 10.0)
@@ -204,7 +197,6 @@ def test_geneva_city_sample_with_null_ceiling() -> None:
     _assert_cover_matches_area(int((z == Zone.YELLOW).sum()), g, area, perim)
 
 
-@needs_data
 def test_bern_belp_ed318_lower_limit_and_area() -> None:
     zones = read_ed318(CIS318)
     ring = zones[0].volumes[0].rings[0]
@@ -220,7 +212,6 @@ def test_bern_belp_ed318_lower_limit_and_area() -> None:
     _assert_cover_matches_area(int((zones_from_ed318(CIS318, g, alt_m=30.0) == Zone.YELLOW).sum()), g, area, perim)
 
 
-@needs_data
 def test_paris_cdg_layers_and_fictitious_circle() -> None:
     lfpg, circle = read_ed318(EXAMPLE318)
     g = _grid(49.014, 2.658, 6000.0, 100.0)
@@ -235,14 +226,12 @@ def test_paris_cdg_layers_and_fictitious_circle() -> None:
     assert np.all(zones_from_ed318(EXAMPLE318, g, alt_m=30.0) == Zone.GREEN)  # below its 50 m floor
 
 
-@needs_data
 def test_a_file_that_misses_the_grid_is_an_error() -> None:
     g = Grid(10, 10, 1, cell_m=10.0)  # San Carlos, California
     with pytest.raises(ScenarioError, match=r"che-1.json: none of its 6 zones reaches the grid.*lat 37.50"):
         zones_from_ed269(CHE1, g, alt_m=30.0)
 
 
-@needs_data
 def test_scenario_takes_ed269_and_ed318_sources(tmp_path: Path) -> None:
     g = _grid(49.014, 2.658, 6000.0, 200.0)
     doc = {"grid": {"nx": g.nx, "ny": g.ny, "n_steps": 10, "cell_m": 200.0, "dt_s": 50.0,
@@ -348,7 +337,6 @@ ED318_BAD = [
 ]
 
 
-@needs_data
 @pytest.mark.parametrize(("reader", "path", "edit", "message"),
                          [(read_ed269, CHE1, *case) for case in ED269_BAD]
                          + [(read_ed318, EXAMPLE318, *case) for case in ED318_BAD])

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mission.airspace import Zone
+from mission.datasets import DATA_DIR, data_file, data_files
 from mission.errors import ScenarioError
 from mission.grid import Grid
 from mission.scenario import builtin_scenarios, load_scenario, parse_scenario
@@ -160,16 +161,15 @@ def test_scenario_files_toml_and_json(tmp_path: Path) -> None:
         load_scenario(tmp_path / "missing.toml")
 
 
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "mapf"
+MAPF = DATA_DIR / "mapf"
 
 
-@pytest.mark.skipif(not SHARED.is_dir(), reason="shared/data is laid beside the clone in CI and sessions")
 @pytest.mark.parametrize(("name", "obstacles"), [("Berlin_1_256.map", 17996), ("Boston_0_256.map", 17768),
                                                  ("Paris_1_256.map", 18296)])
 def test_movingai_city_maps_become_zones(name: str, obstacles: int) -> None:
     from mission.zonemaps import zones_from_movingai
 
-    z = zones_from_movingai(SHARED / name)
+    z = zones_from_movingai(MAPF / name)
     assert z.shape == (256, 256)
     assert int((z == Zone.RED).sum()) == obstacles  # the data README's obstacle count
     # streets next to buildings are yellow, open space away from them green
@@ -179,8 +179,28 @@ def test_movingai_city_maps_become_zones(name: str, obstacles: int) -> None:
     assert np.all(z[near & (z != Zone.RED)] == Zone.YELLOW)
     assert np.all(z[~near] == Zone.GREEN)
     # map row 0 is north: the first text row is the top row j = 255
-    rows = (SHARED / name).read_text().splitlines()[4:]
+    rows = (MAPF / name).read_text().splitlines()[4:]
     assert [z[i, 255] == Zone.RED for i in range(256)] == [c == "@" for c in rows[0]]
+
+
+def test_shipped_data_is_installed_with_its_licences_and_unchanged() -> None:
+    import hashlib
+    import re
+
+    readme = (DATA_DIR / "README.md").read_text()
+    listed = dict(re.findall(r"\| `([^`]+\.(?:map|json))`\s*\|[^\n]*`([0-9a-f]{64})` \|", readme))
+    shipped = {p.name: p for kind in ("mapf", "geozones") for p in data_files(kind)}
+    assert sorted(listed) == sorted(shipped) and len(shipped) == 7
+    for name, digest in listed.items():
+        assert hashlib.sha256(shipped[name].read_bytes()).hexdigest() == digest, name
+    for licence in ("mapf/LICENCE-pibt2.txt", "geozones/LICENSE-interuss-monitoring.txt",
+                    "geozones/LICENSE-UASGeoZones-ED-318.txt"):
+        assert (DATA_DIR / licence).stat().st_size > 900
+    assert data_file("mapf/Paris_1_256.map") == shipped["Paris_1_256.map"]
+    with pytest.raises(ScenarioError, match="there are: Berlin_1_256.map, Boston_0_256.map, Paris_1_256.map"):
+        data_file("mapf/Rome.map")
+    with pytest.raises(ScenarioError, match="no shipped data set 'osm'"):
+        data_files("osm")
 
 
 def test_movingai_bad_file_is_named(tmp_path: Path) -> None:
