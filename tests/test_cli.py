@@ -93,3 +93,54 @@ def test_experiment_fig1_writes_summary_and_figures(tmp_path: Path) -> None:
             png = tmp_path / f"fig1_{kind}_{planner}.png"
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "rftt" in out
+
+
+def test_version_and_bare_command_tell_a_new_user_what_there_is() -> None:
+    from utm_gcs import __version__
+
+    status, out, _ = run("--version")
+    assert status is ExitStatus.SUCCESS and out.strip() == f"utm-gcs {__version__}"
+    status, out, err = run()
+    assert status is ExitStatus.SUCCESS and err == ""
+    for command in ("plan", "demo", "fly", "experiment", "ansp", "operator"):
+        assert f"\n    {command}" in out, command
+    assert "COMMAND --help" in out
+
+
+@pytest.mark.parametrize("command", ["plan", "demo", "fly", "experiment", "ansp", "operator"])
+def test_help_is_plain_text_and_names_every_shipped_scenario(command: str) -> None:
+    from mission.scenario import builtin_scenarios
+
+    status, out, _ = run(command, "--help")
+    assert status is ExitStatus.SUCCESS
+    assert "``" not in out and ":class:" not in out and ":func:" not in out
+    if command != "fly":
+        text = " ".join(out.split())
+        assert all(name in text for name in builtin_scenarios()), out
+    else:
+        assert "--mode auto" in out and "utm-gcs demo" in out and "out/flight.jsonl" in out and "out/flight.tlog" in out
+
+
+def test_a_bogus_connection_string_is_bad_input(tmp_path: Path) -> None:
+    plans = tmp_path / "plans.json"
+    run("plan", "fig1", "--out", str(plans))
+    for argv in (("fly", str(plans), "--connect", "bogus:xyz"),
+                 ("demo", "--scenario", "fig1", "--connect", "bogus:xyz", "--out", str(tmp_path / "demo"))):
+        status, _, err = run(*argv)
+        assert status is ExitStatus.BAD_INPUT and "'bogus:xyz' is not a connection string" in err, err
+    assert not (tmp_path / "demo").exists()  # refused before anything started
+
+
+def test_demo_says_what_it_flies_when_asked_for_more_vehicles_than_operations(tmp_path: Path) -> None:
+    # the bad --mqtt URL stops the run right after the scenario is read, before any process starts
+    status, _, err = run("demo", "--scenario", "fig1", "--vehicles", "50", "--mqtt", "ftp://x", "--out",
+                         str(tmp_path))
+    assert "scenario fig1 has 4 operations; flying all 4 on 4 vehicles (--vehicles 50 asks for more)" in err
+    assert status is ExitStatus.BAD_INPUT and "--mqtt" in err
+
+
+def test_fly_writes_its_logs_under_out_by_default() -> None:
+    from utm_gcs.cli import build_parser
+
+    args = build_parser().parse_args(["fly", "plans.json", "--connect", "udpout:127.0.0.1:14550"])
+    assert args.log == Path("out/flight.jsonl") and args.tlog == Path("out/flight.tlog")

@@ -61,6 +61,9 @@ def test_the_report_agrees_with_the_plans_it_was_made_from(demo) -> None:
     a = sc.airspace()
     for op in planned:
         a.add_plan(np.asarray(op["cells"]))
+    # each plan carries its cost (6) on the replica it was planned on, as utm-gcs plan's do
+    for op in planned:
+        assert 0 < op["cost"] < float("inf"), op
     m = congestion_metrics(a.d, a.q, a.zones, eps1=a.eps1, eps2=a.eps2)
     summary = json.loads((out / "summary.json").read_text())
     planned_m, flown_m = summary["congestion"]["planned"], summary["congestion"]["flown"]
@@ -94,6 +97,10 @@ def test_the_outputs_open_in_the_tools_of_the_field(demo) -> None:
     for p in plans:
         home, items = from_qgc_plan(p.read_text())
         assert len(items) >= 3 and abs(home.x / 1e7 - 37.5) < 0.01
+    # the simulator's own output, stdout and stderr: its endpoints, ready, and the clean stop on SIGTERM
+    log = (out / "vehicle-sim.log").read_text().splitlines()
+    assert sum(line.startswith("endpoint ") for line in log) == 3 and any(x.startswith("ready") for x in log)
+    assert log[-1] == "stopped", log[-3:]
     for name in ("zones.geojson", "plans.geojson", "tracks.geojson"):
         fc = json.loads((out / name).read_text())
         assert fc["type"] == "FeatureCollection" and fc["features"]

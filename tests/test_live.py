@@ -45,3 +45,24 @@ def test_off_a_terminal_the_view_prints_plain_lines() -> None:
         view.phase("planning")
         view.say("a: started")
     assert err.getvalue() == "== planning\na: started\n"
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_on_a_terminal_each_line_is_shown_once_above_the_live_view() -> None:
+    """stdout and stderr on one terminal (as a user runs `utm-gcs fly`): an event line printed to stdout behind
+    rich's back appeared twice and left the status line glued to it; through the view it is written once."""
+    term = _Terminal()
+    with FleetView(FleetProgress(phase="flying fig1", total=2), term, live=True) as view:
+        view.emit("flying 2 operation(s) of fig1 on systems [1, 2] over udpout:127.0.0.1:14550", term)
+        view.emit("t=    20.0 s  a: started", term)
+    text = term.getvalue()
+    assert text.count("a: started") == 1 and text.count("flying 2 operation(s)") == 1
+    # a file or pipe on stdout still gets every line, and the terminal shows it above the view
+    piped, term = io.StringIO(), _Terminal()
+    with FleetView(FleetProgress(), term, live=True) as view:
+        view.emit("t=    20.0 s  a: started", piped)
+    assert piped.getvalue() == "t=    20.0 s  a: started\n" and term.getvalue().count("a: started") == 1

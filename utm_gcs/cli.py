@@ -1,8 +1,8 @@
-"""The ``utm-gcs`` command line.
+"""utm-gcs: a congestion-aware UAS traffic-management ground station for MAVLink/ArduPilot fleets.
 
-``main(argv, env)`` returns an :class:`ExitStatus`; all exception-to-exit-code mapping happens
-in :func:`main`, and ``_program`` is "main without error handling". Each sub-command is declared
-by one ``_add_*`` function that registers its parser and its handler.
+The command line. ``main(argv, env)`` returns an :class:`ExitStatus`; all exception-to-exit-code
+mapping happens in :func:`main`, and ``_program`` is "main without error handling". Each
+sub-command is declared by one ``_add_*`` function that registers its parser and its handler.
 """
 
 from __future__ import annotations
@@ -59,9 +59,39 @@ def _command(fn: Callable[[argparse._SubParsersAction], None]) -> Callable[[argp
     return fn
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("utm-gcs")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        from utm_gcs import __version__
+
+        return __version__
+
+
+def shipped_scenarios() -> list[str]:
+    """The names of the scenarios shipped with the package (found without importing numpy, so ``--help`` is fast)."""
+    from importlib.util import find_spec
+
+    spec = find_spec("mission")
+    roots = list(spec.submodule_search_locations or ()) if spec else []
+    return sorted({p.stem for root in roots for p in (Path(root) / "scenarios").glob("*.toml")})
+
+
+def _scenario_help(what: str = "a shipped scenario") -> str:
+    return f"{what} ({', '.join(shipped_scenarios())}) or a .toml/.json scenario file"
+
+
+_EPILOG = "Run 'utm-gcs COMMAND --help' for a command's options. Exit statuses: 0 success, 1 link or vehicle " \
+          "error, 2 usage, 3 bad input, 4 an operation could not be planned."
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="utm-gcs", description=__doc__.splitlines()[0] if __doc__ else None)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = _Parser(prog="utm-gcs", description="A congestion-aware UAS traffic-management ground station for "
+                                                 "MAVLink/ArduPilot fleets.", epilog=_EPILOG)
+    parser.add_argument("--version", action="version", version=f"utm-gcs {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser, title="commands")
     sub.required = True
     for add in _COMMANDS:
         add(sub)
@@ -100,7 +130,7 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan every operation of a scenario in order on the RFTT cost map",
                        description="Plan every operation of SCENARIO in order, each on the map updated with the "
                                    "plans before it, and write the plans as JSON.")
-    p.add_argument("scenario", help="a shipped scenario (fig1, fig2, fig2-dense, city) or a .toml/.json file")
+    p.add_argument("scenario", help=_scenario_help())
     p.add_argument("--planner", choices=("exact", "greedy"), default="exact", help="(6) exact or (7) greedy")
     p.add_argument("--mode", choices=("rftt", "zones-only", "time-collapsed"), default="rftt",
                    help="cost-map mode: RFTT (5) as written, or one of the two RFTT-off baselines")
@@ -162,7 +192,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                                    "the vehicles at --connect) with the time-critical outer loop, and write "
                                    "OUT/report.html with figures, summary.json, plans.json, tlogs, QGC .plan files "
                                    "and GeoJSON.")
-    p.add_argument("--scenario", default="city", help="fig1, fig2, fig2-dense, city (default) or a .toml/.json file")
+    p.add_argument("--scenario", default="city", help=_scenario_help("a shipped scenario") + " (default city)")
     p.add_argument("--vehicles", type=int, default=None, help="fly the first N operations, one vehicle each "
                                                                "(default: all of the scenario's)")
     p.add_argument("--speedup", type=float, default=10.0, help="simulated seconds per wall second (default 10)")
@@ -192,8 +222,11 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
     import asyncio
 
     from utm_gcs.demo import DemoOptions, run_demo
-    from utm_gcs.io.connection import IoError
+    from utm_gcs.io.connection import IoError, parse_connection
     from utm_gcs.protocol.errors import ProtocolError
+
+    for url in args.connect:
+        parse_connection(url)  # bad input (exit 3) before the fleet or the ANSP starts
 
     password = args.password_file.read_text().splitlines()[0] if args.password_file else None
     params = []
@@ -239,27 +272,36 @@ def _signing_arg(p: argparse.ArgumentParser) -> None:
 @_command
 def _add_fly(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fly", help="fly planned operations on connected vehicles with the time-critical outer loop",
-                       description="Fly the planned operations of PLANS (from utm-gcs plan) in GUIDED on the "
-                                   "vehicles at --connect, operation k on system id k+1 unless --sysid says "
-                                   "otherwise; events and reports go to --log (JSON lines), MAVLink to --tlog.")
-    p.add_argument("plans", type=Path, help="plans.json written by utm-gcs plan")
+                       description="Fly the planned operations of PLANS on the vehicles at --connect, operation k "
+                                   "on system id k+1 unless --sysid says otherwise: in GUIDED, streaming setpoints "
+                                   "(default), or with --mode auto as uploaded AUTO missions whose speed the outer "
+                                   "loop corrects. PLANS is a plans.json written by 'utm-gcs plan --out' or by "
+                                   "'utm-gcs demo' (OUT/plans.json). Events and one report per flight go to --log "
+                                   "(JSON lines, default out/flight.jsonl), every MAVLink message to --tlog "
+                                   "(default out/flight.tlog).")
+    p.add_argument("plans", type=Path, help="plans.json written by utm-gcs plan or utm-gcs demo")
     p.add_argument("--connect", required=True,
                    help="MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or DEVICE[,BAUD]")
     p.add_argument("--op", action="append", help="fly only this operation id (repeatable)")
     p.add_argument("--sysid", type=int, action="append", help="system id for each flown operation, in order")
-    p.add_argument("--log", type=Path, default=Path("flight.jsonl"), help="flight log (JSON lines)")
-    p.add_argument("--tlog", type=Path, default=Path("flight.tlog"), help="MAVLink telemetry log")
+    p.add_argument("--log", type=Path, default=Path("out/flight.jsonl"),
+                   help="flight log, JSON lines (default out/flight.jsonl)")
+    p.add_argument("--tlog", type=Path, default=Path("out/flight.tlog"),
+                   help="MAVLink telemetry log, MAVExplorer reads it (default out/flight.tlog)")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds of flying")
     p.add_argument("--mode", choices=("guided", "auto"), default="guided",
-                   help="guided: stream setpoints (default); auto: upload missions, loop corrects speed")
+                   help="guided: stream position setpoints (default); auto: upload AUTO missions and correct "
+                        "their speed with DO_CHANGE_SPEED")
     _signing_arg(p)
     p.set_defaults(handler=_fly)
 
 
 def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.fly import run_fly
-    from utm_gcs.io.connection import IoError
+    from utm_gcs.io.connection import IoError, parse_connection
     from utm_gcs.protocol.errors import ProtocolError
+
+    parse_connection(args.connect)  # bad input (exit 3) before anything is read or opened
 
     try:
         reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
@@ -275,10 +317,10 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
 @_command
 def _add_experiment(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run one of the paper's experiments and write summary.json and figures",
-                       description="fig1, fig2, fig2-dense, city (or a scenario file): every planner × cost-map "
-                                   "mode × seed, with the congestion metrics, in OUT/summary.json and PNG figures. "
+                       description="A shipped scenario or a scenario file: every planner × cost-map mode × "
+                                   "seed, with the congestion metrics, in OUT/summary.json and PNG figures. "
                                    "robustness: the closed-loop time-critical control experiment on the fig2 plans.")
-    p.add_argument("name", help="fig1, fig2, fig2-dense, city, robustness, or a scenario .toml/.json")
+    p.add_argument("name", help=_scenario_help("robustness, a shipped scenario"))
     p.add_argument("--seeds", type=int, default=1, help="number of seeds of the random operations (default 1)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME)")
     p.add_argument("--planner", choices=("exact", "greedy", "both"), default="both")
@@ -329,7 +371,7 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--password-file", type=Path, default=None,
                    help="file whose first line is the broker password (instead of putting it in the URL)")
     p.add_argument("--airspace", default="default", help="airspace name: the topics are utm/NAME/... (default: default)")
-    p.add_argument("--scenario", required=True, help="a shipped scenario (fig1, fig2, fig2-dense) or a .toml/.json file")
+    p.add_argument("--scenario", required=True, help=_scenario_help())
 
 
 def _mqtt(args: argparse.Namespace):
@@ -439,7 +481,17 @@ def _operator(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
 
 def _program(argv: Sequence[str], env: Environment) -> ExitStatus:
-    args = build_parser().parse_args(list(argv))
+    import contextlib
+
+    parser = build_parser()
+    if not argv:  # bare `utm-gcs`: what there is to run
+        parser.print_help(env.stdout)
+        return ExitStatus.SUCCESS
+    try:
+        with contextlib.redirect_stdout(env.stdout):  # --help and --version print to sys.stdout
+            args = parser.parse_args(list(argv))
+    except SystemExit as exc:  # argparse after --help / --version
+        return ExitStatus(exc.code or 0)
     handler: Handler = args.handler
     return handler(args, env)
 
@@ -450,6 +502,7 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     argv = sys.argv[1:] if argv is None else argv
     from mission.errors import InfeasiblePlan, MissionError, PlanningError
     from utm_gcs.ansp.errors import AnspError
+    from utm_gcs.io.connection import ConnectionStringError
 
     try:
         return _program(argv, env)
@@ -462,7 +515,7 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     except PlanningError as exc:
         print(f"utm-gcs: planning failed: {exc}", file=env.stderr)
         return ExitStatus.INFEASIBLE
-    except (MissionError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (MissionError, ConnectionStringError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.BAD_INPUT
     except AnspError as exc:

@@ -110,8 +110,8 @@ class DemoOptions:
 class SimFleet:
     """A ``vehicle-sim`` process: ``count`` vehicles at ``home`` on their own loopback UDP ports.
 
-    ``endpoints`` are ``(system id, "udpout:127.0.0.1:PORT")`` once entered; the process's output
-    goes to ``log``.
+    ``endpoints`` are ``(system id, "udpout:127.0.0.1:PORT")`` once entered; the process's stdout
+    and stderr both go to ``log``, line by line as they come.
     """
 
     def __init__(self, count: int, home: tuple[float, float, float], *, speedup: float, wind_m_s: float = 0.0,
@@ -123,24 +123,27 @@ class SimFleet:
         self.log = log
         self.endpoints: list[tuple[int, str]] = []
         self._proc: asyncio.subprocess.Process | None = None
+        self._log: Any = None                   # the log, opened for appending (shared with the child's stderr)
+        self._drain: asyncio.Task[None] | None = None
 
     async def __aenter__(self) -> SimFleet:
         import vehicle_sim
 
         root = str(Path(vehicle_sim.__file__).resolve().parent.parent)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-        err = self.log.open("w") if self.log is not None else asyncio.subprocess.DEVNULL
-        try:
-            self._proc = await asyncio.create_subprocess_exec(*self.argv, stdout=asyncio.subprocess.PIPE, stderr=err,
-                                                              env=env)
-        finally:
-            if self.log is not None:
-                err.close()  # type: ignore[union-attr]
+        if self.log is not None:
+            self.log.write_bytes(b"")
+            self._log = self.log.open("ab", buffering=0)
+        err = self._log if self._log is not None else asyncio.subprocess.DEVNULL
+        self._proc = await asyncio.create_subprocess_exec(*self.argv, stdout=asyncio.subprocess.PIPE, stderr=err,
+                                                          env=env)
         assert self._proc.stdout is not None
         try:
             async with asyncio.timeout(30):
                 while True:
-                    line = (await self._proc.stdout.readline()).decode()
+                    raw = await self._proc.stdout.readline()
+                    self._keep(raw)
+                    line = raw.decode()
                     if not line:
                         raise IoError(f"vehicle-sim exited before it was ready (see {self.log})")
                     m = re.match(r"endpoint udp:([\d.]+):(\d+) \(sysid (\d+)\)", line)
@@ -154,19 +157,36 @@ class SimFleet:
         except BaseException:
             await self.__aexit__(None, None, None)
             raise
+        self._drain = asyncio.create_task(self._copy_stdout())
         return self
+
+    def _keep(self, raw: bytes) -> None:
+        if self._log is not None and raw:
+            self._log.write(raw)
+
+    async def _copy_stdout(self) -> None:
+        """The simulator's stdout after ``ready`` into the log (and the pipe kept from filling up)."""
+        assert self._proc is not None and self._proc.stdout is not None
+        while raw := await self._proc.stdout.readline():
+            self._keep(raw)
 
     async def __aexit__(self, *exc: object) -> None:
         p = self._proc
-        if p is None or p.returncode is not None:
-            return
-        p.terminate()
-        try:
-            async with asyncio.timeout(10):
+        if p is not None and p.returncode is None:
+            p.terminate()
+            try:
+                async with asyncio.timeout(10):
+                    await p.wait()
+            except TimeoutError:
+                p.kill()
                 await p.wait()
-        except TimeoutError:
-            p.kill()
-            await p.wait()
+        if self._drain is not None:
+            with contextlib.suppress(Exception):
+                async with asyncio.timeout(5):
+                    await self._drain
+        if self._log is not None:
+            self._log.close()
+            self._log = None
 
 
 # -- the run -------------------------------------------------------------------------------------
@@ -206,7 +226,8 @@ async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequ
                 progress.rejected += 1
                 view.say(f"{op.op_id}: not planned ({why})")
                 continue
-            result[op.op_id] = DemoOp(op.op_id, c.name, "planned", cells=np.asarray(plan.cells))
+            result[op.op_id] = DemoOp(op.op_id, c.name, "planned", cells=np.asarray(plan.cells),
+                                      cost=float(plan.cost))
             progress.planned += 1
 
     for c in clients:
@@ -220,7 +241,8 @@ def _plans_doc(sc: Scenario, ref: str, ops: Sequence[Operation], demo_ops: dict[
     entries = []
     for op in ops:
         d = demo_ops[op.op_id]
-        outcome = ({"status": "planned", "planner": planner, "cells": d.cells.tolist()} if d.cells is not None
+        outcome = ({"status": "planned", "planner": planner, "cost": d.cost, "cells": d.cells.tolist()}
+                   if d.cells is not None
                    else {"status": "failed", "reason": d.reason})
         entries.append(operation_entry(op, operator=d.operator, **outcome))
     return plans_document(sc, ref, entries, planner=planner, seed=seed)
@@ -234,6 +256,9 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     sc = load_scenario(o.scenario, seed=o.seed)
     ops = list(sc.operations)
     if o.vehicles is not None:
+        if o.vehicles > len(ops):
+            print(f"utm-gcs demo: scenario {sc.name} has {len(ops)} operations; flying all {len(ops)} on "
+                  f"{len(ops)} vehicles (--vehicles {o.vehicles} asks for more)", file=err)
         ops = ops[:o.vehicles]
     if not ops:
         raise MissionError(f"scenario {sc.name} has no operations")

@@ -32,6 +32,7 @@ class DemoOp:
     status: str
     reason: str = ""
     cells: np.ndarray | None = None            # the plan the ANSP accepted
+    cost: float | None = None                  # its cost (6) on the operator's replica map
     system_id: int | None = None               # the vehicle that flew it
     steps_total: int = 0                       # plan steps checked by the conformance monitor
     steps_in_cell: int = 0                     # ... with the vehicle in its reserved cell

@@ -97,16 +97,15 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
     if len(ids) != len(ops):
         raise MissionError(f"--sysid names {len(ids)} vehicles for {len(ops)} operations")
     options = options or FlightOptions(mode=mode, alt_m=sc.alt_m)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
+    for path in (log_path, tlog_path):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
     progress = FleetProgress(phase=f"flying {sc.name}", total=len(ops), planned=len(ops))
     with log_path.open("w") as log, FleetView(progress, err or out, live=live) as view:
         def on_event(e: ExecutorEvent) -> None:
             log.write(json.dumps({"event": e.kind.value, "op": e.op_id, "t_s": e.t_s, "reason": e.reason}) + "\n")
             log.flush()
-            text = event_line(e)
-            if live:
-                view.say(text)
-            print(text, file=out)
+            view.emit(event_line(e), out)
 
         async with MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key) as conn, MavRouter(conn) as router, \
                 router.sessions(ids, heartbeat_timeout_s=15.0) as sessions:
@@ -123,7 +122,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
                 flights.append(Flight(op["id"], cells, traj, s))
             params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
             adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
-            print(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", file=out)
+            view.emit(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", out)
             ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)
             progress.executor = ex
             reports = await ex.run(timeout=timeout_s)

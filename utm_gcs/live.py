@@ -110,9 +110,24 @@ class FleetView:
 
     def say(self, text: str) -> None:
         if self.live is not None:
-            self.live.console.print(text)
+            self.live.console.print(text, highlight=False)
         else:
             print(text, file=self.err, flush=True)
+
+    def emit(self, text: str, out: TextIO) -> None:
+        """A line for ``out`` (e.g. stdout) that a live view on the same terminal shows once.
+
+        Written to a terminal behind rich's back, a line lands on top of the live area, which rich
+        then redraws below it: the status line glued to the text, or left behind as a copy. So while
+        the view is live, lines for a terminal go above the live area instead; lines for a file or
+        a pipe go there as they are (and are also shown above the live area).
+        """
+        if self.live is None:
+            print(text, file=out, flush=True)
+            return
+        self.say(text)
+        if not getattr(out, "isatty", lambda: False)():
+            print(text, file=out, flush=True)
 
     def phase(self, text: str) -> None:
         self.p.phase = text
