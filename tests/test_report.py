@@ -287,3 +287,23 @@ def test_an_accepted_operation_never_flown_is_planned_demand_but_not_flown(tmp_p
     assert s["congestion"]["planned"] == _metrics_of(run, [o.cells for o in run.ops]).scalars()
     assert s["congestion"]["flown"] == _metrics_of(run, others).scalars()
     assert '<tr class="planned">' in (tmp_path / "report.html").read_text(encoding="utf-8")
+
+
+def test_the_page_reads_summary_and_map_first_and_parameters_last(fig1_report) -> None:
+    _, out, _ = fig1_report
+    page = (out / "report.html").read_text(encoding="utf-8")
+    order = [page.index(s) for s in ("<h2>Summary</h2>", 'alt="map.png"', "<h2>Operations</h2>",
+                                     "<h2>Parameters</h2>", "<h3>run statistics</h3>", "<h2>Files</h2>")]
+    assert order == sorted(order)
+
+
+def test_an_aborted_flight_is_not_drawn_as_a_perfect_one() -> None:
+    """Checked until its abort, an operation with 1 of 1 steps in cell was a 100 % bar; it is its share of the plan."""
+    from utm_gcs.figures import conformance_bars
+
+    heights, labels = conformance_bars([1.0, 1.0, 0.5], ["aborted", "completed", "aborted"],
+                                       [(1, 1), (24, 24), (3, 6)], [23, 24, 24])
+    assert heights.tolist() == pytest.approx([100 / 23, 100.0, 12.5])
+    assert labels == ["1/23\nof plan", "24/24\nsteps", "3/24\nof plan"]
+    heights, _ = conformance_bars([1.0], ["aborted"], [(1, 1)], None)  # without plan lengths: as checked
+    assert heights.tolist() == [100.0]

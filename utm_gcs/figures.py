@@ -19,7 +19,7 @@ from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 __all__ = ["ZONE_CMAP", "STATUS_COLORS", "plot_zone_paths", "plot_congestion_curves", "plot_schedule_error",
-           "plot_conformance", "draw_zones"]
+           "plot_conformance", "conformance_bars", "draw_zones"]
 
 ZONE_CMAP = ListedColormap(["#b7e4a7", "#ffe680", "#e8686a"])  # green, yellow, red
 _ZONE_LEGEND = [Patch(color="#b7e4a7", label="green (permissible)"), Patch(color="#ffe680", label="yellow (restricted)"),
@@ -176,21 +176,49 @@ def plot_schedule_error(path: Path, series: Mapping[str, np.ndarray], *, title: 
     return path
 
 
+def conformance_bars(conformance: Sequence[float], statuses: Sequence[str], counts: Sequence[tuple[int, int]],
+                     planned_steps: Sequence[int] | None) -> tuple[np.ndarray, list[str]]:
+    """Bar heights (%) and labels of :func:`plot_conformance`.
+
+    A completed flight's bar is its steps in cell over the steps checked. An aborted one was checked
+    only until the abort, so 1/1 would read as a perfect flight: its bar is the steps in cell over
+    the steps of its whole plan (when ``planned_steps`` are given), labelled so.
+
+    >>> h, labels = conformance_bars([1.0, 1.0], ["completed", "aborted"], [(9, 9), (1, 1)], [9, 20])
+    >>> h.tolist(), labels
+    ([100.0, 5.0], ['9/9\\nsteps', '1/20\\nof plan'])
+    """
+    heights, labels = [], []
+    for k, (share, status, (inside, total)) in enumerate(zip(conformance, statuses, counts)):
+        whole = planned_steps[k] if planned_steps is not None else 0
+        if status == "aborted" and whole:
+            heights.append(100.0 * inside / whole)
+            labels.append(f"{inside}/{whole}\nof plan")
+        else:
+            heights.append(100.0 * share)
+            labels.append(f"{inside}/{total}\nsteps")
+    return np.asarray(heights, dtype=np.float64), labels
+
+
 def plot_conformance(path: Path, op_ids: Sequence[str], conformance: Sequence[float], statuses: Sequence[str], *,
-                     title: str, counts: Sequence[tuple[int, int]] | None = None) -> Path:
+                     title: str, counts: Sequence[tuple[int, int]] | None = None,
+                     planned_steps: Sequence[int] | None = None) -> Path:
     """Per-operation conformance (share of plan steps in the reserved cell), bars coloured by status.
 
-    ``counts`` optionally gives each bar's (steps in cell, steps checked), written on it (up to 20 bars).
+    ``counts`` optionally gives each bar's (steps in cell, steps checked), written on it (up to 20
+    bars); with ``planned_steps`` (each plan's length) an aborted operation's bar is the share of its
+    whole plan flown in its cells (:func:`conformance_bars`).
     """
     n = len(op_ids)
     fig, ax = plt.subplots(figsize=(min(max(6.0, 0.35 * n + 2.0), 16.0), 4.2))
     x = np.arange(n)
-    ax.bar(x, np.asarray(conformance, dtype=np.float64) * 100.0,
-           color=[STATUS_COLORS.get(s, "C0") for s in statuses], width=0.8)
-    if counts is not None and n <= 20:
-        for k, ((inside, total), share) in enumerate(zip(counts, conformance)):
-            ax.text(k, 2.0, f"{inside}/{total}\nsteps", ha="center", va="bottom", fontsize=7,
-                    color="w" if share >= 0.15 else "k")  # white on the bar, black on an empty one
+    counts = list(counts) if counts is not None else [(0, 0)] * n
+    heights, labels = conformance_bars(conformance, statuses, counts, planned_steps)
+    ax.bar(x, heights, color=[STATUS_COLORS.get(s, "C0") for s in statuses], width=0.8)
+    if any(c != (0, 0) for c in counts) and n <= 20:
+        for k, (label, height) in enumerate(zip(labels, heights)):
+            ax.text(k, 2.0, label, ha="center", va="bottom", fontsize=7,
+                    color="w" if height >= 15.0 else "k")  # white on the bar, black on an empty one
     step = max(1, int(np.ceil(n / 40)))
     ax.set_xticks(x[::step], [op_ids[k] for k in range(0, n, step)], rotation=90 if n > 12 else 0, fontsize=7)
     ax.set_xlim(-0.6, n - 0.4)
@@ -199,8 +227,9 @@ def plot_conformance(path: Path, op_ids: Sequence[str], conformance: Sequence[fl
     ax.set_ylabel("steps in reserved cell (%)")
     ax.grid(axis="y", alpha=0.3)
     present = [s for s in STATUS_COLORS if s in statuses]
-    ax.legend(handles=[Patch(color=STATUS_COLORS[s], label=s) for s in present], fontsize=8, loc="upper right",
-              ncol=len(present))
+    names = {"aborted": "aborted (share of the whole plan)"} if planned_steps is not None else {}
+    ax.legend(handles=[Patch(color=STATUS_COLORS[s], label=names.get(s, s)) for s in present], fontsize=8,
+              loc="upper right", ncol=len(present))
     fig.suptitle(textwrap.fill(title, int(12 * fig.get_figwidth())), fontsize=10)  # ~12 chars/inch
     fig.tight_layout()
     fig.savefig(path, dpi=110)

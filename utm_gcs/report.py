@@ -303,10 +303,12 @@ def _figures(run: DemoRun, out_dir: Path, planned: CongestionMetrics, flown: Con
 
     plot_conformance(out_dir / "conformance.png", [o.op_id for o in flown_ops], [o.conformance for o in flown_ops],
                      [o.status for o in flown_ops], title=f"{sc.name}: conformance to the reserved cells ({params})",
-                     counts=[(o.steps_in_cell, o.steps_total) for o in flown_ops])
+                     counts=[(o.steps_in_cell, o.steps_total) for o in flown_ops],
+                     planned_steps=[len(o.cells) if o.cells is not None else 0 for o in flown_ops])
     figs["conformance.png"] = {"ops": [o.op_id for o in flown_ops],
                                "caption": "Share of each flown operation's plan steps with its vehicle in the reserved "
-                                          "cell (the executor's conformance monitor)."}
+                                          "cell (the executor's conformance monitor); for an aborted operation, the "
+                                          "share of its whole plan, since it was checked only until the abort."}
     return figs
 
 
@@ -378,14 +380,14 @@ def _html(summary: dict[str, Any], out_dir: Path, figs: dict[str, dict[str, Any]
     return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{e(name)}: utm-gcs demo report"
             f"</title><style>{_CSS}</style></head><body><h1>utm-gcs demo report: {e(name)}</h1>"
             f"<p>{e(summary['scenario'].get('description') or '')}</p>"
-            f"<h2>Parameters</h2><h3>settings</h3>{_kv_table(_flatten(summary['settings']))}"
-            f"<h3>scenario</h3>{_kv_table(_flatten(scenario))}"
             f"<h2>Summary</h2>{_kv_table(summary['totals'])}"
             f"<table><tr><th>congestion (non-red cells)</th><th>cumulative</th><th>maximum</th><th>overload</th>"
             f"</tr>{cong_rows}</table>"
-            f"<h3>run statistics</h3>{_kv_table(_flatten(summary['stats']))}"
             f"<h2>Figures</h2>{figures}"
             f"<h2>Operations</h2><table><tr>{head}</tr>{body}</table>"
+            f"<h2>Parameters</h2><h3>settings</h3>{_kv_table(_flatten(summary['settings']))}"
+            f"<h3>scenario</h3>{_kv_table(_flatten(scenario))}"
+            f"<h3>run statistics</h3>{_kv_table(_flatten(summary['stats']))}"
             f"<h2>Files</h2><ul>{files}</ul></body></html>")
 
 

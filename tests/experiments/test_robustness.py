@@ -84,3 +84,13 @@ def test_aborts_fire_exactly_when_the_lag_exceeds_theta(summary):
         assert all(abs(lag) > theta for lag in r["abort_lags_s"])
     assert row(summary, "tc-a0", "long")["aborts_total"] >= 1  # a 30 s hold exceeds θ = 15 s
     assert row(summary, "tc-a0", "delay")["aborts_total"] == 0  # a 10 s hold does not
+
+
+def test_the_conformance_axis_starts_below_every_bar(summary):
+    """The 0.90 floor it had hid tc-paper's bars (0.868-0.879): the floor now follows the lowest bar."""
+    from utm_gcs.experiments.robustness import conformance_floor
+
+    lowest = min(r["conformance_mean"] for r in summary["rows"])
+    floor = conformance_floor(lowest)
+    assert floor <= lowest - 0.01 and lowest - floor <= 0.06 and round(floor / 0.05, 6).is_integer()
+    assert conformance_floor(0.8686) == 0.85 and conformance_floor(0.995) == 0.95 and conformance_floor(0.01) == 0.0

@@ -414,6 +414,15 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def conformance_floor(lowest: float) -> float:
+    """The y-axis floor of the conformance chart: a 0.05 step at least 0.01 below the lowest bar.
+
+    >>> conformance_floor(0.8686), conformance_floor(0.99), conformance_floor(0.02)
+    (0.85, 0.95, 0.0)
+    """
+    return max(0.0, round(float(np.floor((lowest - 0.01) / 0.05)) * 0.05, 2))
+
+
 def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict[str, Any]]) -> list[str]:
     from matplotlib.figure import Figure
 
@@ -421,23 +430,28 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
     x = np.arange(len(DELAYS))
     width = 0.8 / len(ARMS)
 
-    def bars(metric: str, ylabel: str, fname: str, title: str, ylim: tuple[float, float] | None = None) -> None:
-        fig = Figure(figsize=(7, 4), layout="constrained")
+    def bars(metric: str, ylabel: str, fname: str, title: str, zoom_top: float | None = None) -> None:
+        """Grouped bars; with ``zoom_top`` the axis runs from a floor just below the lowest bar to it."""
+        fig = Figure(figsize=(8, 4), layout="constrained")
         ax = fig.add_subplot()
+        lowest = np.inf
         for a, arm in enumerate(ARMS):
             vals = [next((r[metric] for r in rows if r["arm"] == arm and r["delay"] == d), np.nan) for d in DELAYS]
             ax.bar(x + (a - (len(ARMS) - 1) / 2) * width, vals, width, label=arm)
+            lowest = min(lowest, np.nanmin(vals)) if np.isfinite(vals).any() else lowest
         ax.set_xticks(x, DELAYS)
+        ax.set_xlabel("delay of one held vehicle")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
-        if ylim:
-            ax.set_ylim(*ylim)
-        ax.legend(fontsize=8)
+        if zoom_top is not None and np.isfinite(lowest):
+            ax.set_ylim(conformance_floor(lowest), zoom_top)  # every bar shows, the differences too
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)  # beside, not on, the bars
         fig.savefig(out_dir / fname, dpi=120)
         names.append(fname)
 
     bars("conformance_mean", "fraction of reserved (step, cell) pairs flown", "conformance.png",
-         "Conformance (mean over seeds)", (0.9, 1.0))
+         "Conformance (mean over seeds)", zoom_top=1.0)
     bars("max_abs_lag_s_mean", "max |ζ − t| over the fleet, s", "max_lag.png", "Schedule error of virtual time")
     bars("aborts_total", "aborts (all seeds)", "aborts.png", "Aborts by rule (9)")
 
@@ -451,7 +465,10 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
     ax1.axhline(planned, color="k", ls="--", lw=1, label="planned")
     ax1.set_xticks(x, DELAYS)
     ax1.set_ylabel("cumulative congestion Σ κ(d,q) − κ(0,q)")
-    ax1.legend(fontsize=8)
+    ax1.set_xlabel("delay of one held vehicle")
+    lo = min(planned, np.nanmin([r["flown_cumulative_mean"] for r in rows])) if rows else 0.0
+    ax1.set_ylim(0.98 * lo, None)  # the differences are a fraction of a percent
+    ax1.legend(fontsize=7, loc="lower right")
     ax1.set_title("Flown vs planned congestion")
     for arm, rec in recorded.items():
         flown = np.asarray(rec["curves"]["flown_cumulative_per_step"])
@@ -476,14 +493,14 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
             continue
         data = np.array(rec["curves"]["t_s_and_lag"], dtype=float)
         ops = rec["curves"]["ops"]
-        for w, op in enumerate(ops):
-            ax.plot(data[:, 0], data[:, w + 1], lw=2.0 if w == 0 else 1.0,
+        for w, op in enumerate(ops):  # recorded as the lag t − ζ; drawn as ζ − t, the sign the demo uses
+            ax.plot(data[:, 0], -data[:, w + 1], lw=2.0 if w == 0 else 1.0,
                     label=f"{op} (held)" if w == 0 else op)
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_title(f"{arm}: t − ζ of the held vehicle and its neighbours")
+        ax.set_title(f"{arm}: ζ − t of the held vehicle and its neighbours")
         ax.set_xlabel("plan time t, s")
         ax.title.set_fontsize(8)
-    axes[0].set_ylabel("t − ζ, s (positive: behind schedule)")
+    axes[0].set_ylabel("ζ − t, s (negative: behind schedule)")
     axes[-1].legend(fontsize=7)
     fig.savefig(out_dir / "zeta_delayed.png", dpi=120)
     names.append("zeta_delayed.png")
