@@ -319,8 +319,11 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run one of the paper's experiments and write summary.json and figures",
                        description="A shipped scenario or a scenario file: every planner × cost-map mode × "
                                    "seed, with the congestion metrics, in OUT/summary.json and PNG figures. "
-                                   "robustness: the closed-loop time-critical control experiment on the fig2 plans.")
-    p.add_argument("name", help=_scenario_help("robustness, a shipped scenario"))
+                                   "robustness: the closed-loop time-critical control experiment on the fig2 plans. "
+                                   "sweep: congestion against traffic density on the fig2 map (N = 100 to 1,000, two "
+                                   "capacities, both planners, the cost-map modes) and its sensitivity to m and "
+                                   "red_repulsion; a few minutes with --seeds 2.")
+    p.add_argument("name", help=_scenario_help("robustness, sweep, a shipped scenario"))
     p.add_argument("--seeds", type=int, default=1, help="number of seeds of the random operations (default 1)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME)")
     p.add_argument("--planner", choices=("exact", "greedy", "both"), default="both")
@@ -335,6 +338,15 @@ def _experiment(args: argparse.Namespace, env: Environment) -> ExitStatus:
     if args.seeds < 1:
         raise UsageError("utm-gcs experiment: --seeds must be at least 1")
     out = args.out or Path("out") / Path(args.name).stem
+    if args.name == "sweep":
+        from utm_gcs.experiments.sweep import SweepConfig, markdown_tables, run_sweep
+
+        cfg = SweepConfig(seeds=args.seeds, planners=PLANNERS if args.planner == "both" else (args.planner,))
+        with _Progress(env, "sweep") as bar:
+            summary = run_sweep(cfg, out, on_progress=bar.update)
+        print(markdown_tables(summary), file=env.stdout)
+        print(f"wrote {out / 'summary.json'} and {out / 'sweep.png'}", file=env.stdout)
+        return ExitStatus.SUCCESS
     if args.name == "robustness":
         from utm_gcs.experiments.robustness import markdown_table, run_robustness
 
