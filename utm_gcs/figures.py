@@ -86,10 +86,14 @@ def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapp
         fig.suptitle(textwrap.fill(title, 100), fontsize=10)
         fig.tight_layout(rect=(0, 0, 1, 0.96))
     else:
-        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
         fig.suptitle(textwrap.fill(title, 40 * n), fontsize=10)
-        fig.tight_layout(rect=(0, 0.06 * (1 + (len(handles) - 1) // 6), 1, 0.95))
-    fig.savefig(path, dpi=110)
+        rows = 1 + (len(handles) - 1) // 6  # legend rows of about 0.22 in each, below the panels' x labels
+        fig.tight_layout(rect=(0, (0.22 * rows + 0.25) / fig.get_figheight(), 1, 0.95))
+        fig.canvas.draw()
+        below = min(ax.xaxis.label.get_window_extent().y0 for ax in axes[0]) / fig.bbox.height
+        fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, below - 0.01),
+                   ncol=min(len(handles), 6), fontsize=8, frameon=False)
+    fig.savefig(path, dpi=110, bbox_inches="tight", pad_inches=0.15)  # the page grows to hold the legend
     plt.close(fig)
     return path
 
