@@ -8,7 +8,8 @@
 3. The same controller step with N = 1,000 operations (the fig2 fleet tiled ten times), to show it
    scales with the fleet, not with the number of pieces.
 
-Run: python bench/trajectory_control.py
+Run: python bench/trajectory_control.py [--write-docs]  (the latter also rewrites its section of
+docs/benchmarks.md)
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def main() -> None:
     zeros = np.zeros(2)
     fleet_step = _per_call(lambda: fleet.step(fs, ref_position_m=fs.position_m, ref_velocity_m_s=zeros,
                                               ref_accel_m_s2=zeros, dt_s=0.5), 200)
-    print(json.dumps({
+    figures = {
         "fig2_plans": len(setup.plans),
         "trajectory_build_ms_per_plan": 1e3 * build_s / len(setup.plans),
         "trajectory_build_ms_per_segment": 1e3 * build_s / segments,
@@ -72,7 +73,25 @@ def main() -> None:
         "controller_step_us_1000_ops": 1e6 * step_1000,
         "fleet_step_us_100_vehicles": 1e6 * fleet_step,
         "real_time_factor_100_ops_at_0.5s": 0.5 / (step_100 + fleet_step),
-    }, indent=1))
+    }
+    print(json.dumps(figures, indent=1))
+    if "--write-docs" in sys.argv[1:]:
+        from docs_section import machine_state, replace_section
+
+        replace_section("trajectory_control", markdown(figures) + "\n\n" + machine_state())
+
+
+def markdown(f: dict) -> str:
+    """The figures as the table of docs/benchmarks.md."""
+    return "\n".join([
+        "| figure | measured |", "|---|---:|",
+        f"| build one fig2 trajectory ({f['fig2_plans']} plans) | {f['trajectory_build_ms_per_plan']:.1f} ms "
+        f"({f['trajectory_build_ms_per_segment']:.2f} ms per segment) |",
+        f"| controller step, 100 operations | {f['controller_step_us_100_ops'] / 1e3:.2f} ms |",
+        f"| controller step, 1,000 operations | {f['controller_step_us_1000_ops'] / 1e3:.2f} ms |",
+        f"| fleet-model step, 100 vehicles | {f['fleet_step_us_100_vehicles'] / 1e3:.2f} ms |",
+        f"| outer loop vs real time, 100 operations at a 0.5 s command interval | "
+        f"{f['real_time_factor_100_ops_at_0.5s']:.0f}× |"])
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Congestion metrics of the experiments (design.md), over the non-red part of Ω.
+"""Congestion metrics of the experiments (docs/architecture.md), over the non-red part of Ω.
 
 - cumulative = Σ_{(t,x) ∉ R} κ(d, q) − κ(0, q)
 - maximum    = max_{(t,x) ∉ R} κ(d, q)

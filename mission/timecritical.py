@@ -2,7 +2,7 @@
 
 Theory of operation
 -------------------
-Each operation ``i`` has a virtual time ``ζ_i`` in plan-clock seconds (design.md: the schedule is
+Each operation ``i`` has a virtual time ``ζ_i`` in plan-clock seconds (docs/architecture.md: the schedule is
 absolute, ``ζ_μ(t) = t``, so ``ζ̇_μ = 1`` and ``ζ̈_μ = 0``). Its desired position is ``p_i(ζ_i)``
 on its trajectory. While the operation is active the controller integrates, with step ``dt``,
 

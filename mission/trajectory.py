@@ -3,7 +3,7 @@
 Theory of operation
 -------------------
 A plan is an int array ``cells`` of shape ``(g+1, 3)`` with rows ``[step, i, j]`` and consecutive
-steps. Row ``j`` is reached at plan-clock time ``t_j = epoch_s + step_j * dt_s`` (design.md: the
+steps. Row ``j`` is reached at plan-clock time ``t_j = epoch_s + step_j * dt_s`` (docs/architecture.md: the
 schedule is absolute, ζ is in seconds of the plan). The trajectory ``p(ζ)`` is a chain of cubic
 Bézier pieces on that clock:
 

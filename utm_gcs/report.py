@@ -4,7 +4,7 @@
 into ``out_dir``:
 
 - ``summary.json``: settings, scenario parameters, one row per operation, totals, congestion
-  metrics (design.md) of the planned demand (RFTT, the accepted plans), of the *flown* demand and
+  metrics (docs/architecture.md) of the planned demand (RFTT, the accepted plans), of the *flown* demand and
   of each RFTT-off baseline, the run's stats, and which operations each figure shows;
 - ``map.png`` (planned paths solid, flown tracks dashed, as the paper's Fig. 1 / Fig. 4),
   ``congestion.png`` (Fig. 2: per-step cumulative and maximum congestion), ``schedule.png``

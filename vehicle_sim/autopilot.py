@@ -4,7 +4,7 @@ A :class:`Vehicle` owns row ``index`` of the shared :class:`~vehicle_sim.dynamic
 decoded MAVLink messages with ``receive(msg, now)``, advances its modes and failsafes with
 ``update(now)``, and queues outgoing pymavlink messages in ``outbox``. It never reads a clock or
 touches a socket; ``now`` is simulated seconds since boot. Behaviour follows
-``../shared/ardupilot-behaviour.md`` (section numbers in comments refer to it).
+``docs/ardupilot.md`` (section numbers in comments refer to it).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """GUIDED mode of the simulated copter: SET_POSITION_TARGET_*, DO_REPOSITION, fly-to items, GUID_TIMEOUT.
 
-Rules (ardupilot-behaviour.md §5): targets are never acknowledged and are dropped unless the mode is
+Rules (docs/ardupilot.md §5): targets are never acknowledged and are dropped unless the mode is
 GUIDED; an invalid target (frame, type_mask combination, NaN, a velocity over 1000 m/s, a bad lat/lon)
 makes the vehicle brake and hover; a group (position, velocity, acceleration) counts as given only if
 none of its three ignore bits is set; velocity and acceleration targets time out after GUID_TIMEOUT.

@@ -1,6 +1,6 @@
 """AUTO mode: running the stored mission the way ArduCopter's mode_auto and AP_Mission do.
 
-Rules followed (ardupilot-behaviour.md §2-§4, and AP_Mission::advance_current_nav_cmd as seen on
+Rules followed (docs/ardupilot.md §2-§4, and AP_Mission::advance_current_nav_cmd as seen on
 SITL): the DO items after NAV item n run when n *completes*, just before the next NAV item starts
 ("Reached command #6", "Mission: 7 ChangeSpeed", "Mission: 8 WP"; DO_CHANGE_SPEED completes at
 once), and a waypoint and the DO items run as it completes send one MISSION_ITEM_REACHED, the last

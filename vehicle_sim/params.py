@@ -2,7 +2,7 @@
 
 Values are stored under the classic (4.6) names in the units ArduPilot uses for them (cm/s, cdeg, ...).
 With ``naming="2026"`` the same values are exposed under ArduPilot master's SI names (WP_SPD in m/s,
-section 9 of ardupilot-behaviour.md); ``scale`` converts an exposed value to the stored one.
+section 9 of docs/ardupilot.md); ``scale`` converts an exposed value to the stored one.
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ def test_demand_counts_plans_per_cell_and_time() -> None:
 def test_congestion_values_by_hand() -> None:
     # tanh((d + eps1) / (q + eps2)) with Table I epsilons
     assert congestion(1, 2) == pytest.approx(math.tanh(1.1 / 2.000001), rel=1e-15)
-    assert congestion(0, 0) == 1.0  # red: exactly 1.0 in float64 (design.md)
+    assert congestion(0, 0) == 1.0  # red: exactly 1.0 in float64 (docs/architecture.md)
     k = congestion(np.arange(5), 2)
     assert np.all(np.diff(k) > 0)  # increasing in d
     assert np.all(np.diff(congestion(1, np.arange(1, 5))) < 0)  # decreasing in q

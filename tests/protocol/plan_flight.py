@@ -66,7 +66,7 @@ def fly(mission: PlannedMission, traj: Trajectory, *, params: dict[str, float] |
     assert up.finished and up.error is None, up.error
     vehicle = sim.vehicle(1)
     uploaded = len(vehicle.mission.items)
-    _cmd(sim, 176, 1, 4)  # GUIDED, arm, AUTO, MISSION_START (ardupilot-behaviour.md §3)
+    _cmd(sim, 176, 1, 4)  # GUIDED, arm, AUTO, MISSION_START (docs/ardupilot.md §3)
     _cmd(sim, 400, 1)
     _cmd(sim, 176, 1, 3)
     _cmd(sim, 300)

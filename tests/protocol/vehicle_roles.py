@@ -4,7 +4,7 @@ vehicle_sim's autopilot answers commands inside a whole simulated vehicle (fleet
 parameters); these are the bare protocol behaviour, so a test can count executions and script
 IN_PROGRESS. ArduPilot converts COMMAND_LONG to COMMAND_INT, which has no ``confirmation`` field,
 and runs it again [libraries/GCS_MAVLink/GCS_Common.cpp handle_command_long, as summarised in
-ardupilot-behaviour.md §6]: a retry after a lost ACK is executed twice. ``dedupe=True`` models a
+docs/ardupilot.md §6]: a retry after a lost ACK is executed twice. ``dedupe=True`` models a
 vehicle that honours ``confirmation`` instead: a repeat (confirmation > 0) of the command it last
 ran, with the same params, gets the same result again without running it.
 """

@@ -47,7 +47,7 @@ async def test_mavsdk_connect_arm_takeoff_mission_raw_land() -> None:
             assert abs(pos.latitude_deg - config.home[0]) < 1e-3
             # Copter streams nothing by default and MAVSDK does not ask for SYS_STATUS/EKF; request every
             # group at 4 Hz as MAVProxy does. MAVSDK's takeoff does not switch an ArduCopter to GUIDED:
-            # set it with DO_SET_MODE first (ardupilot-behaviour.md §9). Both through a second GCS link.
+            # set it with DO_SET_MODE first (docs/ardupilot.md §9). Both through a second GCS link.
             gcs = await GcsLink.open(ep.host, ep.port, sysid=246)
             try:
                 gcs.send(mavlink.MAVLink_request_data_stream_message(1, 1, 0, 4, 1))

@@ -1,7 +1,7 @@
 """The paper's planning experiments (Fig. 1 and Fig. 2): every planner × cost-map mode × seed.
 
 For each run the operations are planned in order on the recursively updated map (Section
-III-C) and the congestion metrics of design.md are measured on the resulting demand. With the
+III-C) and the congestion metrics of docs/architecture.md are measured on the resulting demand. With the
 greedy planner an operation on which rule (7) stalls is planned by the exact planner on the same
 map (``fallbacks`` counts them), so that every mode flies the same N operations and their
 congestion can be compared; pass ``fallback=None`` for the raw rule.

@@ -3,7 +3,7 @@
 Theory of operation
 -------------------
 **AUTO.** ArduCopter does not follow a curve; it flies straight legs between waypoints with a
-jerk-limited S-curve per leg (ardupilot-behaviour.md §2). So the mission *samples* the Bézier
+jerk-limited S-curve per leg (docs/ardupilot.md §2). So the mission *samples* the Bézier
 trajectory ``p(ζ)`` at times where a straight leg is a good stand-in for it:
 
 1. **Waypoints at the trajectory's knots**: the plan's step times, where ``p(t_j)`` is the centre
