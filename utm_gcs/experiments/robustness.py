@@ -430,15 +430,16 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
     x = np.arange(len(DELAYS))
     width = 0.8 / len(ARMS)
 
-    def bars(metric: str, ylabel: str, fname: str, title: str, zoom_top: float | None = None) -> None:
+    def bars(metric: str, ylabel: str, fname: str, title: str, zoom_top: float | None = None,
+             notes: dict[str, str] | None = None) -> None:
         """Grouped bars; with ``zoom_top`` the axis runs from a floor just below the lowest bar to it."""
         fig = Figure(figsize=(8, 4), layout="constrained")
         ax = fig.add_subplot()
         lowest = np.inf
         for a, arm in enumerate(ARMS):
             vals = [next((r[metric] for r in rows if r["arm"] == arm and r["delay"] == d), np.nan) for d in DELAYS]
-            ax.bar(x + (a - (len(ARMS) - 1) / 2) * width, vals, width, label=arm)
-            lowest = min(lowest, np.nanmin(vals)) if np.isfinite(vals).any() else lowest
+            ax.bar(x + (a - (len(ARMS) - 1) / 2) * width, vals, width, label=(notes or {}).get(arm, arm))
+            lowest = min(lowest, float(np.nanmin(vals))) if np.isfinite(vals).any() else lowest
         ax.set_xticks(x, DELAYS)
         ax.set_xlabel("delay of one held vehicle")
         ax.set_ylabel(ylabel)
@@ -452,7 +453,8 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
 
     bars("conformance_mean", "fraction of reserved (step, cell) pairs flown", "conformance.png",
          "Conformance (mean over seeds)", zoom_top=1.0)
-    bars("max_abs_lag_s_mean", "max |ζ − t| over the fleet, s", "max_lag.png", "Schedule error of virtual time")
+    bars("max_abs_lag_s_mean", "max |ζ − t| over the fleet, s", "max_lag.png", "Schedule error of virtual time",
+         notes={"open-clock": "open-clock (ζ ≡ t, no bar)"})
     bars("aborts_total", "aborts (all seeds)", "aborts.png", "Aborts by rule (9)")
 
     fig = Figure(figsize=(9, 4), layout="constrained")
@@ -466,9 +468,10 @@ def _figures(out_dir: Path, rows: list[dict[str, Any]], recorded: dict[str, dict
     ax1.set_xticks(x, DELAYS)
     ax1.set_ylabel("cumulative congestion Σ κ(d,q) − κ(0,q)")
     ax1.set_xlabel("delay of one held vehicle")
-    lo = min(planned, np.nanmin([r["flown_cumulative_mean"] for r in rows])) if rows else 0.0
-    ax1.set_ylim(0.98 * lo, None)  # the differences are a fraction of a percent
-    ax1.legend(fontsize=7, loc="lower right")
+    if rows:  # the differences are a fraction of a percent: zoom in on them
+        flown_all = [planned, *(r["flown_cumulative_mean"] for r in rows)]
+        ax1.set_ylim(0.99 * np.nanmin(flown_all), 1.01 * np.nanmax(flown_all))
+    ax1.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)  # off the bars
     ax1.set_title("Flown vs planned congestion")
     for arm, rec in recorded.items():
         flown = np.asarray(rec["curves"]["flown_cumulative_per_step"])
