@@ -49,12 +49,40 @@ def capacity(zones: ArrayLike, rho: ArrayLike, q_max: int) -> NDArray[np.int16]:
     """
     z = np.asarray(zones)
     r = np.asarray(rho)
-    if np.any(r < 0) or np.any(r > q_max) or np.any(r != np.round(r)):
+    # Validate the values given, not their broadcast to Ω: a scalar ρ broadcast to 2000 × 256²
+    # would otherwise cost a float temporary of the whole grid per check.
+    r_small = _unbroadcast(r)
+    if np.any(r_small < 0) or np.any(r_small > q_max) or np.any(r_small != np.round(r_small)):
         raise GridError(f"rho must be integers in [0, q_max={q_max}]")
-    if not np.all(np.isin(z, (Zone.GREEN, Zone.YELLOW, Zone.RED))):
+    if np.issubdtype(z.dtype, np.unsignedinteger) and z.dtype.itemsize == 1:
+        bad_zone = z.size > 0 and int(z.max()) > Zone.RED
+    else:
+        bad_zone = not np.all(np.isin(z, (Zone.GREEN, Zone.YELLOW, Zone.RED)))
+    if bad_zone:
         raise GridError("zones must hold only Zone codes 0 (green), 1 (yellow), 2 (red)")
-    q = np.where(z == Zone.GREEN, q_max, np.where(z == Zone.YELLOW, r, 0))
-    return q.astype(np.int16)
+    shape = np.broadcast_shapes(z.shape, r.shape)
+    zb, rb = np.broadcast_to(z, shape), np.broadcast_to(r, shape)
+    q = np.empty(shape, dtype=np.int16)
+    if q.ndim == 0:
+        q[...] = q_max if zb == Zone.GREEN else (rb if zb == Zone.YELLOW else 0)
+        return q
+    # In slabs along the first axis, in int16: np.where over the whole grid built int64
+    # temporaries of 8 bytes a cell (1 GB at 2000 × 256²) where q itself needs 2.
+    step = max(1, (1 << 22) // max(1, int(np.prod(shape[1:]))))
+    for a in range(0, shape[0], step):
+        zs, rs = zb[a:a + step], rb[a:a + step]
+        out = q[a:a + step]
+        out[...] = 0
+        np.copyto(out, rs, where=zs == Zone.YELLOW, casting="unsafe")
+        out[zs == Zone.GREEN] = q_max
+    return q
+
+
+def _unbroadcast(a: NDArray) -> NDArray:
+    """The distinct data of a broadcast view (its zero-stride axes cut to length 1)."""
+    if a.ndim == 0:
+        return a
+    return a[tuple(slice(0, 1) if st == 0 else slice(None) for st in a.strides)]
 
 
 def congestion(d: ArrayLike, q: ArrayLike, eps1: float = 0.1, eps2: float = 1e-6) -> NDArray[np.float64]:
@@ -122,7 +150,7 @@ class Airspace:
             raise GridError(f"q_max must be a non-negative integer, got {q_max!r}")
         self.eps1 = float(eps1)
         self.eps2 = float(eps2)
-        self.rho = np.broadcast_to(np.asarray(rho), grid.shape)
+        self.rho = np.broadcast_to(np.asarray(rho), grid.shape)  # a view: ρ is often one number
         self.zones = self._full_zones(zones)
         self.q = capacity(self.zones, self.rho, self.q_max)
         # int16 holds up to 32767 operations in one (t, x): far beyond any capacity.

@@ -110,6 +110,11 @@ def attraction(shape_xy: tuple[int, int], goal: tuple[int, int], k_att: float) -
     return k_att * np.hypot(i - goal[0], j - goal[1])
 
 
+def _constant_in_time(a: NDArray) -> bool:
+    """Whether an (n_steps, …) array is the same at every step (cheaply for a broadcast view)."""
+    return a.strides[0] == 0 or bool(np.all(a == a[:1]))
+
+
 class CostMap:
     """The repulsive part of (5) over an :class:`Airspace`, kept current as plans come and go.
 
@@ -180,15 +185,19 @@ class CostMap:
     def recompute(self) -> None:
         """Full recompute of C_rep from the current state."""
         a = self.airspace
-        if a.static_zones and (self.mode is not Mode.RFTT or not a.d.any()):
+        if a.static_zones and (self.mode is not Mode.RFTT or not a.d.any()) and _constant_in_time(a.rho):
             # The source is the same at every step: C_rep(t, x) = w_T(t) · S(f)(x), with S the
             # spatial correlation and w_T the temporal weights that fall inside T at step t.
-            f2 = np.broadcast_to(self._source(), a.grid.shape)[0]
+            # f is computed on one step's (nx, ny) cells only, and the product is written into
+            # C_rep in place: the whole-grid source and product were 2 GB of temporaries at 256².
+            f2 = repulsion_source(self._effective_demand()[0], a.q[0], self.params)
             spatial = ndimage.correlate(f2, self.w_s, mode="constant", cval=0.0)
             w_T = ndimage.correlate1d(np.ones(a.grid.n_steps), self.w_t, mode="constant", cval=0.0)
-            self.c_rep[...] = w_T[:, None, None] * spatial[None, :, :]
-        else:
-            self.c_rep[...] = full_repulsion(self._source(), self.params)
+            np.multiply(w_T[:, None, None], spatial[None, :, :], out=self.c_rep)
+            # w_T > 0 and rounding is monotone, so min_x w_T · S(x) = w_T · min_x S(x) exactly
+            self.floor = w_T * spatial.min()
+            return
+        self.c_rep[...] = full_repulsion(self._source(), self.params)
         self.floor = self.c_rep.min(axis=(1, 2))
 
     #: ``floor[k] <= min C_rep[k]`` at all times: adding demand only raises C_rep (f grows with
