@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mission.airspace import Zone
-from mission.costmap import CostMap, attraction
+from mission.costmap import CostMap
 from mission.errors import InfeasiblePlan, PlannerStalled, PlanningError
 from mission.params import PlannerParams
 
@@ -78,6 +78,17 @@ class PlanFailure:
 
     op_id: str
     error: PlanningError = field(compare=False)
+
+    def __post_init__(self) -> None:
+        # A raised exception's traceback holds the planner's frames and with them its locals (the
+        # DP table, its history windows): ~145 KB a failure at 128², kept as long as the failure
+        # is. The message and fields say why; the frames are not needed.
+        seen: set[int] = set()
+        exc: BaseException | None = self.error
+        while exc is not None and id(exc) not in seen:
+            seen.add(id(exc))
+            exc.__traceback__ = None
+            exc = exc.__cause__ or exc.__context__
 
     @property
     def reason(self) -> str:
@@ -143,6 +154,23 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
     return out
 
 
+def _tree_depth(pred: NDArray[np.int32], root: int) -> NDArray[np.float64]:
+    """Depth of every node in a predecessor tree (``pred < 0`` at the root and unreached nodes;
+    those unreached are inf), by pointer jumping: ``depth += depth[anc]; anc = anc[anc]``."""
+    anc = pred.astype(np.intp)
+    depth = (anc >= 0).astype(np.float64)
+    todo = np.flatnonzero(anc >= 0)
+    while todo.size:
+        a = anc[todo]
+        depth[todo] += depth[a]  # the right-hand sides are read before either assignment
+        anc[todo] = anc[a]
+        todo = todo[anc[todo] >= 0]
+    reached = pred >= 0
+    reached[root] = True
+    depth[~reached] = np.inf
+    return depth
+
+
 class _Moves:
     """Allowed-move masks for one cost map, cached while the zone map does not change."""
 
@@ -156,6 +184,8 @@ class _Moves:
         self._penalty: NDArray[np.float64] | None = None
         self._labels: NDArray[np.int32] | None = None
         self._graph = None
+        self._near: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]] = {}
+        self._hypot: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self.last_predecessors: NDArray[np.int32] | None = None
 
     def _refresh(self) -> None:
@@ -163,9 +193,16 @@ class _Moves:
         if self._zones is not a.zones:
             self._zones = a.zones
             self._static = self._penalty = self._labels = self._graph = None
+            self._near = {}
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
                 self._penalty = np.where(self._static, 0.0, np.inf)
+
+    @property
+    def static(self) -> bool:
+        """Whether the masks are the same at every step (a static zone map)."""
+        self._refresh()
+        return self._static is not None
 
     def at(self, k: int) -> NDArray[np.bool_]:
         """Masks for moves from step k − 1 to step k."""
@@ -190,7 +227,7 @@ class _Moves:
         self._refresh()
         if self._static is None:
             return None
-        from scipy.sparse.csgraph import shortest_path
+        from scipy.sparse.csgraph import breadth_first_order
 
         a = self.cm.airspace
         nx, ny = a.grid.nx, a.grid.ny
@@ -207,10 +244,40 @@ class _Moves:
                 cols.append(yi * ny + yj)
             r, c = np.concatenate(rows), np.concatenate(cols)
             self._graph = csr_matrix((np.ones(r.size), (r, c)), shape=(nx * ny, nx * ny))
-        dist, pred = shortest_path(self._graph, unweighted=True, directed=False, indices=goal[0] * ny + goal[1],
-                                   return_predecessors=True)
+        goal_node = goal[0] * ny + goal[1]
+        # breadth_first_order is ~7x cheaper than shortest_path(unweighted=True) here (no CSR
+        # conversion or validation of the result); the hop count of each node is its depth in the
+        # BFS tree, found by pointer jumping in log2(depth) vectorised rounds.
+        _, pred = breadth_first_order(self._graph, goal_node, directed=True, return_predecessors=True)
         self.last_predecessors = pred
-        return dist.reshape(nx, ny)
+        return _tree_depth(pred, goal_node).reshape(nx, ny)
+
+    def hypot_tables(self, k_att: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(2nx − 1, 2ny − 1) tables of |x − x^g| and k_att·|x − x^g| over every offset: the
+        attraction of any goal is a view into them (the same values as :func:`attraction`)."""
+        if self._hypot is None or self._hypot[0] != k_att:
+            g = self.cm.airspace.grid
+            i, j = np.meshgrid(np.arange(2 * g.nx - 1), np.arange(2 * g.ny - 1), indexing="ij")
+            dist = np.hypot(i - (g.nx - 1), j - (g.ny - 1))
+            self._hypot = (k_att, dist, k_att * dist)
+        return self._hypot[1], self._hypot[2]
+
+    def near(self, cell: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]:
+        """On a static map, the cells one allowed move from ``cell`` (in offset order) and the
+        index of each offset among them."""
+        ny = self.cm.airspace.grid.ny
+        key = cell[0] * ny + cell[1]
+        hit = self._near.get(key)
+        if hit is None:
+            assert self._static is not None
+            nx = self.cm.airspace.grid.nx
+            ci = cell[0] + self.offsets[:, 0]
+            cj = cell[1] + self.offsets[:, 1]
+            ok = np.flatnonzero((ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny))
+            ok = ok[self._static[ok, ci[ok], cj[ok]]]
+            index = {(int(self.offsets[o, 0]), int(self.offsets[o, 1])): n for n, o in enumerate(ok.tolist())}
+            hit = self._near[key] = (ci[ok], cj[ok], index)
+        return hit
 
     def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
         """Whether two cells are connected by feasible moves on a static map (None: not known).
@@ -259,6 +326,21 @@ def _check_reachable(op: Operation, mv: _Moves) -> None:
 
 def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
     """Name why no path was found: boxed in by red (no path at any time), or the horizon."""
+    known = mv.same_component(op.start, op.goal)  # static maps: the free regions answer at once
+    if known is False:
+        return _unreachable(op)
+    if known is None:
+        return _diagnose_in_time(cm, op, mv, kmax)
+    return _horizon(op, kmax)
+
+
+def _horizon(op: Operation, kmax: int) -> InfeasiblePlan:
+    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
+                          f"(horizon or end of grid)", cause="horizon")
+
+
+def _diagnose_in_time(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
+    """:func:`_diagnose` where zones change in time: a flood fill over the never-free cells."""
     a = cm.airspace
     never_free = np.all(a.zones[op.t0:] == Zone.RED, axis=0)
     allowed = _allowed(never_free, mv.offsets, mv.swept, mv.pp.no_corner_cut)
@@ -276,8 +358,7 @@ def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePl
         reach = new
     if not reach[op.goal]:
         return _unreachable(op)
-    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
-                          f"(horizon or end of grid)", cause="horizon")
+    return _horizon(op, kmax)
 
 
 def _kmax(cm: CostMap, op: Operation, pp: PlannerParams) -> int:
@@ -313,38 +394,70 @@ def _hop_path_cost(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float
 
 
 # -- greedy (7) ----------------------------------------------------------------------------------
+def _attraction_view(mv: _Moves, cm: CostMap, goal: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """|x − x^g| and C_att(x) = k_att·|x − x^g| over the (nx, ny) cells, as views (no new array)."""
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    dist_t, att_t = mv.hypot_tables(cm.params.k_att)
+    a, b = nx - 1 - goal[0], ny - 1 - goal[1]
+    return dist_t[a:a + nx, b:b + ny], att_t[a:a + nx, b:b + ny]
+
+
 def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
     pp = pp or PlannerParams()
     _check(cm, op)
     mv = _mv or _Moves(cm, pp)
     _check_reachable(op, mv)
+    _, att = _attraction_view(mv, cm, op.goal)
+    cells, cost = _greedy(cm, op, pp, mv, att, _kmax(cm, op, pp), diagnose=True)
+    return Plan(op.op_id, np.array(cells, dtype=np.int64), cost, "greedy")
+
+
+class _NoGreedyPath(Exception):
+    """Greedy (7) found no path (when its upper bound is all the exact planner wants)."""
+
+
+def _greedy(cm: CostMap, op: Operation, pp: PlannerParams, mv: _Moves, att: NDArray[np.float64], kmax: int, *,
+            diagnose: bool) -> tuple[list[tuple[int, int, int]], float]:
+    """The rule (7) from ``op.start``: its cells and cost. With ``diagnose`` False a failure
+    raises :class:`_NoGreedyPath` at once instead of naming its cause."""
     nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
-    att = attraction((nx, ny), op.goal, cm.params.k_att)
-    kmax = _kmax(cm, op, pp)
+    c_rep = cm.c_rep
+    static = mv.static
     x = op.start
     k = op.t0
     cells = [(k, x[0], x[1])]
-    cost = float(att[x] + cm.c_rep[k][x])
+    cost = float(att[x] + c_rep[k][x])
     gi, gj = op.goal
     best_d = math.hypot(x[0] - gi, x[1] - gj)
     since = 0
     off = mv.offsets
     while x != op.goal:
         if k + 1 > kmax:
+            if not diagnose:
+                raise _NoGreedyPath
             raise _diagnose(cm, op, mv, kmax)
-        ci = x[0] + off[:, 0]
-        cj = x[1] + off[:, 1]
-        inside = (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny)
-        ok = np.flatnonzero(inside)
-        ok = ok[mv.at(k + 1)[ok, ci[ok], cj[ok]]]
-        if ok.size == 0:
+        if static:
+            # the cells one allowed move away, cached per cell while the zones stay
+            ci, cj, index = mv.near(x)
+            at_goal = index.get((gi - x[0], gj - x[1]))
+        else:
+            ci = x[0] + off[:, 0]
+            cj = x[1] + off[:, 1]
+            inside = (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny)
+            ok = np.flatnonzero(inside)
+            ok = ok[mv.at(k + 1)[ok, ci[ok], cj[ok]]]
+            ci, cj = ci[ok], cj[ok]
+            hit = np.flatnonzero((ci == gi) & (cj == gj))
+            at_goal = int(hit[0]) if hit.size else None
+        if ci.size == 0:
+            if not diagnose:
+                raise _NoGreedyPath
             raise InfeasiblePlan(f"{op.op_id}: boxed in at cell {x} at step {k}: every move leads into red",
                                  cause="unreachable")
-        c = att[ci[ok], cj[ok]] + cm.c_rep[k + 1][ci[ok], cj[ok]]
-        at_goal = np.flatnonzero((ci[ok] == gi) & (cj[ok] == gj))
-        b = int(at_goal[0]) if at_goal.size else int(np.argmin(c))
-        x = (int(ci[ok][b]), int(cj[ok][b]))
+        c = att[ci, cj] + c_rep[k + 1][ci, cj]
+        b = at_goal if at_goal is not None else int(np.argmin(c))
+        x = (int(ci[b]), int(cj[b]))
         k += 1
         cost += float(c[b])
         cells.append((k, x[0], x[1]))
@@ -354,6 +467,8 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
         else:
             since += 1
             if since >= pp.stall_steps:
+                if not diagnose:
+                    raise _NoGreedyPath
                 if mv.same_component(op.start, op.goal) is None:  # not known in advance: find out
                     cause = _diagnose(cm, op, mv, kmax)
                     if cause.cause == "unreachable":
@@ -361,7 +476,7 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
                 raise PlannerStalled(f"{op.op_id}: greedy rule (7) made no progress towards {op.goal} for "
                                      f"{since} steps (stuck near cell {x} at step {k}); use the exact planner",
                                      steps=since, cell=x, step=k)
-    return Plan(op.op_id, np.array(cells, dtype=np.int64), cost, "greedy")
+    return cells, cost
 
 
 # -- exact (6) -----------------------------------------------------------------------------------
@@ -373,7 +488,7 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     _check_reachable(op, mv)
     g = cm.airspace.grid
     nx, ny = g.nx, g.ny
-    att = attraction((nx, ny), op.goal, cm.params.k_att)
+    dist, att = _attraction_view(mv, cm, op.goal)
     kmax = _kmax(cm, op, pp)
     start_cost = float(att[op.start] + cm.c_rep[op.t0][op.start])
     if op.start == op.goal:
@@ -381,13 +496,12 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
 
     # Upper bound from the greedy path, when it exists (it is feasible for (6) too).
     try:
-        ub = plan_greedy(cm, op, pp, _mv=mv).cost
-    except PlanningError:
+        ub = _greedy(cm, op, pp, mv, att, kmax, diagnose=False)[1]
+    except (_NoGreedyPath, PlanningError):
         ub = math.inf
     # Admissible lower bound of the cost still to come from each cell: at least n_more more
     # cells (the fewest moves to the goal), each costing c_min plus its attraction, which is at
     # least k_att · max(0, |x − x^g| − s·l) at the s-th of them.
-    dist = np.hypot(*np.meshgrid(np.arange(nx) - op.goal[0], np.arange(ny) - op.goal[1], indexing="ij"))
     hops = mv.hops_to(op.goal)
     if hops is None:
         n_more = np.ceil(dist / pp.l - 1e-12)
@@ -404,6 +518,8 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
 
     r = mv.r
     off = mv.offsets
+    shifts = [(r - int(dx), r - int(dy)) for dx, dy in off.tolist()]  # V[y − o] in the padded table
+    n_off = len(shifts)
     V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
     V[op.start[0] + r, op.start[1] + r] = start_cost
     box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
@@ -412,62 +528,75 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     history: list[tuple[int, int, NDArray[np.float64]]] = [(op.start[0], op.start[1],
                                                            np.array([[start_cost]]))]
     best, best_k = math.inf, -1
+    c_rep = cm.c_rep
     for k in range(op.t0 + 1, kmax + 1):
         i0, i1 = max(0, box[0] - r), min(nx, box[1] + r)
         j0, j1 = max(0, box[2] - r), min(ny, box[3] + r)
+        h, w = i1 - i0, j1 - j0
         pen = mv.penalty(k)
-        vmin = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
-        tmp = np.empty_like(vmin)
-        for o in range(1, len(off)):
-            dx, dy = int(off[o, 0]), int(off[o, 1])
-            np.add(V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r], pen[o, i0:i1, j0:j1], out=tmp)
-            np.minimum(vmin, tmp, out=vmin)
-        vnew = vmin
+        if h * w <= _STACK_CELLS:
+            # small window: the n_off shifted views in one array, one addition, one reduction
+            # (numpy's per-call cost dominates here; min is exact, so the order does not matter)
+            st = np.stack([V[i0 + a:i1 + a, j0 + b:j1 + b] for a, b in shifts])
+            st += pen[:, i0:i1, j0:j1]
+            vnew = st.min(axis=0)
+        else:
+            vnew = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
+            tmp = np.empty_like(vnew)
+            for o in range(1, n_off):
+                a, b = shifts[o]
+                np.add(V[i0 + a:i1 + a, j0 + b:j1 + b], pen[o, i0:i1, j0:j1], out=tmp)
+                np.minimum(vnew, tmp, out=vnew)
         vnew += att[i0:i1, j0:j1]
-        vnew += cm.c_rep[k, i0:i1, j0:j1]
+        vnew += c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
         vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
-        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0 and vnew[gi, gj] < best:
+        goal_in = 0 <= gi < h and 0 <= gj < w
+        if goal_in and vnew[gi, gj] < best:
             best, best_k = float(vnew[gi, gj]), k
         history.append((i0, j0, vnew))
         V[prev[0] + r:prev[1] + r, prev[2] + r:prev[3] + r] = np.inf
-        V[i0 + r:i1 + r, j0 + r:j1 + r] = vnew
+        win = V[i0 + r:i1 + r, j0 + r:j1 + r]
+        win[...] = vnew
         prev = (i0, i1, j0, j1)
-        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0:
-            V[op.goal[0] + r, op.goal[1] + r] = np.inf  # a path through the goal only arrives later, dearer
-        live = np.isfinite(V[i0 + r:i1 + r, j0 + r:j1 + r])
-        if not live.any():
+        if goal_in:
+            win[gi, gj] = np.inf  # a path through the goal only arrives later, dearer
+        live = win < np.inf
+        rows = np.flatnonzero(live.any(axis=1))
+        if rows.size == 0:
             break
-        li = np.flatnonzero(live.any(axis=1))
-        lj = np.flatnonzero(live.any(axis=0))
-        box = (i0 + int(li[0]), i0 + int(li[-1]) + 1, j0 + int(lj[0]), j0 + int(lj[-1]) + 1)
+        cols = np.flatnonzero(live.any(axis=0))
+        box = (i0 + int(rows[0]), i0 + int(rows[-1]) + 1, j0 + int(cols[0]), j0 + int(cols[-1]) + 1)
     if best_k < 0:
         raise _diagnose(cm, op, mv, kmax)
 
-    def v_at(k: int, cell: tuple[int, int]) -> float:
-        i0, j0, win = history[k - op.t0]
-        a, b = cell[0] - i0, cell[1] - j0
-        return float(win[a, b]) if 0 <= a < win.shape[0] and 0 <= b < win.shape[1] else math.inf
-
-    # Backtrack from the goal at best_k: the predecessor is an allowed source of least V_{k-1}.
+    # Backtrack from the goal at best_k: the predecessor is an allowed source of least V_{k-1}
+    # (ties: the first offset, as min over (value, offset) would take).
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
+    no_value = np.full(n_off, np.inf)
     for k in range(best_k, op.t0, -1):
-        allowed = mv.at(k)
-        cand = []
-        for o, (dx, dy) in enumerate(off.tolist()):
-            y = (x[0] - dx, x[1] - dy)
-            if 0 <= y[0] < nx and 0 <= y[1] < ny and allowed[o, x[0], x[1]]:
-                cand.append((v_at(k - 1, y), o, y))
-        value, _, x = min(cand)
-        if not math.isfinite(value):
+        i0, j0, win = history[k - 1 - op.t0]
+        a = x[0] - off[:, 0] - i0
+        b = x[1] - off[:, 1] - j0
+        ok = (a >= 0) & (a < win.shape[0]) & (b >= 0) & (b < win.shape[1]) & mv.at(k)[:, x[0], x[1]]
+        vals = no_value.copy()
+        vals[ok] = win[a[ok], b[ok]]
+        o = int(np.argmin(vals))
+        if not math.isfinite(vals[o]):
             raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
+        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:
         raise PlanningError(f"{op.op_id}: internal error: backtracking ended at {path[0]} instead of the start")
     return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+#: Windows of at most this many cells relax all moves in one stacked array (fewer numpy calls);
+#: larger ones move by move (less memory traffic). Measured on the Berlin and fig2 grids.
+_STACK_CELLS = 1000
 
 
 PLANNERS: dict[str, Callable[..., Plan]] = {"exact": plan_exact, "greedy": plan_greedy}
