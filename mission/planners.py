@@ -154,20 +154,21 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
     return out
 
 
-def _tree_depth(pred: NDArray[np.int32], root: int) -> NDArray[np.float64]:
-    """Depth of every node in a predecessor tree (``pred < 0`` at the root and unreached nodes;
-    those unreached are inf), by pointer jumping: ``depth += depth[anc]; anc = anc[anc]``."""
-    anc = pred.astype(np.intp)
-    depth = (anc >= 0).astype(np.float64)
-    todo = np.flatnonzero(anc >= 0)
-    while todo.size:
-        a = anc[todo]
-        depth[todo] += depth[a]  # the right-hand sides are read before either assignment
-        anc[todo] = anc[a]
-        todo = todo[anc[todo] >= 0]
-    reached = pred >= 0
-    reached[root] = True
-    depth[~reached] = np.inf
+def _bfs_depth(order: NDArray[np.int32], pred: NDArray[np.int32], n_nodes: int) -> NDArray[np.float64]:
+    """Depth of every node of a breadth-first search (inf where it did not reach).
+
+    In BFS order the parents' positions never decrease (the queue pops parents in order and
+    appends their children), so level L + 1 starts at the first node whose parent lies at or
+    after the start of level L: one ``searchsorted`` a level instead of a pass a node.
+    """
+    pos = np.empty(n_nodes, dtype=np.intp)
+    pos[order] = np.arange(order.size)
+    parent_pos = pos[pred[order[1:]]]  # order[0] is the root
+    starts = [0, 1]
+    while starts[-1] < order.size:
+        starts.append(1 + int(np.searchsorted(parent_pos, starts[-1], side="left")))
+    depth = np.full(n_nodes, np.inf)
+    depth[order] = np.repeat(np.arange(len(starts) - 1, dtype=np.float64), np.diff(starts))
     return depth
 
 
@@ -182,6 +183,9 @@ class _Moves:
         self._zones: NDArray[np.uint8] | None = None
         self._static: NDArray[np.bool_] | None = None
         self._penalty: NDArray[np.float64] | None = None
+        self._dest_penalty: NDArray[np.float64] | None = None
+        # moves whose only conditions are their two ends (no swept cell to check)
+        self.plain = [o for o in range(len(self.offsets)) if not (pp.no_corner_cut and len(self.swept[o]))]
         self._labels: NDArray[np.int32] | None = None
         self._graph = None
         self._near: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]] = {}
@@ -192,11 +196,12 @@ class _Moves:
         a = self.cm.airspace
         if self._zones is not a.zones:
             self._zones = a.zones
-            self._static = self._penalty = self._labels = self._graph = None
+            self._static = self._penalty = self._dest_penalty = self._labels = self._graph = None
             self._near = {}
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
                 self._penalty = np.where(self._static, 0.0, np.inf)
+                self._dest_penalty = np.where(a.zones[0] == Zone.RED, np.inf, 0.0)
 
     @property
     def static(self) -> bool:
@@ -219,6 +224,11 @@ class _Moves:
         if self._penalty is not None:
             return self._penalty
         return np.where(self.at(k), 0.0, np.inf)
+
+    def dest_penalty(self) -> NDArray[np.float64] | None:
+        """On a static map, (nx, ny): inf on red cells, 0 elsewhere (None when zones change)."""
+        self._refresh()
+        return self._dest_penalty
 
     def hops_to(self, goal: tuple[int, int]) -> NDArray[np.float64] | None:
         """(nx, ny) fewest feasible moves from each cell to ``goal`` (inf where unreachable), on a
@@ -247,10 +257,10 @@ class _Moves:
         goal_node = goal[0] * ny + goal[1]
         # breadth_first_order is ~7x cheaper than shortest_path(unweighted=True) here (no CSR
         # conversion or validation of the result); the hop count of each node is its depth in the
-        # BFS tree, found by pointer jumping in log2(depth) vectorised rounds.
-        _, pred = breadth_first_order(self._graph, goal_node, directed=True, return_predecessors=True)
+        # BFS tree, read off the search's order level by level.
+        order, pred = breadth_first_order(self._graph, goal_node, directed=True, return_predecessors=True)
         self.last_predecessors = pred
-        return _tree_depth(pred, goal_node).reshape(nx, ny)
+        return _bfs_depth(order, pred, nx * ny).reshape(nx, ny)
 
     def hypot_tables(self, k_att: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(2nx − 1, 2ny − 1) tables of |x − x^g| and k_att·|x − x^g| over every offset: the
@@ -520,6 +530,9 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     off = mv.offsets
     shifts = [(r - int(dx), r - int(dy)) for dx, dy in off.tolist()]  # V[y − o] in the padded table
     n_off = len(shifts)
+    dest_pen = mv.dest_penalty()
+    plain = mv.plain
+    swept = [o for o in range(n_off) if o not in plain]
     V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
     V[op.start[0] + r, op.start[1] + r] = start_cost
     box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
@@ -541,9 +554,22 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
             st += pen[:, i0:i1, j0:j1]
             vnew = st.min(axis=0)
         else:
-            vnew = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
+            if dest_pen is not None:
+                # static map: V is inf on red cells, so a plain move (no swept cell) is allowed
+                # wherever its source is finite and its destination free: one pass a move, and
+                # the destination's penalty once
+                a, b = shifts[0]
+                vnew = V[i0 + a:i1 + a, j0 + b:j1 + b].copy()
+                for o in plain[1:]:
+                    a, b = shifts[o]
+                    np.minimum(vnew, V[i0 + a:i1 + a, j0 + b:j1 + b], out=vnew)
+                vnew += dest_pen[i0:i1, j0:j1]
+                rest = swept
+            else:
+                vnew = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
+                rest = range(1, n_off)
             tmp = np.empty_like(vnew)
-            for o in range(1, n_off):
+            for o in rest:
                 a, b = shifts[o]
                 np.add(V[i0 + a:i1 + a, j0 + b:j1 + b], pen[o, i0:i1, j0:j1], out=tmp)
                 np.minimum(vnew, tmp, out=vnew)
