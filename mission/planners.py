@@ -30,12 +30,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mission.airspace import Zone
-from mission.costmap import CostMap
+from mission.costmap import CostMap, attraction
 from mission.errors import InfeasiblePlan, PlannerStalled, PlanningError
 from mission.params import PlannerParams
 
-__all__ = ["Operation", "Plan", "PlanFailure", "moves", "plan_exact", "plan_greedy", "plan_operation",
-           "plan_sequence", "PLANNERS"]
+__all__ = ["Operation", "Plan", "PlanFailure", "moves", "plan_exact", "plan_exact_reference", "plan_greedy",
+           "plan_operation", "plan_sequence", "PLANNERS"]
 
 
 @dataclass(frozen=True)
@@ -154,6 +154,10 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
     return out
 
 
+#: The cells one allowed move from a cell (rows, columns) and each offset's index among them.
+_Near = tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]
+
+
 def _bfs_depth(order: NDArray[np.int32], pred: NDArray[np.int32], n_nodes: int) -> NDArray[np.float64]:
     """Depth of every node of a breadth-first search (inf where it did not reach).
 
@@ -188,7 +192,7 @@ class _Moves:
         self.plain = [o for o in range(len(self.offsets)) if not (pp.no_corner_cut and len(self.swept[o]))]
         self._labels: NDArray[np.int32] | None = None
         self._graph = None
-        self._near: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]] = {}
+        self._near: dict[int, _Near] = {}
         self._hypot: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self.last_predecessors: NDArray[np.int32] | None = None
 
@@ -272,7 +276,7 @@ class _Moves:
             self._hypot = (k_att, dist, k_att * dist)
         return self._hypot[1], self._hypot[2]
 
-    def near(self, cell: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]:
+    def near(self, cell: tuple[int, int]) -> _Near:
         """On a static map, the cells one allowed move from ``cell`` (in offset order) and the
         index of each offset among them."""
         ny = self.cm.airspace.grid.ny
@@ -404,7 +408,8 @@ def _hop_path_cost(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float
 
 
 # -- greedy (7) ----------------------------------------------------------------------------------
-def _attraction_view(mv: _Moves, cm: CostMap, goal: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _attraction_view(mv: _Moves, cm: CostMap,
+                     goal: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """|x − x^g| and C_att(x) = k_att·|x − x^g| over the (nx, ny) cells, as views (no new array)."""
     nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
     dist_t, att_t = mv.hypot_tables(cm.params.k_att)
@@ -617,6 +622,58 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:
         raise PlanningError(f"{op.op_id}: internal error: backtracking ended at {path[0]} instead of the start")
+    return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+def plan_exact_reference(cm: CostMap, op: Operation, pp: PlannerParams | None = None) -> Plan:
+    """(6) by the plain dynamic programme: every move relaxed over the whole grid at every step,
+    no bound, no window, no greedy path. The reference that :func:`plan_exact`'s pruning must
+    agree with (tests and ``bench/plan_throughput.py``); not a planner of the ground station.
+
+    It stops when every ``V_k`` is at least the best arrival so far: every C > 0, so no later
+    arrival can be cheaper. Ties between predecessors go to the first offset, as in
+    :func:`plan_exact`.
+    """
+    pp = pp or PlannerParams()
+    _check(cm, op)
+    mv = _Moves(cm, pp)
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    att = attraction((nx, ny), op.goal, cm.params.k_att)
+    kmax = _kmax(cm, op, pp)
+    r, off = mv.r, mv.offsets
+    V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
+    inner = V[r:r + nx, r:r + ny]
+    inner[op.start] = float(att[op.start] + cm.c_rep[op.t0][op.start])
+    tables = [inner.copy()]
+    best, best_k = (float(inner[op.start]), op.t0) if op.start == op.goal else (math.inf, -1)
+    for k in range(op.t0 + 1, kmax + 1):
+        if best_k >= 0 and inner.min() >= best:
+            break
+        pen = mv.penalty(k)
+        vnew = np.full((nx, ny), np.inf)
+        for o, (dx, dy) in enumerate(off.tolist()):
+            np.minimum(vnew, V[r - dx:r - dx + nx, r - dy:r - dy + ny] + pen[o], out=vnew)
+        vnew += att
+        vnew += cm.c_rep[k]
+        tables.append(vnew)
+        if vnew[op.goal] < best:
+            best, best_k = float(vnew[op.goal]), k
+        inner[...] = vnew
+        if not np.isfinite(vnew).any():
+            break
+    if best_k < 0:
+        raise _diagnose(cm, op, mv, kmax)
+    path = [(best_k, op.goal[0], op.goal[1])]
+    x = op.goal
+    for k in range(best_k, op.t0, -1):
+        allowed = mv.at(k)
+        cand = [(float(tables[k - 1 - op.t0][x[0] - dx, x[1] - dy]), o)
+                for o, (dx, dy) in enumerate(off.tolist())
+                if 0 <= x[0] - dx < nx and 0 <= x[1] - dy < ny and allowed[o, x[0], x[1]]]
+        _, o = min(cand)
+        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
+        path.append((k - 1, x[0], x[1]))
+    path.reverse()
     return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
 
 

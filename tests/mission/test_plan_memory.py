@@ -39,7 +39,7 @@ def _growth_per_failure(planner: str, pp: PlannerParams, make_op) -> tuple[float
         last = _traced_after(cm, [make_op(k) for k in range(50, 350)], planner, pp, keep)
     finally:
         tracemalloc.stop()
-    assert all(isinstance(r, PlanFailure) for r in keep), [r for r in keep if not isinstance(r, PlanFailure)][:1]
+    assert all(isinstance(r, PlanFailure) for r in keep)
     assert cm.airspace.d.sum() == 0  # failures add no demand
     return (last - first) / 300, keep
 
@@ -47,7 +47,8 @@ def _growth_per_failure(planner: str, pp: PlannerParams, make_op) -> tuple[float
 def test_raw_greedy_stalls_keep_memory_flat() -> None:
     # each operation starts inside the pocket, east of it lies the goal: (7) walks into the wall
     pp = PlannerParams(stall_steps=12)
-    per_failure, results = _growth_per_failure("greedy", pp, lambda k: Operation(f"g{k}", k % 100, (24, 24), (24, 40)))
+    per_failure, results = _growth_per_failure("greedy", pp,
+                                               lambda k: Operation(f"g{k}", k % 100, (24, 24), (24, 40)))
     assert {type(r.error).__name__ for r in results} == {"PlannerStalled"}
     assert all(r.error.__traceback__ is None for r in results)
     # the result objects and their messages stay (~0.9 KB each), the planner's frames do not
@@ -58,7 +59,8 @@ def test_raw_greedy_stalls_keep_memory_flat() -> None:
 def test_exact_horizon_failures_keep_memory_flat() -> None:
     # the goal lies 30 cells away and the horizon allows 5 steps: the DP runs, then fails
     pp = PlannerParams(horizon=5)
-    per_failure, results = _growth_per_failure("exact", pp, lambda k: Operation(f"e{k}", k % 100, (5, 5), (5, 35)))
+    per_failure, results = _growth_per_failure("exact", pp,
+                                               lambda k: Operation(f"e{k}", k % 100, (5, 5), (5, 35)))
     assert {r.error.cause for r in results} == {"horizon"}
     assert all(r.error.__traceback__ is None and r.error.__context__ is None for r in results)
     # ~0.8 KB each; ~139 KB with the traceback, which held the DP table and its history windows
