@@ -151,6 +151,9 @@ class CostMap:
         n_steps, nx, ny = airspace.grid.shape
         self._padded = np.zeros((n_steps + 2 * m, nx + 2 * r, ny + 2 * r))
         self.c_rep = self._padded[m:m + n_steps, r:r + nx, r:r + ny]
+        #: The planners' per-map caches (move masks, reachability graph, neighbours), keyed by
+        #: their parameters; they check the zone map themselves.
+        self.planner_cache: dict = {}
         self._collapsed = airspace.d.sum(axis=0, dtype=np.int32) if self.mode is Mode.TIME_COLLAPSED else None
         self.recompute()
 

@@ -188,6 +188,8 @@ class _Moves:
         self._static: NDArray[np.bool_] | None = None
         self._penalty: NDArray[np.float64] | None = None
         self._dest_penalty: NDArray[np.float64] | None = None
+        self._penalty_by_cell: NDArray[np.float64] | None = None
+        self._free: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]] | None = None
         # moves whose only conditions are their two ends (no swept cell to check)
         self.plain = [o for o in range(len(self.offsets)) if not (pp.no_corner_cut and len(self.swept[o]))]
         self._labels: NDArray[np.int32] | None = None
@@ -201,6 +203,7 @@ class _Moves:
         if self._zones is not a.zones:
             self._zones = a.zones
             self._static = self._penalty = self._dest_penalty = self._labels = self._graph = None
+            self._penalty_by_cell = self._free = None
             self._near = {}
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
@@ -228,6 +231,36 @@ class _Moves:
         if self._penalty is not None:
             return self._penalty
         return np.where(self.at(k), 0.0, np.inf)
+
+    def penalty_by_cell(self, k: int) -> NDArray[np.float64]:
+        """:meth:`penalty` laid out (nx, ny, n_moves): a cell's moves side by side."""
+        self._refresh()
+        if self._static is not None:
+            if self._penalty_by_cell is None:
+                self._penalty_by_cell = np.ascontiguousarray(self.penalty(k).transpose(1, 2, 0))
+            return self._penalty_by_cell
+        return np.ascontiguousarray(self.penalty(k).transpose(1, 2, 0))
+
+    def free_cells(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """On a static map: the free cells (rows, columns), each cell's index among them (the
+        sentinel ``n_free`` on red cells), and the (n_moves, n_free) table of each move's source
+        (the sentinel where the move may not arrive)."""
+        self._refresh()
+        assert self._static is not None
+        if self._free is None:
+            red = self.cm.airspace.zones[0] == Zone.RED
+            nx, ny = red.shape
+            free_i, free_j = np.nonzero(~red)
+            n_free = free_i.size
+            pos = np.full((nx, ny), n_free, dtype=np.intp)
+            pos[free_i, free_j] = np.arange(n_free)
+            nbr = np.full((len(self.offsets), n_free), n_free, dtype=np.intp)
+            for o, (dx, dy) in enumerate(self.offsets.tolist()):
+                si, sj = free_i - dx, free_j - dy
+                ok = self._static[o, free_i, free_j]  # allowed: the source is inside and free
+                nbr[o, ok] = pos[si[ok], sj[ok]]
+            self._free = (free_i, free_j, pos, nbr)
+        return self._free
 
     def dest_penalty(self) -> NDArray[np.float64] | None:
         """On a static map, (nx, ny): inf on red cells, 0 elsewhere (None when zones change)."""
@@ -309,6 +342,16 @@ class _Moves:
             self._labels = label(a.zones[0] != Zone.RED)[0]
         la, lb = self._labels[a_cell], self._labels[b_cell]
         return bool(la != 0 and la == lb)
+
+
+def _moves_for(cm: CostMap, pp: PlannerParams) -> _Moves:
+    """The move masks and per-map caches (graph, free regions, neighbours) of ``cm`` under
+    ``pp``, kept while the cost map lives: one planner call no longer rebuilds them (they
+    follow zone changes themselves)."""
+    mv = cm.planner_cache.get(pp)
+    if mv is None:
+        mv = cm.planner_cache[pp] = _Moves(cm, pp)
+    return mv
 
 
 # -- checks and diagnosis ------------------------------------------------------------------------
@@ -421,7 +464,7 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
     pp = pp or PlannerParams()
     _check(cm, op)
-    mv = _mv or _Moves(cm, pp)
+    mv = _mv or _moves_for(cm, pp)
     _check_reachable(op, mv)
     _, att = _attraction_view(mv, cm, op.goal)
     cells, cost = _greedy(cm, op, pp, mv, att, _kmax(cm, op, pp), diagnose=True)
@@ -499,7 +542,7 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     """Plan ``op`` by the exact minimum of (6) over the time-expanded graph. Raises :class:`InfeasiblePlan`."""
     pp = pp or PlannerParams()
     _check(cm, op)
-    mv = _mv or _Moves(cm, pp)
+    mv = _mv or _moves_for(cm, pp)
     _check_reachable(op, mv)
     g = cm.airspace.grid
     nx, ny = g.nx, g.ny
@@ -509,15 +552,21 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     if op.start == op.goal:
         return Plan(op.op_id, np.array([[op.t0, *op.start]], dtype=np.int64), start_cost, "exact")
 
+    # On a small static map the whole-grid DP over the free cells stops about as early without
+    # the upper bounds (measured on fig2: 957 vs 967 steps for 100 operations), and their greedy
+    # run and breadth-first search would cost more than they save.
+    small = mv.static and nx * ny <= _WHOLE_GRID_CELLS
     # Upper bound from the greedy path, when it exists (it is feasible for (6) too).
-    try:
-        ub = _greedy(cm, op, pp, mv, att, kmax, diagnose=False)[1]
-    except (_NoGreedyPath, PlanningError):
-        ub = math.inf
+    ub = math.inf
+    if not small:
+        try:
+            ub = _greedy(cm, op, pp, mv, att, kmax, diagnose=False)[1]
+        except (_NoGreedyPath, PlanningError):
+            pass
     # Admissible lower bound of the cost still to come from each cell: at least n_more more
     # cells (the fewest moves to the goal), each costing c_min plus its attraction, which is at
     # least k_att · max(0, |x − x^g| − s·l) at the s-th of them.
-    hops = mv.hops_to(op.goal)
+    hops = None if small else mv.hops_to(op.goal)
     if hops is None:
         n_more = np.ceil(dist / pp.l - 1e-12)
     else:
@@ -530,6 +579,8 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     lb = n * c_min + cm.params.k_att * (s_star * dist - pp.l * s_star * (s_star + 1) / 2)
     lb[~finite] = np.inf
     tol = 1e-9
+    if small:
+        return _exact_free_cells(cm, op, mv, att, lb, ub, start_cost, kmax, tol)
 
     r = mv.r
     off = mv.offsets
@@ -547,18 +598,22 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
                                                            np.array([[start_cost]]))]
     best, best_k = math.inf, -1
     c_rep = cm.c_rep
+    # V[y − o] for every cell y and move o: windows[y][src_i[o], src_j[o]] (a view, no copy)
+    windows = np.lib.stride_tricks.sliding_window_view(V, (2 * r + 1, 2 * r + 1))
+    src_i, src_j = r - off[:, 0], r - off[:, 1]
     for k in range(op.t0 + 1, kmax + 1):
         i0, i1 = max(0, box[0] - r), min(nx, box[1] + r)
         j0, j1 = max(0, box[2] - r), min(ny, box[3] + r)
         h, w = i1 - i0, j1 - j0
-        pen = mv.penalty(k)
-        if h * w <= _STACK_CELLS:
-            # small window: the n_off shifted views in one array, one addition, one reduction
-            # (numpy's per-call cost dominates here; min is exact, so the order does not matter)
-            st = np.stack([V[i0 + a:i1 + a, j0 + b:j1 + b] for a, b in shifts])
-            st += pen[:, i0:i1, j0:j1]
-            vnew = st.min(axis=0)
+        if h * w <= _GATHER_CELLS:
+            # small window: every move's source in one gather from the sliding-window view of V,
+            # one addition, one reduction (numpy's per-call cost dominates at this size; min is
+            # exact, so the order of the moves does not matter)
+            gathered = windows[i0:i1, j0:j1, src_i, src_j]
+            gathered += mv.penalty_by_cell(k)[i0:i1, j0:j1]
+            vnew = gathered.min(axis=2)
         else:
+            pen = mv.penalty(k)
             if dest_pen is not None:
                 # static map: V is inf on red cells, so a plain move (no swept cell) is allowed
                 # wherever its source is finite and its destination free: one pass a move, and
@@ -606,18 +661,67 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     # (ties: the first offset, as min over (value, offset) would take).
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
-    no_value = np.full(n_off, np.inf)
+    off_list = off.tolist()
     for k in range(best_k, op.t0, -1):
         i0, j0, win = history[k - 1 - op.t0]
-        a = x[0] - off[:, 0] - i0
-        b = x[1] - off[:, 1] - j0
-        ok = (a >= 0) & (a < win.shape[0]) & (b >= 0) & (b < win.shape[1]) & mv.at(k)[:, x[0], x[1]]
-        vals = no_value.copy()
-        vals[ok] = win[a[ok], b[ok]]
-        o = int(np.argmin(vals))
-        if not math.isfinite(vals[o]):
+        h, w = win.shape
+        allowed = mv.at(k)[:, x[0], x[1]].tolist()
+        # plain Python: 13 scalar look-ups cost less than the numpy calls that would vectorise them
+        value, o = math.inf, -1
+        for n, (dx, dy) in enumerate(off_list):
+            a, b = x[0] - dx - i0, x[1] - dy - j0
+            if allowed[n] and 0 <= a < h and 0 <= b < w:
+                v = float(win[a, b])
+                if v < value:
+                    value, o = v, n
+        if o < 0:
             raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
-        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
+        x = (x[0] - off_list[o][0], x[1] - off_list[o][1])
+        path.append((k - 1, x[0], x[1]))
+    path.reverse()
+    if (path[0][1], path[0][2]) != op.start:
+        raise PlanningError(f"{op.op_id}: internal error: backtracking ended at {path[0]} instead of the start")
+    return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+def _exact_free_cells(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float64], lb: NDArray[np.float64],
+                      ub: float, start_cost: float, kmax: int, tol: float) -> Plan:
+    """:func:`plan_exact`'s DP on a small static map: V over the free cells only, every move's
+    source gathered through the map's neighbour table (a disallowed move points at an inf
+    sentinel), no window to follow. Same recursion, bounds and tie rule as the windowed DP."""
+    free_i, free_j, pos, nbr = mv.free_cells()
+    n_free = free_i.size
+    att_f = att[free_i, free_j]
+    lb_f = lb[free_i, free_j]
+    goal = int(pos[op.goal])
+    V = np.full(n_free + 1, np.inf)  # [n_free] is the sentinel
+    V[pos[op.start]] = start_cost
+    history = [V.copy()]
+    best, best_k = math.inf, -1
+    c_rep = cm.c_rep
+    for k in range(op.t0 + 1, kmax + 1):
+        vnew = np.empty(n_free + 1)
+        body = vnew[:n_free]
+        np.min(V[nbr], axis=0, out=body)
+        body += att_f
+        body += c_rep[k][free_i, free_j]
+        body[body + lb_f > min(best, ub) * (1 + tol) + tol] = np.inf
+        vnew[n_free] = np.inf
+        if vnew[goal] < best:
+            best, best_k = float(vnew[goal]), k
+        history.append(vnew)
+        V = vnew.copy()
+        V[goal] = np.inf  # a path through the goal only arrives later, dearer
+        if not V.min() < np.inf:
+            break
+    if best_k < 0:
+        raise _diagnose(cm, op, mv, kmax)
+    off = mv.offsets.tolist()
+    path = [(best_k, op.goal[0], op.goal[1])]
+    x = op.goal
+    for k in range(best_k, op.t0, -1):
+        o = int(np.argmin(history[k - 1 - op.t0][nbr[:, pos[x]]]))  # the first of equal values
+        x = (x[0] - off[o][0], x[1] - off[o][1])
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:
@@ -636,7 +740,7 @@ def plan_exact_reference(cm: CostMap, op: Operation, pp: PlannerParams | None = 
     """
     pp = pp or PlannerParams()
     _check(cm, op)
-    mv = _Moves(cm, pp)
+    mv = _moves_for(cm, pp)
     nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
     att = attraction((nx, ny), op.goal, cm.params.k_att)
     kmax = _kmax(cm, op, pp)
@@ -677,9 +781,12 @@ def plan_exact_reference(cm: CostMap, op: Operation, pp: PlannerParams | None = 
     return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
 
 
-#: Windows of at most this many cells relax all moves in one stacked array (fewer numpy calls);
-#: larger ones move by move (less memory traffic). Measured on the Berlin and fig2 grids.
-_STACK_CELLS = 1000
+#: Windows of at most this many cells relax all moves in one gather (fewer numpy calls); larger
+#: ones move by move (less memory traffic). Measured on the Berlin and fig2 grids.
+_GATHER_CELLS = 1000
+#: Grids of at most this many cells are relaxed whole at every step: following the live cells'
+#: bounding box costs more numpy calls than it saves there (fig2's 30 × 30).
+_WHOLE_GRID_CELLS = 1600
 
 
 PLANNERS: dict[str, Callable[..., Plan]] = {"exact": plan_exact, "greedy": plan_greedy}
@@ -710,7 +817,7 @@ def plan_sequence(cm: CostMap, ops: Iterable[Operation], *, planner: str = "exac
     pp = pp or PlannerParams()
     first = _planner(planner)
     second = None if fallback is None else _planner(fallback)
-    mv = _Moves(cm, pp)
+    mv = _moves_for(cm, pp)
     out: list[Plan | PlanFailure] = []
     for op in ops:
         result: Plan | PlanFailure

@@ -15,6 +15,7 @@ from mission.costmap import CostMap, attraction
 from mission.errors import InfeasiblePlan
 from mission.grid import Grid
 from mission.params import PlannerParams
+from mission import planners
 from mission.planners import Operation, plan_exact, plan_exact_reference
 from mission.scenario import load_scenario
 
@@ -52,7 +53,7 @@ def test_reference_by_hand_on_a_corridor() -> None:
     assert plan_exact(cm, op, PlannerParams(l=1.0)).cost == pytest.approx(expect, rel=1e-12)
 
 
-def test_fig2_sequence_matches_the_plain_dp() -> None:
+def test_fig2_sequence_matches_the_plain_dp(dp_path: str) -> None:
     sc = load_scenario("fig2")
     cm = sc.costmap()
     for op in sc.operations:
@@ -60,9 +61,22 @@ def test_fig2_sequence_matches_the_plain_dp() -> None:
         cm.add_plan(plan_exact(cm, op, sc.planner).cells)  # the map fills as in Section III-C
 
 
+#: plan_exact's three relaxations: the free-cell DP of small static maps, the window with one
+#: gather per step, the window move by move
+PATHS = {"free-cells": {}, "window-gather": {"_WHOLE_GRID_CELLS": 0},
+         "window-by-move": {"_WHOLE_GRID_CELLS": 0, "_GATHER_CELLS": 0}}
+
+
+@pytest.fixture(params=sorted(PATHS))
+def dp_path(request, monkeypatch) -> str:
+    for name, value in PATHS[request.param].items():
+        monkeypatch.setattr(planners, name, value)
+    return request.param
+
+
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("no_corner_cut", [True, False])
-def test_random_maps_with_moving_red_match_the_plain_dp(seed: int, no_corner_cut: bool) -> None:
+def test_random_maps_with_moving_red_match_the_plain_dp(seed: int, no_corner_cut: bool, dp_path: str) -> None:
     rng = np.random.default_rng(500 + seed)
     nx, ny, n_steps = 16, 13, 70
     zones = np.broadcast_to(rng.choice([0, 1, 2], size=(nx, ny), p=[0.6, 0.28, 0.12]).astype(np.uint8),
