@@ -1,10 +1,19 @@
 """How many simulated copters keep >= 10x real time with 10 Hz telemetry each? Prints JSON.
 
-Each vehicle is armed, airborne and flying a GUIDED velocity target (so the path, guidance and
-body arrays all work), streams POSITION (GLOBAL_POSITION_INT + LOCAL_POSITION_NED) at 10 Hz of
-simulated time plus HEARTBEAT at 1 Hz, and every datagram is really sent over loopback UDP to a
-sink socket after every physics step (as SimRunner flushes). The clock is free-running (as fast as possible), so the ratio simulated/wall seconds
-is the largest speed-up the machine sustains for that fleet size.
+Each vehicle is armed, airborne and flying GUIDED velocity targets the whole time: a new target
+every simulated second (its heading turning 30 degrees a second), well inside GUID_TIMEOUT (3 s),
+after which ArduCopter stops and hovers. Each streams POSITION (GLOBAL_POSITION_INT +
+LOCAL_POSITION_NED) at 10 Hz of simulated time plus HEARTBEAT at 1 Hz, and every datagram is
+really sent over loopback UDP to a sink socket after every physics step (as SimRunner flushes).
+The clock is free-running (as fast as possible), so the ratio simulated/wall seconds is the
+largest speed-up the machine sustains for that fleet size. Printed per fleet: CPU and wall time,
+CPU milliseconds per vehicle per simulated second (target <= 0.5), how many vehicles were
+airborne and moving at each simulated second (least and last), and the machine's load.
+
+The arming, mode and takeoff commands are delivered at once, in simulated time. Over a real link
+they are not: a takeoff that reaches a vehicle more than DISARM_DELAY (10 s simulated, 1 s of
+wall time at 10x) after its arming finds it auto-disarmed ("Auto disarm") and is refused. That
+is why, driven through the ground station at 5-10x with 200 vehicles, only some took off.
 
     python bench/sim_scale.py [--sim-seconds 20] [--sizes 10,25,50,100,150,200]
 """
@@ -13,12 +22,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
 
 from utm_gcs.protocol import MavCodec, mavlink  # noqa: E402
 from vehicle_sim import SimConfig, Simulation, VehicleConfig  # noqa: E402
@@ -36,16 +48,34 @@ def _fleet(n: int) -> Simulation:
                     mavlink.MAVLink_request_data_stream_message(sysid, 1, 6, 10, 1)):
             sim.deliver(sysid - 1, gcs.decode(gcs.encode(msg)))
     sim.advance_to(12.0)
-    for sysid in range(1, n + 1):
-        msg = mavlink.MAVLink_set_position_target_local_ned_message(0, sysid, 1, 1, 3527, 0, 0, 0, 2.0, 1.0, 0, 0, 0,
-                                                                    0, 0, 0)
-        sim.deliver(sysid - 1, gcs.decode(gcs.encode(msg)))
+    _targets(sim, gcs, 0)
     sim.pop_datagrams()
     return sim
 
 
+_SPEED_M_S = 2.0
+
+
+def _targets(sim: Simulation, gcs: MavCodec, second: int) -> None:
+    """A GUIDED velocity target for every vehicle, its heading turned 30 degrees a second."""
+    heading = math.radians(30.0 * second)
+    vn, ve = _SPEED_M_S * math.cos(heading), _SPEED_M_S * math.sin(heading)
+    for sysid in range(1, len(sim.vehicles) + 1):
+        msg = mavlink.MAVLink_set_position_target_local_ned_message(0, sysid, 1, 1, 3527, 0, 0, 0, vn, ve, 0, 0, 0,
+                                                                    0, 0, 0)
+        sim.deliver(sysid - 1, gcs.decode(gcs.encode(msg)))
+
+
+def _flying(sim: Simulation) -> int:
+    """Vehicles armed, above 1 m and moving faster than half the commanded speed."""
+    f = sim.fleet
+    speed = np.hypot(f.vel[:, 0], f.vel[:, 1])
+    return int(sum(v.armed and f.pos[v.index, 2] > 1.0 and speed[v.index] > _SPEED_M_S / 2 for v in sim.vehicles))
+
+
 def measure(n: int, sim_seconds: float) -> dict[str, float]:
     sim = _fleet(n)
+    gcs = MavCodec(255, 190)
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     sink.setblocking(False)
@@ -54,7 +84,13 @@ def measure(n: int, sim_seconds: float) -> dict[str, float]:
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     start = sim.time_s
     frames = 0
+    flying: list[int] = []
+    second = 0
     while sim.time_s < start + sim_seconds:
+        if sim.time_s >= start + second:  # a new target every simulated second
+            second += 1
+            flying.append(_flying(sim))
+            _targets(sim, gcs, second)
         sim.advance_to(sim.time_s + sim.config.dt_s)  # one step, then flush: what SimRunner does
         for _, data in sim.pop_datagrams():
             out.sendto(data, addr)
@@ -68,9 +104,12 @@ def measure(n: int, sim_seconds: float) -> dict[str, float]:
     cpu = time.process_time() - t_cpu
     sink.close()
     out.close()
-    return {"vehicles": n, "sim_s": sim_seconds, "wall_s": round(wall, 3), "speedup": round(sim_seconds / wall, 2),
-            "cpu_ms_per_vehicle_per_sim_s": round(1000.0 * cpu / sim_seconds / n, 3), "datagrams": frames,
-            "guided_speed_m_s": 2.24}
+    flying.append(_flying(sim))
+    return {"vehicles": n, "sim_s": sim_seconds, "cpu_s": round(cpu, 3), "wall_s": round(wall, 3),
+            "speedup_wall": round(sim_seconds / wall, 2), "speedup_cpu": round(sim_seconds / cpu, 2),
+            "cpu_ms_per_vehicle_per_sim_s": round(1000.0 * cpu / sim_seconds / n, 3), "target_cpu_ms": 0.5,
+            "flying_least": min(flying[1:]), "flying_last": flying[-1], "datagrams": frames,
+            "guided_speed_m_s": _SPEED_M_S, "errors": sim.errors, "load": [round(x, 2) for x in os.getloadavg()]}
 
 
 def main() -> None:
@@ -79,9 +118,11 @@ def main() -> None:
     parser.add_argument("--sizes", default="10,25,50,100,150,200")
     args = parser.parse_args()
     rows = [measure(int(n), args.sim_seconds) for n in args.sizes.split(",")]
-    ok = [r["vehicles"] for r in rows if r["speedup"] >= 10.0]
-    print(json.dumps({"telemetry_hz_per_vehicle": 10, "dt_s": 0.05, "results": rows,
-                      "largest_fleet_at_10x": max(ok) if ok else 0}, indent=1))
+    ok = [r["vehicles"] for r in rows if r["speedup_wall"] >= 10.0]
+    ok_cpu = [r["vehicles"] for r in rows if r["speedup_cpu"] >= 10.0]
+    print(json.dumps({"telemetry_hz_per_vehicle": 10, "dt_s": 0.05, "cpus": os.cpu_count(), "results": rows,
+                      "largest_fleet_at_10x_wall": max(ok) if ok else 0,
+                      "largest_fleet_at_10x_cpu": max(ok_cpu) if ok_cpu else 0}, indent=1))
 
 
 if __name__ == "__main__":

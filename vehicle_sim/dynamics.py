@@ -47,6 +47,11 @@ class Guidance(enum.IntEnum):
     VEL = 2
 
 
+# The codes as plain ints for the per-vehicle calls: reading an enum member through its class costs
+# ~2 us in Python 3.11 (EnumType.__getattr__), 100k times in a 100-vehicle, 10 s run.
+_GROUND, _PATH, _VEL = int(Guidance.GROUND), int(Guidance.PATH), int(Guidance.VEL)
+
+
 def stopping_speed(d_m: NDArray[np.float64], amax: NDArray[np.float64], jerk: NDArray[np.float64]) -> NDArray[np.float64]:
     """Largest speed (m/s) from which a jerk-limited stop (accel ≤ amax, jerk ≤ jerk) fits in ``d_m``.
 
@@ -183,7 +188,7 @@ class Fleet:
     # ---------------------------------------------------------------- commands (one vehicle)
 
     def set_ground(self, i: int) -> None:
-        self.kind[i] = Guidance.GROUND
+        self.kind[i] = _GROUND
         self.has_next[i] = self.blending[i] = False
         self.vel[i] = self.tvel[i] = self.tacc[i] = self.acc[i] = 0.0
         self.integ[i] = 0.0
@@ -200,7 +205,7 @@ class Fleet:
         length = float(np.linalg.norm(delta))
         u = delta / length if length > 1e-9 else np.zeros(3)
         v_along = max(float(self.tvel[i] @ u), 0.0) if length > 1e-9 else 0.0
-        self.kind[i] = Guidance.PATH
+        self.kind[i] = _PATH
         self.leg_a[i], self.leg_u[i], self.leg_len[i] = start, u, length
         self.s[i], self.v[i], self.a[i] = 0.0, min(v_along, vmax), 0.0
         self.vmax[i], self.amax[i], self.jerk[i] = vmax, amax, jerk
@@ -244,9 +249,11 @@ class Fleet:
 
     def set_velocity(self, i: int, vgoal: NDArray[np.float64], *, amax_xy: float, amax_z: float, jerk: float) -> None:
         """Shape the target towards velocity ``vgoal`` (ENU m/s) from its current state."""
-        if self.kind[i] != Guidance.VEL:
-            self.tacc[i] = 0.0 if self.kind[i] == Guidance.GROUND else self.tacc[i]
-        self.kind[i] = Guidance.VEL
+        kind = int(self.kind[i])
+        if kind != _VEL:
+            if kind == _GROUND:
+                self.tacc[i] = 0.0
+            self.kind[i] = _VEL
         self.has_next[i] = self.blending[i] = False
         self.vgoal[i] = vgoal
         self.vel_amax_xy[i], self.vel_amax_z[i], self.vel_jerk[i] = amax_xy, amax_z, jerk
@@ -255,7 +262,7 @@ class Fleet:
         return float(self.leg_len[i] - self.s[i])
 
     def leg_finished(self, i: int) -> bool:
-        return bool(self.kind[i] == Guidance.PATH and self.s[i] >= self.leg_len[i] and self.v[i] == 0.0
+        return bool(int(self.kind[i]) == _PATH and self.s[i] >= self.leg_len[i] and self.v[i] == 0.0
                     and not self.blending[i])
 
     def braking(self, i: int) -> bool:
@@ -275,13 +282,13 @@ class Fleet:
         self._tacc_prev = self.tacc.copy()
         err_p = self.tpos - self.pos  # tracking errors at the start of the step
         err_v = self.tvel - self.vel
-        path = self.kind == Guidance.PATH
+        path = self.kind == _PATH
         if path.any():
             self._step_path(path, dt)
-        vel = self.kind == Guidance.VEL
+        vel = self.kind == _VEL
         if vel.any():
             self._step_vel(vel, dt)
-        ground = self.kind == Guidance.GROUND
+        ground = self.kind == _GROUND
         self.tpos[ground] = self.pos[ground]
         self.tvel[ground] = 0.0
         self.tacc[ground] = 0.0

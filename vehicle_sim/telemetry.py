@@ -87,13 +87,19 @@ def _boot_ms(now: float) -> int:
     return int(now * 1000.0) & 0xFFFFFFFF
 
 
+# The builders read the fleet's rows as Python floats first (``tolist``): arithmetic, round() and
+# packing on numpy scalars cost several times more, and run 10-20 times a vehicle-second.
+
 def _global_position_int(v: Vehicle, now: float) -> Any:
-    lat, lon, alt = v.lla if v.ekf_ready else (0.0, 0.0, 0.0)  # ArduPilot sends 0, 0 until the EKF has an origin
-    vel = v.fleet.vel[v.index]
-    hdg = int(math.degrees(v.fleet.yaw_rad[v.index]) * 100) % 36000
+    f, i = v.fleet, v.index
+    # ArduPilot sends 0, 0 until the EKF has an origin
+    lat, lon, alt = v.lla.tolist() if v.ekf_ready else (0.0, 0.0, 0.0)
+    ve, vn, vu = f.vel[i].tolist()
+    hdg = int(math.degrees(float(f.yaw_rad[i])) * 100) % 36000
+    rel_alt = float(f.pos[i, 2]) - float(v.home_enu[2])  # Vehicle.rel_alt_m, in floats
     return mavlink.MAVLink_global_position_int_message(
         _boot_ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(round(v.rel_alt_m * 1000)), _i16(vel[1] * 100), _i16(vel[0] * 100), _i16(-vel[2] * 100), hdg)
+        int(round(rel_alt * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
 
 
 def _i16(x: float) -> int:
@@ -103,9 +109,11 @@ def _i16(x: float) -> int:
 def _local_position_ned(v: Vehicle, now: float) -> Any | None:
     if not v.ekf_ready:
         return None
-    p = v.fleet.pos[v.index] - v.origin_enu
-    vel = v.fleet.vel[v.index]
-    return mavlink.MAVLink_local_position_ned_message(_boot_ms(now), p[1], p[0], -p[2], vel[1], vel[0], -vel[2])
+    f, i = v.fleet, v.index
+    pe, pn, pu = f.pos[i].tolist()
+    oe, on, ou = v.origin_enu.tolist()
+    ve, vn, vu = f.vel[i].tolist()
+    return mavlink.MAVLink_local_position_ned_message(_boot_ms(now), pn - on, pe - oe, ou - pu, vn, ve, -vu)
 
 
 def _attitude(v: Vehicle, now: float) -> Any:
