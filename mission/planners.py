@@ -154,8 +154,8 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
     return out
 
 
-#: The cells one allowed move from a cell (rows, columns) and each offset's index among them.
-_Near = tuple[NDArray[np.intp], NDArray[np.intp], dict[tuple[int, int], int]]
+#: The cells one allowed move from a cell (rows, columns) and the offsets of those moves.
+_Near = tuple[NDArray[np.intp], NDArray[np.intp], list[int]]
 
 
 def _bfs_depth(order: NDArray[np.int32], pred: NDArray[np.int32], n_nodes: int) -> NDArray[np.float64]:
@@ -184,6 +184,7 @@ class _Moves:
         self.pp = pp
         self.offsets, self.swept = moves(pp.l)
         self.r = int(np.abs(self.offsets).max())
+        self.offset_index = {(int(dx), int(dy)): o for o, (dx, dy) in enumerate(self.offsets.tolist())}
         self._zones: NDArray[np.uint8] | None = None
         self._static: NDArray[np.bool_] | None = None
         self._penalty: NDArray[np.float64] | None = None
@@ -311,7 +312,7 @@ class _Moves:
 
     def near(self, cell: tuple[int, int]) -> _Near:
         """On a static map, the cells one allowed move from ``cell`` (in offset order) and the
-        index of each offset among them."""
+        offsets (indices into :attr:`offsets`) of those moves."""
         ny = self.cm.airspace.grid.ny
         key = cell[0] * ny + cell[1]
         hit = self._near.get(key)
@@ -322,8 +323,7 @@ class _Moves:
             cj = cell[1] + self.offsets[:, 1]
             ok = np.flatnonzero((ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny))
             ok = ok[self._static[ok, ci[ok], cj[ok]]]
-            index = {(int(self.offsets[o, 0]), int(self.offsets[o, 1])): n for n, o in enumerate(ok.tolist())}
-            hit = self._near[key] = (ci[ok], cj[ok], index)
+            hit = self._near[key] = (ci[ok], cj[ok], ok.tolist())
         return hit
 
     def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
@@ -367,7 +367,9 @@ def _check(cm: CostMap, op: Operation) -> None:
     z = cm.airspace.zones
     if z[op.t0, op.start[0], op.start[1]] == Zone.RED:
         raise InfeasiblePlan(f"{op.op_id}: start cell {op.start} is red at step {op.t0}", cause="start-red")
-    if np.all(z[op.t0:, op.goal[0], op.goal[1]] == Zone.RED):
+    # on a static map one step answers (the column over 2000 steps touches 2000 pages)
+    goal_column = z[op.t0:op.t0 + 1] if cm.airspace.static_zones else z[op.t0:]
+    if np.all(goal_column[:, op.goal[0], op.goal[1]] == Zone.RED):
         raise InfeasiblePlan(f"{op.op_id}: goal cell {op.goal} is red from step {op.t0} on", cause="goal-red")
 
 
@@ -497,8 +499,9 @@ def _greedy(cm: CostMap, op: Operation, pp: PlannerParams, mv: _Moves, att: NDAr
             raise _diagnose(cm, op, mv, kmax)
         if static:
             # the cells one allowed move away, cached per cell while the zones stay
-            ci, cj, index = mv.near(x)
-            at_goal = index.get((gi - x[0], gj - x[1]))
+            ci, cj, moves_ok = mv.near(x)
+            o_goal = mv.offset_index.get((gi - x[0], gj - x[1]))
+            at_goal = moves_ok.index(o_goal) if o_goal is not None and o_goal in moves_ok else None
         else:
             ci = x[0] + off[:, 0]
             cj = x[1] + off[:, 1]
@@ -514,7 +517,7 @@ def _greedy(cm: CostMap, op: Operation, pp: PlannerParams, mv: _Moves, att: NDAr
             raise InfeasiblePlan(f"{op.op_id}: boxed in at cell {x} at step {k}: every move leads into red",
                                  cause="unreachable")
         c = att[ci, cj] + c_rep[k + 1][ci, cj]
-        b = at_goal if at_goal is not None else int(np.argmin(c))
+        b = at_goal if at_goal is not None else int(c.argmin())
         x = (int(ci[b]), int(cj[b]))
         k += 1
         cost += float(c[b])
