@@ -12,7 +12,9 @@ per-step floor of C_rep), which gives an admissible lower bound of the cost stil
 ⌈|x − x^g| / l⌉ more cells, each costing at least ``c_min`` plus its attraction); cells whose
 ``V + bound`` exceeds the cost of a known feasible path (greedy's, when it succeeds) or the best
 arrival so far are pruned. The search ends, exactly, when no cell is left, and only the bounding
-box of the live cells is computed at each step.
+box of the live cells is computed at each step. On a small static map (fig2) the recursion runs
+over the free cells instead, without the two upper bounds (see :func:`_exact_free_cells`).
+:func:`plan_exact_reference` is the plain full-grid DP that the tests hold both against.
 
 Greedy (7): ``x^{j+1} = argmin_{|x − x^j| <= l} C(t^j + dt, x)`` over feasible moves, until the
 goal is reached; when the goal is one feasible move away it is taken (the terminal condition
@@ -787,8 +789,8 @@ def plan_exact_reference(cm: CostMap, op: Operation, pp: PlannerParams | None = 
 #: Windows of at most this many cells relax all moves in one gather (fewer numpy calls); larger
 #: ones move by move (less memory traffic). Measured on the Berlin and fig2 grids.
 _GATHER_CELLS = 1000
-#: Grids of at most this many cells are relaxed whole at every step: following the live cells'
-#: bounding box costs more numpy calls than it saves there (fig2's 30 × 30).
+#: Static grids of at most this many cells run :func:`_exact_free_cells`: following the live
+#: cells' bounding box and computing the upper bounds cost more than they save there (fig2's 30 × 30).
 _WHOLE_GRID_CELLS = 1600
 
 
