@@ -12,7 +12,9 @@ per-step floor of C_rep), which gives an admissible lower bound of the cost stil
 ⌈|x − x^g| / l⌉ more cells, each costing at least ``c_min`` plus its attraction); cells whose
 ``V + bound`` exceeds the cost of a known feasible path (greedy's, when it succeeds) or the best
 arrival so far are pruned. The search ends, exactly, when no cell is left, and only the bounding
-box of the live cells is computed at each step.
+box of the live cells is computed at each step. On a small static map (fig2) the recursion runs
+over the free cells instead, without the two upper bounds (see :func:`_exact_free_cells`).
+:func:`plan_exact_reference` is the plain full-grid DP that the tests hold both against.
 
 Greedy (7): ``x^{j+1} = argmin_{|x − x^j| <= l} C(t^j + dt, x)`` over feasible moves, until the
 goal is reached; when the goal is one feasible move away it is taken (the terminal condition
@@ -34,8 +36,8 @@ from mission.costmap import CostMap, attraction
 from mission.errors import InfeasiblePlan, PlannerStalled, PlanningError
 from mission.params import PlannerParams
 
-__all__ = ["Operation", "Plan", "PlanFailure", "moves", "plan_exact", "plan_greedy", "plan_operation",
-           "plan_sequence", "PLANNERS"]
+__all__ = ["Operation", "Plan", "PlanFailure", "moves", "plan_exact", "plan_exact_reference", "plan_greedy",
+           "plan_operation", "plan_sequence", "PLANNERS"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,17 @@ class PlanFailure:
 
     op_id: str
     error: PlanningError = field(compare=False)
+
+    def __post_init__(self) -> None:
+        # A raised exception's traceback holds the planner's frames and with them its locals (the
+        # DP table, its history windows): ~145 KB a failure at 128², kept as long as the failure
+        # is. The message and fields say why; the frames are not needed.
+        seen: set[int] = set()
+        exc: BaseException | None = self.error
+        while exc is not None and id(exc) not in seen:
+            seen.add(id(exc))
+            exc.__traceback__ = None
+            exc = exc.__cause__ or exc.__context__
 
     @property
     def reason(self) -> str:
@@ -143,6 +156,28 @@ def _allowed(blocked: NDArray[np.bool_], offsets: NDArray[np.int64], swept: list
     return out
 
 
+#: The cells one allowed move from a cell (rows, columns) and the offsets of those moves.
+_Near = tuple[NDArray[np.intp], NDArray[np.intp], list[int]]
+
+
+def _bfs_depth(order: NDArray[np.int32], pred: NDArray[np.int32], n_nodes: int) -> NDArray[np.float64]:
+    """Depth of every node of a breadth-first search (inf where it did not reach).
+
+    In BFS order the parents' positions never decrease (the queue pops parents in order and
+    appends their children), so level L + 1 starts at the first node whose parent lies at or
+    after the start of level L: one ``searchsorted`` a level instead of a pass a node.
+    """
+    pos = np.empty(n_nodes, dtype=np.intp)
+    pos[order] = np.arange(order.size)
+    parent_pos = pos[pred[order[1:]]]  # order[0] is the root
+    starts = [0, 1]
+    while starts[-1] < order.size:
+        starts.append(1 + int(np.searchsorted(parent_pos, starts[-1], side="left")))
+    depth = np.full(n_nodes, np.inf)
+    depth[order] = np.repeat(np.arange(len(starts) - 1, dtype=np.float64), np.diff(starts))
+    return depth
+
+
 class _Moves:
     """Allowed-move masks for one cost map, cached while the zone map does not change."""
 
@@ -151,21 +186,38 @@ class _Moves:
         self.pp = pp
         self.offsets, self.swept = moves(pp.l)
         self.r = int(np.abs(self.offsets).max())
+        self.offset_index = {(int(dx), int(dy)): o for o, (dx, dy) in enumerate(self.offsets.tolist())}
         self._zones: NDArray[np.uint8] | None = None
         self._static: NDArray[np.bool_] | None = None
         self._penalty: NDArray[np.float64] | None = None
+        self._dest_penalty: NDArray[np.float64] | None = None
+        self._penalty_by_cell: NDArray[np.float64] | None = None
+        self._free: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]] | None = None
+        # moves whose only conditions are their two ends (no swept cell to check)
+        self.plain = [o for o in range(len(self.offsets)) if not (pp.no_corner_cut and len(self.swept[o]))]
         self._labels: NDArray[np.int32] | None = None
         self._graph = None
+        self._near: dict[int, _Near] = {}
+        self._hypot: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self.last_predecessors: NDArray[np.int32] | None = None
 
     def _refresh(self) -> None:
         a = self.cm.airspace
         if self._zones is not a.zones:
             self._zones = a.zones
-            self._static = self._penalty = self._labels = self._graph = None
+            self._static = self._penalty = self._dest_penalty = self._labels = self._graph = None
+            self._penalty_by_cell = self._free = None
+            self._near = {}
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
                 self._penalty = np.where(self._static, 0.0, np.inf)
+                self._dest_penalty = np.where(a.zones[0] == Zone.RED, np.inf, 0.0)
+
+    @property
+    def static(self) -> bool:
+        """Whether the masks are the same at every step (a static zone map)."""
+        self._refresh()
+        return self._static is not None
 
     def at(self, k: int) -> NDArray[np.bool_]:
         """Masks for moves from step k − 1 to step k."""
@@ -183,6 +235,41 @@ class _Moves:
             return self._penalty
         return np.where(self.at(k), 0.0, np.inf)
 
+    def penalty_by_cell(self, k: int) -> NDArray[np.float64]:
+        """:meth:`penalty` laid out (nx, ny, n_moves): a cell's moves side by side."""
+        self._refresh()
+        if self._static is not None:
+            if self._penalty_by_cell is None:
+                self._penalty_by_cell = np.ascontiguousarray(self.penalty(k).transpose(1, 2, 0))
+            return self._penalty_by_cell
+        return np.ascontiguousarray(self.penalty(k).transpose(1, 2, 0))
+
+    def free_cells(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """On a static map: the free cells (rows, columns), each cell's index among them (the
+        sentinel ``n_free`` on red cells), and the (n_moves, n_free) table of each move's source
+        (the sentinel where the move may not arrive)."""
+        self._refresh()
+        assert self._static is not None
+        if self._free is None:
+            red = self.cm.airspace.zones[0] == Zone.RED
+            nx, ny = red.shape
+            free_i, free_j = np.nonzero(~red)
+            n_free = free_i.size
+            pos = np.full((nx, ny), n_free, dtype=np.intp)
+            pos[free_i, free_j] = np.arange(n_free)
+            nbr = np.full((len(self.offsets), n_free), n_free, dtype=np.intp)
+            for o, (dx, dy) in enumerate(self.offsets.tolist()):
+                si, sj = free_i - dx, free_j - dy
+                ok = self._static[o, free_i, free_j]  # allowed: the source is inside and free
+                nbr[o, ok] = pos[si[ok], sj[ok]]
+            self._free = (free_i, free_j, pos, nbr)
+        return self._free
+
+    def dest_penalty(self) -> NDArray[np.float64] | None:
+        """On a static map, (nx, ny): inf on red cells, 0 elsewhere (None when zones change)."""
+        self._refresh()
+        return self._dest_penalty
+
     def hops_to(self, goal: tuple[int, int]) -> NDArray[np.float64] | None:
         """(nx, ny) fewest feasible moves from each cell to ``goal`` (inf where unreachable), on a
         static map; None when the zones change in time. Moves are symmetric, so this is a
@@ -190,7 +277,7 @@ class _Moves:
         self._refresh()
         if self._static is None:
             return None
-        from scipy.sparse.csgraph import shortest_path
+        from scipy.sparse.csgraph import breadth_first_order
 
         a = self.cm.airspace
         nx, ny = a.grid.nx, a.grid.ny
@@ -207,10 +294,39 @@ class _Moves:
                 cols.append(yi * ny + yj)
             r, c = np.concatenate(rows), np.concatenate(cols)
             self._graph = csr_matrix((np.ones(r.size), (r, c)), shape=(nx * ny, nx * ny))
-        dist, pred = shortest_path(self._graph, unweighted=True, directed=False, indices=goal[0] * ny + goal[1],
-                                   return_predecessors=True)
+        goal_node = goal[0] * ny + goal[1]
+        # breadth_first_order is ~7x cheaper than shortest_path(unweighted=True) here (no CSR
+        # conversion or validation of the result); the hop count of each node is its depth in the
+        # BFS tree, read off the search's order level by level.
+        order, pred = breadth_first_order(self._graph, goal_node, directed=True, return_predecessors=True)
         self.last_predecessors = pred
-        return dist.reshape(nx, ny)
+        return _bfs_depth(order, pred, nx * ny).reshape(nx, ny)
+
+    def hypot_tables(self, k_att: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(2nx − 1, 2ny − 1) tables of |x − x^g| and k_att·|x − x^g| over every offset: the
+        attraction of any goal is a view into them (the same values as :func:`attraction`)."""
+        if self._hypot is None or self._hypot[0] != k_att:
+            g = self.cm.airspace.grid
+            i, j = np.meshgrid(np.arange(2 * g.nx - 1), np.arange(2 * g.ny - 1), indexing="ij")
+            dist = np.hypot(i - (g.nx - 1), j - (g.ny - 1))
+            self._hypot = (k_att, dist, k_att * dist)
+        return self._hypot[1], self._hypot[2]
+
+    def near(self, cell: tuple[int, int]) -> _Near:
+        """On a static map, the cells one allowed move from ``cell`` (in offset order) and the
+        offsets (indices into :attr:`offsets`) of those moves."""
+        ny = self.cm.airspace.grid.ny
+        key = cell[0] * ny + cell[1]
+        hit = self._near.get(key)
+        if hit is None:
+            assert self._static is not None
+            nx = self.cm.airspace.grid.nx
+            ci = cell[0] + self.offsets[:, 0]
+            cj = cell[1] + self.offsets[:, 1]
+            ok = np.flatnonzero((ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny))
+            ok = ok[self._static[ok, ci[ok], cj[ok]]]
+            hit = self._near[key] = (ci[ok], cj[ok], ok.tolist())
+        return hit
 
     def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
         """Whether two cells are connected by feasible moves on a static map (None: not known).
@@ -230,6 +346,16 @@ class _Moves:
         return bool(la != 0 and la == lb)
 
 
+def _moves_for(cm: CostMap, pp: PlannerParams) -> _Moves:
+    """The move masks and per-map caches (graph, free regions, neighbours) of ``cm`` under
+    ``pp``, kept while the cost map lives: one planner call no longer rebuilds them (they
+    follow zone changes themselves)."""
+    mv = cm.planner_cache.get(pp)
+    if mv is None:
+        mv = cm.planner_cache[pp] = _Moves(cm, pp)
+    return mv
+
+
 # -- checks and diagnosis ------------------------------------------------------------------------
 def _check(cm: CostMap, op: Operation) -> None:
     g = cm.airspace.grid
@@ -243,7 +369,9 @@ def _check(cm: CostMap, op: Operation) -> None:
     z = cm.airspace.zones
     if z[op.t0, op.start[0], op.start[1]] == Zone.RED:
         raise InfeasiblePlan(f"{op.op_id}: start cell {op.start} is red at step {op.t0}", cause="start-red")
-    if np.all(z[op.t0:, op.goal[0], op.goal[1]] == Zone.RED):
+    # on a static map one step answers (the column over 2000 steps touches 2000 pages)
+    goal_column = z[op.t0:op.t0 + 1] if cm.airspace.static_zones else z[op.t0:]
+    if np.all(goal_column[:, op.goal[0], op.goal[1]] == Zone.RED):
         raise InfeasiblePlan(f"{op.op_id}: goal cell {op.goal} is red from step {op.t0} on", cause="goal-red")
 
 
@@ -259,6 +387,21 @@ def _check_reachable(op: Operation, mv: _Moves) -> None:
 
 def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
     """Name why no path was found: boxed in by red (no path at any time), or the horizon."""
+    known = mv.same_component(op.start, op.goal)  # static maps: the free regions answer at once
+    if known is False:
+        return _unreachable(op)
+    if known is None:
+        return _diagnose_in_time(cm, op, mv, kmax)
+    return _horizon(op, kmax)
+
+
+def _horizon(op: Operation, kmax: int) -> InfeasiblePlan:
+    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
+                          f"(horizon or end of grid)", cause="horizon")
+
+
+def _diagnose_in_time(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePlan:
+    """:func:`_diagnose` where zones change in time: a flood fill over the never-free cells."""
     a = cm.airspace
     never_free = np.all(a.zones[op.t0:] == Zone.RED, axis=0)
     allowed = _allowed(never_free, mv.offsets, mv.swept, mv.pp.no_corner_cut)
@@ -276,8 +419,7 @@ def _diagnose(cm: CostMap, op: Operation, mv: _Moves, kmax: int) -> InfeasiblePl
         reach = new
     if not reach[op.goal]:
         return _unreachable(op)
-    return InfeasiblePlan(f"{op.op_id}: goal {op.goal} is not reachable from {op.start} by step {kmax} "
-                          f"(horizon or end of grid)", cause="horizon")
+    return _horizon(op, kmax)
 
 
 def _kmax(cm: CostMap, op: Operation, pp: PlannerParams) -> int:
@@ -313,38 +455,72 @@ def _hop_path_cost(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float
 
 
 # -- greedy (7) ----------------------------------------------------------------------------------
+def _attraction_view(mv: _Moves, cm: CostMap,
+                     goal: tuple[int, int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """|x − x^g| and C_att(x) = k_att·|x − x^g| over the (nx, ny) cells, as views (no new array)."""
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    dist_t, att_t = mv.hypot_tables(cm.params.k_att)
+    a, b = nx - 1 - goal[0], ny - 1 - goal[1]
+    return dist_t[a:a + nx, b:b + ny], att_t[a:a + nx, b:b + ny]
+
+
 def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
     pp = pp or PlannerParams()
     _check(cm, op)
-    mv = _mv or _Moves(cm, pp)
+    mv = _mv or _moves_for(cm, pp)
     _check_reachable(op, mv)
+    _, att = _attraction_view(mv, cm, op.goal)
+    cells, cost = _greedy(cm, op, pp, mv, att, _kmax(cm, op, pp), diagnose=True)
+    return Plan(op.op_id, np.array(cells, dtype=np.int64), cost, "greedy")
+
+
+class _NoGreedyPath(Exception):
+    """Greedy (7) found no path (when its upper bound is all the exact planner wants)."""
+
+
+def _greedy(cm: CostMap, op: Operation, pp: PlannerParams, mv: _Moves, att: NDArray[np.float64], kmax: int, *,
+            diagnose: bool) -> tuple[list[tuple[int, int, int]], float]:
+    """The rule (7) from ``op.start``: its cells and cost. With ``diagnose`` False a failure
+    raises :class:`_NoGreedyPath` at once instead of naming its cause."""
     nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
-    att = attraction((nx, ny), op.goal, cm.params.k_att)
-    kmax = _kmax(cm, op, pp)
+    c_rep = cm.c_rep
+    static = mv.static
     x = op.start
     k = op.t0
     cells = [(k, x[0], x[1])]
-    cost = float(att[x] + cm.c_rep[k][x])
+    cost = float(att[x] + c_rep[k][x])
     gi, gj = op.goal
     best_d = math.hypot(x[0] - gi, x[1] - gj)
     since = 0
     off = mv.offsets
     while x != op.goal:
         if k + 1 > kmax:
+            if not diagnose:
+                raise _NoGreedyPath
             raise _diagnose(cm, op, mv, kmax)
-        ci = x[0] + off[:, 0]
-        cj = x[1] + off[:, 1]
-        inside = (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny)
-        ok = np.flatnonzero(inside)
-        ok = ok[mv.at(k + 1)[ok, ci[ok], cj[ok]]]
-        if ok.size == 0:
+        if static:
+            # the cells one allowed move away, cached per cell while the zones stay
+            ci, cj, moves_ok = mv.near(x)
+            o_goal = mv.offset_index.get((gi - x[0], gj - x[1]))
+            at_goal = moves_ok.index(o_goal) if o_goal is not None and o_goal in moves_ok else None
+        else:
+            ci = x[0] + off[:, 0]
+            cj = x[1] + off[:, 1]
+            inside = (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny)
+            ok = np.flatnonzero(inside)
+            ok = ok[mv.at(k + 1)[ok, ci[ok], cj[ok]]]
+            ci, cj = ci[ok], cj[ok]
+            hit = np.flatnonzero((ci == gi) & (cj == gj))
+            at_goal = int(hit[0]) if hit.size else None
+        if ci.size == 0:
+            if not diagnose:
+                raise _NoGreedyPath
             raise InfeasiblePlan(f"{op.op_id}: boxed in at cell {x} at step {k}: every move leads into red",
                                  cause="unreachable")
-        c = att[ci[ok], cj[ok]] + cm.c_rep[k + 1][ci[ok], cj[ok]]
-        at_goal = np.flatnonzero((ci[ok] == gi) & (cj[ok] == gj))
-        b = int(at_goal[0]) if at_goal.size else int(np.argmin(c))
-        x = (int(ci[ok][b]), int(cj[ok][b]))
+        c = att[ci, cj] + c_rep[k + 1][ci, cj]
+        b = at_goal if at_goal is not None else int(c.argmin())
+        x = (int(ci[b]), int(cj[b]))
         k += 1
         cost += float(c[b])
         cells.append((k, x[0], x[1]))
@@ -354,6 +530,8 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
         else:
             since += 1
             if since >= pp.stall_steps:
+                if not diagnose:
+                    raise _NoGreedyPath
                 if mv.same_component(op.start, op.goal) is None:  # not known in advance: find out
                     cause = _diagnose(cm, op, mv, kmax)
                     if cause.cause == "unreachable":
@@ -361,7 +539,7 @@ def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, 
                 raise PlannerStalled(f"{op.op_id}: greedy rule (7) made no progress towards {op.goal} for "
                                      f"{since} steps (stuck near cell {x} at step {k}); use the exact planner",
                                      steps=since, cell=x, step=k)
-    return Plan(op.op_id, np.array(cells, dtype=np.int64), cost, "greedy")
+    return cells, cost
 
 
 # -- exact (6) -----------------------------------------------------------------------------------
@@ -369,26 +547,31 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     """Plan ``op`` by the exact minimum of (6) over the time-expanded graph. Raises :class:`InfeasiblePlan`."""
     pp = pp or PlannerParams()
     _check(cm, op)
-    mv = _mv or _Moves(cm, pp)
+    mv = _mv or _moves_for(cm, pp)
     _check_reachable(op, mv)
     g = cm.airspace.grid
     nx, ny = g.nx, g.ny
-    att = attraction((nx, ny), op.goal, cm.params.k_att)
+    dist, att = _attraction_view(mv, cm, op.goal)
     kmax = _kmax(cm, op, pp)
     start_cost = float(att[op.start] + cm.c_rep[op.t0][op.start])
     if op.start == op.goal:
         return Plan(op.op_id, np.array([[op.t0, *op.start]], dtype=np.int64), start_cost, "exact")
 
+    # On a small static map the whole-grid DP over the free cells stops about as early without
+    # the upper bounds (measured on fig2: 957 vs 967 steps for 100 operations), and their greedy
+    # run and breadth-first search would cost more than they save.
+    small = mv.static and nx * ny <= _WHOLE_GRID_CELLS
     # Upper bound from the greedy path, when it exists (it is feasible for (6) too).
-    try:
-        ub = plan_greedy(cm, op, pp, _mv=mv).cost
-    except PlanningError:
-        ub = math.inf
+    ub = math.inf
+    if not small:
+        try:
+            ub = _greedy(cm, op, pp, mv, att, kmax, diagnose=False)[1]
+        except (_NoGreedyPath, PlanningError):
+            pass
     # Admissible lower bound of the cost still to come from each cell: at least n_more more
     # cells (the fewest moves to the goal), each costing c_min plus its attraction, which is at
     # least k_att · max(0, |x − x^g| − s·l) at the s-th of them.
-    dist = np.hypot(*np.meshgrid(np.arange(nx) - op.goal[0], np.arange(ny) - op.goal[1], indexing="ij"))
-    hops = mv.hops_to(op.goal)
+    hops = None if small else mv.hops_to(op.goal)
     if hops is None:
         n_more = np.ceil(dist / pp.l - 1e-12)
     else:
@@ -401,9 +584,16 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     lb = n * c_min + cm.params.k_att * (s_star * dist - pp.l * s_star * (s_star + 1) / 2)
     lb[~finite] = np.inf
     tol = 1e-9
+    if small:
+        return _exact_free_cells(cm, op, mv, att, lb, ub, start_cost, kmax, tol)
 
     r = mv.r
     off = mv.offsets
+    shifts = [(r - int(dx), r - int(dy)) for dx, dy in off.tolist()]  # V[y − o] in the padded table
+    n_off = len(shifts)
+    dest_pen = mv.dest_penalty()
+    plain = mv.plain
+    swept = [o for o in range(n_off) if o not in plain]
     V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
     V[op.start[0] + r, op.start[1] + r] = start_cost
     box = (op.start[0], op.start[0] + 1, op.start[1], op.start[1] + 1)
@@ -412,62 +602,196 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     history: list[tuple[int, int, NDArray[np.float64]]] = [(op.start[0], op.start[1],
                                                            np.array([[start_cost]]))]
     best, best_k = math.inf, -1
+    c_rep = cm.c_rep
+    # V[y − o] for every cell y and move o: windows[y][src_i[o], src_j[o]] (a view, no copy)
+    windows = np.lib.stride_tricks.sliding_window_view(V, (2 * r + 1, 2 * r + 1))
+    src_i, src_j = r - off[:, 0], r - off[:, 1]
     for k in range(op.t0 + 1, kmax + 1):
         i0, i1 = max(0, box[0] - r), min(nx, box[1] + r)
         j0, j1 = max(0, box[2] - r), min(ny, box[3] + r)
-        pen = mv.penalty(k)
-        vmin = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
-        tmp = np.empty_like(vmin)
-        for o in range(1, len(off)):
-            dx, dy = int(off[o, 0]), int(off[o, 1])
-            np.add(V[i0 - dx + r:i1 - dx + r, j0 - dy + r:j1 - dy + r], pen[o, i0:i1, j0:j1], out=tmp)
-            np.minimum(vmin, tmp, out=vmin)
-        vnew = vmin
+        h, w = i1 - i0, j1 - j0
+        if h * w <= _GATHER_CELLS:
+            # small window: every move's source in one gather from the sliding-window view of V,
+            # one addition, one reduction (numpy's per-call cost dominates at this size; min is
+            # exact, so the order of the moves does not matter)
+            gathered = windows[i0:i1, j0:j1, src_i, src_j]
+            gathered += mv.penalty_by_cell(k)[i0:i1, j0:j1]
+            vnew = gathered.min(axis=2)
+        else:
+            pen = mv.penalty(k)
+            if dest_pen is not None:
+                # static map: V is inf on red cells, so a plain move (no swept cell) is allowed
+                # wherever its source is finite and its destination free: one pass a move, and
+                # the destination's penalty once
+                a, b = shifts[0]
+                vnew = V[i0 + a:i1 + a, j0 + b:j1 + b].copy()
+                for o in plain[1:]:
+                    a, b = shifts[o]
+                    np.minimum(vnew, V[i0 + a:i1 + a, j0 + b:j1 + b], out=vnew)
+                vnew += dest_pen[i0:i1, j0:j1]
+                rest = swept
+            else:
+                vnew = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
+                rest = range(1, n_off)
+            tmp = np.empty_like(vnew)
+            for o in rest:
+                a, b = shifts[o]
+                np.add(V[i0 + a:i1 + a, j0 + b:j1 + b], pen[o, i0:i1, j0:j1], out=tmp)
+                np.minimum(vnew, tmp, out=vnew)
         vnew += att[i0:i1, j0:j1]
-        vnew += cm.c_rep[k, i0:i1, j0:j1]
+        vnew += c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
         vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
-        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0 and vnew[gi, gj] < best:
+        goal_in = 0 <= gi < h and 0 <= gj < w
+        if goal_in and vnew[gi, gj] < best:
             best, best_k = float(vnew[gi, gj]), k
         history.append((i0, j0, vnew))
         V[prev[0] + r:prev[1] + r, prev[2] + r:prev[3] + r] = np.inf
-        V[i0 + r:i1 + r, j0 + r:j1 + r] = vnew
+        win = V[i0 + r:i1 + r, j0 + r:j1 + r]
+        win[...] = vnew
         prev = (i0, i1, j0, j1)
-        if 0 <= gi < i1 - i0 and 0 <= gj < j1 - j0:
-            V[op.goal[0] + r, op.goal[1] + r] = np.inf  # a path through the goal only arrives later, dearer
-        live = np.isfinite(V[i0 + r:i1 + r, j0 + r:j1 + r])
-        if not live.any():
+        if goal_in:
+            win[gi, gj] = np.inf  # a path through the goal only arrives later, dearer
+        live = win < np.inf
+        rows = np.flatnonzero(live.any(axis=1))
+        if rows.size == 0:
             break
-        li = np.flatnonzero(live.any(axis=1))
-        lj = np.flatnonzero(live.any(axis=0))
-        box = (i0 + int(li[0]), i0 + int(li[-1]) + 1, j0 + int(lj[0]), j0 + int(lj[-1]) + 1)
+        cols = np.flatnonzero(live.any(axis=0))
+        box = (i0 + int(rows[0]), i0 + int(rows[-1]) + 1, j0 + int(cols[0]), j0 + int(cols[-1]) + 1)
     if best_k < 0:
         raise _diagnose(cm, op, mv, kmax)
 
-    def v_at(k: int, cell: tuple[int, int]) -> float:
-        i0, j0, win = history[k - op.t0]
-        a, b = cell[0] - i0, cell[1] - j0
-        return float(win[a, b]) if 0 <= a < win.shape[0] and 0 <= b < win.shape[1] else math.inf
-
-    # Backtrack from the goal at best_k: the predecessor is an allowed source of least V_{k-1}.
+    # Backtrack from the goal at best_k: the predecessor is an allowed source of least V_{k-1}
+    # (ties: the first offset, as min over (value, offset) would take).
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
+    off_list = off.tolist()
     for k in range(best_k, op.t0, -1):
-        allowed = mv.at(k)
-        cand = []
-        for o, (dx, dy) in enumerate(off.tolist()):
-            y = (x[0] - dx, x[1] - dy)
-            if 0 <= y[0] < nx and 0 <= y[1] < ny and allowed[o, x[0], x[1]]:
-                cand.append((v_at(k - 1, y), o, y))
-        value, _, x = min(cand)
-        if not math.isfinite(value):
+        i0, j0, win = history[k - 1 - op.t0]
+        h, w = win.shape
+        allowed = mv.at(k)[:, x[0], x[1]].tolist()
+        # plain Python: 13 scalar look-ups cost less than the numpy calls that would vectorise them
+        value, o = math.inf, -1
+        for n, (dx, dy) in enumerate(off_list):
+            a, b = x[0] - dx - i0, x[1] - dy - j0
+            if allowed[n] and 0 <= a < h and 0 <= b < w:
+                v = float(win[a, b])
+                if v < value:
+                    value, o = v, n
+        if o < 0:
             raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
+        x = (x[0] - off_list[o][0], x[1] - off_list[o][1])
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:
         raise PlanningError(f"{op.op_id}: internal error: backtracking ended at {path[0]} instead of the start")
     return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+def _exact_free_cells(cm: CostMap, op: Operation, mv: _Moves, att: NDArray[np.float64], lb: NDArray[np.float64],
+                      ub: float, start_cost: float, kmax: int, tol: float) -> Plan:
+    """:func:`plan_exact`'s DP on a small static map: V over the free cells only, every move's
+    source gathered through the map's neighbour table (a disallowed move points at an inf
+    sentinel), no window to follow. Same recursion, bounds and tie rule as the windowed DP."""
+    free_i, free_j, pos, nbr = mv.free_cells()
+    n_free = free_i.size
+    att_f = att[free_i, free_j]
+    lb_f = lb[free_i, free_j]
+    goal = int(pos[op.goal])
+    V = np.full(n_free + 1, np.inf)  # [n_free] is the sentinel
+    V[pos[op.start]] = start_cost
+    history = [V.copy()]
+    best, best_k = math.inf, -1
+    c_rep = cm.c_rep
+    for k in range(op.t0 + 1, kmax + 1):
+        vnew = np.empty(n_free + 1)
+        body = vnew[:n_free]
+        np.min(V[nbr], axis=0, out=body)
+        body += att_f
+        body += c_rep[k][free_i, free_j]
+        body[body + lb_f > min(best, ub) * (1 + tol) + tol] = np.inf
+        vnew[n_free] = np.inf
+        if vnew[goal] < best:
+            best, best_k = float(vnew[goal]), k
+        history.append(vnew)
+        V = vnew.copy()
+        V[goal] = np.inf  # a path through the goal only arrives later, dearer
+        if not V.min() < np.inf:
+            break
+    if best_k < 0:
+        raise _diagnose(cm, op, mv, kmax)
+    off = mv.offsets.tolist()
+    path = [(best_k, op.goal[0], op.goal[1])]
+    x = op.goal
+    for k in range(best_k, op.t0, -1):
+        o = int(np.argmin(history[k - 1 - op.t0][nbr[:, pos[x]]]))  # the first of equal values
+        x = (x[0] - off[o][0], x[1] - off[o][1])
+        path.append((k - 1, x[0], x[1]))
+    path.reverse()
+    if (path[0][1], path[0][2]) != op.start:
+        raise PlanningError(f"{op.op_id}: internal error: backtracking ended at {path[0]} instead of the start")
+    return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+def plan_exact_reference(cm: CostMap, op: Operation, pp: PlannerParams | None = None) -> Plan:
+    """(6) by the plain dynamic programme: every move relaxed over the whole grid at every step,
+    no bound, no window, no greedy path. The reference that :func:`plan_exact`'s pruning must
+    agree with (tests and ``bench/plan_throughput.py``); not a planner of the ground station.
+
+    It stops when every ``V_k`` is at least the best arrival so far: every C > 0, so no later
+    arrival can be cheaper. Ties between predecessors go to the first offset, as in
+    :func:`plan_exact`.
+    """
+    pp = pp or PlannerParams()
+    _check(cm, op)
+    mv = _moves_for(cm, pp)
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    att = attraction((nx, ny), op.goal, cm.params.k_att)
+    kmax = _kmax(cm, op, pp)
+    r, off = mv.r, mv.offsets
+    V = np.full((nx + 2 * r, ny + 2 * r), np.inf)
+    inner = V[r:r + nx, r:r + ny]
+    inner[op.start] = float(att[op.start] + cm.c_rep[op.t0][op.start])
+    tables = [inner.copy()]
+    best, best_k = (float(inner[op.start]), op.t0) if op.start == op.goal else (math.inf, -1)
+    for k in range(op.t0 + 1, kmax + 1):
+        if best_k >= 0 and inner.min() >= best:
+            break
+        pen = mv.penalty(k)
+        vnew = np.full((nx, ny), np.inf)
+        for o, (dx, dy) in enumerate(off.tolist()):
+            np.minimum(vnew, V[r - dx:r - dx + nx, r - dy:r - dy + ny] + pen[o], out=vnew)
+        vnew += att
+        vnew += cm.c_rep[k]
+        tables.append(vnew)
+        if vnew[op.goal] < best:
+            best, best_k = float(vnew[op.goal]), k
+        inner[...] = vnew
+        if not np.isfinite(vnew).any():
+            break
+    if best_k < 0:
+        raise _diagnose(cm, op, mv, kmax)
+    path = [(best_k, op.goal[0], op.goal[1])]
+    x = op.goal
+    for k in range(best_k, op.t0, -1):
+        allowed = mv.at(k)
+        cand = [(float(tables[k - 1 - op.t0][x[0] - dx, x[1] - dy]), o)
+                for o, (dx, dy) in enumerate(off.tolist())
+                if 0 <= x[0] - dx < nx and 0 <= x[1] - dy < ny and allowed[o, x[0], x[1]]]
+        _, o = min(cand)
+        x = (x[0] - int(off[o, 0]), x[1] - int(off[o, 1]))
+        path.append((k - 1, x[0], x[1]))
+    path.reverse()
+    return Plan(op.op_id, np.array(path, dtype=np.int64), best, "exact")
+
+
+#: Windows of at most this many cells relax all moves in one gather (fewer numpy calls); larger
+#: ones move by move (less memory traffic). Measured on the Berlin and fig2 grids.
+_GATHER_CELLS = 1000
+#: Static grids of at most this many cells run :func:`_exact_free_cells`: following the live
+#: cells' bounding box and computing the upper bounds cost more than they save there (fig2's 30 × 30).
+_WHOLE_GRID_CELLS = 1600
 
 
 PLANNERS: dict[str, Callable[..., Plan]] = {"exact": plan_exact, "greedy": plan_greedy}
@@ -498,7 +822,7 @@ def plan_sequence(cm: CostMap, ops: Iterable[Operation], *, planner: str = "exac
     pp = pp or PlannerParams()
     first = _planner(planner)
     second = None if fallback is None else _planner(fallback)
-    mv = _Moves(cm, pp)
+    mv = _moves_for(cm, pp)
     out: list[Plan | PlanFailure] = []
     for op in ops:
         result: Plan | PlanFailure
