@@ -27,8 +27,9 @@ STEP_TOLERANCE_S = 1e-9  # "at or after t_j" tolerates this much float error in 
 
 @dataclass(frozen=True, slots=True)
 class StepCheck:
-    """One checked plan step: ``row`` of the plan, the cell the vehicle was in, inside or not, and its
-    margin to the reserved cell's edge in metres (negative: outside)."""
+    """One checked plan step: ``row`` of the plan and its ``step``, the ``cell`` the vehicle was in,
+    ``in_cell`` (the reserved one or not), and ``margin_m``, its distance inside the reserved cell's
+    edge in metres (negative: outside)."""
 
     row: int
     step: int

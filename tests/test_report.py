@@ -258,7 +258,7 @@ def test_city_report_has_ten_operations_in_its_figures(tmp_path) -> None:
 
 def test_docstring_examples() -> None:
     result = doctest.testmod(utm_gcs.report)
-    assert result.attempted >= 2 and result.failed == 0
+    assert result.attempted >= 1 and result.failed == 0  # flown_cells' examples live in mission.conformance
 
 
 def test_tracks_and_zeta_given_as_lists_of_tuples_like_the_executor_reports(tmp_path) -> None:

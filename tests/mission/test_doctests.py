@@ -9,7 +9,8 @@ import inspect
 
 import pytest
 
-MODULES = ["mission.bezier", "mission.trajectory", "mission.timecritical", "mission.fleet_model", "mission.datasets"]
+MODULES = ["mission.bezier", "mission.trajectory", "mission.timecritical", "mission.fleet_model", "mission.datasets",
+           "mission.conformance"]
 
 
 @pytest.mark.parametrize("name", MODULES)
