@@ -57,6 +57,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self.geo = geo
         self.config = config or VehicleConfig()
         self.params = ParamStore(self.config.naming)
+        self._speeds: tuple[int, tuple[float, ...]] | None = None  # (params.version, speeds())
         self.params.set_internal("SYSID_THISMAV", self.sysid)
         self.unix_epoch_s = self.config.unix_epoch_s
         self.outbox: list[Any] = []
@@ -121,12 +122,18 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         return MissionItem.at(16, float(lat), float(lon), float(alt), frame=0)
 
     def speeds(self) -> tuple[float, float, float, float, float, float, float]:
-        """(speed_xy, up, dn m/s; accel_xy, accel_z m/s²; jerk m/s³; radius m) from WPNAV_*."""
+        """(speed_xy, up, dn m/s; accel_xy, accel_z m/s²; jerk m/s³; radius m) from WPNAV_*
+        (cached until a parameter changes: GUIDED asks on every physics step)."""
+        cached = self._speeds
+        if cached is not None and cached[0] == self.params.version:
+            return cached[1]
         p = self._p
         acc = p("WPNAV_ACCEL") / 100.0 if p("WPNAV_ACCEL") > 0 else 2.5
         jerk = p("WPNAV_JERK") if p("WPNAV_JERK") > 0 else acc
-        return (max(p("WPNAV_SPEED"), 10.0) / 100.0, p("WPNAV_SPEED_UP") / 100.0, abs(p("WPNAV_SPEED_DN")) / 100.0,
-                acc, p("WPNAV_ACCEL_Z") / 100.0, jerk, max(p("WPNAV_RADIUS"), 5.0) / 100.0)
+        out = (max(p("WPNAV_SPEED"), 10.0) / 100.0, p("WPNAV_SPEED_UP") / 100.0, abs(p("WPNAV_SPEED_DN")) / 100.0,
+               acc, p("WPNAV_ACCEL_Z") / 100.0, jerk, max(p("WPNAV_RADIUS"), 5.0) / 100.0)
+        self._speeds = (self.params.version, out)
+        return out
 
     def _apply_params(self) -> None:
         self.fleet.angle_max_rad[self.index] = math.radians(self._p("ANGLE_MAX") / 100.0)

@@ -88,6 +88,7 @@ class ParamStore:
         self._by_exposed = {self.exposed_name(spec): spec for spec in self._specs}
         self._order = list(self._by_exposed)
         self.changed: list[str] = []  # classic names set since the autopilot last looked
+        self.version = 0  # bumped by every change: values derived from parameters can be cached on it
 
     def exposed_name(self, spec: ParamSpec) -> str:
         return spec.new_name if self.naming == "2026" and spec.new_name else spec.name
@@ -97,6 +98,7 @@ class ParamStore:
 
     def set_internal(self, name: str, value: float) -> None:
         self._values[name] = float(value)
+        self.version += 1
 
     def __contains__(self, exposed: object) -> bool:
         return exposed in self._by_exposed
@@ -135,6 +137,7 @@ class ParamStore:
             value = float(int(value))  # ArduPilot casts to the integer storage type
         self._values[spec.name] = value
         self.changed.append(spec.name)
+        self.version += 1
         return True
 
     def __iter__(self) -> Iterator[str]:
