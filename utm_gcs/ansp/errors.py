@@ -6,7 +6,7 @@ Every class also inherits the matching builtin and carries structured fields.
 from __future__ import annotations
 
 __all__ = ["AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "StoreError",
-           "PlanRejected", "BusTimeout", "BusClosed"]
+           "PlanRejected", "BusTimeout", "BusClosed", "BusRefused"]
 
 
 class AnspError(Exception):
@@ -66,3 +66,8 @@ class BusTimeout(AnspError, TimeoutError):
 
 class BusClosed(AnspError, ConnectionError):
     """The transport was closed or lost its connection while a caller was waiting on it."""
+
+
+class BusRefused(BusClosed, PermissionError):
+    """The broker refused the connection (bad user name or password, not authorised): trying
+    again with the same credentials cannot help, so callers stop instead of reconnecting."""

@@ -44,15 +44,30 @@ class AnspService:
 
     def receive(self, sender: str, data: bytes) -> Outcome:
         """:meth:`Ansp.receive` of ``data`` from ``sender``, with the resulting events committed to disk first."""
-        return self._commit(self.ansp.receive(sender, data))
+        return self._commit_now(self.decide(sender, data))
 
     def update_zones(self, boxes: tuple[ZoneBox, ...]) -> Outcome:
         """:meth:`Ansp.update_zones` of ``boxes``, committed."""
-        return self._commit(self.ansp.update_zones(boxes))
+        return self._commit_now(self.ansp.update_zones(boxes))
 
     def expire(self, now_step: int) -> Outcome:
         """:meth:`Ansp.expire` at ``now_step``, committed."""
-        return self._commit(self.ansp.expire(now_step))
+        return self._commit_now(self.ansp.expire(now_step))
+
+    def decide(self, sender: str, data: bytes) -> Outcome:
+        """:meth:`Ansp.receive` without committing: the caller must :meth:`commit` the events
+        before it sends any reply (the pipelined runner commits many decisions at once)."""
+        if self._broken:
+            raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
+        return self.ansp.receive(sender, data)
+
+    def snapshot_due(self) -> tuple[int, bytes] | None:
+        """``(seq, snapshot)`` when the store is due a snapshot of the state now (then pass it to
+        :meth:`commit` with the events up to ``seq``), else None."""
+        if self.seq - self._last_snapshot < self.snapshot_every:
+            return None
+        self._last_snapshot = self.seq
+        return self.seq, self.snapshot()
 
     def snapshot(self) -> bytes:
         return self.ansp.ledger.snapshot()
@@ -61,15 +76,18 @@ class AnspService:
         """At most ``limit`` events after ``since``, from the store."""
         return list(self.store.events(after=since, limit=limit))
 
-    def _commit(self, out: Outcome) -> Outcome:
+    def commit(self, events: list[Event], snapshot: tuple[int, bytes] | None = None) -> None:
+        """Make ``events`` (consecutive seqs, then the optional ``(seq, snapshot)``) durable in one
+        transaction: one fsync for a whole batch of decisions. Raises :class:`StoreError`, after
+        which every later call refuses (the memory is ahead of the disk: restart from the disk)."""
         if self._broken:
             raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
         try:
-            self.store.append(out.events)
+            self.store.append(events, snapshot=snapshot)
         except StoreError:
-            self._broken = True  # nothing of `out` was acknowledged; a restart replays the disk
+            self._broken = True  # nothing of these events was acknowledged; a restart replays the disk
             raise
-        if self.seq - self._last_snapshot >= self.snapshot_every:
-            self.store.put_snapshot(self.seq, self.snapshot())
-            self._last_snapshot = self.seq
+
+    def _commit_now(self, out: Outcome) -> Outcome:
+        self.commit(out.events, self.snapshot_due())
         return out

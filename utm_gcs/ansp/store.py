@@ -72,16 +72,20 @@ class EventStore:
             self._db.close()
             self._db = None  # type: ignore[assignment]
 
-    def append(self, events: list[Event]) -> None:
-        """Commit ``events`` (consecutive seqs) in one durable transaction."""
-        if not events:
+    def append(self, events: list[Event], *, snapshot: tuple[int, bytes] | None = None) -> None:
+        """Commit ``events`` (consecutive seqs) and the optional ``(seq, snapshot)`` in one durable
+        transaction (one fsync)."""
+        if not events and snapshot is None:
             return
+        what = f"events {events[0].seq}..{events[-1].seq}" if events else f"the snapshot at seq {snapshot[0]}"
         try:
             with self._conn:
                 self._conn.execute("BEGIN IMMEDIATE")
                 self._conn.executemany("INSERT INTO events VALUES (?, ?)", [(e.seq, encode(e)) for e in events])
+                if snapshot is not None:
+                    self._put_snapshot(*snapshot)
         except sqlite3.Error as exc:
-            raise StoreError(f"cannot append events {events[0].seq}..{events[-1].seq}: {exc}") from exc
+            raise StoreError(f"cannot append {what} to {self.path}: {exc}") from exc
 
     def last_seq(self) -> int:
         return int(self._conn.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0])
@@ -103,13 +107,11 @@ class EventStore:
 
     def put_snapshot(self, seq: int, data: bytes) -> None:
         """Keep the snapshot ``data`` taken at ``seq`` (and drop older ones)."""
-        try:
-            with self._conn:
-                self._conn.execute("BEGIN IMMEDIATE")
-                self._conn.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?)", (seq, data))
-                self._conn.execute("DELETE FROM snapshots WHERE seq < ?", (seq,))
-        except sqlite3.Error as exc:
-            raise StoreError(f"cannot store the snapshot at seq {seq}: {exc}") from exc
+        self.append([], snapshot=(seq, data))
+
+    def _put_snapshot(self, seq: int, data: bytes) -> None:
+        self._conn.execute("INSERT OR REPLACE INTO snapshots VALUES (?, ?)", (seq, data))
+        self._conn.execute("DELETE FROM snapshots WHERE seq < ?", (seq,))
 
     def latest_snapshot(self) -> tuple[int, bytes] | None:
         row = self._conn.execute("SELECT seq, body FROM snapshots ORDER BY seq DESC LIMIT 1").fetchone()

@@ -11,6 +11,7 @@ apply the same ACL rule as the broker.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import AsyncIterator, Callable
 from typing import Protocol
 
@@ -21,11 +22,23 @@ __all__ = ["Transport", "InProcessBroker", "InProcessTransport", "with_timeout"]
 
 
 async def with_timeout(aw, timeout: float | None, what: str):
-    """Await ``aw``; past ``timeout`` seconds raise :class:`BusTimeout` naming ``what``."""
+    """Await ``aw``; past ``timeout`` seconds raise :class:`BusTimeout` naming ``what``.
+
+    Only this deadline is relabelled: a :class:`BusTimeout` (or any other error) raised inside
+    ``aw`` propagates as it is, so an inner publish timeout is not mistaken for the caller's.
+    """
+    task = asyncio.ensure_future(aw)
     try:
-        return await asyncio.wait_for(aw, timeout)
-    except asyncio.TimeoutError:
-        raise BusTimeout(f"{what} did not finish within {timeout} s") from None
+        done, _ = await asyncio.wait({task}, timeout=timeout)
+    except BaseException:
+        task.cancel()
+        raise
+    if not done:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await task
+        raise BusTimeout(f"{what} did not finish within {timeout} s")
+    return task.result()
 
 
 class Transport(Protocol):
@@ -48,8 +61,9 @@ class Transport(Protocol):
     async def subscribe(self, *topics: str, timeout: float | None = 10.0) -> None:
         """Add the filters ``topics`` within ``timeout``."""
 
-    def messages(self) -> AsyncIterator[tuple[str, bytes]]:
-        """``(topic, payload)`` as they arrive; raises :class:`BusClosed` when the link is lost."""
+    def messages(self, *, with_retain: bool = False) -> AsyncIterator[tuple]:
+        """``(topic, payload)`` as they arrive (``(topic, payload, retained)`` with ``with_retain``:
+        whether the broker delivered a retained copy); raises :class:`BusClosed` when the link is lost."""
 
 
 class InProcessBroker:
@@ -87,7 +101,7 @@ class InProcessBroker:
             self.retained[topic] = payload
         for c in list(self._clients):
             if any(topic_matches(p, topic) for p in c._subs):
-                c._queue.put_nowait((topic, payload))
+                c._queue.put_nowait((topic, payload, False))
 
 
 class InProcessTransport:
@@ -97,7 +111,7 @@ class InProcessTransport:
         self.broker = broker
         self.user = user
         self._subs: list[str] = []
-        self._queue: asyncio.Queue[tuple[str, bytes] | None] = asyncio.Queue()
+        self._queue: asyncio.Queue[tuple[str, bytes, bool] | None] = asyncio.Queue()
         self._open = False
 
     async def __aenter__(self) -> "InProcessTransport":
@@ -134,11 +148,11 @@ class InProcessTransport:
                 self._subs.append(t)
                 for rt, payload in self.broker.retained.items():
                     if topic_matches(t, rt):
-                        self._queue.put_nowait((rt, payload))
+                        self._queue.put_nowait((rt, payload, True))
 
-    async def messages(self) -> AsyncIterator[tuple[str, bytes]]:
+    async def messages(self, *, with_retain: bool = False) -> AsyncIterator[tuple]:
         while True:
             item = await self._queue.get()
             if item is None:
                 raise BusClosed("in-process connection lost")
-            yield item
+            yield item if with_retain else item[:2]

@@ -12,8 +12,12 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
 
 import aiomqtt
+from aiomqtt.exceptions import MqttConnectError
 
-from utm_gcs.ansp.errors import BusClosed, BusTimeout
+from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout
+
+# CONNACK codes that say "these credentials will never do": MQTT 3.1.1 (4, 5) and 5 (134, 135)
+_REFUSED = frozenset({4, 5, 134, 135})
 
 __all__ = ["MqttSettings", "MqttTransport"]
 
@@ -56,6 +60,11 @@ class MqttTransport:
     async def __aenter__(self) -> "MqttTransport":
         try:
             await self._client.__aenter__()
+        except MqttConnectError as exc:
+            where = f"mqtt://{self.settings.host}:{self.settings.port}"
+            if getattr(exc.rc, "value", exc.rc) in _REFUSED:
+                raise BusRefused(f"the broker {where} refused user {self.settings.username!r}: {exc}") from exc
+            raise BusClosed(f"cannot connect to {where}: {exc}") from exc
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"cannot connect to mqtt://{self.settings.host}:{self.settings.port}: {exc}") from exc
         return self
@@ -83,11 +92,12 @@ class MqttTransport:
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"subscribe to {topics} failed: {exc}") from exc
 
-    async def messages(self) -> AsyncIterator[tuple[str, bytes]]:
+    async def messages(self, *, with_retain: bool = False) -> AsyncIterator[tuple]:
+        """``(topic, payload)`` as they arrive, or ``(topic, payload, retained)`` ``with_retain``."""
         try:
             async for m in self._client.messages:
                 payload = m.payload if isinstance(m.payload, (bytes, bytearray)) else str(m.payload).encode()
-                yield m.topic.value, bytes(payload)
+                yield (m.topic.value, bytes(payload), bool(m.retain)) if with_retain else (m.topic.value, bytes(payload))
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"MQTT connection lost: {exc}") from exc
         raise BusClosed("MQTT message stream ended")

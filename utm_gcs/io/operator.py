@@ -22,7 +22,7 @@ from contextlib import AbstractAsyncContextManager
 from mission.params import PlannerParams
 from mission.planners import Operation, Plan, plan_operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import BusClosed, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
+from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
 from utm_gcs.ansp.ledger import snapshot_seq
 from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, PlanRequest, Rejected, Released,
                                    ReleaseRequest, Reply, SyncRequest, decode_reply, encode)
@@ -89,6 +89,7 @@ class OperatorClient:
         self._task: asyncio.Task[None] | None = None
         self._failure: BaseException | None = None
         self._sync_sent_for = -1
+        self._abandoned: set[str] = set()  # ops whose plan() gave up while a request was out
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def __aenter__(self) -> "OperatorClient":
@@ -128,13 +129,31 @@ class OperatorClient:
         :class:`PlanRejected` when the ANSP refuses it (or it stayed stale ``max_retries``
         times), :class:`BusTimeout` past ``timeout``.
         """
-        return await with_timeout(self._plan(Operation(op_id or f"{self.name}-{next(self._ids)}", t0, start, goal)),
-                                  timeout, f"{self.name}: plan")
+        op = Operation(op_id or f"{self.name}-{next(self._ids)}", t0, start, goal)
+        try:
+            return await with_timeout(self._plan(op), timeout, f"{self.name}: plan {op.op_id}")
+        except BusTimeout:
+            # The ANSP may still accept a request we sent: once our replica shows it as ours, we
+            # release it (reason aborted) rather than leave a reservation nobody flies.
+            self._abandoned.add(op.op_id)
+            await self._release_abandoned()
+            raise
+
+    def _resumed(self, op_id: str) -> Plan | None:
+        """Our own live operation ``op_id`` as the replica holds it (accepted before a restart)."""
+        rec = self.replica.ledger.ops.get(op_id)
+        if rec is None or rec.owner != self.name:
+            return None
+        # the cost (6) it had on the map it was planned on is not known here
+        return Plan(op_id, rec.cells.copy(), float("nan"), "resumed")
 
     async def _plan(self, op: Operation) -> Plan:
         need = 0
         for attempt in range(1, self.max_retries + 2):
             await self._catch_up(need)
+            resumed = self._resumed(op.op_id)
+            if resumed is not None:
+                return resumed
             plan = plan_operation(self.replica.ledger.costmap, op, self.planner, self.pp)
             reply = await self._request(PlanRequest(self._req_id(), op.op_id, self.replica.seq, plan.cells))
             if isinstance(reply, Accepted):
@@ -144,6 +163,11 @@ class OperatorClient:
                 self.stale_rejections += 1
                 need = reply.seq
                 continue
+            if isinstance(reply, Rejected) and reply.reason == "duplicate-op":
+                await self._catch_up(reply.seq)  # ours after all (accepted before a restart)?
+                resumed = self._resumed(op.op_id)
+                if resumed is not None:
+                    return resumed
             raise _rejection(reply, op.op_id, attempt)
         raise PlanRejected(f"{op.op_id}: still stale after {self.max_retries} replans", reason="stale",
                            attempts=self.max_retries + 1)
@@ -175,7 +199,9 @@ class OperatorClient:
             while True:
                 await self._connected.wait()
                 if self._bus is not None:
-                    with contextlib.suppress(BusClosed):  # re-sent after the reconnect
+                    # a lost link re-sends after the reconnect, a slow PUBACK on the next nudge:
+                    # neither ends the request (only the caller's deadline does)
+                    with contextlib.suppress(BusClosed, BusTimeout):
                         await self._bus.publish(self.topics.requests(self.name), payload)
                 try:
                     # shield: a slow answer must not cancel the future we keep waiting on
@@ -215,9 +241,9 @@ class OperatorClient:
                         await bus.publish(self.topics.requests(self.name), payload)
                     async for topic, payload in bus.messages():
                         await self._dispatch(bus, topic, payload)
-            except (BusClosed, BusTimeout, OSError) as exc:
-                log.info("%s: bus connection lost (%s); reconnecting", self.name, exc)
-            except (LedgerError, StoreError) as exc:  # a replica that cannot follow the log must not plan
+            except (LedgerError, StoreError, BusRefused) as exc:
+                # a replica that cannot follow the log must not plan; a broker that refuses our
+                # credentials will refuse them again. Both before OSError: StoreError is one.
                 self._failure = exc
                 async with self._changed:
                     self._changed.notify_all()
@@ -225,6 +251,8 @@ class OperatorClient:
                     if not fut.done():
                         fut.set_exception(exc)
                 raise
+            except (BusClosed, BusTimeout, OSError) as exc:
+                log.info("%s: bus connection lost (%s); reconnecting", self.name, exc)
             finally:
                 self._connected.clear()
                 if self._failure is None:
@@ -296,6 +324,21 @@ class OperatorClient:
         if rep.seq != before:
             async with self._changed:
                 self._changed.notify_all()
+            if self._abandoned:
+                await self._release_abandoned()
+
+    async def _release_abandoned(self) -> None:
+        """Send a release (aborted) for each abandoned operation the replica shows as ours."""
+        for op_id in [op for op in self._abandoned if self._resumed(op) is not None]:
+            if self._bus is None:
+                return  # after the reconnect's sync the replica changes again and we come back here
+            log.warning("%s: releasing %s, accepted after its plan() gave up", self.name, op_id)
+            try:
+                await self._bus.publish(self.topics.requests(self.name),
+                                        encode(ReleaseRequest(self._req_id(), op_id, "aborted")))
+            except (BusClosed, BusTimeout):
+                return
+            self._abandoned.discard(op_id)
 
 
 def _rejection(reply: Reply, op_id: str, attempts: int) -> PlanRejected:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import secrets
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -16,7 +17,7 @@ from mission.errors import PlanningError
 from mission.metrics import airspace_metrics
 from mission.planners import Operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import AnspError
+from utm_gcs.ansp.errors import AnspError, BusTimeout
 from utm_gcs.ansp.ledger import checksum, fingerprint
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.ansp.service import AnspService
@@ -37,7 +38,9 @@ def mqtt_connector(settings: MqttSettings, password: str | None) -> Connect:
     def for_user(user: str):
         s = MqttSettings(settings.host, settings.port, user, password if password is not None else settings.password,
                          settings.keepalive_s)
-        return lambda: MqttTransport(s, client_id=f"utm-{user}")
+        # An unguessable client id per connection: the broker drops an older connection with the
+        # same id, so a predictable one (utm-ansp) would let any operator kick the ANSP off.
+        return lambda: MqttTransport(s, client_id=f"utm-{user}-{secrets.token_hex(8)}")
     return for_user
 
 
@@ -53,14 +56,16 @@ async def _until_signalled() -> None:
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None, plan_clock: Callable[[], float] | None = None,
-                     expire_every_s: float = 5.0) -> int:
+                     expire_every_s: float = 5.0, ready_timeout_s: float = 30.0) -> int:
     """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, machine ``config``) as
     ``user`` on the bus of ``connect(user)`` until SIGINT/SIGTERM (or until ``stop()`` returns).
 
     Prints a ready line and, at the end, a JSON line of traffic counters to ``out``; refreshes the
     retained snapshot every ``snapshot_every`` events. With ``plan_clock`` (plan-clock seconds now),
     operations that ended are released as ``expired`` every ``expire_every_s`` seconds. Returns the
-    last seq.
+    last seq. Raises the runner's error (:class:`~utm_gcs.ansp.errors.StoreError`,
+    :class:`~utm_gcs.ansp.errors.BusRefused`) as soon as it stops, and
+    :class:`~utm_gcs.ansp.errors.BusTimeout` when not connected within ``ready_timeout_s``.
     """
     with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
         service = AnspService(scenario, store, config)
@@ -69,10 +74,13 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
         if plan_clock is not None:
             tasks.append(asyncio.create_task(runner.expire_loop(plan_clock, every_s=expire_every_s)))
         try:
-            await asyncio.wait_for(runner.ready.wait(), 30)
+            # the runner's own failure (a dead store, refused credentials) ends the service at
+            # once, with that error: never a process that is up but no longer answers
+            await _first(tasks, runner.ready.wait(), ready_timeout_s, f"the ANSP did not connect to the bus within "
+                         f"{ready_timeout_s:g} s")
             if out is not None:
                 print(f"ansp ready airspace={airspace} seq={service.seq}", file=out, flush=True)
-            await (stop() if stop is not None else _until_signalled())
+            await _first(tasks, stop() if stop is not None else _until_signalled())
         finally:
             for task in tasks:
                 task.cancel()
@@ -83,6 +91,24 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                               "bytes_out": runner.bytes_out, "errors": runner.errors,
                               "connections": runner.connections}), file=out, flush=True)
         return service.seq
+
+
+async def _first(tasks: list[asyncio.Task], aw, timeout: float | None = None, what: str = "") -> None:
+    """Await ``aw`` unless one of ``tasks`` ends first: then raise its error (a service task that
+    returns has stopped too). Past ``timeout`` seconds raise :class:`BusTimeout` saying ``what``."""
+    waiting = asyncio.ensure_future(aw)
+    try:
+        done, _ = await asyncio.wait({waiting, *tasks}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        if not waiting.done():
+            waiting.cancel()
+    for task in tasks:
+        if task in done:
+            task.result()
+            raise AnspError(f"the ANSP task {task.get_name()} stopped")
+    if waiting not in done:
+        raise BusTimeout(what)
+    waiting.result()
 
 
 @dataclass
