@@ -125,7 +125,8 @@ class Airspace:
         self.rho = np.broadcast_to(np.asarray(rho), grid.shape)
         self.zones = self._full_zones(zones)
         self.q = capacity(self.zones, self.rho, self.q_max)
-        # int16 holds up to 32767 operations in one (t, x): far beyond any capacity.
+        # int16 holds up to 32767 operations in one (t, x): far beyond any capacity; adding past
+        # it raises instead of wrapping (the ANSP's max_demand refuses such plans long before).
         self.d = np.zeros(grid.shape, dtype=np.int16)
         self.static_zones = bool(np.all(self.zones == self.zones[:1]))
 
@@ -169,6 +170,8 @@ class Airspace:
         flat = self.d.reshape(-1)
         if sign < 0 and np.any(flat[idx] < 1):
             raise GridError("cannot subtract a plan whose cells have no demand")
+        if sign > 0 and np.any(flat[idx] >= np.iinfo(flat.dtype).max):
+            raise GridError(f"demand of a (t, x) would exceed {np.iinfo(flat.dtype).max}, what {flat.dtype} d holds")
         flat[idx] += sign
         return idx
 

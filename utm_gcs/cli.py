@@ -19,7 +19,14 @@ __all__ = ["Environment", "ExitStatus", "main", "run"]
 
 
 class ExitStatus(enum.IntEnum):
-    """Process exit codes of ``utm-gcs``."""
+    """Process exit codes of ``utm-gcs``.
+
+    ``ERROR`` (1): the run failed: a store that cannot be opened, read or written, a broker that
+    refuses the credentials or cannot be reached, no ANSP answering, a replica that cannot follow
+    the ANSP. ``USAGE`` (2): bad options. ``BAD_INPUT`` (3): an input file is missing, unreadable
+    or invalid (scenario, password file). ``INFEASIBLE`` (4): some operation could not be
+    planned or was refused. ``INTERRUPTED`` (130): Ctrl-C.
+    """
 
     SUCCESS = 0
     ERROR = 1
@@ -43,6 +50,10 @@ class Environment:
 
 class UsageError(Exception):
     """Bad command-line usage (argparse's own errors are routed here)."""
+
+
+class BadInput(Exception):
+    """An input file the user named is unusable (the message says which and why)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -335,12 +346,22 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 def _mqtt(args: argparse.Namespace):
     from utm_gcs.io.mqtt import MqttSettings
     from utm_gcs.io.serve import mqtt_connector
+    from utm_gcs.io.topics import Topics
 
     try:
         settings = MqttSettings.from_url(args.mqtt)
     except ValueError as exc:
         raise UsageError(f"utm-gcs: --mqtt: {exc}") from None
-    password = args.password_file.read_text().splitlines()[0] if args.password_file else None
+    password = None
+    if args.password_file is not None:
+        lines = args.password_file.read_text().splitlines()
+        if not lines or not lines[0]:
+            raise BadInput(f"utm-gcs: --password-file {args.password_file}: the first line (the password) is empty")
+        password = lines[0]
+    try:
+        Topics(args.airspace)
+    except ValueError as exc:
+        raise UsageError(f"utm-gcs: --airspace: {exc}") from None
     return settings, mqtt_connector(settings, password)
 
 
@@ -375,7 +396,12 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
     sc = load_scenario(args.scenario)
     settings, connect = _mqtt(args)
     ops = frozenset(o for o in args.operators.split(",") if o) if args.operators else None
-    config = AnspConfig(operators=ops, sdsp=args.sdsp, checksum_every=args.checksum_every)
+    try:
+        config = AnspConfig(operators=ops, sdsp=args.sdsp, checksum_every=args.checksum_every)
+    except ValueError as exc:
+        raise UsageError(f"utm-gcs ansp: {exc}") from None
+    if args.snapshot_every < 1:
+        raise UsageError(f"utm-gcs ansp: --snapshot-every must be >= 1, got {args.snapshot_every}")
     import time
 
     offset = args.plan_clock_offset_s
@@ -462,12 +488,15 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     except PlanningError as exc:
         print(f"utm-gcs: planning failed: {exc}", file=env.stderr)
         return ExitStatus.INFEASIBLE
+    except BadInput as exc:
+        print(str(exc), file=env.stderr)
+        return ExitStatus.BAD_INPUT
+    except AnspError as exc:  # before OSError: StoreError and the bus errors are ones too
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
     except (MissionError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.BAD_INPUT
-    except AnspError as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
     except KeyboardInterrupt:
         print("utm-gcs: interrupted", file=env.stderr)
         return ExitStatus.INTERRUPTED

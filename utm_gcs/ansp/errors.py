@@ -5,7 +5,7 @@ Every class also inherits the matching builtin and carries structured fields.
 
 from __future__ import annotations
 
-__all__ = ["AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "StoreError",
+__all__ = ["AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "IncarnationChanged", "StoreError",
            "PlanRejected", "BusTimeout", "BusClosed", "BusRefused"]
 
 
@@ -44,6 +44,11 @@ class ReplicaDiverged(LedgerError):
     def __init__(self, message: str, *, seq: int) -> None:
         self.seq = seq
         super().__init__(message)
+
+
+class IncarnationChanged(ReplicaDiverged):
+    """The ANSP restarted on another event log (its store was emptied or replaced) than the one
+    this replica followed to ``seq``: the same seqs now mean other events."""
 
 
 class StoreError(AnspError, OSError):

@@ -6,8 +6,9 @@ Rules of this file
   apply the same events in the same order through it, so their int16 d and q (and hence κ,
   a pure function of them) are bit-identical.
 * Events apply strictly in order: ``seq`` must be ``last + 1``. A replayed duplicate
-  (``seq <= last``) is ignored when it equals what was applied; a later one raises
-  :class:`SequenceGap`. An event that contradicts the state (releasing an unknown operation)
+  (``seq <= last``) is ignored when it equals what was applied (checked over the last
+  ``verify_duplicates`` events; a different one raises :class:`ReplicaDiverged`); a later one
+  raises :class:`SequenceGap`. An event that contradicts the state (releasing an unknown operation)
   raises :class:`LedgerError` and changes nothing.
 * When a :class:`~mission.costmap.CostMap` is attached, demand and zones change through it, so
   its C_rep follows incrementally (the operators' case); otherwise the :class:`Airspace` is
@@ -19,12 +20,14 @@ Snapshot format (binary, for late joiners and restarts)::
 
 The header holds ``seq``, ``shape``, ``fingerprint`` (of the airspace configuration), the live
 operations ``{op: [owner, seq, t0, xy, marked_seq]}``, the released ``{op: seq}``, and ``sum``,
-the checksum of d and q. ``zones`` is uint8 and ``d`` little-endian int16, both C order.
+the checksum of d and q, and ``inc``, the incarnation of the ANSP's event log (a random id
+its store got when it was created; absent or null in older snapshots). ``zones`` is uint8 and ``d`` little-endian int16, both C order.
 Loading checks the fingerprint, that d equals the sum of the live operations, and the checksum.
 """
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import struct
@@ -40,9 +43,9 @@ from mission.costmap import CostMap
 from mission.scenario import Scenario
 from utm_gcs.ansp.errors import LedgerError, ReplicaDiverged, SequenceGap, StoreError
 from utm_gcs.ansp.messages import (Event, OperationAccepted, OperationReleased, ZoneBox,
-                                   _cells_to_wire, cells_from_wire)
+                                   _cells_to_wire, cells_from_wire, encode)
 
-__all__ = ["Ledger", "OpRecord", "checksum", "fingerprint", "apply_boxes", "encode_snapshot", "snapshot_seq", "SNAPSHOT_MAGIC"]
+__all__ = ["Ledger", "OpRecord", "checksum", "fingerprint", "apply_boxes", "encode_snapshot", "snapshot_seq", "snapshot_origin", "SNAPSHOT_MAGIC"]
 
 SNAPSHOT_MAGIC = b"UTMS"
 _VERSION = 1
@@ -99,9 +102,13 @@ class Ledger:
         Keep an incremental RFTT :class:`CostMap` on the state (operators) or not (ANSP).
     checksum_every : int
         Events whose ``seq`` is a multiple of this carry (and are checked against) :func:`checksum`.
+    verify_duplicates : int
+        Keep digests of this many last applied events and check every duplicate against them
+        (replicas, which take events from the bus); 0 checks none (the ANSP, which makes them).
     """
 
-    def __init__(self, scenario: Scenario, *, costmap: bool = False, checksum_every: int = 10) -> None:
+    def __init__(self, scenario: Scenario, *, costmap: bool = False, checksum_every: int = 10,
+                 verify_duplicates: int = 0) -> None:
         if checksum_every < 1:
             raise ValueError("checksum_every must be >= 1")
         self.scenario = scenario
@@ -113,6 +120,12 @@ class Ledger:
         self.ops: dict[str, OpRecord] = {}
         self.released: dict[str, int] = {}
         self.last_sum: str | None = None
+        #: the ANSP's event log this state follows (a random id of the store; None: not known yet)
+        self.incarnation: str | None = None
+        # digests of the last ``verify_duplicates`` applied events, so a duplicate that differs
+        # from what was applied (a forged or foreign event) is caught instead of dropped
+        self._digests: collections.OrderedDict[int, bytes] = collections.OrderedDict()
+        self._keep_digests = int(verify_duplicates)
 
     # -- reading ----------------------------------------------------------------------------------
     @property
@@ -149,6 +162,10 @@ class Ledger:
         contradicts the state, :class:`ReplicaDiverged` when its checksum does not match.
         """
         if event.seq <= self.seq:
+            seen = self._digests.get(event.seq)
+            if seen is not None and seen != _digest(event):
+                raise ReplicaDiverged(f"event {event.seq} differs from the event {event.seq} applied before: a "
+                                      "forged event, or the ANSP's log changed under this replica", seq=event.seq)
             return False
         if event.seq != self.seq + 1:
             raise SequenceGap(f"event {event.seq} arrived but {self.seq + 1} is next", expected=self.seq + 1,
@@ -176,6 +193,10 @@ class Ledger:
                     rec = self.ops[op]
                     self.ops[op] = OpRecord(rec.owner, rec.seq, rec.cells, event.seq)
         self.seq = event.seq
+        if self._keep_digests:
+            self._digests[event.seq] = _digest(event)
+            if len(self._digests) > self._keep_digests:
+                self._digests.popitem(last=False)
         if event.checksum is not None:
             mine = self.checksum()
             if mine != event.checksum:
@@ -226,6 +247,8 @@ class Ledger:
         self.released = {k: int(v) for k, v in header["released"].items()}
         self.seq = int(header["seq"])
         self.last_sum = header["sum"]
+        self.incarnation = header.get("inc")
+        self._digests.clear()
 
 
 def encode_snapshot(ledger: Ledger) -> bytes:
@@ -233,7 +256,7 @@ def encode_snapshot(ledger: Ledger) -> bytes:
     a = ledger.airspace
     header = {"seq": ledger.seq, "shape": list(a.grid.shape), "fingerprint": ledger.fingerprint,
               "ops": {op: [r.owner, r.seq, *_cells_to_wire(r.cells).values(), r.marked] for op, r in ledger.ops.items()},
-              "released": ledger.released, "sum": ledger.checksum()}
+              "released": ledger.released, "sum": ledger.checksum(), "inc": ledger.incarnation}
     hb = json.dumps(header, separators=(",", ":")).encode()
     body = zlib.compress(a.zones.astype(np.uint8).tobytes() + a.d.astype("<i2").tobytes(), 6)
     return SNAPSHOT_MAGIC + struct.pack(">BI", _VERSION, len(hb)) + hb + body
@@ -241,13 +264,25 @@ def encode_snapshot(ledger: Ledger) -> bytes:
 
 def snapshot_seq(data: bytes) -> int:
     """The sequence number the snapshot ``data`` was taken at (raises :class:`StoreError` if unreadable)."""
+    return snapshot_origin(data)[0]
+
+
+def snapshot_origin(data: bytes) -> tuple[int, str | None, str]:
+    """``(seq, incarnation, fingerprint)`` of the snapshot ``data``: where in which event log, of
+    which airspace configuration, it was taken (raises :class:`StoreError` if unreadable)."""
     try:
         if data[:4] != SNAPSHOT_MAGIC:
             raise ValueError("bad magic")
         (n,) = struct.unpack(">I", data[5:9])
-        return int(json.loads(data[9:9 + n])["seq"])
-    except (ValueError, KeyError, TypeError, struct.error) as exc:
+        header = json.loads(data[9:9 + n])
+        inc = header.get("inc")
+        return int(header["seq"]), None if inc is None else str(inc), str(header["fingerprint"])
+    except (ValueError, KeyError, TypeError, AttributeError, struct.error) as exc:
         raise StoreError(f"unreadable snapshot: {exc}") from exc
+
+
+def _digest(event: Event) -> bytes:
+    return hashlib.blake2b(encode(event), digest_size=16).digest()
 
 
 def _decode_snapshot(data: bytes, shape: tuple[int, int, int]) -> tuple[dict[str, Any], NDArray, NDArray]:

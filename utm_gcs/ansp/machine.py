@@ -20,12 +20,18 @@ Rules of this file
   planner parameters forbid it), ``too-long``, ``duplicate-op`` (op_id in use with other cells
   or by another owner), ``unknown-owner``, ``not-owner``, ``unknown-op``, ``stale``,
   ``too-old`` (based_on is older than the kept history), ``future`` (based_on > last seq),
-  ``forbidden`` (a zone update from someone other than the SDSP).
+  ``quota`` (the operator holds ``max_live_ops``), ``demand-limit`` (a (t, x) of the plan holds
+  ``max_demand`` operations already), ``forbidden`` (a zone update from someone other than the SDSP).
+  The checks run in that order, so adding the last two changed no earlier decision.
+* Idempotence: the answer to a plan or release request is kept by (operator, request id); the
+  same request again gets the same answer, even after its operation was released.
 """
 
 from __future__ import annotations
 
 import collections
+import hashlib
+import itertools
 from dataclasses import dataclass, field, replace
 from typing import Callable, Iterable
 
@@ -63,6 +69,14 @@ class AnspConfig:
         How many past events the stale check can look back over.
     sync_batch : int
         Most events in one :class:`EventBatch`.
+    max_demand : int
+        Most operations one (t, x) may hold: a plan that would raise d above it is rejected
+        (``demand-limit``); at most 32767, what int16 d holds.
+    max_live_ops : int
+        Most live operations one operator may hold (``quota``).
+    answers_kept : int
+        How many plan and release answers are kept by (operator, request id), so that a re-sent
+        request gets the very answer it got first (also after its operation was released).
     """
 
     operators: frozenset[str] | None = None
@@ -70,13 +84,18 @@ class AnspConfig:
     checksum_every: int = 10
     history: int = 100_000
     sync_batch: int = 500
+    max_demand: int = 1000
+    max_live_ops: int = 10_000
+    answers_kept: int = 100_000
 
     def __post_init__(self) -> None:
         if self.operators is not None:
             object.__setattr__(self, "operators", frozenset(self.operators))
-        for name in ("checksum_every", "history", "sync_batch"):
+        for name in ("checksum_every", "history", "sync_batch", "max_demand", "max_live_ops", "answers_kept"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1")
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.max_demand > np.iinfo(np.int16).max:
+            raise ValueError(f"max_demand must be at most {np.iinfo(np.int16).max} (d is int16), got {self.max_demand}")
 
 
 @dataclass
@@ -115,6 +134,8 @@ class Ansp:
         self._footprints: collections.deque[tuple[int, NDArray[np.intp]]] = collections.deque(
             maxlen=self.config.history)
         self._log_tail: collections.deque[Event] = collections.deque(maxlen=self.config.history)
+        self._answers: collections.OrderedDict[tuple[str, str], tuple[bytes, Reply]] = collections.OrderedDict()
+        self._live_by_owner: collections.Counter[str] = collections.Counter(r.owner for r in self.ledger.ops.values())
         for ev in events:
             if ev.seq > self.ledger.seq:
                 self._apply(ev)
@@ -135,7 +156,12 @@ class Ansp:
 
     def _apply(self, ev: Event) -> None:
         fp = self.ledger.footprint(ev)
+        gone = self.ledger.ops.get(ev.op_id) if isinstance(ev, OperationReleased) else None
         self.ledger.apply(ev)
+        if isinstance(ev, OperationAccepted):
+            self._live_by_owner[ev.owner] += 1
+        elif gone is not None:
+            self._live_by_owner[gone.owner] -= 1
         self._footprints.append((ev.seq, fp))
         self._log_tail.append(ev)
         if len(self._footprints) == self._footprints.maxlen:
@@ -175,11 +201,24 @@ class Ansp:
         elif self.config.operators is not None and sender not in self.config.operators:
             out.replies.append((sender, Rejected(req.req_id, req.op_id, "unknown-owner",
                                                  f"operator {sender!r} is not registered with this ANSP", self.seq)))
-        elif isinstance(req, PlanRequest):
-            self._plan(sender, req, out)
+        elif self._answered(sender, req) is not None:  # a re-sent request: the same answer again
+            out.replies.append((sender, self._answered(sender, req)))  # type: ignore[arg-type]
         else:
-            self._release(sender, req, out)
+            (self._plan if isinstance(req, PlanRequest) else self._release)(sender, req, out)  # type: ignore[operator]
+            self._remember(sender, req, out.replies[-1][1])
         return out
+
+    def _answered(self, sender: str, req: PlanRequest | ReleaseRequest) -> Reply | None:
+        """The kept answer to ``req`` if ``sender`` sent this very request (same id and content) before."""
+        kept = self._answers.get((sender, req.req_id))
+        return kept[1] if kept is not None and kept[0] == _request_digest(req) else None
+
+    def _remember(self, sender: str, req: PlanRequest | ReleaseRequest, reply: Reply) -> None:
+        if isinstance(reply, Rejected) and reply.reason in ("future", "too-old"):
+            return  # answers about the moment, not the request: asking again later may differ
+        self._answers[(sender, req.req_id)] = (_request_digest(req), reply)
+        while len(self._answers) > self.config.answers_kept:
+            self._answers.popitem(last=False)
 
     def update_zones(self, boxes: Iterable[ZoneBox], *, out: Outcome | None = None) -> Outcome:
         """An SDSP update (Algorithm 1 lines 4-6) of zone ``boxes``: emits :class:`ZonesUpdated` and
@@ -237,6 +276,14 @@ class Ansp:
         if conflict is not None:
             return self._reject(sender, req, "stale", f"event {conflict} changed the map inside the plan's "
                                 "influence region; replan on the current state", out)
+        if self._live_by_owner[sender] >= self.config.max_live_ops:
+            return self._reject(sender, req, "quota", f"operator {sender!r} already holds "
+                                f"{self.config.max_live_ops} live operations", out)
+        full = self.ledger.d.reshape(-1)[plan_indices(self.scenario.grid, req.cells)] >= self.config.max_demand
+        if full.any():
+            n = int(np.argmax(full))
+            return self._reject(sender, req, "demand-limit", f"plan row {n} {req.cells[n].tolist()} already holds "
+                                f"{self.config.max_demand} operations, the most one (t, x) may hold", out)
         ev = self._emit(OperationAccepted(self.seq + 1, req.op_id, sender, req.cells), out)
         out.replies.append((sender, Accepted(req.req_id, req.op_id, ev.seq)))
         return out
@@ -318,13 +365,16 @@ class Ansp:
         if based_on >= self.seq:
             return None
         mask = self.influence(cells)
-        found = None
-        for seq, fp in reversed(self._footprints):
-            if seq <= based_on:
-                break
+        first = self._footprints[0][0] if self._footprints else self.seq + 1
+        # forward from based_on: the first hit is the earliest, so stop there
+        for seq, fp in itertools.islice(self._footprints, max(0, based_on + 1 - first), None):
             if fp.size and mask[fp].any():
-                found = seq
-        return found
+                return seq
+        return None
+
+
+def _request_digest(req: PlanRequest | ReleaseRequest) -> bytes:
+    return hashlib.blake2b(encode(req), digest_size=16).digest()
 
 
 def _req_id_of(data: bytes) -> str | None:

@@ -456,13 +456,27 @@ def _doc(data: bytes | str | dict) -> dict[str, Any]:
     if len(data) > MAX_MESSAGE_BYTES:
         raise SchemaError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}", code="too-large")
     try:
-        doc = json.loads(data)
+        # strictly UTF-8 without a byte-order mark (json.loads would also take UTF-16 and UTF-32),
+        # and no key twice (json.loads keeps the last one silently)
+        text = data.decode("utf-8") if isinstance(data, (bytes, bytearray, memoryview)) else data
+        if text.startswith("\ufeff"):
+            raise ValueError("a byte-order mark is not allowed")
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
     except (UnicodeDecodeError, ValueError) as exc:
         raise SchemaError(f"not JSON: {exc}", code="malformed") from None
     except RecursionError:
         raise SchemaError("JSON nested too deeply", code="malformed") from None
     if not isinstance(doc, dict):
         raise SchemaError(f"a message must be a JSON object, got {type(doc).__name__}", code="malformed")
+    return doc
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    doc = dict(pairs)
+    if len(doc) != len(pairs):
+        seen: set[str] = set()
+        dup = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+        raise ValueError(f"key {dup!r:.40} appears twice")
     return doc
 
 

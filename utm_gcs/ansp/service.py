@@ -35,6 +35,7 @@ class AnspService:
         after = snap[0] if snap else 0
         self.ansp = Ansp(scenario, config, snapshot=snap[1] if snap else None, events=store.events(after=after),
                          archive=lambda since, limit: list(store.events(after=since, limit=limit)))
+        self.ansp.ledger.incarnation = store.incarnation  # its snapshots name the log they belong to
         self._last_snapshot = after
         self._broken = False
 
@@ -55,7 +56,7 @@ class AnspService:
         return self._commit_now(self.ansp.expire(now_step))
 
     def decide(self, sender: str, data: bytes) -> Outcome:
-        """:meth:`Ansp.receive` without committing: the caller must :meth:`commit` the events
+        """:meth:`Ansp.receive` of ``data`` from ``sender`` without committing: the caller must :meth:`commit` the events
         before it sends any reply (the pipelined runner commits many decisions at once)."""
         if self._broken:
             raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")

@@ -6,13 +6,16 @@ acknowledged event: either the commit happened (the event is replayed on restart
 left the process. Snapshots are kept in the same file, every ``snapshot_every`` events, and a
 restart loads the latest one and replays the events after it.
 
-Tables: ``meta(key, value)`` (the airspace name and configuration fingerprint),
+Tables: ``meta(key, value)`` (the airspace name, configuration fingerprint and ``incarnation``,
+a random id made when the store is created: replicas see it in every snapshot, so an ANSP
+restarted on an empty or replaced store is told apart from the one they followed),
 ``events(seq INTEGER PRIMARY KEY, body BLOB)`` (the JSON of :func:`~utm_gcs.ansp.messages.encode`),
 ``snapshots(seq INTEGER PRIMARY KEY, body BLOB)`` (the binary format of :mod:`utm_gcs.ansp.ledger`).
 """
 
 from __future__ import annotations
 
+import secrets
 import sqlite3
 from pathlib import Path
 from typing import Iterator
@@ -35,25 +38,39 @@ class EventStore:
 
     def __init__(self, directory: str | Path, airspace: str, fingerprint: str) -> None:
         path = Path(directory)
+        if path.exists() and not path.is_dir():
+            raise StoreError(f"the event store folder {path} is a file, not a folder")
         try:
             path.mkdir(parents=True, exist_ok=True)
             self.path = path / f"{airspace}.sqlite"
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
-            self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
-            self._db.execute("CREATE TABLE IF NOT EXISTS events (seq INTEGER PRIMARY KEY, body BLOB NOT NULL)")
-            self._db.execute("CREATE TABLE IF NOT EXISTS snapshots (seq INTEGER PRIMARY KEY, body BLOB NOT NULL)")
             with self._db:
                 self._db.execute("BEGIN IMMEDIATE")
-                for key, value in (("airspace", airspace), ("fingerprint", fingerprint)):
+                tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+                if tables and tables != {"meta", "events", "snapshots"}:
+                    # never start again at seq 0 on a store that lost its log: replicas would diverge
+                    raise StoreError(f"{self.path} is not a complete event store (tables {sorted(tables)}); "
+                                     "restore it or start on an empty folder")
+                self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+                self._db.execute("CREATE TABLE IF NOT EXISTS events (seq INTEGER PRIMARY KEY, body BLOB NOT NULL)")
+                self._db.execute("CREATE TABLE IF NOT EXISTS snapshots (seq INTEGER PRIMARY KEY, body BLOB NOT NULL)")
+                for key, value in (("airspace", airspace), ("fingerprint", fingerprint),
+                                   ("incarnation", secrets.token_hex(8))):
                     row = self._db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
                     if row is None:
                         self._db.execute("INSERT INTO meta VALUES (?, ?)", (key, value))
+                    elif key == "incarnation":
+                        value = row[0]
                     elif row[0] != value:
                         raise StoreError(f"{self.path} holds {key} {row[0]!r}, not {value!r}")
-        except sqlite3.Error as exc:
-            raise StoreError(f"cannot open the event store in {path}: {exc}") from exc
+                self.incarnation = value
+                self._db.execute("SELECT COUNT(*) FROM events").fetchone()  # reads every page of the log's b-tree
+        except (sqlite3.Error, OSError) as exc:
+            if isinstance(exc, StoreError):
+                raise
+            raise StoreError(f"cannot open the event store {path / f'{airspace}.sqlite'}: {exc}") from exc
 
     def __enter__(self) -> "EventStore":
         return self
@@ -92,8 +109,11 @@ class EventStore:
 
     def events(self, after: int = 0, limit: int | None = None) -> Iterator[Event]:
         """Events with ``seq > after`` in order (at most ``limit``)."""
-        rows = self._conn.execute("SELECT seq, body FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
-                                (after, -1 if limit is None else limit))
+        try:
+            rows = self._conn.execute("SELECT seq, body FROM events WHERE seq > ? ORDER BY seq LIMIT ?",
+                                      (after, -1 if limit is None else limit)).fetchall()
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot read the events after {after} from {self.path}: {exc}") from exc
         expected = after + 1
         for seq, body in rows:
             try:
@@ -114,5 +134,8 @@ class EventStore:
         self._conn.execute("DELETE FROM snapshots WHERE seq < ?", (seq,))
 
     def latest_snapshot(self) -> tuple[int, bytes] | None:
-        row = self._conn.execute("SELECT seq, body FROM snapshots ORDER BY seq DESC LIMIT 1").fetchone()
+        try:
+            row = self._conn.execute("SELECT seq, body FROM snapshots ORDER BY seq DESC LIMIT 1").fetchone()
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot read the snapshot of {self.path}: {exc}") from exc
         return None if row is None else (int(row[0]), bytes(row[1]))

@@ -151,6 +151,7 @@ class InProcessTransport:
                         self._queue.put_nowait((rt, payload, True))
 
     async def messages(self, *, with_retain: bool = False) -> AsyncIterator[tuple]:
+        """``(topic, payload)`` as routed, or ``(topic, payload, retained)`` ``with_retain``."""
         while True:
             item = await self._queue.get()
             if item is None:

@@ -23,7 +23,7 @@ from mission.params import PlannerParams
 from mission.planners import Operation, Plan, plan_operation
 from mission.scenario import Scenario
 from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
-from utm_gcs.ansp.ledger import snapshot_seq
+from utm_gcs.ansp.ledger import snapshot_origin
 from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, PlanRequest, Rejected, Released,
                                    ReleaseRequest, Reply, SyncRequest, decode_reply, encode)
 from utm_gcs.ansp.replica import Replica
@@ -282,10 +282,13 @@ class OperatorClient:
             # A fresh snapshot also says "the ANSP is (re)connected at seq": what we sent while it
             # was away is lost, so ask again (a repeated request gets the same answer).
             try:
-                seq = snapshot_seq(payload)
+                snapshot_origin(payload)
             except StoreError as exc:
                 log.warning("%s: unreadable snapshot ignored: %s", self.name, exc)
                 return
+            # another configuration (StoreError) or an ANSP restarted on another log
+            # (IncarnationChanged) stops this operator, loudly
+            seq = rep.follow(payload)
             if rep.seq == 0 and seq > 0:
                 rep.load_snapshot(payload)
             if seq > rep.seq or rep.gap is not None:
@@ -306,6 +309,9 @@ class OperatorClient:
             if isinstance(reply, EventBatch):
                 for ev in reply.events:
                     rep.receive_event(ev)
+                if not reply.more and rep.drop_beyond(reply.last_seq):
+                    log.warning("%s: dropped held-back events after seq %d, the ANSP's last", self.name,
+                                reply.last_seq)
                 self._sync_sent_for = -1
                 if reply.more or rep.gap is not None or rep.seq < reply.last_seq:
                     await self._sync(bus)

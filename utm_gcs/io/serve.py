@@ -141,10 +141,15 @@ def failure_reason(exc: PlanningError | AnspError) -> str:
 
 async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[str], ops: Sequence[Operation], *,
                         airspace: str, planner: str = "exact", until_seq: int | None = None,
-                        max_retries: int = 30, timeout_s: float = 300.0) -> OperatorsResult:
+                        max_retries: int = 30, timeout_s: float = 300.0,
+                        connect_timeout_s: float = 15.0) -> OperatorsResult:
     """Operators ``names`` (each on ``connect(name)``) plan ``ops`` of ``scenario`` (dealt round-robin)
     concurrently in ``airspace`` with ``planner``, replanning stale plans up to ``max_retries`` times
-    and giving each plan ``timeout_s``; then every replica waits for ``until_seq``."""
+    and giving each plan ``timeout_s``; then every replica waits for ``until_seq``.
+
+    Raises :class:`~utm_gcs.ansp.errors.BusTimeout` when no ANSP answered a client's first sync
+    within ``connect_timeout_s``, and a client's own failure (refused credentials, a replica
+    that cannot follow the ANSP) as soon as it happens."""
     topics = Topics(airspace)
     result = OperatorsResult()
     async with contextlib.AsyncExitStack() as stack:
@@ -162,7 +167,11 @@ async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[st
                                           "detail": str(exc)})
 
         for c in clients:
-            await c.wait_synced(0, timeout=timeout_s)
+            try:
+                await c.wait_synced(0, timeout=connect_timeout_s)
+            except BusTimeout:
+                raise BusTimeout(f"no ANSP answered {c.name} on airspace {airspace!r} within {connect_timeout_s:g} s "
+                                 "(is it running, on this broker and airspace?)") from None
         result.t_start = time.time()
         await asyncio.gather(*(fly(c, ops[n::len(clients)]) for n, c in enumerate(clients)))
         result.t_end = time.time()
