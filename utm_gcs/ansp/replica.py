@@ -88,10 +88,12 @@ class Replica:
     def receive_event(self, event: Event | bytes) -> int:
         """Apply an event (and any held-back ones it unblocks); returns how many were applied.
 
-        Raises :class:`~utm_gcs.ansp.errors.ReplicaDiverged` on a checksum mismatch.
+        Raises :class:`~utm_gcs.ansp.errors.ReplicaDiverged` on a checksum mismatch, and when a
+        duplicate differs from the event of that seq applied before (a forged event).
         """
         ev = decode_event(event) if isinstance(event, (bytes, str)) else event
         if ev.seq <= self.seq:
+            self.ledger.apply(ev)  # a duplicate: ignored, unless it differs from what was applied
             return 0
         if ev.seq > self.seq + 1:
             if len(self.pending) < self.max_pending:

@@ -103,6 +103,7 @@ class AnspRunner:
         """Serve forever (reconnecting); cancel the task to stop. Raises :class:`StoreError` when
         the disk fails and :class:`BusRefused` when the broker refuses our credentials."""
         committer = asyncio.create_task(self._commit_loop(), name="ansp-commit")
+        connection: asyncio.Task[None] | None = None
         try:
             while True:
                 connection = asyncio.create_task(self._connection(), name="ansp-connection")
@@ -121,6 +122,8 @@ class AnspRunner:
                 log.warning("ANSP bus connection lost (%s); reconnecting", exc)
                 await asyncio.sleep(self.reconnect_s)
         finally:
+            if connection is not None:
+                await _cancel(connection)
             await _cancel(committer)
 
     # -- stage 1: read and decide -----------------------------------------------------------------

@@ -101,9 +101,16 @@ class OperatorClient:
     async def __aexit__(self, *exc: object) -> None:
         if self._task is not None:
             self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await self._task
-            self._task = None
+            except asyncio.CancelledError:
+                pass
+            except (LedgerError, StoreError, BusRefused) as exc:
+                if exc is not self._failure:
+                    raise
+                # already raised to every caller that waited on this client
+            finally:
+                self._task = None
 
     async def wait_synced(self, seq: int = 0, *, timeout: float | None = 30.0) -> None:
         """Wait until connected and the replica has applied every event up to ``seq`` (no gap open);
@@ -291,13 +298,11 @@ class OperatorClient:
             seq = rep.follow(payload)
             if rep.seq == 0 and seq > 0:
                 rep.load_snapshot(payload)
-            if seq > rep.seq or rep.gap is not None:
+            # caught up is only ever said by a sync reply (the retained snapshot may be old), so
+            # ask again unless already caught up to it; a sync sent before the ANSP was there is lost
+            if seq > rep.seq or rep.gap is not None or not self._caught_up.is_set():
                 self._sync_sent_for = -1
                 await self._sync(bus)
-            elif not self._caught_up.is_set():
-                self._caught_up.set()
-                async with self._changed:
-                    self._changed.notify_all()
             for _, pending in list(self._pending.values()):
                 await bus.publish(self.topics.requests(self.name), pending)
         else:
