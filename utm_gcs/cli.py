@@ -428,6 +428,10 @@ def _add_operator(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--until-seq", type=int, default=None, help="afterwards wait until the replicas reach this seq")
     p.add_argument("--store", type=Path, default=Path("out/ansp"), help="event log of the embedded ANSP")
     p.add_argument("--out", type=Path, default=None, help="write the result JSON here (default stdout)")
+    p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+                   help="fail (exit 1) when no ANSP answers within S seconds (default 15)")
+    p.add_argument("--plan-timeout", type=float, default=300.0, metavar="S",
+                   help="one deadline per operation, re-sends and stale replans included (default 300)")
     p.set_defaults(handler=_operator)
 
 
@@ -452,7 +456,8 @@ def _operator(args: argparse.Namespace, env: Environment) -> ExitStatus:
     else:
         _, connect = _mqtt(args)
         result = asyncio.run(run_operators(sc, connect, names, ops, airspace=args.airspace, planner=args.planner,
-                                           until_seq=args.until_seq))
+                                           until_seq=args.until_seq, timeout_s=args.plan_timeout,
+                                           connect_timeout_s=args.connect_timeout))
     text = json.dumps(result.to_dict(), separators=(",", ":"))
     if args.out is None:
         print(text, file=env.stdout)

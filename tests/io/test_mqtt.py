@@ -231,3 +231,69 @@ async def test_a_duplicated_request_is_accepted_once(mosquitto, small, tmp_path,
             assert runner.service.ansp.ledger.ops["d1"].seq == 1
             await alice.wait_synced(2, timeout=20)
             assert alice.replica.ledger.d.tobytes() == runner.service.ansp.ledger.d.tobytes()
+
+
+async def test_an_operator_cannot_kick_the_ansp_off_with_its_client_id(mosquitto, small, tmp_path, run_ansp) -> None:
+    import aiomqtt
+
+    from utm_gcs.io.serve import mqtt_connector
+
+    ansp_connect = mqtt_connector(MqttSettings("127.0.0.1", mosquitto.port), _password())("ansp")
+    async with run_ansp(small, ansp_connect, tmp_path, airspace="kick") as runner:
+        # mallory takes the client id the ANSP had before (utm-<user>), and holds it
+        async with aiomqtt.Client("127.0.0.1", mosquitto.port, username="mallory", password=_password(),
+                                  identifier="utm-ansp"):
+            async with OperatorClient(_connect(mosquitto, "alice"), small, "alice", Topics("kick")) as alice:
+                await alice.plan((0, 0), (4, 0), 0, op_id="a1", timeout=20)
+        assert runner.connections == 1 and runner.service.seq == 1
+
+
+def _run_cli(*args: str, timeout: float = 60) -> tuple[int, str]:
+    proc = _cli(*args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return _finish(proc, timeout)
+
+
+def test_refused_credentials_and_a_missing_ansp_are_one_sentence_and_exit_1(mosquitto, tmp_path) -> None:
+    bad = tmp_path / "bad"
+    bad.write_text("not-the-password\n")
+    good = tmp_path / "pw"
+    good.write_text(_password() + "\n")
+    url = f"mqtt://127.0.0.1:{mosquitto.port}"
+    runs = {
+        "ansp, wrong password": ("ansp", "--mqtt", url, "--password-file", str(bad), "--scenario", "fig1",
+                                 "--store", str(tmp_path / "s")),
+        "operator not in the password file": ("operator", "--mqtt", url, "--password-file", str(good),
+                                              "--scenario", "fig1", "--name", "nobody", "--ops", ":1"),
+        "no ANSP on the airspace": ("operator", "--mqtt", url, "--password-file", str(good), "--airspace", "empty",
+                                    "--scenario", "fig1", "--name", "alice", "--ops", ":1", "--connect-timeout", "2"),
+    }
+    for what, argv in runs.items():
+        rc, err = _run_cli(*argv)
+        lines = err.strip().splitlines()
+        assert rc == 1 and len(lines) == 1 and "Traceback" not in err, (what, err)
+        assert ("refused" in err) if "no ANSP" not in what else ("no ANSP answered" in err), (what, err)
+
+
+def test_the_ansp_exits_non_zero_at_once_when_its_store_fails(mosquitto, small, tmp_path) -> None:
+    store = tmp_path / "store"
+    ansp = _start_ansp(mosquitto, store, "diskfail", scenario="fig1")
+    try:
+        db = sqlite3.connect(store / "diskfail.sqlite")
+        db.execute("DROP TABLE events")  # the disk loses the log under the running ANSP
+        db.commit()
+        db.close()
+
+        async def ask() -> None:
+            from utm_gcs.io.serve import mqtt_connector
+
+            with contextlib.suppress(Exception):
+                async with mqtt_connector(MqttSettings("127.0.0.1", mosquitto.port), _password())("alice")() as bus:
+                    await bus.publish(Topics("diskfail").requests("alice"),
+                                      b'{"kind":"plan","req":"r1","op":"a1","based_on":0,"t0":0,"xy":[0,0,1,0]}')
+        asyncio.run(ask())
+        rc, err = _finish(ansp, 20)
+    finally:
+        if ansp.poll() is None:
+            ansp.kill()
+            _finish(ansp, 10)
+    assert rc == 1 and "cannot append events 1..1" in err and "Traceback" not in err, err

@@ -96,6 +96,13 @@ class LocalMosquitto:
         self.stop()
         self.start()
 
+    def kill(self) -> None:
+        """SIGKILL the broker (a crash: no goodbye to its clients) and wait for it to be gone."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.stop()
+
     def __enter__(self) -> "LocalMosquitto":
         self.start()
         return self
