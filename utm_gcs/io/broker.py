@@ -58,7 +58,7 @@ class LocalMosquitto:
         self.conf.write_text("\n".join([
             "per_listener_settings false", f"listener {self.port} 127.0.0.1", "allow_anonymous false",
             f"password_file {passwd}", f"acl_file {acl}", "persistence false", "user root",
-            "max_queued_messages 100000", "log_dest stderr", "log_type error", "log_type warning", ""]))
+            "max_queued_messages 100000", "set_tcp_nodelay true", "log_dest stderr", "log_type error", "log_type warning", ""]))
 
     @property
     def url(self) -> str:

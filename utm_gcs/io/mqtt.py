@@ -7,6 +7,7 @@ operator client reconnect with a fresh transport and resynchronise.
 
 from __future__ import annotations
 
+import socket
 import urllib.parse
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
@@ -55,7 +56,10 @@ class MqttTransport:
         self.settings = settings
         self._client = aiomqtt.Client(settings.host, settings.port, username=settings.username,
                                       password=settings.password, identifier=client_id, keepalive=settings.keepalive_s,
-                                      timeout=timeout, max_queued_incoming_messages=100_000)
+                                      timeout=timeout, max_queued_incoming_messages=100_000,
+                                      # without it Nagle's algorithm meets the peer's delayed ACK and
+                                      # every QoS 1 round trip on loopback takes ~40 ms instead of ~1
+                                      socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),))
 
     async def __aenter__(self) -> "MqttTransport":
         try:
