@@ -132,3 +132,16 @@ def test_the_stale_check_stops_at_the_first_conflict(small) -> None:
     seq, fp = ansp._footprints[5]
     ansp._footprints[5] = (seq, np.array([10**9]))
     assert ansp.conflict(np.array(CELL), 0) == 1
+
+
+def test_syncs_are_rate_limited_per_operator(small) -> None:
+    from utm_gcs.ansp import SyncRequest
+
+    ansp = Ansp(small, AnspConfig(sync_per_s=2.0, sync_burst=3))
+    codes = [type(ansp.receive("alice", encode(SyncRequest(f"s{n}", 0)), now=100.0).replies[0][1]).__name__
+             for n in range(5)]
+    assert codes == ["EventBatch"] * 3 + ["ErrorReply"] * 2
+    assert ansp.receive("alice", encode(SyncRequest("x", 0)), now=100.0).replies[0][1].code == "rate-limited"
+    assert type(ansp.receive("bob", encode(SyncRequest("b", 0)), now=100.0).replies[0][1]).__name__ == "EventBatch"
+    assert type(ansp.receive("alice", encode(SyncRequest("y", 0)), now=100.6).replies[0][1]).__name__ == "EventBatch"
+    assert type(ansp.receive("alice", encode(SyncRequest("z", 0))).replies[0][1]).__name__ == "EventBatch"  # no clock

@@ -74,6 +74,9 @@ class AnspConfig:
         (``demand-limit``); at most 32767, what int16 d holds.
     max_live_ops : int
         Most live operations one operator may hold (``quota``).
+    sync_per_s, sync_burst : float
+        The sync requests one operator gets answered: ``sync_burst`` at once, then
+        ``sync_per_s`` a second (more get ``rate-limited``); applies when the caller passes ``now``.
     answers_kept : int
         How many plan and release answers are kept by (operator, request id), so that a re-sent
         request gets the very answer it got first (also after its operation was released).
@@ -87,6 +90,8 @@ class AnspConfig:
     max_demand: int = 1000
     max_live_ops: int = 10_000
     answers_kept: int = 100_000
+    sync_per_s: float = 20.0
+    sync_burst: float = 40.0
 
     def __post_init__(self) -> None:
         if self.operators is not None:
@@ -94,6 +99,8 @@ class AnspConfig:
         for name in ("checksum_every", "history", "sync_batch", "max_demand", "max_live_ops", "answers_kept"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if not (self.sync_per_s > 0 and self.sync_burst >= 1):
+            raise ValueError(f"sync_per_s must be > 0 and sync_burst >= 1, got {self.sync_per_s}, {self.sync_burst}")
         if self.max_demand > np.iinfo(np.int16).max:
             raise ValueError(f"max_demand must be at most {np.iinfo(np.int16).max} (d is int16), got {self.max_demand}")
 
@@ -134,6 +141,7 @@ class Ansp:
         self._footprints: collections.deque[tuple[int, NDArray[np.intp]]] = collections.deque(
             maxlen=self.config.history)
         self._log_tail: collections.deque[Event] = collections.deque(maxlen=self.config.history)
+        self._sync_tokens: dict[str, tuple[float, float]] = {}
         self._answers: collections.OrderedDict[tuple[str, str], tuple[bytes, Reply]] = collections.OrderedDict()
         self._live_by_owner: collections.Counter[str] = collections.Counter(r.owner for r in self.ledger.ops.values())
         for ev in events:
@@ -176,21 +184,26 @@ class Ansp:
         return ev
 
     # -- entry points -----------------------------------------------------------------------------
-    def receive(self, sender: str, data: bytes) -> Outcome:
-        """Handle the bytes ``data`` from ``sender`` (the topic's operator name). Never raises for bad input."""
+    def receive(self, sender: str, data: bytes, now: float | None = None) -> Outcome:
+        """Handle the bytes ``data`` from ``sender`` (the topic's operator name) at time ``now``
+        (seconds of any monotonic clock; None: no sync rate limit). Never raises for bad input."""
         out = Outcome()
         try:
             req = decode_request(data)
         except SchemaError as exc:
             out.replies.append((sender, ErrorReply(_req_id_of(data), exc.code, str(exc)[:1000])))
             return out
-        return self.handle(sender, req)
+        return self.handle(sender, req, now)
 
-    def handle(self, sender: str, req: Request) -> Outcome:
-        """Handle one decoded request from ``sender``."""
+    def handle(self, sender: str, req: Request, now: float | None = None) -> Outcome:
+        """Handle one decoded request from ``sender`` at time ``now`` (see :meth:`receive`)."""
         out = Outcome()
         if isinstance(req, SyncRequest):
-            self._sync(sender, req, out)
+            if now is not None and not self._sync_allowed(sender, now):
+                out.replies.append((sender, ErrorReply(req.req_id, "rate-limited", f"more than {self.config.sync_per_s:g} "
+                                                       "syncs a second; ask again later")))
+            else:
+                self._sync(sender, req, out)
         elif isinstance(req, ZonesRequest):
             if sender != self.config.sdsp:
                 out.replies.append((sender, Rejected(req.req_id, "zones", "forbidden",
@@ -302,6 +315,14 @@ class Ansp:
         out.replies.append((sender, Released(req.req_id, req.op_id, ev.seq)))
         return out
 
+    def _sync_allowed(self, sender: str, now: float) -> bool:
+        """A token bucket per sender: ``sync_burst`` syncs at once, ``sync_per_s`` a second after."""
+        tokens, then = self._sync_tokens.get(sender, (float(self.config.sync_burst), now))
+        tokens = min(float(self.config.sync_burst), tokens + max(0.0, now - then) * self.config.sync_per_s)
+        ok = tokens >= 1.0
+        self._sync_tokens[sender] = (tokens - 1.0 if ok else tokens, now)
+        return ok
+
     def _sync(self, sender: str, req: SyncRequest, out: Outcome) -> None:
         evs = self.events_after(req.since, self.config.sync_batch)
         if evs is None:
@@ -338,14 +359,19 @@ class Ansp:
             n = int(np.argmax(far))
             return "jump", f"move {n} {cells[n].tolist()} -> {cells[n + 1].tolist()} is longer than l = {l:g}"
         if self.scenario.planner.no_corner_cut:
-            for n, (dx, dy) in enumerate(step.tolist()):
-                sw = self._swept[(dx, dy)]
-                if sw.size == 0:
-                    continue
-                k, i, j = cells[n]
-                si, sj = i + sw[:, 0], j + sw[:, 1]
+            # every move's swept cells at once: the first move whose segment touches red, at step
+            # k or k + 1, is the one reported (as a loop over the moves would find it)
+            swept = [self._swept[(dx, dy)] for dx, dy in step.tolist()]
+            lens = np.fromiter((sw.shape[0] for sw in swept), dtype=np.intp, count=len(swept))
+            if lens.sum():
+                rows = np.repeat(np.arange(len(swept)), lens)
+                off = np.concatenate([sw for sw in swept if sw.shape[0]])
+                k, si, sj = cells[rows, 0], cells[rows, 1] + off[:, 0], cells[rows, 2] + off[:, 1]
                 ok = (si >= 0) & (si < g.nx) & (sj >= 0) & (sj < g.ny)
-                if np.any(zones[k, si[ok], sj[ok]] == Zone.RED) or np.any(zones[k + 1, si[ok], sj[ok]] == Zone.RED):
+                k, si, sj, rows = k[ok], si[ok], sj[ok], rows[ok]
+                touch = (zones[k, si, sj] == Zone.RED) | (zones[k + 1, si, sj] == Zone.RED)
+                if touch.any():
+                    n = int(rows[touch].min())
                     return "corner-cut", f"move {n} {cells[n].tolist()} -> {cells[n + 1].tolist()} touches a red cell"
         return None
 

@@ -55,12 +55,13 @@ class AnspService:
         """:meth:`Ansp.expire` at ``now_step``, committed."""
         return self._commit_now(self.ansp.expire(now_step))
 
-    def decide(self, sender: str, data: bytes) -> Outcome:
-        """:meth:`Ansp.receive` of ``data`` from ``sender`` without committing: the caller must :meth:`commit` the events
-        before it sends any reply (the pipelined runner commits many decisions at once)."""
+    def decide(self, sender: str, data: bytes, now: float | None = None) -> Outcome:
+        """:meth:`Ansp.receive` of ``data`` from ``sender`` at ``now`` without committing: the caller must
+        :meth:`commit` the events before it sends any reply (the pipelined runner commits many
+        decisions at once)."""
         if self._broken:
             raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
-        return self.ansp.receive(sender, data)
+        return self.ansp.receive(sender, data, now)
 
     def snapshot_due(self) -> tuple[int, bytes] | None:
         """``(seq, snapshot)`` when the store is due a snapshot of the state now (then pass it to

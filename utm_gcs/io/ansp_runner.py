@@ -30,6 +30,7 @@ import collections
 import contextlib
 import logging
 import math
+import time
 from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
@@ -157,7 +158,7 @@ class AnspRunner:
                 continue
             self.bytes_in += len(payload)
             self.messages_in += 1
-            self._decide(self.service.decide(sender, payload))
+            self._decide(self.service.decide(sender, payload, time.monotonic()))
 
     def _decide(self, out: Outcome) -> _Decided:
         d = self._decided

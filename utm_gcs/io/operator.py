@@ -76,7 +76,8 @@ class OperatorClient:
         self.nudge_s = float(nudge_s)
         self.replica = Replica(scenario, checksum_every=checksum_every)
         self.marked: asyncio.Queue[Marked] = asyncio.Queue()
-        self.errors: asyncio.Queue[ErrorReply] = asyncio.Queue()  # error replies to raw messages
+        # error replies to raw messages and to syncs (the newest 1000; the watchdog re-asks a sync)
+        self.errors: asyncio.Queue[ErrorReply] = asyncio.Queue(maxsize=1000)
         self.stale_rejections = 0
         self.nudges = 0  # requests or syncs repeated by the watchdog
         self.connections = 0
@@ -331,6 +332,8 @@ class OperatorClient:
                 if entry is not None and not entry[0].done():
                     entry[0].set_result(reply)
                 elif isinstance(reply, ErrorReply):
+                    if self.errors.full():
+                        self.errors.get_nowait()
                     self.errors.put_nowait(reply)
         if rep.seq != before:
             async with self._changed:
