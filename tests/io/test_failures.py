@@ -162,8 +162,10 @@ async def test_serve_ansp_stops_at_once_when_its_store_fails(small, tmp_path) ->
         db.commit()
         db.close()
         asking = asyncio.create_task(alice.plan((0, 2), (3, 2), 0, op_id="a2", timeout=10))
+        done, _ = await asyncio.wait({serving}, timeout=10)  # not a process that is up and no longer answers
+        assert serving in done
         with pytest.raises(StoreError, match="cannot append"):
-            await asyncio.wait_for(serving, 10)  # not a process that is up and no longer answers
+            serving.result()
         asking.cancel()
         with contextlib.suppress(asyncio.CancelledError, BusTimeout):
             await asking
