@@ -133,6 +133,12 @@ class OperatorClient:
         """Plan an operation from cell ``start`` at step ``t0`` to cell ``goal`` and have the ANSP
         accept it as ``op_id`` (default ``<name>-<n>``); returns the accepted plan.
 
+        ``timeout`` is the one deadline of the whole request: re-sends (same request id, so the
+        same answer) and stale replans included. Past it :class:`BusTimeout` is raised, and if the
+        ANSP accepts the plan later anyway, this client releases it (``aborted``) as soon as its
+        replica shows it. An operation the replica already holds as ours (accepted before a
+        restart) is returned as it is, planner ``"resumed"`` (its cost is not known: NaN).
+
         Raises :class:`~mission.errors.PlanningError` when no plan exists on the replica,
         :class:`PlanRejected` when the ANSP refuses it (or it stayed stale ``max_retries``
         times), :class:`BusTimeout` past ``timeout``.

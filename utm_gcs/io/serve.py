@@ -84,7 +84,7 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
         finally:
             for task in tasks:
                 task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
+                with contextlib.suppress(asyncio.CancelledError, Exception):  # its error was raised by _first
                     await task
         if out is not None:
             print(json.dumps({"seq": service.seq, "messages_in": runner.messages_in, "bytes_in": runner.bytes_in,
