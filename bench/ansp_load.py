@@ -90,8 +90,7 @@ async def watch_seq(url_settings: MqttSettings, topics: Topics, state: dict) -> 
         state["ready"].set()
         async for _, payload in bus.messages():
             seq = json.loads(payload)["seq"]
-            if seq > state["seq"]:
-                state["seq"] = seq
+            state["seq"] = max(state["seq"], seq)
 
 
 async def client(name: str, settings: MqttSettings, topics: Topics, sc, state: dict, stats: Stats, end: float,
@@ -121,7 +120,7 @@ async def client(name: str, settings: MqttSettings, topics: Topics, sc, state: d
                 await bus.publish(topics.requests(name), payload)
                 try:
                     reply = await asyncio.wait_for(asyncio.shield(fut), min(args.nudge_s, deadline - time.perf_counter()))
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     if time.perf_counter() >= deadline:
                         pending.pop(req.req_id, None)
                         stats.failures["timeout"] += 1

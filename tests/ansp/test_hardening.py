@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mission.errors import GridError
-from utm_gcs.ansp import (Accepted, Ansp, AnspConfig, AnspService, EventStore, PlanRequest, Rejected, Released,
+from utm_gcs.ansp import (Accepted, Ansp, AnspConfig, AnspService, EventStore, PlanRequest, Released,
                           ReleaseRequest, Replica, SchemaError, StoreError, decode_request, encode, fingerprint)
 from utm_gcs.ansp.errors import IncarnationChanged, ReplicaDiverged
 from utm_gcs.ansp.messages import OperationAccepted
@@ -129,7 +129,7 @@ def test_the_stale_check_stops_at_the_first_conflict(small) -> None:
     assert ansp.conflict(np.array(CELL), 17) == 18
     assert ansp.conflict(np.array([[29, 11, 0]]), 0) is None
     # and the footprints after the first hit are not looked at: an unreadable one there is no error
-    seq, fp = ansp._footprints[5]
+    seq = ansp._footprints[5][0]
     ansp._footprints[5] = (seq, np.array([10**9]))
     assert ansp.conflict(np.array(CELL), 0) == 1
 

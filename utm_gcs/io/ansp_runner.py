@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import contextlib
 import logging
 import math
 import time
@@ -39,7 +38,7 @@ from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, StoreError
 from utm_gcs.ansp.machine import Outcome
 from utm_gcs.ansp.messages import ErrorReply, encode
 from utm_gcs.ansp.service import AnspService
-from utm_gcs.io.bus import Transport
+from utm_gcs.io.bus import Transport, cancel_and_wait
 from utm_gcs.io.topics import Topics
 
 __all__ = ["AnspRunner"]
@@ -220,8 +219,13 @@ class AnspRunner:
             # failure the whole batch is sent again on the next connection (receivers drop
             # duplicates by seq and request id).
             batch = [self._outbox[n] for n in range(min(len(self._outbox), 2000))]
-            await asyncio.wait_for(asyncio.gather(*(bus.publish(t, p, retain=r, timeout=None) for t, p, r in batch)),
-                                   self.publish_timeout_s)
+            try:
+                # asyncio.timeout, not wait_for: on Python 3.11 wait_for can swallow a cancellation
+                # that meets the gather's end, and this task then never stops
+                async with asyncio.timeout(self.publish_timeout_s):
+                    await asyncio.gather(*(bus.publish(t, p, retain=r, timeout=None) for t, p, r in batch))
+            except TimeoutError:
+                raise BusTimeout(f"{len(batch)} publications not acknowledged within {self.publish_timeout_s:g} s") from None
             for topic, payload, retain in batch:
                 self._outbox.popleft()
                 kind = "snapshot" if retain else ("events" if topic == self.topics.events else "replies")
@@ -259,6 +263,4 @@ class AnspRunner:
 
 async def _cancel(task: asyncio.Task) -> None:
     """Cancel ``task`` and wait for it (its own error, if it already failed, is left to the caller)."""
-    task.cancel()
-    with contextlib.suppress(asyncio.CancelledError, Exception):
-        await task
+    await cancel_and_wait(task)

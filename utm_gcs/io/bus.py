@@ -18,7 +18,7 @@ from typing import Protocol
 from utm_gcs.ansp.errors import BusClosed, BusTimeout
 from utm_gcs.io.topics import topic_matches
 
-__all__ = ["Transport", "InProcessBroker", "InProcessTransport", "with_timeout"]
+__all__ = ["Transport", "InProcessBroker", "InProcessTransport", "with_timeout", "cancel_and_wait"]
 
 
 async def with_timeout(aw, timeout: float | None, what: str):
@@ -34,11 +34,19 @@ async def with_timeout(aw, timeout: float | None, what: str):
         task.cancel()
         raise
     if not done:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await task
+        await cancel_and_wait(task)
         raise BusTimeout(f"{what} did not finish within {timeout} s")
     return task.result()
+
+
+async def cancel_and_wait(task: asyncio.Future) -> None:
+    """Cancel ``task`` and wait until it is done, cancelling again if it swallowed the request
+    (an ``asyncio.wait_for`` inside it can, on Python 3.11); its own error is not raised."""
+    while not task.done():
+        task.cancel()
+        await asyncio.wait({task}, timeout=1.0)
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        task.result()
 
 
 class Transport(Protocol):

@@ -106,8 +106,8 @@ class OperatorClient:
                 await self._task
             except asyncio.CancelledError:
                 pass
-            except (LedgerError, StoreError, BusRefused) as exc:
-                if exc is not self._failure:
+            except (LedgerError, StoreError, BusRefused) as failure:
+                if failure is not self._failure:
                     raise
                 # already raised to every caller that waited on this client
             finally:
@@ -218,9 +218,11 @@ class OperatorClient:
                     with contextlib.suppress(BusClosed, BusTimeout):
                         await self._bus.publish(self.topics.requests(self.name), payload)
                 try:
-                    # shield: a slow answer must not cancel the future we keep waiting on
-                    return await asyncio.wait_for(asyncio.shield(fut), self.nudge_s)
-                except asyncio.TimeoutError:
+                    # shield: a slow answer must not cancel the future we keep waiting on;
+                    # asyncio.timeout, not wait_for, which can swallow a cancellation on 3.11
+                    async with asyncio.timeout(self.nudge_s):
+                        return await asyncio.shield(fut)
+                except TimeoutError:
                     self.nudges += 1
                     log.info("%s: no answer to %s within %.1f s; asking again", self.name, req.req_id, self.nudge_s)
         finally:
