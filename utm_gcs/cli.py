@@ -20,7 +20,14 @@ __all__ = ["Environment", "ExitStatus", "main", "run"]
 
 
 class ExitStatus(enum.IntEnum):
-    """Process exit codes of ``utm-gcs``."""
+    """Process exit codes of ``utm-gcs``.
+
+    ``ERROR`` (1): the run failed: a store that cannot be opened, read or written, a broker that
+    refuses the credentials or cannot be reached, no ANSP answering, a replica that cannot follow
+    the ANSP. ``USAGE`` (2): bad options. ``BAD_INPUT`` (3): an input file is missing, unreadable
+    or invalid (scenario, password file). ``INFEASIBLE`` (4): some operation could not be
+    planned or was refused. ``INTERRUPTED`` (130): Ctrl-C.
+    """
 
     SUCCESS = 0
     ERROR = 1
@@ -44,6 +51,10 @@ class Environment:
 
 class UsageError(Exception):
     """Bad command-line usage (argparse's own errors are routed here)."""
+
+
+class BadInput(Exception):
+    """An input file the user named is unusable (the message says which and why)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -404,12 +415,22 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 def _mqtt(args: argparse.Namespace):
     from utm_gcs.io.mqtt import MqttSettings
     from utm_gcs.io.serve import mqtt_connector
+    from utm_gcs.io.topics import Topics
 
     try:
         settings = MqttSettings.from_url(args.mqtt)
     except ValueError as exc:
         raise UsageError(f"utm-gcs: --mqtt: {exc}") from None
-    password = args.password_file.read_text().splitlines()[0] if args.password_file else None
+    password = None
+    if args.password_file is not None:
+        lines = args.password_file.read_text().splitlines()
+        if not lines or not lines[0]:
+            raise BadInput(f"utm-gcs: --password-file {args.password_file}: the first line (the password) is empty")
+        password = lines[0]
+    try:
+        Topics(args.airspace)
+    except ValueError as exc:
+        raise UsageError(f"utm-gcs: --airspace: {exc}") from None
     return settings, mqtt_connector(settings, password)
 
 
@@ -444,7 +465,12 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
     sc = load_scenario(args.scenario)
     settings, connect = _mqtt(args)
     ops = frozenset(o for o in args.operators.split(",") if o) if args.operators else None
-    config = AnspConfig(operators=ops, sdsp=args.sdsp, checksum_every=args.checksum_every)
+    try:
+        config = AnspConfig(operators=ops, sdsp=args.sdsp, checksum_every=args.checksum_every)
+    except ValueError as exc:
+        raise UsageError(f"utm-gcs ansp: {exc}") from None
+    if args.snapshot_every < 1:
+        raise UsageError(f"utm-gcs ansp: --snapshot-every must be >= 1, got {args.snapshot_every}")
     import time
 
     offset = args.plan_clock_offset_s
@@ -471,6 +497,10 @@ def _add_operator(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--until-seq", type=int, default=None, help="afterwards wait until the replicas reach this seq")
     p.add_argument("--store", type=Path, default=Path("out/ansp"), help="event log of the embedded ANSP")
     p.add_argument("--out", type=Path, default=None, help="write the result JSON here (default stdout)")
+    p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+                   help="fail (exit 1) when no ANSP answers within S seconds (default 15)")
+    p.add_argument("--plan-timeout", type=float, default=300.0, metavar="S",
+                   help="one deadline per operation, re-sends and stale replans included (default 300)")
     p.set_defaults(handler=_operator)
 
 
@@ -495,7 +525,8 @@ def _operator(args: argparse.Namespace, env: Environment) -> ExitStatus:
     else:
         _, connect = _mqtt(args)
         result = asyncio.run(run_operators(sc, connect, names, ops, airspace=args.airspace, planner=args.planner,
-                                           until_seq=args.until_seq))
+                                           until_seq=args.until_seq, timeout_s=args.plan_timeout,
+                                           connect_timeout_s=args.connect_timeout))
     text = json.dumps(result.to_dict(), separators=(",", ":"))
     if args.out is None:
         print(text, file=env.stdout)
@@ -542,12 +573,15 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     except PlanningError as exc:
         print(f"utm-gcs: planning failed: {exc}", file=env.stderr)
         return ExitStatus.INFEASIBLE
+    except BadInput as exc:
+        print(str(exc), file=env.stderr)
+        return ExitStatus.BAD_INPUT
+    except AnspError as exc:  # before OSError: StoreError and the bus errors are ones too
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
     except (MissionError, ConnectionStringError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.BAD_INPUT
-    except AnspError as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
     except KeyboardInterrupt:
         print("utm-gcs: interrupted", file=env.stderr)
         return ExitStatus.INTERRUPTED

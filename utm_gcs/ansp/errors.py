@@ -5,8 +5,8 @@ Every class also inherits the matching builtin and carries structured fields.
 
 from __future__ import annotations
 
-__all__ = ["AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "StoreError",
-           "PlanRejected", "BusTimeout", "BusClosed"]
+__all__ = ["AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "IncarnationChanged", "StoreError",
+           "PlanRejected", "BusTimeout", "BusClosed", "BusRefused"]
 
 
 class AnspError(Exception):
@@ -46,6 +46,11 @@ class ReplicaDiverged(LedgerError):
         super().__init__(message)
 
 
+class IncarnationChanged(ReplicaDiverged):
+    """The ANSP restarted on another event log (its store was emptied or replaced) than the one
+    this replica followed to ``seq``: the same seqs now mean other events."""
+
+
 class StoreError(AnspError, OSError):
     """The event store on disk is unreadable or belongs to another airspace."""
 
@@ -66,3 +71,8 @@ class BusTimeout(AnspError, TimeoutError):
 
 class BusClosed(AnspError, ConnectionError):
     """The transport was closed or lost its connection while a caller was waiting on it."""
+
+
+class BusRefused(BusClosed, PermissionError):
+    """The broker refused the connection (bad user name or password, not authorised): trying
+    again with the same credentials cannot help, so callers stop instead of reconnecting."""

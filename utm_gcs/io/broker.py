@@ -58,7 +58,7 @@ class LocalMosquitto:
         self.conf.write_text("\n".join([
             "per_listener_settings false", f"listener {self.port} 127.0.0.1", "allow_anonymous false",
             f"password_file {passwd}", f"acl_file {acl}", "persistence false", "user root",
-            "max_queued_messages 100000", "log_dest stderr", "log_type error", "log_type warning", ""]))
+            "max_queued_messages 100000", "set_tcp_nodelay true", "log_dest stderr", "log_type error", "log_type warning", ""]))
 
     @property
     def url(self) -> str:
@@ -95,6 +95,13 @@ class LocalMosquitto:
     def restart(self) -> None:
         self.stop()
         self.start()
+
+    def kill(self) -> None:
+        """SIGKILL the broker (a crash: no goodbye to its clients) and wait for it to be gone."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.stop()
 
     def __enter__(self) -> "LocalMosquitto":
         self.start()

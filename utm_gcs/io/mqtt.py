@@ -7,13 +7,18 @@ operator client reconnect with a fresh transport and resynchronise.
 
 from __future__ import annotations
 
+import socket
 import urllib.parse
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
 
 import aiomqtt
+from aiomqtt.exceptions import MqttConnectError
 
-from utm_gcs.ansp.errors import BusClosed, BusTimeout
+from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout
+
+# CONNACK codes that say "these credentials will never do": MQTT 3.1.1 (4, 5) and 5 (134, 135)
+_REFUSED = frozenset({4, 5, 134, 135})
 
 __all__ = ["MqttSettings", "MqttTransport"]
 
@@ -51,11 +56,19 @@ class MqttTransport:
         self.settings = settings
         self._client = aiomqtt.Client(settings.host, settings.port, username=settings.username,
                                       password=settings.password, identifier=client_id, keepalive=settings.keepalive_s,
-                                      timeout=timeout, max_queued_incoming_messages=100_000)
+                                      timeout=timeout, max_queued_incoming_messages=100_000,
+                                      # without it Nagle's algorithm meets the peer's delayed ACK and
+                                      # every QoS 1 round trip on loopback takes ~40 ms instead of ~1
+                                      socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),))
 
     async def __aenter__(self) -> "MqttTransport":
         try:
             await self._client.__aenter__()
+        except MqttConnectError as exc:
+            where = f"mqtt://{self.settings.host}:{self.settings.port}"
+            if getattr(exc.rc, "value", exc.rc) in _REFUSED:
+                raise BusRefused(f"the broker {where} refused user {self.settings.username!r}: {exc}") from exc
+            raise BusClosed(f"cannot connect to {where}: {exc}") from exc
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"cannot connect to mqtt://{self.settings.host}:{self.settings.port}: {exc}") from exc
         return self
@@ -83,11 +96,12 @@ class MqttTransport:
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"subscribe to {topics} failed: {exc}") from exc
 
-    async def messages(self) -> AsyncIterator[tuple[str, bytes]]:
+    async def messages(self, *, with_retain: bool = False) -> AsyncIterator[tuple]:
+        """``(topic, payload)`` as they arrive, or ``(topic, payload, retained)`` ``with_retain``."""
         try:
             async for m in self._client.messages:
                 payload = m.payload if isinstance(m.payload, (bytes, bytearray)) else str(m.payload).encode()
-                yield m.topic.value, bytes(payload)
+                yield (m.topic.value, bytes(payload), bool(m.retain)) if with_retain else (m.topic.value, bytes(payload))
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"MQTT connection lost: {exc}") from exc
         raise BusClosed("MQTT message stream ended")

@@ -22,8 +22,8 @@ from contextlib import AbstractAsyncContextManager
 from mission.params import PlannerParams
 from mission.planners import Operation, Plan, plan_operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import BusClosed, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
-from utm_gcs.ansp.ledger import snapshot_seq
+from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
+from utm_gcs.ansp.ledger import snapshot_origin
 from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, PlanRequest, Rejected, Released,
                                    ReleaseRequest, Reply, SyncRequest, decode_reply, encode)
 from utm_gcs.ansp.replica import Replica
@@ -76,7 +76,8 @@ class OperatorClient:
         self.nudge_s = float(nudge_s)
         self.replica = Replica(scenario, checksum_every=checksum_every)
         self.marked: asyncio.Queue[Marked] = asyncio.Queue()
-        self.errors: asyncio.Queue[ErrorReply] = asyncio.Queue()  # error replies to raw messages
+        # error replies to raw messages and to syncs (the newest 1000; the watchdog re-asks a sync)
+        self.errors: asyncio.Queue[ErrorReply] = asyncio.Queue(maxsize=1000)
         self.stale_rejections = 0
         self.nudges = 0  # requests or syncs repeated by the watchdog
         self.connections = 0
@@ -89,6 +90,7 @@ class OperatorClient:
         self._task: asyncio.Task[None] | None = None
         self._failure: BaseException | None = None
         self._sync_sent_for = -1
+        self._abandoned: set[str] = set()  # ops whose plan() gave up while a request was out
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def __aenter__(self) -> "OperatorClient":
@@ -100,9 +102,16 @@ class OperatorClient:
     async def __aexit__(self, *exc: object) -> None:
         if self._task is not None:
             self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await self._task
-            self._task = None
+            except asyncio.CancelledError:
+                pass
+            except (LedgerError, StoreError, BusRefused) as failure:
+                if failure is not self._failure:
+                    raise
+                # already raised to every caller that waited on this client
+            finally:
+                self._task = None
 
     async def wait_synced(self, seq: int = 0, *, timeout: float | None = 30.0) -> None:
         """Wait until connected and the replica has applied every event up to ``seq`` (no gap open);
@@ -124,17 +133,41 @@ class OperatorClient:
         """Plan an operation from cell ``start`` at step ``t0`` to cell ``goal`` and have the ANSP
         accept it as ``op_id`` (default ``<name>-<n>``); returns the accepted plan.
 
+        ``timeout`` is the one deadline of the whole request: re-sends (same request id, so the
+        same answer) and stale replans included. Past it :class:`BusTimeout` is raised, and if the
+        ANSP accepts the plan later anyway, this client releases it (``aborted``) as soon as its
+        replica shows it. An operation the replica already holds as ours (accepted before a
+        restart) is returned as it is, planner ``"resumed"`` (its cost is not known: NaN).
+
         Raises :class:`~mission.errors.PlanningError` when no plan exists on the replica,
         :class:`PlanRejected` when the ANSP refuses it (or it stayed stale ``max_retries``
         times), :class:`BusTimeout` past ``timeout``.
         """
-        return await with_timeout(self._plan(Operation(op_id or f"{self.name}-{next(self._ids)}", t0, start, goal)),
-                                  timeout, f"{self.name}: plan")
+        op = Operation(op_id or f"{self.name}-{next(self._ids)}", t0, start, goal)
+        try:
+            return await with_timeout(self._plan(op), timeout, f"{self.name}: plan {op.op_id}")
+        except BusTimeout:
+            # The ANSP may still accept a request we sent: once our replica shows it as ours, we
+            # release it (reason aborted) rather than leave a reservation nobody flies.
+            self._abandoned.add(op.op_id)
+            await self._release_abandoned()
+            raise
+
+    def _resumed(self, op_id: str) -> Plan | None:
+        """Our own live operation ``op_id`` as the replica holds it (accepted before a restart)."""
+        rec = self.replica.ledger.ops.get(op_id)
+        if rec is None or rec.owner != self.name:
+            return None
+        # the cost (6) it had on the map it was planned on is not known here
+        return Plan(op_id, rec.cells.copy(), float("nan"), "resumed")
 
     async def _plan(self, op: Operation) -> Plan:
         need = 0
         for attempt in range(1, self.max_retries + 2):
             await self._catch_up(need)
+            resumed = self._resumed(op.op_id)
+            if resumed is not None:
+                return resumed
             plan = plan_operation(self.replica.ledger.costmap, op, self.planner, self.pp)
             reply = await self._request(PlanRequest(self._req_id(), op.op_id, self.replica.seq, plan.cells))
             if isinstance(reply, Accepted):
@@ -144,6 +177,11 @@ class OperatorClient:
                 self.stale_rejections += 1
                 need = reply.seq
                 continue
+            if isinstance(reply, Rejected) and reply.reason == "duplicate-op":
+                await self._catch_up(reply.seq)  # ours after all (accepted before a restart)?
+                resumed = self._resumed(op.op_id)
+                if resumed is not None:
+                    return resumed
             raise _rejection(reply, op.op_id, attempt)
         raise PlanRejected(f"{op.op_id}: still stale after {self.max_retries} replans", reason="stale",
                            attempts=self.max_retries + 1)
@@ -175,12 +213,16 @@ class OperatorClient:
             while True:
                 await self._connected.wait()
                 if self._bus is not None:
-                    with contextlib.suppress(BusClosed):  # re-sent after the reconnect
+                    # a lost link re-sends after the reconnect, a slow PUBACK on the next nudge:
+                    # neither ends the request (only the caller's deadline does)
+                    with contextlib.suppress(BusClosed, BusTimeout):
                         await self._bus.publish(self.topics.requests(self.name), payload)
                 try:
-                    # shield: a slow answer must not cancel the future we keep waiting on
-                    return await asyncio.wait_for(asyncio.shield(fut), self.nudge_s)
-                except asyncio.TimeoutError:
+                    # shield: a slow answer must not cancel the future we keep waiting on;
+                    # asyncio.timeout, not wait_for, which can swallow a cancellation on 3.11
+                    async with asyncio.timeout(self.nudge_s):
+                        return await asyncio.shield(fut)
+                except TimeoutError:
                     self.nudges += 1
                     log.info("%s: no answer to %s within %.1f s; asking again", self.name, req.req_id, self.nudge_s)
         finally:
@@ -215,9 +257,9 @@ class OperatorClient:
                         await bus.publish(self.topics.requests(self.name), payload)
                     async for topic, payload in bus.messages():
                         await self._dispatch(bus, topic, payload)
-            except (BusClosed, BusTimeout, OSError) as exc:
-                log.info("%s: bus connection lost (%s); reconnecting", self.name, exc)
-            except (LedgerError, StoreError) as exc:  # a replica that cannot follow the log must not plan
+            except (LedgerError, StoreError, BusRefused) as exc:
+                # a replica that cannot follow the log must not plan; a broker that refuses our
+                # credentials will refuse them again. Both before OSError: StoreError is one.
                 self._failure = exc
                 async with self._changed:
                     self._changed.notify_all()
@@ -225,6 +267,8 @@ class OperatorClient:
                     if not fut.done():
                         fut.set_exception(exc)
                 raise
+            except (BusClosed, BusTimeout, OSError) as exc:
+                log.info("%s: bus connection lost (%s); reconnecting", self.name, exc)
             finally:
                 self._connected.clear()
                 if self._failure is None:
@@ -254,19 +298,20 @@ class OperatorClient:
             # A fresh snapshot also says "the ANSP is (re)connected at seq": what we sent while it
             # was away is lost, so ask again (a repeated request gets the same answer).
             try:
-                seq = snapshot_seq(payload)
+                snapshot_origin(payload)
             except StoreError as exc:
                 log.warning("%s: unreadable snapshot ignored: %s", self.name, exc)
                 return
+            # another configuration (StoreError) or an ANSP restarted on another log
+            # (IncarnationChanged) stops this operator, loudly
+            seq = rep.follow(payload)
             if rep.seq == 0 and seq > 0:
                 rep.load_snapshot(payload)
-            if seq > rep.seq or rep.gap is not None:
+            # caught up is only ever said by a sync reply (the retained snapshot may be old), so
+            # ask again unless already caught up to it; a sync sent before the ANSP was there is lost
+            if seq > rep.seq or rep.gap is not None or not self._caught_up.is_set():
                 self._sync_sent_for = -1
                 await self._sync(bus)
-            elif not self._caught_up.is_set():
-                self._caught_up.set()
-                async with self._changed:
-                    self._changed.notify_all()
             for _, pending in list(self._pending.values()):
                 await bus.publish(self.topics.requests(self.name), pending)
         else:
@@ -278,6 +323,9 @@ class OperatorClient:
             if isinstance(reply, EventBatch):
                 for ev in reply.events:
                     rep.receive_event(ev)
+                if not reply.more and rep.drop_beyond(reply.last_seq):
+                    log.warning("%s: dropped held-back events after seq %d, the ANSP's last", self.name,
+                                reply.last_seq)
                 self._sync_sent_for = -1
                 if reply.more or rep.gap is not None or rep.seq < reply.last_seq:
                     await self._sync(bus)
@@ -292,10 +340,27 @@ class OperatorClient:
                 if entry is not None and not entry[0].done():
                     entry[0].set_result(reply)
                 elif isinstance(reply, ErrorReply):
+                    if self.errors.full():
+                        self.errors.get_nowait()
                     self.errors.put_nowait(reply)
         if rep.seq != before:
             async with self._changed:
                 self._changed.notify_all()
+            if self._abandoned:
+                await self._release_abandoned()
+
+    async def _release_abandoned(self) -> None:
+        """Send a release (aborted) for each abandoned operation the replica shows as ours."""
+        for op_id in [op for op in self._abandoned if self._resumed(op) is not None]:
+            if self._bus is None:
+                return  # after the reconnect's sync the replica changes again and we come back here
+            log.warning("%s: releasing %s, accepted after its plan() gave up", self.name, op_id)
+            try:
+                await self._bus.publish(self.topics.requests(self.name),
+                                        encode(ReleaseRequest(self._req_id(), op_id, "aborted")))
+            except (BusClosed, BusTimeout):
+                return
+            self._abandoned.discard(op_id)
 
 
 def _rejection(reply: Reply, op_id: str, attempts: int) -> PlanRejected:
