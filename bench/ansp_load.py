@@ -119,7 +119,9 @@ async def client(name: str, settings: MqttSettings, topics: Topics, sc, state: d
             while True:  # one deadline per request, the same request id on every re-send
                 await bus.publish(topics.requests(name), payload)
                 try:
-                    reply = await asyncio.wait_for(asyncio.shield(fut), min(args.nudge_s, deadline - time.perf_counter()))
+                    reply = await asyncio.wait_for(
+                        asyncio.shield(fut), min(args.nudge_s, deadline - time.perf_counter())
+                    )
                 except TimeoutError:
                     if time.perf_counter() >= deadline:
                         pending.pop(req.req_id, None)
@@ -207,15 +209,28 @@ async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Pa
         log.close()
     lat = np.array(stats.latency_s) if stats.latency_s else np.zeros(1)
     plans = stats.accepted + stats.stale + sum(v for k, v in stats.failures.items() if not k.startswith("release"))
-    return {"clients": n_clients, "scenario": args.scenario, "wall_s": round(wall, 2),
-            "accepted_per_s": round(stats.accepted / wall, 1), "decisions_per_s": round(stats.decisions / wall, 1),
-            "accepted": stats.accepted, "released": stats.released, "stale": stats.stale,
-            "stale_rate": round(stats.stale / max(plans, 1), 3),
-            "p50_ms": round(float(np.percentile(lat, 50)) * 1e3, 1), "p99_ms": round(float(np.percentile(lat, 99)) * 1e3, 1),
-            "failures": dict(stats.failures),
-            "ansp": {"cpu_s": round(cpu, 2), "cpu_of_one_core": round(cpu / wall, 3), "rss_mb": mem.get("VmRSS"),
-                     "peak_rss_mb": mem.get("VmHWM")},
-            "bench_process_cpu_s": round(time.process_time() - own0, 2), "loadavg": [round(x, 2) for x in os.getloadavg()]}
+    return {
+        "clients": n_clients,
+        "scenario": args.scenario,
+        "wall_s": round(wall, 2),
+        "accepted_per_s": round(stats.accepted / wall, 1),
+        "decisions_per_s": round(stats.decisions / wall, 1),
+        "accepted": stats.accepted,
+        "released": stats.released,
+        "stale": stats.stale,
+        "stale_rate": round(stats.stale / max(plans, 1), 3),
+        "p50_ms": round(float(np.percentile(lat, 50)) * 1e3, 1),
+        "p99_ms": round(float(np.percentile(lat, 99)) * 1e3, 1),
+        "failures": dict(stats.failures),
+        "ansp": {
+            "cpu_s": round(cpu, 2),
+            "cpu_of_one_core": round(cpu / wall, 3),
+            "rss_mb": mem.get("VmRSS"),
+            "peak_rss_mb": mem.get("VmHWM"),
+        },
+        "bench_process_cpu_s": round(time.process_time() - own0, 2),
+        "loadavg": [round(x, 2) for x in os.getloadavg()],
+    }
 
 
 async def main_async(args) -> None:

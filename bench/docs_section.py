@@ -11,7 +11,7 @@ import os
 import platform
 import re
 import sys
-from datetime import datetime, timezone
+from datetime import datetime, UTC
 from pathlib import Path
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
@@ -20,7 +20,7 @@ DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 def machine_state() -> str:
     """One line: date, cores, load average, Python and platform (the figures depend on all of them)."""
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     return (f"Measured {now} on {os.cpu_count()} cores, load average {load} (1, 5, 15 min), "
             f"Python {platform.python_version()}, {sys.platform}.")
 

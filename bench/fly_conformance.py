@@ -36,7 +36,9 @@ async def fly(args: argparse.Namespace) -> list[dict[str, object]]:
     fast = args.dt < 10
     vehicle = VehicleLimits(wpnav_accel_cm_s2=500.0, wpnav_jerk_m_s3=5.0) if fast else VehicleLimits()
     limits = DesignLimits.from_vehicle(vehicle, accel_fraction=0.8) if fast else DesignLimits.from_vehicle(vehicle)
-    plans = [r for r in plan_sequence(sc.costmap(), sc.operations, planner="exact", pp=sc.planner) if isinstance(r, Plan)]
+    plans = [
+        r for r in plan_sequence(sc.costmap(), sc.operations, planner="exact", pp=sc.planner) if isinstance(r, Plan)
+    ]
     trajs = [build_trajectory(p.cells, g, red, limits=limits) for p in plans]
     options = FlightOptions(mode=args.mode, alt_m=sc.alt_m, speed_deadband_m_s=1e9 if args.open_loop else 0.15,
                             wpnav_params=(("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0)) if fast else ())

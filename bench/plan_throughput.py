@@ -134,10 +134,16 @@ def bench_fig2() -> dict:
         worst = max(worst, abs(p.cost - q.cost) / q.cost)
         cm.add_plan(p.cells)
     n = len(sc.operations)
-    out["exact_vs_plain_dp"] = {"ops": n, "exact_cpu_ms_per_op": 1e3 * fast_cpu / n,
-                                "exact_wall_ms_per_op": 1e3 * fast_wall / n,
-                                "plain_dp_cpu_ms_per_op": 1e3 * ref_cpu / n, "plain_dp_wall_ms_per_op": 1e3 * ref_wall / n,
-                                "ratio_cpu": ref_cpu / fast_cpu, "max_rel_cost_diff": worst, "target": "ratio > 1"}
+    out["exact_vs_plain_dp"] = {
+        "ops": n,
+        "exact_cpu_ms_per_op": 1e3 * fast_cpu / n,
+        "exact_wall_ms_per_op": 1e3 * fast_wall / n,
+        "plain_dp_cpu_ms_per_op": 1e3 * ref_cpu / n,
+        "plain_dp_wall_ms_per_op": 1e3 * ref_wall / n,
+        "ratio_cpu": ref_cpu / fast_cpu,
+        "max_rel_cost_diff": worst,
+        "target": "ratio > 1",
+    }
     return out
 
 

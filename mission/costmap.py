@@ -99,7 +99,12 @@ def brute_force_repulsion(f: NDArray[np.float64], params: CostParams) -> NDArray
                         for cj in range(ny):
                             dist2 = (i - ci) ** 2 + (j - cj) ** 2
                             if dist2 <= params.lam:
-                                total += (params.gamma ** abs(t - tau)) * params.k_rep / (dist2 + params.delta) * f[tau, ci, cj]
+                                total += (
+                                    (params.gamma ** abs(t - tau))
+                                    * params.k_rep
+                                    / (dist2 + params.delta)
+                                    * f[tau, ci, cj]
+                                )
                 out[t, i, j] = total
     return out
 

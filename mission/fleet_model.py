@@ -79,7 +79,9 @@ class FleetParams:
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ControlError(f"substeps must be a positive integer, got {self.substeps!r}")
         if self.ki_per_s3 >= self.kp_per_s2 * self.kd_per_s:
-            raise ControlError(f"ki_per_s3 must be below kp·kd = {self.kp_per_s2 * self.kd_per_s:g} for a stable tracker")
+            raise ControlError(
+                f"ki_per_s3 must be below kp·kd = {self.kp_per_s2 * self.kd_per_s:g} for a stable tracker"
+            )
 
     @classmethod
     def from_vehicle(cls, vehicle: VehicleLimits, **kwargs: float) -> FleetParams:

@@ -51,8 +51,8 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime, timedelta, timezone
-from datetime import time as daytime
+from datetime import datetime, timedelta
+from datetime import time as daytime, UTC
 from pathlib import Path
 from typing import Any
 
@@ -115,12 +115,12 @@ class DailyPeriod:
         ``days`` are matched against the UTC date of ``when``; a period whose end is before its
         start runs overnight (22:00–06:00 on FRI holds Friday 00:00–06:00 and 22:00–24:00).
         """
-        w = when.astimezone(timezone.utc)
+        w = when.astimezone(UTC)
         if self.days and "ANY" not in self.days and _DAYS[w.weekday()] not in self.days:
             return False
         t = w.timetz()
-        lo = self.start or daytime(0, 0, tzinfo=timezone.utc)
-        hi = self.end or daytime(23, 59, 59, 999999, tzinfo=timezone.utc)
+        lo = self.start or daytime(0, 0, tzinfo=UTC)
+        hi = self.end or daytime(23, 59, 59, 999999, tzinfo=UTC)
         return lo <= t <= hi if lo <= hi else (t >= lo or t <= hi)
 
 
@@ -254,13 +254,13 @@ def _iso(v: Any, where: str, key: str, kind: type = datetime) -> Any:
     if t is None:
         what = "an ISO 8601 date-time" if kind is datetime else "a time of day HH:MM:SS"
         raise ScenarioError(f"key {key!r} must be {what}, got {v!r}", where=where)
-    return t if t.tzinfo else t.replace(tzinfo=timezone.utc)
+    return t if t.tzinfo else t.replace(tzinfo=UTC)
 
 
 def utc_instant(v: Any, where: str, key: str) -> datetime:
     """``v`` as a timezone-aware datetime (ISO 8601, UTC when no offset is given); raises :class:`ScenarioError`."""
     if isinstance(v, datetime):  # TOML parses an unquoted date-time itself
-        return v if v.tzinfo else v.replace(tzinfo=timezone.utc)
+        return v if v.tzinfo else v.replace(tzinfo=UTC)
     if not isinstance(v, str):
         raise ScenarioError(f"key {key!r} must be an ISO 8601 date-time, got {v!r}", where=where)
     return _iso(v, where, key)

@@ -7,9 +7,9 @@ the straight segment x → y at t_k or t_{k+1}. Staying in place is a move. The 
 
 Exact (6): dynamic programming over the time-expanded graph. ``V_k(y)`` is the least cost of a
 feasible path from (t^0, x^0) to (t_k, y); ``V_{k+1}(y) = C(t_{k+1}, y) + min_o V_k(y − o)``.
-Arrival time is free, so the answer is ``min_k V_k(x^g)``. Every C > 0 (κ ≥ tanh(ε1/(q_max+ε2)) > 0, and the cost map keeps a
-per-step floor of C_rep), which gives an admissible lower bound of the cost still to come from any (t, x) (at least
-⌈|x − x^g| / l⌉ more cells, each costing at least ``c_min`` plus its attraction); cells whose
+Arrival time is free, so the answer is ``min_k V_k(x^g)``. Every C > 0 (κ ≥ tanh(ε1/(q_max+ε2)) > 0, and the
+cost map keeps a per-step floor of C_rep), which gives an admissible lower bound of the cost still to come
+from any (t, x) (at least ⌈|x − x^g| / l⌉ more cells, each costing at least ``c_min`` plus its attraction); cells whose
 ``V + bound`` exceeds the cost of a known feasible path (greedy's, when it succeeds) or the best
 arrival so far are pruned. The search ends, exactly, when no cell is left, and only the bounding
 box of the live cells is computed at each step. On a small static map (fig2) the recursion runs
@@ -18,8 +18,9 @@ over the free cells instead, without the two upper bounds (see :func:`_exact_fre
 
 Greedy (7): ``x^{j+1} = argmin_{|x − x^j| <= l} C(t^j + dt, x)`` over feasible moves, until the
 goal is reached; when the goal is one feasible move away it is taken (the terminal condition
-π^g = (t^g, x^g) of (6) comes first; (7) alone may circle a goal that lies next to red). It can stall in a local minimum; when the distance to the goal has not reached
-a new minimum for ``stall_steps`` steps it raises :class:`PlannerStalled` instead of looping.
+π^g = (t^g, x^g) of (6) comes first; (7) alone may circle a goal that lies next to red). It can stall in a
+local minimum; when the distance to the goal has not reached a new minimum for ``stall_steps`` steps it raises
+:class:`PlannerStalled` instead of looping.
 """
 
 from __future__ import annotations

@@ -138,7 +138,7 @@ class Scenario:
         extra = () if self.random is None else random_operations(self, self.random)
         return self.explicit_operations + extra
 
-    def with_seed(self, seed: int) -> "Scenario":
+    def with_seed(self, seed: int) -> Scenario:
         """The same scenario with the random generator re-seeded."""
         if self.random is None:
             return self
@@ -192,7 +192,7 @@ def random_operations(sc: Scenario, spec: RandomOperations) -> tuple[Operation, 
         if free.sum() < 2:
             raise ScenarioError(f"fewer than two free cells at step {t0}", where="random")
 
-        def draw() -> tuple[int, int]:
+        def draw(free: np.ndarray = free) -> tuple[int, int]:
             while True:
                 c = (int(rng.integers(0, g.nx)), int(rng.integers(0, g.ny)))
                 if free[c]:

@@ -360,7 +360,10 @@ def neighbour_matrix(plans: Sequence[ArrayLike], *, r_cells: int, m_steps: int) 
     owner = np.concatenate([np.full(len(p), n) for n, p in enumerate(rows)])
     occ = sp.csr_matrix((np.ones(len(allp)), (owner, key(allp))), shape=(n_ops, int(np.prod(size))))
     dk, di, dj = np.meshgrid(
-        np.arange(-m_steps, m_steps + 1), np.arange(-r_cells, r_cells + 1), np.arange(-r_cells, r_cells + 1), indexing="ij"
+        np.arange(-m_steps, m_steps + 1),
+        np.arange(-r_cells, r_cells + 1),
+        np.arange(-r_cells, r_cells + 1),
+        indexing="ij",
     )
     offsets = np.stack([dk.ravel(), di.ravel(), dj.ravel()], axis=1)
     dil_keys = key(allp[:, None, :] + offsets[None, :, :]).ravel()

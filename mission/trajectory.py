@@ -559,7 +559,14 @@ def _failure(
 
 
 def _infeasible(
-    plan: NDArray[np.int64], j: int, cause: str, value: float | None, limit: float | None, *, detoured: bool, detour: int
+    plan: NDArray[np.int64],
+    j: int,
+    cause: str,
+    value: float | None,
+    limit: float | None,
+    *,
+    detoured: bool,
+    detour: int,
 ) -> InfeasibleTrajectory:
     a, b = tuple(plan[j, 1:].tolist()), tuple(plan[j + 1, 1:].tolist())
     where = f"segment {j} (rows {j}->{j + 1}, steps {plan[j, 0]}->{plan[j + 1, 0]}, cells {a}->{b})"

@@ -59,5 +59,10 @@ def demo_run(name: str = "fig1", *, abort: dict[str, int] | None = None, reject:
         for mode in ("zones-only", "time-collapsed"):
             res = plan_sequence(sc.costmap(mode), sc.operations, planner="exact")
             base[mode] = [p.cells for p in res if isinstance(p, Plan)]
-    return DemoRun(sc, ops, settings={"scenario": name, "planner": "exact", "speedup": 10.0, "seed": 0, "theta_s": 10.0},
-                   baseline=base, stats={"wall_s": 1.5, "ansp_seq": len(ops)})
+    return DemoRun(
+        sc,
+        ops,
+        settings={"scenario": name, "planner": "exact", "speedup": 10.0, "seed": 0, "theta_s": 10.0},
+        baseline=base,
+        stats={"wall_s": 1.5, "ansp_seq": len(ops)},
+    )

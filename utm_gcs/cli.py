@@ -126,7 +126,7 @@ class _Progress:
                                   disable=not env.stderr_isatty)
         self._task = self._progress.add_task(description, total=None)
 
-    def __enter__(self) -> "_Progress":
+    def __enter__(self) -> _Progress:
         self._progress.__enter__()
         return self
 
@@ -212,8 +212,13 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                         "fast as this machine holds, up to 10; the simulator paces itself on the ground station")
     p.add_argument("--mode", choices=("guided", "auto"), default="guided",
                    help="GUIDED setpoints or AUTO missions under the outer loop (default guided)")
-    p.add_argument("--mqtt", default=None, metavar="URL", help="run the ANSP and operators on this MQTT broker "
-                                                               "(mqtt://[user:password@]host[:port]) instead of in-process")
+    p.add_argument(
+        "--mqtt",
+        default=None,
+        metavar="URL",
+        help="run the ANSP and operators on this MQTT broker "
+        "(mqtt://[user:password@]host[:port]) instead of in-process",
+    )
     p.add_argument("--password-file", type=Path, default=None, help="broker password for every identity")
     p.add_argument("--connect", action="append", default=[], metavar="URL",
                    help="fly external vehicles (e.g. ArduPilot SITL: tcp:127.0.0.1:5760) instead of the built-in "
@@ -252,10 +257,24 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
             sep = ""
         if not sep or not name.strip():
             raise UsageError(f"utm-gcs demo: --param wants NAME=VALUE with a number, got {text!r}")
-    options = DemoOptions(scenario=args.scenario, vehicles=args.vehicles, speedup=args.speedup, mode=args.mode,
-                          params=tuple(params), signing_key=args.signing_key, mqtt=args.mqtt, password=password, connect=tuple(args.connect), out=args.out,
-                          operators=args.operators, planner=args.planner, seed=args.seed, wind_m_s=args.wind,
-                          noise_m_s2=args.noise, timeout_s=args.timeout)
+    options = DemoOptions(
+        scenario=args.scenario,
+        vehicles=args.vehicles,
+        speedup=args.speedup,
+        mode=args.mode,
+        params=tuple(params),
+        signing_key=args.signing_key,
+        mqtt=args.mqtt,
+        password=password,
+        connect=tuple(args.connect),
+        out=args.out,
+        operators=args.operators,
+        planner=args.planner,
+        seed=args.seed,
+        wind_m_s=args.wind,
+        noise_m_s2=args.noise,
+        timeout_s=args.timeout,
+    )
     try:
         run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
     except (IoError, ProtocolError, OSError) as exc:
@@ -408,7 +427,9 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
                    help="broker, mqtt://host[:port] (user and password may be in the URL)")
     p.add_argument("--password-file", type=Path, default=None,
                    help="file whose first line is the broker password (instead of putting it in the URL)")
-    p.add_argument("--airspace", default="default", help="airspace name: the topics are utm/NAME/... (default: default)")
+    p.add_argument(
+        "--airspace", default="default", help="airspace name: the topics are utm/NAME/... (default: default)"
+    )
     p.add_argument("--scenario", required=True, help=_scenario_help())
 
 

@@ -322,8 +322,11 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             stats["stale_rejections"] = sum(c.stale_rejections for c in clients)
             plans_doc = _plans_doc(sc, scenario_ref(o.scenario, sc), ops, demo_ops, o.planner, o.seed)
             (out / "plans.json").write_text(json.dumps(plans_doc, indent=1))
-            view.say(f"planned {progress.planned} of {len(ops)} operations "
-                     f"({stats['stale_rejections']} stale replans) in {stats['planning_wall_s']:.1f} s -> {out / 'plans.json'}")
+            view.say(
+                f"planned {progress.planned} of {len(ops)} operations "
+                f"({stats['stale_rejections']} stale replans) in {stats['planning_wall_s']:.1f} s "
+                f"-> {out / 'plans.json'}"
+            )
             view.phase("planning the RFTT-off baselines offline")
             baseline = _baselines(sc, ops, o.planner)
             # 3. vehicles for the planned operations

@@ -22,8 +22,11 @@ __all__ = ["ZONE_CMAP", "STATUS_COLORS", "plot_zone_paths", "plot_congestion_cur
            "plot_conformance", "conformance_bars", "draw_zones"]
 
 ZONE_CMAP = ListedColormap(["#b7e4a7", "#ffe680", "#e8686a"])  # green, yellow, red
-_ZONE_LEGEND = [Patch(color="#b7e4a7", label="green (permissible)"), Patch(color="#ffe680", label="yellow (restricted)"),
-                Patch(color="#e8686a", label="red (prohibited)")]
+_ZONE_LEGEND = [
+    Patch(color="#b7e4a7", label="green (permissible)"),
+    Patch(color="#ffe680", label="yellow (restricted)"),
+    Patch(color="#e8686a", label="red (prohibited)"),
+]
 
 
 def draw_zones(ax, zones2d: np.ndarray, cell_m: float) -> None:
@@ -72,7 +75,9 @@ def plot_zone_paths(path: Path, zones2d: np.ndarray, cell_m: float, panels: Mapp
                 short = True
                 ax.plot(t[-1, 0], t[-1, 1], "x", color="k", ms=ms + 4, mew=2.2)
         ax.set_title(name)
-    handles = _ZONE_LEGEND + [plt.Line2D([], [], color="0.3", marker="o", ls="-", label="planned path (o start, □ goal)")]
+    handles = _ZONE_LEGEND + [
+        plt.Line2D([], [], color="0.3", marker="o", ls="-", label="planned path (o start, □ goal)")
+    ]
     if flown:
         handles += [plt.Line2D([], [], color="k" if few else "0.5", dashes=(2.5, 1.5),
                                label="flown track" if few else "flown track (its plan's colour)")]

@@ -107,8 +107,11 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
             log.flush()
             view.emit(event_line(e), out)
 
-        async with MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key) as conn, MavRouter(conn) as router, \
-                router.sessions(ids, heartbeat_timeout_s=15.0) as sessions:
+        async with (
+            MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key) as conn,
+            MavRouter(conn) as router,
+            router.sessions(ids, heartbeat_timeout_s=15.0) as sessions,
+        ):
             limits = [(await read_limits(s))[0] for s in sessions]
             flights = []
             for op, s, lim in zip(ops, sessions, limits):

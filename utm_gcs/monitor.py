@@ -107,7 +107,9 @@ class FlightOptions:
         if self.final_action.upper() not in ("LAND", "RTL", "LOITER"):
             raise ValueError(f"final_action must be LAND, RTL or LOITER, got {self.final_action!r}")
         if not (self.rate_hz >= 5.0 and math.isfinite(self.rate_hz)):
-            raise ValueError(f"rate_hz must be at least 5 (ArduPilot's GUIDED needs a steady stream), got {self.rate_hz}")
+            raise ValueError(
+                f"rate_hz must be at least 5 (ArduPilot's GUIDED needs a steady stream), got {self.rate_hz}"
+            )
         if not self.alt_m > 0:
             raise ValueError(f"alt_m must be positive, got {self.alt_m}")
         if not self.position_timeout_s > 0:

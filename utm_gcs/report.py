@@ -14,8 +14,8 @@ into ``out_dir``:
   ``out_dir`` (plans.json, tlogs, .plan files, GeoJSON, ...) by relative links.
 
 Flown demand: the cell a vehicle occupied at plan step t_j is the cell of its first track sample
-at or after t_j (:func:`mission.conformance.flown_cells`, the rule the flight monitor applies); steps with no sample at or
-after them (after an abort, or a link loss) are not counted, nor are samples outside the grid.
+at or after t_j (:func:`mission.conformance.flown_cells`, the rule the flight monitor applies); steps with no
+sample at or after them (after an abort, or a link loss) are not counted, nor are samples outside the grid.
 """
 
 from __future__ import annotations

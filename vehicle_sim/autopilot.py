@@ -388,7 +388,9 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             self._set_home(self.fleet.pos[self.index].copy(), now)
             return ACCEPTED
         lat, lon = (p[4] / 1e7, p[5] / 1e7) if is_int else (p[4], p[5])
-        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(p[6])):
+        if not (
+            math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(p[6])
+        ):
             return FAILED
         self._set_home(self.geo.to_enu(lat, lon, p[6]), now)
         return ACCEPTED

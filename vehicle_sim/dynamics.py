@@ -52,7 +52,9 @@ class Guidance(enum.IntEnum):
 _GROUND, _PATH, _VEL = int(Guidance.GROUND), int(Guidance.PATH), int(Guidance.VEL)
 
 
-def stopping_speed(d_m: NDArray[np.float64], amax: NDArray[np.float64], jerk: NDArray[np.float64]) -> NDArray[np.float64]:
+def stopping_speed(
+    d_m: NDArray[np.float64], amax: NDArray[np.float64], jerk: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Largest speed (m/s) from which a jerk-limited stop (accel ≤ amax, jerk ≤ jerk) fits in ``d_m``.
 
     With the acceleration starting at zero: for v ≤ A²/J the stop takes d = v·sqrt(v/J), otherwise
@@ -304,9 +306,31 @@ class Fleet:
             self.promoted[self.stuck] = False
 
     def _state_arrays(self) -> list[NDArray]:
-        return [self.pos, self.vel, self.acc, self.tpos, self.tvel, self.tacc, self.s, self.v, self.a, self.s2, self.pass_mark,
-                self.v2, self.a2, self.leg_a, self.leg_u, self.leg_len, self.blending, self.has_next, self.resid,
-                self.resid_off, self.integ, self.yaw_rad, self.kind]
+        return [
+            self.pos,
+            self.vel,
+            self.acc,
+            self.tpos,
+            self.tvel,
+            self.tacc,
+            self.s,
+            self.v,
+            self.a,
+            self.s2,
+            self.pass_mark,
+            self.v2,
+            self.a2,
+            self.leg_a,
+            self.leg_u,
+            self.leg_len,
+            self.blending,
+            self.has_next,
+            self.resid,
+            self.resid_off,
+            self.integ,
+            self.yaw_rad,
+            self.kind,
+        ]
 
     def _step_path(self, m: NDArray[np.bool_], dt: float) -> None:
         start_blend = m & self.has_next & ~self.blending & (self.leg_len - self.s <= self.blend_d)
@@ -329,7 +353,9 @@ class Fleet:
         bl = self.blending[m][:, None]
         self.tpos[m] = (self.leg_a[m] + self.resid_off[m] + self.s[m, None] * self.leg_u[m]
                         + np.where(bl, self.s2[m, None] * self.nxt_u[m], 0.0))
-        self.tvel[m] = self.v[m, None] * self.leg_u[m] + self.resid[m] + np.where(bl, self.v2[m, None] * self.nxt_u[m], 0.0)
+        self.tvel[m] = (
+            self.v[m, None] * self.leg_u[m] + self.resid[m] + np.where(bl, self.v2[m, None] * self.nxt_u[m], 0.0)
+        )
         self.tacc[m] = self.a[m, None] * self.leg_u[m] + np.where(bl, self.a2[m, None] * self.nxt_u[m], 0.0)
         # a leg that started with off-axis velocity ends displaced by resid_off: fly back to its end
         off = m & (self.s >= self.leg_len) & (self.v == 0.0) & ~self.blending & ~self.has_next

@@ -122,7 +122,9 @@ class FailsafeMixin:
         self.battery_voltage_v = 12.6 - 2.4 * frac - 0.01 * self.battery_current_a
         low_v = self._p("BATT_LOW_VOLT")
         low = (low_v > 0 and self.battery_voltage_v < low_v) or (
-            0 < self._p("BATT_LOW_MAH") and self.battery_consumed_mah > self._p("BATT_CAPACITY") - self._p("BATT_LOW_MAH"))
+            0 < self._p("BATT_LOW_MAH")
+            and self.battery_consumed_mah > self._p("BATT_CAPACITY") - self._p("BATT_LOW_MAH")
+        )
         if not low:
             self._low_since_s = None
             return

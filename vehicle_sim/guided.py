@@ -74,8 +74,13 @@ class GuidedMixin:
         self.guided.last_target_s = now
         self._hold(now)
 
-    def _guided_velocity(self: Vehicle, vel: NDArray[np.float64], acc: NDArray[np.float64] | None, pos: NDArray[np.float64] | None,
-                         now: float) -> None:
+    def _guided_velocity(
+        self: Vehicle,
+        vel: NDArray[np.float64],
+        acc: NDArray[np.float64] | None,
+        pos: NDArray[np.float64] | None,
+        now: float,
+    ) -> None:
         submode = "velaccel" if pos is None else "posvel"
         if vel is None:
             submode = "accel"

@@ -4,10 +4,10 @@ Rules followed (docs/ardupilot.md §2-§4, and AP_Mission::advance_current_nav_c
 SITL): the DO items after NAV item n run when n *completes*, just before the next NAV item starts
 ("Reached command #6", "Mission: 7 ChangeSpeed", "Mission: 8 WP"; DO_CHANGE_SPEED completes at
 once), and a waypoint and the DO items run as it completes send one MISSION_ITEM_REACHED, the last
-DO item's seq (ArduPilot queues one reached index per link, overwritten in the same loop); a WAYPOINT with no delay whose next NAV item is a
-WAYPOINT/SPLINE/LOITER in the same altitude frame gets a *next leg* (pass-through, blended corner),
-otherwise the vehicle stops there and the waypoint counts once the profile has finished and the
-vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
+DO item's seq (ArduPilot queues one reached index per link, overwritten in the same loop); a WAYPOINT with no
+delay whose next NAV item is a WAYPOINT/SPLINE/LOITER in the same altitude frame gets a *next leg*
+(pass-through, blended corner), otherwise the vehicle stops there and the waypoint counts once the profile has
+finished and the vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
 item the mission is COMPLETE and the vehicle holds in AUTO (or disarms if landed).
 SPLINE_WAYPOINT flies a cubic Hermite curve (tangents from the arrival direction and the next
 waypoint) as short blended legs; LOITER_TURNS flies to its location and stops (no circling).
@@ -481,7 +481,6 @@ class AutoMixin:
     def change_speed(self: Vehicle, kind: int, speed_m_s: float, now: float, *, from_mission: bool) -> None:
         """DO_CHANGE_SPEED: kind 0/1 horizontal, 2 climb, 3 descent (§4)."""
         axis = 0 if kind in (0, 1) else kind
-        f, i = self.fleet, self.index
         if self.mode is Mode.GUIDED:
             g = self.guided
             if axis == 0:

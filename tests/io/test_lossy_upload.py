@@ -27,7 +27,9 @@ def _msgids(data: bytes) -> list[int]:
 class LossyProxy(asyncio.DatagramProtocol):
     """Listens on a loopback port for the GCS and relays to the vehicle, dropping ``drop`` of each way."""
 
-    def __init__(self, vehicle: tuple[str, int], drop: float, seed: int = 0, drop_down_msgid: int | None = None) -> None:
+    def __init__(
+        self, vehicle: tuple[str, int], drop: float, seed: int = 0, drop_down_msgid: int | None = None
+    ) -> None:
         self.vehicle, self.drop = vehicle, drop
         self.drop_down_msgid = drop_down_msgid  # also drop the first vehicle -> GCS message of this id
         self.rng = np.random.default_rng(seed)

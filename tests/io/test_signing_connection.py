@@ -59,7 +59,9 @@ async def test_a_connection_without_a_key_reads_signed_traffic_unchecked() -> No
         async with MavlinkConnection(f"udpout:127.0.0.1:{plain.local_address[1]}", signing_key=KEY) as signed:
             signed.send(_heartbeat())
             frame = (await _next_heartbeat(plain)).get_msgbuf()
-            assert frame[2] & mavlink.MAVLINK_IFLAG_SIGNED and len(frame) == 10 + 9 + 2 + 13  # header, payload, crc, signature
+            assert (
+                frame[2] & mavlink.MAVLINK_IFLAG_SIGNED and len(frame) == 10 + 9 + 2 + 13
+            )  # header, payload, crc, signature
         assert plain.signing_counts is None
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-from datetime import datetime, timezone
+from datetime import datetime, UTC
 from pathlib import Path
 
 import numpy as np
@@ -135,12 +135,12 @@ def test_schedules_select_zones_at_a_utc_instant() -> None:
     che = read_ed269(CHE1)
     lon, lat, r = che[0].volumes[0].circle  # Montreux Concert Area: weekends 17:00–24:00 in 2022-06 … 2023-06
     g = _grid(lat, lon, 3500.0, 100.0)
-    saturday = datetime(2022, 6, 18, 18, 0, tzinfo=timezone.utc)
+    saturday = datetime(2022, 6, 18, 18, 0, tzinfo=UTC)
     _check_disc(rasterise_geozones(che[:1], g, alt_m=30.0), g, lat, lon, r, Zone.RED)  # at=None: applies
     _check_disc(rasterise_geozones(che[:1], g, alt_m=30.0, at=saturday), g, lat, lon, r, Zone.RED)
-    for when in (datetime(2022, 6, 20, 18, 0, tzinfo=timezone.utc),  # a Monday
-                 datetime(2022, 6, 18, 16, 59, tzinfo=timezone.utc),  # Saturday before 17:00
-                 datetime(2024, 6, 15, 18, 0, tzinfo=timezone.utc)):  # a Saturday after endDateTime
+    for when in (datetime(2022, 6, 20, 18, 0, tzinfo=UTC),  # a Monday
+                 datetime(2022, 6, 18, 16, 59, tzinfo=UTC),  # Saturday before 17:00
+                 datetime(2024, 6, 15, 18, 0, tzinfo=UTC)):  # a Saturday after endDateTime
         assert not che[0].active_at(when)
         assert np.all(rasterise_geozones(che[:1], g, alt_m=30.0, at=when) == Zone.GREEN)
     # an instant given in another time zone is the same instant (18:00 UTC = 20:00 at +02:00)
@@ -159,21 +159,23 @@ def test_schedules_become_time_bounded_zones_on_the_plan_clock() -> None:
     g = Grid(g0.nx, g0.ny, 120, cell_m=100.0, dt_s=60.0, epoch_s=30.0, origin_lat_deg=g0.origin_lat_deg,
              origin_lon_deg=g0.origin_lon_deg)
     # plan-clock 0 is Saturday 16:00:00 UTC; step k is at 16:00:30 + k minutes
-    z = rasterise_geozones_over_time(che[:1], g, alt_m=30.0, utc_epoch=datetime(2022, 6, 18, 16, 0, tzinfo=timezone.utc))
+    z = rasterise_geozones_over_time(che[:1], g, alt_m=30.0,
+                                     utc_epoch=datetime(2022, 6, 18, 16, 0, tzinfo=UTC))
     red = (z == Zone.RED).any(axis=(1, 2))
     assert not red[:60].any() and red[60:].all()  # step 59 is 16:59:30, step 60 is 17:00:30
     _check_disc(z[60], g, lat, lon, r, Zone.RED)
     # Sunday 23:00 onwards: active until 23:59:59, then Monday is free
-    z = rasterise_geozones_over_time(che[:1], g, alt_m=30.0, utc_epoch=datetime(2022, 6, 19, 23, 0, tzinfo=timezone.utc))
+    z = rasterise_geozones_over_time(che[:1], g, alt_m=30.0,
+                                     utc_epoch=datetime(2022, 6, 19, 23, 0, tzinfo=UTC))
     red = (z == Zone.RED).any(axis=(1, 2))
     assert red[:59].all() and not red[60:].any()  # step 59 is 23:59:30, step 60 is 00:00:30 on Monday
     # the permanent wildlife preserve next to it holds at every step
     z = rasterise_geozones_over_time(che[3:4], g, alt_m=30.0, utc_epoch=datetime(2022, 6, 18, 16, 0,
-                                                                                tzinfo=timezone.utc))
+                                                                                tzinfo=UTC))
     assert z.shape == g.shape and (z[0] == Zone.YELLOW).any() and np.all(z == z[0])
     # above its 120 m ceiling no volume applies: all default, at every step
     z = rasterise_geozones_over_time(che[3:4], g, alt_m=130.0, default=Zone.YELLOW,
-                                     utc_epoch=datetime(2022, 6, 18, 16, 0, tzinfo=timezone.utc))
+                                     utc_epoch=datetime(2022, 6, 18, 16, 0, tzinfo=UTC))
     assert np.all(z == Zone.YELLOW)
 
 
@@ -295,7 +297,8 @@ ED269_BAD = [
     (_set(["features", 2, "geometry"], []), r"feature 2 \(Lausanne Airport\): key 'geometry' has no volumes"),
     (_set(["features", 1, "geometry", 2, "uomDimensions"], KeyError),
      r"feature 1 \(Flugplatz Reichenbach\)\.geometry\[2\]: missing required key 'uomDimensions'"),
-    (_set(["features", 1, "geometry", 0, "uomDimensions"], "KM"), r"geometry\[0\]: key 'uomDimensions' must be M or FT"),
+    (_set(["features", 1, "geometry", 0, "uomDimensions"], "KM"),
+     r"geometry\[0\]: key 'uomDimensions' must be M or FT"),
     (_set(["features", 1, "geometry", 0, "upperVerticalReference"], "MSL"), r"'upperVerticalReference' must be one of"),
     (_set(["features", 1, "geometry", 0, "lowerLimit"], "low"), r"geometry\[0\]: key 'lowerLimit' must be a number"),
     (_set(["features", 1, "geometry", 1, "lowerLimit"], 130),
@@ -361,12 +364,12 @@ def test_overnight_schedule_and_toml_date_times(tmp_path: Path) -> None:
 
     night = DailyPeriod(frozenset({"FRI"}), *(datetime.fromisoformat(f"2000-01-01T{t}+00:00").timetz()
                                               for t in ("22:00:00", "06:00:00")))
-    assert night.contains(datetime(2022, 6, 17, 23, 0, tzinfo=timezone.utc))  # Friday 23:00
-    assert night.contains(datetime(2022, 6, 17, 5, 0, tzinfo=timezone.utc))  # Friday 05:00
-    assert not night.contains(datetime(2022, 6, 17, 12, 0, tzinfo=timezone.utc))
+    assert night.contains(datetime(2022, 6, 17, 23, 0, tzinfo=UTC))  # Friday 23:00
+    assert night.contains(datetime(2022, 6, 17, 5, 0, tzinfo=UTC))  # Friday 05:00
+    assert not night.contains(datetime(2022, 6, 17, 12, 0, tzinfo=UTC))
     import tomllib
 
     at = tomllib.loads("at = 2019-06-02T11:00:00Z")["at"]  # TOML's own date-time type
-    assert utc_instant(at, "zones", "at") == datetime(2019, 6, 2, 11, 0, tzinfo=timezone.utc)
+    assert utc_instant(at, "zones", "at") == datetime(2019, 6, 2, 11, 0, tzinfo=UTC)
     with pytest.raises(ScenarioError, match="zones: key 'at' must be an ISO 8601 date-time, got 5"):
         utc_instant(5, "zones", "at")

@@ -128,7 +128,7 @@ def test_greedy_follows_rule_7_step_by_step() -> None:
     op = Operation("g", 0, (1, 5), (9, 5))
     plan = plan_greedy(cm, op)
     off, _ = moves(2)
-    for (k, i, j), (k2, i2, j2) in zip(plan.cells[:-1], plan.cells[1:]):
+    for (_k, i, j), (k2, i2, j2) in zip(plan.cells[:-1], plan.cells[1:]):
         c = cm.cost_slice(k2, op.goal)
         cand = [(i + dx, j + dy) for dx, dy in off if 0 <= i + dx < 10 and 0 <= j + dy < 10]
         assert c[i2, j2] == min(c[x] for x in cand)

@@ -130,7 +130,10 @@ def test_zone_changes_make_time_varying_red() -> None:
         ({"zones__rows": ["GGG", "GYYG", "GGGG"]}, "zones.rows: row 0 has 3 characters"),
         ({"zones__rows": ["GGGG", "GGGG"]}, "zones.rows: has 2 rows"),
         ({"zones__rows": ["GGXG", "GGGG", "GGGG"]}, "'X' is not a zone"),
-        ({"operations": [{"t0": 0, "start": [2, 2], "goal": [0, 0]}]}, "operation op0: start \\[2, 2\\] is in a red zone"),
+        (
+            {"operations": [{"t0": 0, "start": [2, 2], "goal": [0, 0]}]},
+            "operation op0: start \\[2, 2\\] is in a red zone",
+        ),
         ({"operations": [{"t0": 0, "start": [0, 0], "goal": [9, 0]}]}, "goal \\[9, 0\\] lies outside the 4×3 grid"),
         ({"operations": [{"t0": 0, "start": [0, 0], "goal": [1, 0], "speed": 3}]}, "unknown key 'speed'"),
         ({"planner": {"l": 5}}, "planner.l: l·cell_m/dt_s = 5·10/5 = 10.00 m/s exceeds"),

@@ -210,7 +210,8 @@ def test_a_chord_that_strays_from_the_curve_is_split() -> None:
 
 
 def _arch(red_cell: tuple[int, int], ny: int = 4) -> tuple[Trajectory, np.ndarray]:
-    """One cubic from cell (0, 0) to (2, 0) arching north over cell (1, 0) up to y = 20 m; ``red_cell`` red throughout."""
+    """One cubic from cell (0, 0) to (2, 0) arching north over cell (1, 0) up to y = 20 m; ``red_cell`` red
+    throughout."""
     grid = Grid(nx=4, ny=ny, n_steps=4, cell_m=10.0, dt_s=10.0)
     ctrl = np.array([[[5.0, 5.0], [5 + 20 / 3, 25.0], [25 - 20 / 3, 25.0], [25.0, 5.0]]])
     traj = Trajectory(np.array([0.0, 10.0]), ctrl, np.array([0]), np.array([[0, 0, 0], [1, 2, 0]]), grid, 5.0, 1.0, 0.0)
@@ -323,7 +324,10 @@ def _corridor(m: PlannedMission, traj: Trajectory) -> set[tuple[int, int]]:
     cells |= {tuple(c) for c in g.enu_to_cell(traj.position(np.linspace(traj.start_s, traj.end_s, 5000))).tolist()}
     wp = m.waypoint_enu_m
     for a, b in zip(wp[:-1], wp[1:]):
-        lo, hi = np.floor(np.minimum(a, b) / g.cell_m).astype(int) - 1, np.floor(np.maximum(a, b) / g.cell_m).astype(int) + 1
+        lo, hi = (
+            np.floor(np.minimum(a, b) / g.cell_m).astype(int) - 1,
+            np.floor(np.maximum(a, b) / g.cell_m).astype(int) + 1,
+        )
         for i in range(lo[0], hi[0] + 1):
             for j in range(lo[1], hi[1] + 1):
                 box = np.array([[i, j], [i + 1, j + 1]], dtype=float) * g.cell_m

@@ -56,7 +56,10 @@ def test_wpl_round_trip_and_layout() -> None:
     [
         ("", "first line must be 'QGC WPL 110'"),
         ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t1\t2\n", "line 2: 10 fields"),
-        ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t1\t2\t3\t1\n2\t0\t3\t16\t0\t0\t0\t0\t1\t2\t3\t1\n", "index 2, expected 1"),
+        (
+            "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t1\t2\t3\t1\n2\t0\t3\t16\t0\t0\t0\t0\t1\t2\t3\t1\n",
+            "index 2, expected 1",
+        ),
         ("QGC WPL 110\n0\t1\t0\tx\t0\t0\t0\t0\t1\t2\t3\t1\n", "line 2"),
     ],
 )

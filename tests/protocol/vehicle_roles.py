@@ -117,7 +117,11 @@ class HeartbeatSource:
         if self.stream_s is not None and now >= self._next_stream:
             self._next_stream = round(now + self.stream_s, 9)
             if not self.silent:
-                self._out.append(mavlink.MAVLink_attitude_message(round((now - self.booted_at) * self.time_scale * 1e3), 0, 0, 0, 0, 0, 0))
+                self._out.append(
+                    mavlink.MAVLink_attitude_message(
+                        round((now - self.booted_at) * self.time_scale * 1e3), 0, 0, 0, 0, 0, 0
+                    )
+                )
 
     def pop_outgoing(self) -> list[Any]:
         out, self._out = self._out, []

@@ -373,7 +373,11 @@ def test_spline_waypoints_fly_a_smooth_curve_within_the_limits() -> None:
     sim = _flying()
     start = sim.fleet.pos[0, :2].copy()
     spline = lambda e, n: MissionItem(82, x=_at(sim, e, n).x, y=_at(sim, e, n).y, z=10.0)  # noqa: E731
-    items = [spline(start[0], start[1] + 60), spline(start[0] + 60, start[1] + 60), spline(start[0] + 60, start[1] + 120)]
+    items = [
+        spline(start[0], start[1] + 60),
+        spline(start[0] + 60, start[1] + 60),
+        spline(start[0] + 60, start[1] + 120),
+    ]
     track, msgs = _run_mission(sim, items, 80.0)
     assert [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"] == [1, 2, 3]
     speed = np.hypot(track[:, 4], track[:, 5])

@@ -153,7 +153,9 @@ def _mission(home_lat: float, home_lon: float) -> list[MissionItem]:
 
 
 @pytest.mark.slow
-async def test_full_flight_20_item_mission_with_change_speed_limits_download_and_land(fleet: SimRunner, gcs: GcsLink) -> None:
+async def test_full_flight_20_item_mission_with_change_speed_limits_download_and_land(
+    fleet: SimRunner, gcs: GcsLink
+) -> None:
     await _takeoff(gcs, 15.0)
     home = fleet.sim.config.home
     items = _mission(home[0], home[1])
@@ -212,7 +214,9 @@ async def test_full_flight_20_item_mission_with_change_speed_limits_download_and
 async def test_guided_velocity_timeout_and_position_target(fleet: SimRunner, gcs: GcsLink) -> None:
     await _takeoff(gcs, 10.0)
     mask_vel = 0b110111000111  # 3527: velocity only
-    gcs.send(mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, mask_vel, 0, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0))
+    gcs.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, mask_vel, 0, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0)
+    )
     fast = await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.vy > 280, timeout=3.0)
     t_sent = fast.time_boot_ms / 1000.0
     stop = await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and abs(m.vy) < 10 and
@@ -220,13 +224,17 @@ async def test_guided_velocity_timeout_and_position_target(fleet: SimRunner, gcs
     elapsed = stop.time_boot_ms / 1000.0 - t_sent
     assert 3.0 <= elapsed <= 3.0 + 6.0  # GUID_TIMEOUT 3 s, then brakes
     # position target 30 m north of the EKF origin (LOCAL_NED), position-only mask 3576
-    gcs.send(mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 3576, 30.0, 0, -12.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    gcs.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 3576, 30.0, 0, -12.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    )
     lp = await gcs.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and abs(m.x - 30.0) < 0.3
                             and abs(m.vx) < 0.1, timeout=8.0)
     assert abs(lp.z + 12.0) < 0.3
     # an invalid mask (yaw only) stops the vehicle; targets outside GUIDED are dropped silently
     assert await gcs.command(176, 1, LOITER) == ACCEPTED
-    gcs.send(mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, mask_vel, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0))
+    gcs.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, mask_vel, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0)
+    )
     await asyncio.sleep(0.5)
     assert abs(fleet.sim.fleet.vel[0]).max() < 0.2
     # DO_REPOSITION only as COMMAND_INT
@@ -274,7 +282,9 @@ async def test_gcs_failsafe_triggers_rtl_only_for_the_gcs_sysid(fleet: SimRunner
 
 async def test_injected_hold_freezes_the_vehicle(fleet: SimRunner, gcs: GcsLink) -> None:
     await _takeoff(gcs, 10.0)
-    gcs.send(mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 3576, 200.0, 0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    gcs.send(
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 3576, 200.0, 0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    )
     await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.vx > 300, timeout=5.0)
     assert await gcs.command(MAV_CMD_SIM_HOLD, 5.0) == ACCEPTED
     t0 = fleet.sim_time_s

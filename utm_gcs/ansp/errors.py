@@ -5,8 +5,19 @@ Every class also inherits the matching builtin and carries structured fields.
 
 from __future__ import annotations
 
-__all__ = ["AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "IncarnationChanged", "StoreError",
-           "PlanRejected", "BusTimeout", "BusClosed", "BusRefused"]
+__all__ = [
+    "AnspError",
+    "SchemaError",
+    "LedgerError",
+    "SequenceGap",
+    "ReplicaDiverged",
+    "IncarnationChanged",
+    "StoreError",
+    "PlanRejected",
+    "BusTimeout",
+    "BusClosed",
+    "BusRefused",
+]
 
 
 class AnspError(Exception):

@@ -21,8 +21,9 @@ Snapshot format (binary, for late joiners and restarts)::
 The header holds ``seq``, ``shape``, ``fingerprint`` (of the airspace configuration), the live
 operations ``{op: [owner, seq, t0, xy, marked_seq]}``, the released ``{op: seq}``, and ``sum``,
 the checksum of d and q, and ``inc``, the incarnation of the ANSP's event log (a random id
-its store got when it was created; absent or null in older snapshots). ``zones`` is uint8 and ``d`` little-endian int16, both C order.
-Loading checks the fingerprint, that d equals the sum of the live operations, and the checksum.
+its store got when it was created; absent or null in older snapshots). ``zones`` is uint8 and ``d``
+little-endian int16, both C order. Loading checks the fingerprint, that d equals the sum of the live
+operations, and the checksum.
 """
 
 from __future__ import annotations
@@ -45,7 +46,17 @@ from utm_gcs.ansp.errors import LedgerError, ReplicaDiverged, SequenceGap, Store
 from utm_gcs.ansp.messages import (Event, OperationAccepted, OperationReleased, ZoneBox,
                                    _cells_to_wire, cells_from_wire, encode)
 
-__all__ = ["Ledger", "OpRecord", "checksum", "fingerprint", "apply_boxes", "encode_snapshot", "snapshot_seq", "snapshot_origin", "SNAPSHOT_MAGIC"]
+__all__ = [
+    "Ledger",
+    "OpRecord",
+    "checksum",
+    "fingerprint",
+    "apply_boxes",
+    "encode_snapshot",
+    "snapshot_seq",
+    "snapshot_origin",
+    "SNAPSHOT_MAGIC",
+]
 
 SNAPSHOT_MAGIC = b"UTMS"
 _VERSION = 1
@@ -254,9 +265,15 @@ class Ledger:
 def encode_snapshot(ledger: Ledger) -> bytes:
     """The binary snapshot (module notes) of the state of ``ledger``."""
     a = ledger.airspace
-    header = {"seq": ledger.seq, "shape": list(a.grid.shape), "fingerprint": ledger.fingerprint,
-              "ops": {op: [r.owner, r.seq, *_cells_to_wire(r.cells).values(), r.marked] for op, r in ledger.ops.items()},
-              "released": ledger.released, "sum": ledger.checksum(), "inc": ledger.incarnation}
+    header = {
+        "seq": ledger.seq,
+        "shape": list(a.grid.shape),
+        "fingerprint": ledger.fingerprint,
+        "ops": {op: [r.owner, r.seq, *_cells_to_wire(r.cells).values(), r.marked] for op, r in ledger.ops.items()},
+        "released": ledger.released,
+        "sum": ledger.checksum(),
+        "inc": ledger.incarnation,
+    }
     hb = json.dumps(header, separators=(",", ":")).encode()
     body = zlib.compress(a.zones.astype(np.uint8).tobytes() + a.d.astype("<i2").tobytes(), 6)
     return SNAPSHOT_MAGIC + struct.pack(">BI", _VERSION, len(hb)) + hb + body

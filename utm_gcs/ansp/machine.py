@@ -33,7 +33,7 @@ import collections
 import hashlib
 import itertools
 from dataclasses import dataclass, field, replace
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -200,8 +200,16 @@ class Ansp:
         out = Outcome()
         if isinstance(req, SyncRequest):
             if now is not None and not self._sync_allowed(sender, now):
-                out.replies.append((sender, ErrorReply(req.req_id, "rate-limited", f"more than {self.config.sync_per_s:g} "
-                                                       "syncs a second; ask again later")))
+                out.replies.append(
+                    (
+                        sender,
+                        ErrorReply(
+                            req.req_id,
+                            "rate-limited",
+                            f"more than {self.config.sync_per_s:g} syncs a second; ask again later",
+                        ),
+                    )
+                )
             else:
                 self._sync(sender, req, out)
         elif isinstance(req, ZonesRequest):
@@ -262,10 +270,14 @@ class Ansp:
         if not self._log_tail or self._log_tail[0].seq > since + 1:
             return None if self._archive is None else self._archive(since, limit)
         first = self._log_tail[0].seq
-        return [self._log_tail[i] for i in range(since + 1 - first, min(len(self._log_tail), since + 1 - first + limit))]
+        return [
+            self._log_tail[i] for i in range(since + 1 - first, min(len(self._log_tail), since + 1 - first + limit))
+        ]
 
     # -- requests -------------------------------------------------------------------------------
-    def _reject(self, sender: str, req: PlanRequest | ReleaseRequest, reason: str, detail: str, out: Outcome) -> Outcome:
+    def _reject(
+        self, sender: str, req: PlanRequest | ReleaseRequest, reason: str, detail: str, out: Outcome
+    ) -> Outcome:
         out.replies.append((sender, Rejected(req.req_id, req.op_id, reason, detail[:1000], self.seq)))
         return out
 
@@ -281,7 +293,9 @@ class Ansp:
         if problem is not None:
             return self._reject(sender, req, *problem, out)
         if req.based_on > self.seq:
-            return self._reject(sender, req, "future", f"based_on {req.based_on} is after the last event {self.seq}", out)
+            return self._reject(
+                sender, req, "future", f"based_on {req.based_on} is after the last event {self.seq}", out
+            )
         if req.based_on < self.history_start:
             return self._reject(sender, req, "too-old", f"based_on {req.based_on} is older than the kept history "
                                 f"(from {self.history_start}); resync and replan", out)

@@ -25,7 +25,8 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Union
+from typing import Any, ClassVar
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -143,7 +144,7 @@ class ZoneBox:
         return [self.k0, self.k1, self.i0, self.i1, self.j0, self.j1, self.zone]
 
     @classmethod
-    def from_wire(cls, v: Any, where: str) -> "ZoneBox":
+    def from_wire(cls, v: Any, where: str) -> ZoneBox:
         if not isinstance(v, list) or len(v) != 7:
             raise SchemaError(f"{where} must be [k0, k1, i0, i1, j0, j1, zone]")
         return cls(*(_int(x, f"{where}[{n}]", 0, 2**31) for n, x in enumerate(v)))
@@ -266,7 +267,7 @@ class OperationReleased(_Message):
         _sum(self.checksum, "sum")
 
 
-Event = Union[ZonesUpdated, OperationAccepted, OperationReleased]
+Event = ZonesUpdated | OperationAccepted | OperationReleased
 
 
 # -- requests -----------------------------------------------------------------------------------
@@ -341,7 +342,7 @@ class ZonesRequest(_Message):
         object.__setattr__(self, "boxes", tuple(self.boxes))
 
 
-Request = Union[PlanRequest, ReleaseRequest, SyncRequest, ZonesRequest]
+Request = PlanRequest | ReleaseRequest | SyncRequest | ZonesRequest
 
 
 # -- replies --------------------------------------------------------------------------------------
@@ -441,7 +442,7 @@ def _bool(v: Any, where: str) -> bool:
     return v
 
 
-Reply = Union[Accepted, Rejected, Released, Marked, ErrorReply, EventBatch]
+Reply = Accepted | Rejected | Released | Marked | ErrorReply | EventBatch
 
 
 # -- codec ----------------------------------------------------------------------------------------

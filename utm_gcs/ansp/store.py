@@ -18,7 +18,7 @@ from __future__ import annotations
 import secrets
 import sqlite3
 from pathlib import Path
-from typing import Iterator
+from collections.abc import Iterator
 
 from utm_gcs.ansp.errors import SchemaError, StoreError
 from utm_gcs.ansp.messages import Event, decode_event, encode
@@ -72,7 +72,7 @@ class EventStore:
                 raise
             raise StoreError(f"cannot open the event store {path / f'{airspace}.sqlite'}: {exc}") from exc
 
-    def __enter__(self) -> "EventStore":
+    def __enter__(self) -> EventStore:
         return self
 
     def __exit__(self, *exc: object) -> None:

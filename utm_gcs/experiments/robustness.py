@@ -306,7 +306,9 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
     t_seen = grid.step_time_s(steps_seen)
     for op, plan in enumerate(setup.plans):
         keep = t_seen <= abort_t[op]
-        track = np.column_stack([t_seen[keep], np.array([at_step[int(k)][op] for k in steps_seen[keep]]).reshape(-1, 2)])
+        track = np.column_stack(
+            [t_seen[keep], np.array([at_step[int(k)][op] for k in steps_seen[keep]]).reshape(-1, 2)]
+        )
         rows = [row for row, k in enumerate(plan[:, 0]) if int(k) in at_step and grid.step_time_s(k) <= abort_t[op]]
         flown = {int(r[0]): (int(r[1]), int(r[2])) for r in flown_cells(track, grid, plan[rows, 0])}
         for row in rows:

@@ -182,15 +182,21 @@ def plot_sweep(path: Path, rows: Sequence[dict[str, Any]], cfg: SweepConfig, *, 
 def markdown_tables(summary: dict[str, Any]) -> str:
     """The density table (means over seeds) and the sensitivity table, as docs/experiments.md shows them."""
     rows, lines = summary["rows"], []
-    lines += ["| ρ, q_max | N | planner | mode | overload | maximum κ | cumulative |", "|---|---:|---|---|---:|---:|---:|"]
+    lines += [
+        "| ρ, q_max | N | planner | mode | overload | maximum κ | cumulative |",
+        "|---|---:|---|---|---:|---:|---:|",
+    ]
     keys = sorted({(r["rho"], r["q_max"], r["n"], r["planner"], r["mode"]) for r in rows},
                   key=lambda k: (-k[0], k[2], k[3], ("rftt", "zones-only", "time-collapsed").index(k[4])))
     for rho, q, n, planner, mode in keys:
         g = _group(rows, rho=rho, q_max=q, n=n, planner=planner, mode=mode)
         lines.append(f"| {rho}, {q} | {n} | {planner} | {mode} | {np.mean([r['overload'] for r in g]):.1f} | "
                      f"{np.mean([r['maximum'] for r in g]):.3f} | {np.mean([r['cumulative'] for r in g]):.1f} |")
-    lines += ["", "| m | red_repulsion | RFTT overload / max κ / cumulative | zones-only overload / max κ / cumulative |",
-              "|---:|---:|---|---|"]
+    lines += [
+        "",
+        "| m | red_repulsion | RFTT overload / max κ / cumulative | zones-only overload / max κ / cumulative |",
+        "|---:|---:|---|---|",
+    ]
     sens = summary["sensitivity"]
     for m in sorted({r["m"] for r in sens}):
         for red in sorted({r["red_repulsion"] for r in sens}):

@@ -225,7 +225,9 @@ class AnspRunner:
                 async with asyncio.timeout(self.publish_timeout_s):
                     await asyncio.gather(*(bus.publish(t, p, retain=r, timeout=None) for t, p, r in batch))
             except TimeoutError:
-                raise BusTimeout(f"{len(batch)} publications not acknowledged within {self.publish_timeout_s:g} s") from None
+                raise BusTimeout(
+                    f"{len(batch)} publications not acknowledged within {self.publish_timeout_s:g} s"
+                ) from None
             for topic, payload, retain in batch:
                 self._outbox.popleft()
                 kind = "snapshot" if retain else ("events" if topic == self.topics.events else "replies")

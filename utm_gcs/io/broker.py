@@ -55,10 +55,25 @@ class LocalMosquitto:
         acl = self.folder / "acl"
         acl.write_text(mosquitto_acl(ansp_user=ansp_user))
         self.conf = self.folder / "mosquitto.conf"
-        self.conf.write_text("\n".join([
-            "per_listener_settings false", f"listener {self.port} 127.0.0.1", "allow_anonymous false",
-            f"password_file {passwd}", f"acl_file {acl}", "persistence false", "user root",
-            "max_queued_messages 100000", "set_tcp_nodelay true", "log_dest stderr", "log_type error", "log_type warning", ""]))
+        self.conf.write_text(
+            "\n".join(
+                [
+                    "per_listener_settings false",
+                    f"listener {self.port} 127.0.0.1",
+                    "allow_anonymous false",
+                    f"password_file {passwd}",
+                    f"acl_file {acl}",
+                    "persistence false",
+                    "user root",
+                    "max_queued_messages 100000",
+                    "set_tcp_nodelay true",
+                    "log_dest stderr",
+                    "log_type error",
+                    "log_type warning",
+                    "",
+                ]
+            )
+        )
 
     @property
     def url(self) -> str:
@@ -103,7 +118,7 @@ class LocalMosquitto:
             self.proc.wait()
         self.stop()
 
-    def __enter__(self) -> "LocalMosquitto":
+    def __enter__(self) -> LocalMosquitto:
         self.start()
         return self
 

@@ -58,7 +58,7 @@ class Transport(Protocol):
     timeout=)`` adds topic filters, ``messages()`` yields ``(topic, payload)``.
     """
 
-    async def __aenter__(self) -> "Transport": ...
+    async def __aenter__(self) -> Transport: ...
 
     async def __aexit__(self, *exc: object) -> None: ...
 
@@ -87,7 +87,7 @@ class InProcessBroker:
         self._clients: set[InProcessTransport] = set()
         self.dropped = 0
 
-    def client(self, user: str) -> "InProcessTransport":
+    def client(self, user: str) -> InProcessTransport:
         """A new (unconnected) transport that acts as ``user``."""
         return InProcessTransport(self, user)
 
@@ -122,7 +122,7 @@ class InProcessTransport:
         self._queue: asyncio.Queue[tuple[str, bytes, bool] | None] = asyncio.Queue()
         self._open = False
 
-    async def __aenter__(self) -> "InProcessTransport":
+    async def __aenter__(self) -> InProcessTransport:
         if self._open:
             raise RuntimeError("this transport is already connected (it is not re-entrant)")
         self._open = True

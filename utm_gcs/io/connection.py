@@ -318,7 +318,7 @@ class MavlinkConnection:
             self._entered = False
             reason = "port in use" if exc.errno == errno.EADDRINUSE else (exc.strerror or str(exc))
             raise ConnectionError_(exc.errno or 0, f"{s}: {reason}") from exc
-        except asyncio.TimeoutError as exc:
+        except TimeoutError as exc:
             self._entered = False
             raise ConnectionError_(errno.ETIMEDOUT, f"{s}: connection timed out") from exc
         if self._tlog_path is not None:

@@ -15,10 +15,10 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 3. **Outer loop** on that clock, at ``rate_hz`` of plan time, driven by the vehicles' position
    telemetry (the decisions are the pure :class:`~utm_gcs.monitor.FleetMonitor`'s; this module
    only paces it: it wakes when a position arrives, hands the monitor the *newest* position of
-   each vehicle, never a queue of old ones, and carries out what the monitor returns): the :class:`~mission.timecritical.TimeCriticalController` steps every operation with
-   the measured positions (the neighbour term couples them), and the ground station sends
-   ``SET_POSITION_TARGET_GLOBAL_INT`` with ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED), or corrects the
-   mission's speed with ``DO_CHANGE_SPEED`` (AUTO, below).
+   each vehicle, never a queue of old ones, and carries out what the monitor returns): the
+   :class:`~mission.timecritical.TimeCriticalController` steps every operation with the measured positions
+   (the neighbour term couples them), and the ground station sends ``SET_POSITION_TARGET_GLOBAL_INT`` with
+   ``p(ζ)`` and ``p'(ζ) ζ̇`` (GUIDED), or corrects the mission's speed with ``DO_CHANGE_SPEED`` (AUTO, below).
 4. **Conformance**: at every plan step t_j of an operation, the first position at or after t_j
    is checked against the reserved cell x_j (:mod:`mission.conformance`, the rule the report and
    the robustness experiment share).

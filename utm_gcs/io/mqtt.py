@@ -39,7 +39,7 @@ class MqttSettings:
             raise ValueError(f"bad MQTT address {self.host!r}:{self.port!r}")
 
     @classmethod
-    def from_url(cls, url: str, **overrides: object) -> "MqttSettings":
+    def from_url(cls, url: str, **overrides: object) -> MqttSettings:
         u = urllib.parse.urlsplit(url)
         if u.scheme != "mqtt" or not u.hostname:
             raise ValueError(f"expected mqtt://host[:port], got {url!r}")
@@ -61,7 +61,7 @@ class MqttTransport:
                                       # every QoS 1 round trip on loopback takes ~40 ms instead of ~1
                                       socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),))
 
-    async def __aenter__(self) -> "MqttTransport":
+    async def __aenter__(self) -> MqttTransport:
         try:
             await self._client.__aenter__()
         except MqttConnectError as exc:
@@ -101,7 +101,9 @@ class MqttTransport:
         try:
             async for m in self._client.messages:
                 payload = m.payload if isinstance(m.payload, (bytes, bytearray)) else str(m.payload).encode()
-                yield (m.topic.value, bytes(payload), bool(m.retain)) if with_retain else (m.topic.value, bytes(payload))
+                yield (
+                    (m.topic.value, bytes(payload), bool(m.retain)) if with_retain else (m.topic.value, bytes(payload))
+                )
         except aiomqtt.MqttError as exc:
             raise BusClosed(f"MQTT connection lost: {exc}") from exc
         raise BusClosed("MQTT message stream ended")

@@ -93,7 +93,7 @@ class OperatorClient:
         self._abandoned: set[str] = set()  # ops whose plan() gave up while a request was out
 
     # -- lifecycle ------------------------------------------------------------------------------
-    async def __aenter__(self) -> "OperatorClient":
+    async def __aenter__(self) -> OperatorClient:
         if self._task is not None:
             raise RuntimeError("OperatorClient is already running (not re-entrant)")
         self._task = asyncio.create_task(self._run(), name=f"operator-{self.name}")

@@ -129,9 +129,17 @@ class OperatorsResult:
     t_end: float = 0.0    # ... and when the last plan was accepted
 
     def to_dict(self) -> dict[str, Any]:
-        return {"accepted": self.accepted, "failed": self.failed, "stale_rejections": self.stale_rejections, "nudges": self.nudges,
-                "replica_seq": self.replica_seq, "replica_checksums": sorted(set(self.replica_checksums)),
-                "overload": self.overload, "t_start": self.t_start, "t_end": self.t_end}
+        return {
+            "accepted": self.accepted,
+            "failed": self.failed,
+            "stale_rejections": self.stale_rejections,
+            "nudges": self.nudges,
+            "replica_seq": self.replica_seq,
+            "replica_checksums": sorted(set(self.replica_checksums)),
+            "overload": self.overload,
+            "t_start": self.t_start,
+            "t_end": self.t_end,
+        }
 
 
 def failure_reason(exc: PlanningError | AnspError) -> str:

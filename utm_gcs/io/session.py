@@ -4,10 +4,10 @@ Theory of operation
 -------------------
 :class:`MavRouter` owns one :class:`~utm_gcs.io.connection.MavlinkConnection` (which may carry a
 whole fleet). Every message is handed, in the event-loop callback that read it (the connection's sink, no
-queue), to the session for its source system and to a :class:`~utm_gcs.protocol.LinkMonitor`; a ticker sends the GCS heartbeat (1 Hz, which
-ArduPilot's GCS failsafe counts) and declares a system lost after ``link_timeout_s`` of silence.
-The heartbeat period is in *vehicle* seconds: the monitor measures how fast the vehicles' clocks
-run against the event loop's (``time_boot_ms``, else their own heartbeat rate), so a simulator at
+queue), to the session for its source system and to a :class:`~utm_gcs.protocol.LinkMonitor`; a ticker sends
+the GCS heartbeat (1 Hz, which ArduPilot's GCS failsafe counts) and declares a system lost after
+``link_timeout_s`` of silence. The heartbeat period is in *vehicle* seconds: the monitor measures how fast the
+vehicles' clocks run against the event loop's (``time_boot_ms``, else their own heartbeat rate), so a simulator at
 speed-up 8 gets 8 heartbeats per wall second and its FS_GCS_TIMEOUT (5 s) is not tripped;
 ``time_scale=`` fixes the ratio instead. ``link_timeout_s`` stays in wall seconds.
 
@@ -398,8 +398,13 @@ class VehicleSession:
         keys = [n.encode()[:16] for n in names]
         wanted = set(names)
         msg = await self._param_exchange(
-            lambda: [mavlink.MAVLink_param_request_read_message(self.system_id, self.component_id, k, -1) for k in keys],
-            lambda m: m.param_id in wanted, timeout, " or ".join(names))
+            lambda: [
+                mavlink.MAVLink_param_request_read_message(self.system_id, self.component_id, k, -1) for k in keys
+            ],
+            lambda m: m.param_id in wanted,
+            timeout,
+            " or ".join(names),
+        )
         return str(msg.param_id), float(msg.param_value)
 
     async def param_set(self, name: str, value: float, *, timeout: float | None = 10.0) -> float:
@@ -500,7 +505,8 @@ class VehicleSession:
         await self.command(mavlink.MAV_CMD_MISSION_START, 0, 0, timeout=timeout, explain=("Missing", "Mission"))
 
     async def set_mission_current(self, seq: int, *, timeout: float | None = 5.0) -> None:
-        """DO_SET_MISSION_CURRENT: AUTO starts (or resumes) at item ``seq``; outside AUTO only the resume point moves."""
+        """DO_SET_MISSION_CURRENT: AUTO starts (or resumes) at item ``seq``; outside AUTO only the resume
+        point moves."""
         await self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq, 0, timeout=timeout)
 
     async def return_to_launch(self, *, timeout: float | None = 5.0) -> None:

@@ -192,7 +192,9 @@ class LinkMonitor:
         return None if self._beat_at is None else self._beat_at + self._interval()
 
     def _beat(self, now: float) -> None:
-        self._out.append(mavlink.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3))
+        self._out.append(
+            mavlink.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+        )
         # keep a fixed cadence even when handle_timeout runs late
         due = self._next_beat()
         self._beat_at = due if due is not None and now - due < self._interval() else now

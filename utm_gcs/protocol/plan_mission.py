@@ -213,7 +213,9 @@ class PlannedMission:
         return to_wpl(self.items, self.home)
 
 
-def _point_segment_distance(p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+def _point_segment_distance(
+    p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Distances ``(n,)`` from points ``(n, 2)`` to the closed segment a–b."""
     d = b - a
     n2 = float(d @ d)
