@@ -51,7 +51,9 @@ def _demo(out: Path, timeout_s: float, extra: list[str]) -> dict:
         row.update(operations=t["operations"], completed=t["completed"], aborted=t["aborted"],
                    steps=t["steps"], steps_in_cell=t["steps_in_cell"], conformance=t["conformance"],
                    speedup_flight=st.get("speedup_flight"), speedup_boot=st.get("speedup_boot"),
-                   data_age_p50_s=st.get("data_age_p50_s"), data_age_p99_s=st.get("data_age_p99_s"))
+                   data_age_p50_s=st.get("data_age_p50_s"), data_age_p99_s=st.get("data_age_p99_s"),
+                   max_schedule_error_s=max((o.get("max_schedule_error_s") or 0.0 for o in s["operations"]),
+                                            default=None))
     if code != 0:
         row["tail"] = tail
     return row

@@ -130,7 +130,7 @@ class SimRunner:
 
     def __init__(self, config: SimConfig, *, speedup: float = 1.0, udp: tuple[str, int] | None = ("127.0.0.1", 0),
                  tcp: tuple[str, int] | None = None, shared: bool = False, udp_out: bool = False,
-                 paced: bool = True, pace_slack_s: float = 0.15, pace_deadman_s: float = 2.0,
+                 paced: bool = True, pace_slack_s: float = 0.3, pace_deadman_s: float = 2.0,
                  pace_release_s: float = 3.0) -> None:
         if not speedup > 0:
             raise ValueError(f"speedup must be positive, got {speedup}")
@@ -260,8 +260,12 @@ class SimRunner:
         target = (wall - self._t0) * self.speedup
         limit = self._pace_limit(wall)
         if target > limit:
-            # held for the ground station: slip the clock to the limit so that it does not burst later
-            self._t0 += (target - limit) / self.speedup
+            # held for the ground station: slip the clock, but keep up to pace_slack_s of credit, so that
+            # when the ground station's next echo raises the limit the clock moves on at once instead of
+            # waiting for wall time (a round trip would otherwise cost slack/speedup of wall time more)
+            excess = target - (limit + self.pace_slack_s)
+            if excess > 0:
+                self._t0 += excess / self.speedup
             target = limit
             if self._held_since is None:
                 self._held_since = wall
@@ -304,6 +308,8 @@ class SimRunner:
             self._flush()
             next_sim = self.sim.time_s + self.sim.config.dt_s
             delay = self._t0 + next_sim / self.speedup - loop.time()
+            if self._held_since is not None:
+                delay = dt_wall  # held: the ground station's next message wakes us, or we look again
             self._wake.clear()
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(max(delay, 0.0) if delay < dt_wall * 4 else dt_wall):
