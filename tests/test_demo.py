@@ -209,3 +209,30 @@ def test_ctrl_c_exits_130_with_the_report_written_and_the_vehicles_held(tmp_path
             modes.append(int(m.param2))
     log.close()
     assert modes[-1] == 5  # LOITER, the abort action, was the last mode asked of it
+
+
+def test_the_speed_up_is_said_and_an_explicit_one_that_is_not_held_warns_once() -> None:
+    from types import SimpleNamespace
+
+    from utm_gcs.demo import DemoOptions, _say_speedup
+
+    def said(speedup, measured):
+        lines: list[str] = []
+        stats: dict = {}
+        routers = [SimpleNamespace(monitor=SimpleNamespace(time_scale=m)) for m in measured]
+        _say_speedup(SimpleNamespace(say=lines.append), DemoOptions(speedup=speedup), stats, routers)
+        return lines, stats
+
+    lines, stats = said(10.0, [4.6, 4.2])  # the vehicles' clocks ran at 4.6x while they booted
+    assert len(lines) == 1 and lines[0].startswith("warning:") and "4.6×" in lines[0] and "--speedup 10" in lines[0]
+    assert stats == {"speedup_asked": 10.0, "speedup_boot": 4.6}
+    assert said(10.0, [9.5])[0] == []  # held (within 20 %): nothing to say
+    lines, stats = said(None, [11.3])  # auto: says what it runs at, never more than its cap
+    assert lines == ["speed-up: 10.0× (auto: as fast as this machine holds, at most 10×)"]
+    assert stats["speedup_asked"] == "auto"
+
+
+def test_speedup_is_auto_or_a_positive_number() -> None:
+    for bad in ("fast", "0", "-2", "nan"):
+        status, _, err = _cli("demo", "--speedup", bad)
+        assert status is ExitStatus.USAGE and "expected auto or a positive number" in err, (bad, err)
