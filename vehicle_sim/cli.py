@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall-clock second (at most)")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="stop when the process that started this one exits (for ground stations that run it)")
+    p.add_argument("--pace-slack", type=float, default=0.3, metavar="S",
+                   help="paced: simulated seconds the clock may run past the ground station's last echo (default "
+                        "0.3; each round trip to a ground station in another process costs it a wake-up)")
     p.add_argument("--no-pace", dest="paced", action="store_false",
                    help="run the clock free: do not hold it for a ground station that stamps its setpoints "
                         "with vehicle time (utm-gcs does) when that ground station falls behind")
@@ -82,7 +85,7 @@ async def _serve(args: argparse.Namespace, stdout: TextIO) -> None:
         loop.add_signal_handler(sig, stop.set)
     try:
         async with SimRunner(config, speedup=args.speedup, udp=udp, tcp=args.tcp, shared=args.shared,
-                             udp_out=args.udp_out, paced=args.paced) as runner:
+                             udp_out=args.udp_out, paced=args.paced, pace_slack_s=args.pace_slack) as runner:
             for ep in runner.endpoints:
                 print(f"endpoint {ep}", file=stdout)
             print(f"ready: {args.count} vehicles, speedup {args.speedup:g}{' (paced)' if args.paced else ''}",
