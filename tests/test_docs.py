@@ -32,7 +32,10 @@ def test_readme_is_short_and_starts_with_the_two_commands() -> None:
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_documents_link_only_to_files_that_exist_in_the_repository(doc: Path) -> None:
     text = doc.read_text()
-    assert "../shared" not in text and "shared/data" not in text and "design.md" not in text
+    assert "design.md" not in text  # the team's design notes are not part of the product
+    # no path the document names, link or not, leads out of the repository (to a folder beside the clone)
+    for up in re.findall(r"(?:\.\./)+[\w.-]+", text):
+        assert (doc.parent / up).resolve().is_relative_to(ROOT), f"{doc.name} names {up}, outside the repository"
     for target, anchor in re.findall(r"\]\(([^)#\s]*)(?:#([^)]*))?\)", text):
         if re.match(r"[a-z]+://", target):
             continue
