@@ -29,9 +29,9 @@ of the ground station. Two things hold the clock back, once a ground station has
   from the ground station (its 1 Hz heartbeat keeps AUTO flights and idle vehicles going).
 
 A ground station silent for ``pace_release_s`` of wall time releases the clock (so the GCS
-failsafe of a vehicle whose ground station went away still happens). :attr:`SimRunner.achieved_speedup`
-is the rate really flown over the last few wall seconds, :attr:`SimRunner.paced_s` the wall time
-the clock was held. With real SITL or a real vehicle none of this exists: their clock is the truth.
+failsafe of a vehicle whose ground station went away still happens). :attr:`SimRunner.paced_s` is
+the wall time the clock was held (the ``vehicle-sim`` command prints it with the speed-up it
+achieved). With real SITL or a real vehicle none of this exists: their clock is the truth.
 """
 
 from __future__ import annotations
@@ -39,7 +39,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -120,7 +119,6 @@ class _TcpLink:
 _MAX_LAG_S = 0.25  # simulated seconds the runner may run behind its clock before it slips it
 _SETPOINTS = frozenset(("SET_POSITION_TARGET_GLOBAL_INT", "SET_POSITION_TARGET_LOCAL_NED"))
 _STEER_GAP_S = 0.5  # wall seconds of other messages after the last setpoint: no longer steering
-_RATE_WINDOW_S = 3.0  # wall seconds over which achieved_speedup is measured
 
 
 class SimRunner:
@@ -147,7 +145,6 @@ class SimRunner:
         self._echo_wall_s = -math.inf  # wall time it came
         self._gcs_sim_s: float | None = None  # sim time of the last ground-station message
         self._gcs_wall_s = -math.inf
-        self._rate: deque[tuple[float, float]] = deque()  # (wall, sim) samples
         self.paced_s = 0.0  # wall seconds the clock was held for the ground station
         self._alive_wall_s = self._alive_sim_s = 0.0
         self._wake = asyncio.Event()
@@ -168,13 +165,6 @@ class SimRunner:
     def sim_time_s(self) -> float:
         return self.sim.time_s
 
-    @property
-    def achieved_speedup(self) -> float | None:
-        """Simulated seconds per wall second over the last few wall seconds (None until measured)."""
-        if len(self._rate) < 2 or self._rate[-1][0] - self._rate[0][0] < 0.5:
-            return None
-        (w0, s0), (w1, s1) = self._rate[0], self._rate[-1]
-        return (s1 - s0) / (w1 - w0)
 
     async def __aenter__(self) -> SimRunner:
         loop = asyncio.get_running_loop()
@@ -282,9 +272,6 @@ class SimRunner:
             # through the lost time, which would fly the vehicles blind for speedup × the stall
             # (at 10×, a 0.1 s stall was a second without setpoints and a missed cell in the demo)
             self._t0 += (self.lag_s - _MAX_LAG_S) / self.speedup
-        self._rate.append((wall, self.sim.time_s))
-        while len(self._rate) > 2 and wall - self._rate[0][0] > _RATE_WINDOW_S:
-            self._rate.popleft()
 
     def _flush(self) -> None:
         for index, data in self.sim.pop_datagrams():

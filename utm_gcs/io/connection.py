@@ -229,11 +229,9 @@ class _Udp:
                 self.sock.sendto(frame, addr)
         except (BlockingIOError, InterruptedError):
             self.dropped_tx += 1  # UDP: a full send buffer loses the datagram, as the network would
-        except (ConnectionRefusedError, OSError) as exc:
-            if isinstance(exc, ConnectionRefusedError) or exc.errno in (errno.ECONNREFUSED, errno.ENETUNREACH,
-                                                                         errno.EHOSTUNREACH):
-                return
-            raise
+        except OSError as exc:  # the peer went away (ICMP unreachable): UDP carries on
+            if exc.errno not in (errno.ECONNREFUSED, errno.ENETUNREACH, errno.EHOSTUNREACH):
+                raise
 
     def close(self) -> None:
         if self.sock is None:

@@ -146,7 +146,7 @@ class FleetExecutor:
         self.missions: list[PlannedMission | None] = [None] * n  # AUTO: what each vehicle flies
         self._navs: list[WaypointNav | None] = [None] * n
         self.monitor: FleetMonitor | None = None
-        self._index: list[int] = []  # monitor index -> flight index
+        self._index: dict[str, int] = {}  # op id -> flight index
         self._tasks: set[asyncio.Task[Any]] = set()
 
     @property
@@ -263,7 +263,7 @@ class FleetExecutor:
             return self.reports
         loop = asyncio.get_running_loop()
         flights = [self.flights[k] for k in ready]
-        self._index = ready
+        self._index = {self.flights[k].op_id: k for k in ready}
         mon = self.monitor = FleetMonitor(
             self.grid, [MonitoredFlight(f.op_id, f.session.system_id, f.cells, f.trajectory, self.missions[k],
                                         self._navs[k]) for k, f in zip(ready, flights)],
@@ -303,18 +303,15 @@ class FleetExecutor:
             raise fatal
         ready = []
         for k, (f, r) in enumerate(zip(self.flights, results)):
-            if isinstance(r, Exception):
-                rep = self.reports[k]
-                rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: {r}"
-                self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
-                if f.session.armed:
-                    await self._safe(f.session.set_mode("LAND"))
-            elif f.session.position is None:
-                rep = self.reports[k]
-                rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: no position"
-                self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
-            else:
+            why = r if isinstance(r, Exception) else "no position" if f.session.position is None else None
+            if why is None:
                 ready.append(k)
+                continue
+            rep = self.reports[k]
+            rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: {why}"
+            self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
+            if f.session.armed:
+                await self._safe(f.session.set_mode("LAND"))
         return ready
 
     async def _loop(self, mon: FleetMonitor, flights: list[Flight], wake: asyncio.Event) -> None:
@@ -346,8 +343,7 @@ class FleetExecutor:
 
     def _do(self, out: Output, flights: list[Flight]) -> None:
         if isinstance(out, ExecutorEvent):
-            k = next(i for i in self._index if self.flights[i].op_id == out.op_id)
-            self._emit(out.kind, k, out.t_s, out.reason)
+            self._emit(out.kind, self._index[out.op_id], out.t_s, out.reason)
             return
         v = flights[out.k].session
         if isinstance(out, Setpoint):
