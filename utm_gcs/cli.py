@@ -241,8 +241,7 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
     import asyncio
 
     from utm_gcs.demo import DemoOptions, run_demo
-    from utm_gcs.io.connection import IoError, parse_connection
-    from utm_gcs.protocol.errors import ProtocolError
+    from utm_gcs.io.connection import parse_connection
 
     for url in args.connect:
         parse_connection(url)  # bad input (exit 3) before the fleet or the ANSP starts
@@ -275,11 +274,7 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
         noise_m_s2=args.noise,
         timeout_s=args.timeout,
     )
-    try:
-        run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
-    except (IoError, ProtocolError, OSError) as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
+    run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
     done = sum(o.status == "completed" for o in run.ops)
     print(f"demo {run.scenario.name}: {len(run.ops)} operations, {done} completed, "
           f"{sum(o.status == 'aborted' for o in run.ops)} aborted, {sum(o.status == 'rejected' for o in run.ops)} "
@@ -343,19 +338,10 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
 
 def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.fly import run_fly
-    from utm_gcs.io.connection import IoError, parse_connection
-    from utm_gcs.protocol.errors import ProtocolError
+    from utm_gcs.io.connection import parse_connection
 
     parse_connection(args.connect)  # bad input (exit 3) before anything is read or opened
-
-    try:
-        reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
-    except (IoError, ProtocolError) as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
-    except OSError as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
+    reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
     return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
 
 
@@ -581,7 +567,8 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     argv = sys.argv[1:] if argv is None else argv
     from mission.errors import InfeasiblePlan, MissionError, PlanningError
     from utm_gcs.ansp.errors import AnspError
-    from utm_gcs.io.connection import ConnectionStringError
+    from utm_gcs.io.errors import ConnectionStringError, IoError
+    from utm_gcs.protocol.errors import ProtocolError
 
     try:
         return _program(argv, env)
@@ -597,12 +584,18 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     except BadInput as exc:
         print(str(exc), file=env.stderr)
         return ExitStatus.BAD_INPUT
-    except AnspError as exc:  # before OSError: StoreError and the bus errors are ones too
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
-    except (MissionError, ConnectionStringError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except ConnectionStringError as exc:  # before IoError: a malformed --connect is bad input
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.BAD_INPUT
+    except (AnspError, IoError, ProtocolError) as exc:  # before OSError and PermissionError, which some are too
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    except (MissionError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.BAD_INPUT
+    except OSError as exc:  # a socket, a device or a disk that failed under us
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
     except KeyboardInterrupt:
         print("utm-gcs: interrupted", file=env.stderr)
         return ExitStatus.INTERRUPTED

@@ -25,7 +25,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import os
 import re
 import shutil
 import sys
@@ -49,12 +48,14 @@ from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.fly import operation_entry, plans_document, read_limits, scenario_ref
 from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.io.connection import IoError, MavlinkConnection
+from utm_gcs.io.errors import BusError
 from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.operator import OperatorClient
 from utm_gcs.io.serve import Connect, failure_reason, serve_ansp
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.io.topics import Topics, acl_allows
 from utm_gcs.live import FleetProgress, FleetView, event_line
+from utm_gcs.protocol.errors import MissionBuildError
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
 
 __all__ = ["DemoOptions", "SimFleet", "run_demo"]
@@ -131,16 +132,12 @@ class SimFleet:
         self._drain: asyncio.Task[None] | None = None
 
     async def __aenter__(self) -> SimFleet:
-        import vehicle_sim
-
-        root = str(Path(vehicle_sim.__file__).resolve().parent.parent)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
         if self.log is not None:
             self.log.write_bytes(b"")
             self._log = self.log.open("ab", buffering=0)
         err = self._log if self._log is not None else asyncio.subprocess.DEVNULL
         self._proc = await asyncio.create_subprocess_exec(*self.argv, stdout=asyncio.subprocess.PIPE, stderr=err,
-                                                          env=env, start_new_session=True)
+                                                          start_new_session=True)
         assert self._proc.stdout is not None
         try:
             async with asyncio.timeout(30):
@@ -224,7 +221,7 @@ async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequ
         for op in mine:
             try:
                 plan = await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=120)
-            except (PlanningError, AnspError) as exc:
+            except (PlanningError, AnspError, BusError) as exc:
                 why = failure_reason(exc)
                 result[op.op_id] = DemoOp(op.op_id, c.name, "rejected", f"{why}: {exc}")
                 progress.rejected += 1
@@ -279,6 +276,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     red = sc.zones == Zone.RED
     connect = _connector(o)
     failure: BaseException | None = None
+    ansp_failure: list[BaseException] = []
     with FleetView(progress, err, live=live) as view:
         async with contextlib.AsyncExitStack() as stack:
             # 1. the fleet (it boots while we plan)
@@ -307,8 +305,11 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
 
             async def stop_ansp() -> None:
                 stop.set()
-                with contextlib.suppress(Exception):
+                try:
                     stats["ansp_seq"] = await ansp
+                except Exception as exc:  # the report is still written; the run then fails with it
+                    ansp_failure.append(exc)
+                    view.say(f"the ANSP stopped with an error: {exc}")
 
             stack.push_async_callback(stop_ansp)
             topics = Topics(AIRSPACE)
@@ -345,10 +346,11 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                     await _check_near(s, g)
                 if not o.connect:
                     _say_speedup(view, o, stats, routers)
-                    for name, value in o.params:
-                        got = await s.param_set(name, value)
-                        if abs(got - value) > 1e-4 * max(1.0, abs(value)):
-                            raise IoError(f"vehicle {s.system_id} kept {name} at {got:g} (asked for {value:g})")
+                    for s in sessions:  # every vehicle of the built-in fleet
+                        for name, value in o.params:
+                            got = await s.param_set(name, value)
+                            if abs(got - value) > 1e-4 * max(1.0, abs(value)):
+                                raise IoError(f"vehicle {s.system_id} kept {name} at {got:g} (asked for {value:g})")
                 read = await asyncio.gather(*(read_limits(s) for s in sessions), return_exceptions=True)
                 limits = []
                 for d, s, got in zip(planned, sessions, read):
@@ -417,6 +419,8 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
         raise IoError(f"{_why(failure, o)}; the partial report is in {out / 'report.html'}")
     if failure is not None:
         raise failure
+    if ansp_failure:
+        raise AnspError(f"the ANSP stopped with an error: {ansp_failure[0]}; the report is in {out / 'report.html'}")
     return run
 
 
@@ -500,7 +504,7 @@ def _write_mission(folder: Path, d: DemoOp, traj: Trajectory, red: np.ndarray, a
     """The operation's AUTO mission as a QGroundControl .plan file (skipped, with a note, if it cannot be built)."""
     try:
         mission = build_mission(traj, red, alt_m=alt_m, nav=nav)
-    except MissionError as exc:
+    except MissionBuildError as exc:
         (folder / f"{d.op_id}.txt").write_text(f"no AUTO mission for {d.op_id}: {exc}\n")
         return
     (folder / f"{d.op_id}.plan").write_text(json.dumps(mission.to_qgc_plan(), indent=1))

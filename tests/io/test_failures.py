@@ -14,7 +14,8 @@ import pytest
 
 from mission.scenario import load_scenario
 from utm_gcs.ansp import AnspConfig, AnspService, EventStore, PlanRequest, StoreError, encode, fingerprint
-from utm_gcs.ansp.errors import BusTimeout, IncarnationChanged
+from utm_gcs.ansp.errors import IncarnationChanged
+from utm_gcs.io.errors import BusTimeout
 from utm_gcs.ansp.messages import OperationAccepted
 from utm_gcs.io import InProcessBroker, OperatorClient, Topics
 from utm_gcs.io.bus import InProcessTransport, with_timeout

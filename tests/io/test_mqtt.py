@@ -20,7 +20,7 @@ import pytest
 from mission.metrics import airspace_metrics
 from utm_gcs.ansp import Ansp, EventStore, PlanRejected, checksum, fingerprint
 from utm_gcs.ansp.audit import sequential_replay
-from utm_gcs.ansp.errors import BusClosed
+from utm_gcs.io.errors import BusClosed
 from utm_gcs.io import MqttSettings, MqttTransport, OperatorClient, Topics
 
 pytestmark = pytest.mark.integration

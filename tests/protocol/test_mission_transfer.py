@@ -14,7 +14,7 @@ from utm_gcs.protocol import (
     MissionClearer,
     MissionDenied,
     MissionDownloader,
-    MissionError,
+    MissionTransferError,
     MissionInvalid,
     MissionInvalidParam,
     MissionNoSpace,
@@ -135,7 +135,7 @@ def _count_msg(n: int, src: tuple[int, int] = (255, 190)) -> mavlink.MAVLink_mes
     return mavlink.MAVLink(None).parse_buffer(msg.pack(codec))[0]  # type: ignore[index]
 
 
-def _upload_one_bad(item: Item) -> MissionError | None:
+def _upload_one_bad(item: Item) -> MissionTransferError | None:
     server, _ = _server()
     up = MissionUploader(1, [HOME, Item(22, z=5.0), item])
     up.start(0.0)
@@ -242,4 +242,4 @@ def test_gcs_gives_up_with_timeout_when_nobody_answers() -> None:
 @pytest.mark.parametrize("result", [r for r in MissionResult if r is not MissionResult.ACCEPTED])
 def test_every_result_has_a_typed_error(result: MissionResult) -> None:
     error = error_for_result(result, "upload")
-    assert isinstance(error, MissionError) and error.result is result
+    assert isinstance(error, MissionTransferError) and error.result is result

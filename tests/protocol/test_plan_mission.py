@@ -396,3 +396,18 @@ def test_docstring_examples() -> None:
 
     result = doctest.testmod(module)
     assert result.attempted >= 3 and result.failed == 0
+
+
+def test_the_demo_skips_a_mission_it_cannot_build_with_a_note(fig1, tmp_path) -> None:
+    # demo.py exports each operation's AUTO mission; one the vehicle cannot fly as planned (here a
+    # waypoint radius that cuts corners out of the cells) is skipped with a note, not a crash
+    from utm_gcs.demo import DemoOp, _write_mission
+
+    sc, trajs, red = fig1
+    ok, bad = DemoOp("a", "operator1", "planned"), DemoOp("b", "operator1", "planned")
+    _write_mission(tmp_path, ok, trajs[0], red, sc.alt_m, WaypointNav(radius_m=2.0))
+    _write_mission(tmp_path, bad, trajs[0], red, sc.alt_m, WaypointNav(radius_m=50.0))
+    assert from_qgc_plan(json.loads((tmp_path / "a.plan").read_text()))
+    assert not (tmp_path / "b.plan").exists()
+    note = (tmp_path / "b.txt").read_text()
+    assert note.startswith("no AUTO mission for b: ") and "radius" in note

@@ -7,8 +7,8 @@
 - messages and their strict codec (:mod:`utm_gcs.ansp.messages`), errors (:mod:`utm_gcs.ansp.errors`)
 """
 
-from utm_gcs.ansp.errors import (AnspError, BusClosed, BusTimeout, LedgerError, PlanRejected, ReplicaDiverged,
-                                 SchemaError, SequenceGap, StoreError)
+from utm_gcs.ansp.errors import (AnspError, LedgerError, PlanRejected, ReplicaDiverged, SchemaError, SequenceGap,
+                                 StoreError)
 from utm_gcs.ansp.ledger import Ledger, OpRecord, checksum, fingerprint, snapshot_seq
 from utm_gcs.ansp.machine import Ansp, AnspConfig, Outcome
 from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, OperationAccepted, OperationReleased,
@@ -26,5 +26,4 @@ __all__ = [
     "Accepted", "Rejected", "Released", "Marked", "ErrorReply", "EventBatch",
     "encode", "decode_event", "decode_request", "decode_reply",
     "AnspError", "SchemaError", "LedgerError", "SequenceGap", "ReplicaDiverged", "StoreError", "PlanRejected",
-    "BusTimeout", "BusClosed",
 ]

@@ -14,14 +14,11 @@ __all__ = [
     "IncarnationChanged",
     "StoreError",
     "PlanRejected",
-    "BusTimeout",
-    "BusClosed",
-    "BusRefused",
 ]
 
 
 class AnspError(Exception):
-    """Base of every error raised by :mod:`utm_gcs.ansp` and the bus side of :mod:`utm_gcs.io`."""
+    """Base of every error raised by :mod:`utm_gcs.ansp` (the bus's own errors are :mod:`utm_gcs.io.errors`)."""
 
 
 class SchemaError(AnspError, ValueError):
@@ -74,16 +71,3 @@ class PlanRejected(AnspError, RuntimeError):
         self.detail = detail
         self.attempts = attempts
         super().__init__(message)
-
-
-class BusTimeout(AnspError, TimeoutError):
-    """An await on the bus (publish, reply, snapshot) did not finish within its ``timeout``."""
-
-
-class BusClosed(AnspError, ConnectionError):
-    """The transport was closed or lost its connection while a caller was waiting on it."""
-
-
-class BusRefused(BusClosed, PermissionError):
-    """The broker refused the connection (bad user name or password, not authorised): trying
-    again with the same credentials cannot help, so callers stop instead of reconnecting."""

@@ -17,7 +17,7 @@ So no reply leaves before its events are on disk, and a dead broker is noticed b
 once, whatever is in flight. A store failure stops :meth:`AnspRunner.run` with
 :class:`~utm_gcs.ansp.errors.StoreError` at once (the memory is then ahead of the disk: a
 supervisor restarts the ANSP from what is on disk); so does a broker that refuses the ANSP's
-credentials (:class:`~utm_gcs.ansp.errors.BusRefused`). After every (re)connect the retained
+credentials (:class:`~utm_gcs.io.errors.BusRefused`). After every (re)connect the retained
 snapshot is refreshed, which tells replicas the latest seq so they can resync. Retained
 requests (left on a request topic by a client) are ignored: they would be re-run at every
 reconnect.
@@ -34,7 +34,8 @@ from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 
-from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, StoreError
+from utm_gcs.ansp.errors import StoreError
+from utm_gcs.io.errors import BusClosed, BusRefused, BusTimeout
 from utm_gcs.ansp.machine import Outcome
 from utm_gcs.ansp.messages import ErrorReply, encode
 from utm_gcs.ansp.service import AnspService

@@ -1,9 +1,9 @@
 """The transport interface and the in-process bus (the embedded default when no broker is given).
 
 A transport is an async context manager that owns one connection; :meth:`publish` and
-:meth:`subscribe` take ``timeout=`` and raise :class:`~utm_gcs.ansp.errors.BusTimeout`;
+:meth:`subscribe` take ``timeout=`` and raise :class:`~utm_gcs.io.errors.BusTimeout`;
 :meth:`messages` is an async iterator of ``(topic, payload)`` that raises
-:class:`~utm_gcs.ansp.errors.BusClosed` when the connection is lost. The in-process bus carries
+:class:`~utm_gcs.io.errors.BusClosed` when the connection is lost. The in-process bus carries
 exactly the bytes MQTT would (the same encoded messages), keeps retained messages, and can
 apply the same ACL rule as the broker.
 """
@@ -15,7 +15,7 @@ import contextlib
 from collections.abc import AsyncIterator, Callable
 from typing import Protocol
 
-from utm_gcs.ansp.errors import BusClosed, BusTimeout
+from utm_gcs.io.errors import BusClosed, BusTimeout
 from utm_gcs.io.topics import topic_matches
 
 __all__ = ["Transport", "InProcessBroker", "InProcessTransport", "with_timeout", "cancel_and_wait"]

@@ -48,30 +48,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from utm_gcs.io.errors import ConnectionError_, ConnectionStringError, IoError, IoTimeout, LinkClosed
 from utm_gcs.protocol import LinkSigning, MavCodec, SigningCounts, signing_timestamp
 
 __all__ = ["ConnectionSpec", "ConnectionError_", "ConnectionStringError", "LinkClosed", "MavlinkConnection",
            "parse_connection", "parse_signing_key", "IoError", "IoTimeout"]
-
-
-class IoError(Exception):
-    """Base of the errors of :mod:`utm_gcs.io`."""
-
-
-class ConnectionStringError(IoError, ValueError):
-    """A connection string that is not one of the forms in the module docstring."""
-
-
-class ConnectionError_(IoError, OSError):
-    """The connection could not be opened (port in use, no such device, refused...)."""
-
-
-class LinkClosed(IoError, ConnectionError):
-    """The connection closed while a caller was reading from it."""
-
-
-class IoTimeout(IoError, TimeoutError):
-    """An await with ``timeout=`` ran out."""
 
 
 _BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import aiomqtt
 from aiomqtt.exceptions import MqttConnectError
 
-from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout
+from utm_gcs.io.errors import BusClosed, BusRefused, BusTimeout
 
 # CONNACK codes that say "these credentials will never do": MQTT 3.1.1 (4, 5) and 5 (134, 135)
 _REFUSED = frozenset({4, 5, 134, 135})

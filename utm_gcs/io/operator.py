@@ -22,7 +22,8 @@ from contextlib import AbstractAsyncContextManager
 from mission.params import PlannerParams
 from mission.planners import Operation, Plan, plan_operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, LedgerError, PlanRejected, SchemaError, StoreError
+from utm_gcs.ansp.errors import LedgerError, PlanRejected, SchemaError, StoreError
+from utm_gcs.io.errors import BusClosed, BusRefused, BusTimeout
 from utm_gcs.ansp.ledger import snapshot_origin
 from utm_gcs.ansp.messages import (Accepted, ErrorReply, EventBatch, Marked, PlanRequest, Rejected, Released,
                                    ReleaseRequest, Reply, SyncRequest, decode_reply, encode)

@@ -17,7 +17,8 @@ from mission.errors import PlanningError
 from mission.metrics import airspace_metrics
 from mission.planners import Operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import AnspError, BusTimeout
+from utm_gcs.ansp.errors import AnspError
+from utm_gcs.io.errors import BusError, BusTimeout
 from utm_gcs.ansp.ledger import checksum, fingerprint
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.ansp.service import AnspService
@@ -142,7 +143,7 @@ class OperatorsResult:
         }
 
 
-def failure_reason(exc: PlanningError | AnspError) -> str:
+def failure_reason(exc: PlanningError | AnspError | BusError) -> str:
     """The short why of ``exc``, a plan that was not accepted: the ANSP's reason, the planner's cause, or its kind."""
     return getattr(exc, "reason", None) or getattr(exc, "cause", None) or type(exc).__name__
 
@@ -170,7 +171,7 @@ async def run_operators(scenario: Scenario, connect: Connect, names: Sequence[st
                     plan = await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=timeout_s)
                     result.accepted.append({"op": op.op_id, "operator": c.name,
                                             "seq": c.replica.ledger.ops[op.op_id].seq, "cells": plan.cells.tolist()})
-                except (PlanningError, AnspError) as exc:
+                except (PlanningError, AnspError, BusError) as exc:
                     result.failed.append({"op": op.op_id, "operator": c.name, "reason": failure_reason(exc),
                                           "detail": str(exc)})
 

@@ -32,8 +32,10 @@ from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from utm_gcs.io.connection import IoError, IoTimeout, LinkClosed, MavlinkConnection
+from utm_gcs.io.connection import MavlinkConnection
+from utm_gcs.io.errors import IoError, IoTimeout, LinkClosed, NoHeartbeat, VehicleLost
 from utm_gcs.protocol import (
+    COPTER_MODES,
     CommandDenied,
     CommandError,
     CommandFailed,
@@ -47,26 +49,11 @@ from utm_gcs.protocol import (
     MissionUploader,
     PeerLost,
     mavlink,
+    mode_name,
 )
 from utm_gcs.protocol.plan_mission import GuidedSetpoint
 
 __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
-
-#: ArduCopter custom_mode numbers (ArduCopter/mode.h).
-COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-                "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
-                "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
-                "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
-_MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
-
-
-class VehicleLost(IoError, ConnectionError):
-    """The vehicle's heartbeat stopped (or the link closed) while it was needed."""
-
-
-class NoHeartbeat(IoTimeout):
-    """No HEARTBEAT from the system within the timeout when the session opened."""
-
 
 @dataclass(frozen=True)
 class Position:
@@ -262,7 +249,7 @@ class VehicleSession:
     def mode(self) -> str | None:
         if self.heartbeat is None:
             return None
-        return _MODE_NAMES.get(int(self.heartbeat.custom_mode), str(self.heartbeat.custom_mode))
+        return mode_name(self.heartbeat.custom_mode)
 
     @property
     def armed(self) -> bool:

@@ -10,36 +10,46 @@
 - Mission files: QGroundControl ``.plan`` and ``QGC WPL 110`` (:func:`to_qgc_plan`, :func:`to_wpl`, ...).
 - Trajectory → AUTO mission (:func:`build_mission` → :class:`PlannedMission`, from the vehicle's
   :class:`WaypointNav`) and → GUIDED targets (:func:`guided_setpoint` → :class:`GuidedSetpoint`).
-- Errors: :class:`ProtocolError` and the :class:`MissionError` family, one per MISSION_ACK result.
+- Names both ends agree on (:mod:`utm_gcs.protocol.names`): MAV_RESULT, MAV_MISSION_RESULT, MAV_CMD names,
+  ArduCopter mode numbers.
+- Errors (:mod:`utm_gcs.protocol.errors`): :class:`ProtocolError`, with the :class:`MissionTransferError`
+  family (one per MISSION_ACK result), the :class:`CommandError` family (one per MAV_RESULT),
+  :class:`MissionBuildError` and :class:`MissionFileError`.
 """
 
 from utm_gcs.protocol.codec import LinkSigning, MavCodec, SigningCounts, mavlink, signing_timestamp
-from utm_gcs.protocol.command import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandResult,
-                                      CommandSender, CommandTimeout, CommandUnsupported, command_name)
-from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
+from utm_gcs.protocol.command import CommandSender
 from utm_gcs.protocol.errors import (
+    CommandDenied,
+    CommandError,
+    CommandFailed,
+    CommandRejected,
+    CommandTimeout,
+    CommandUnsupported,
     MissionBuildError,
     MissionCancelled,
     MissionCapacityError,
     MissionDenied,
-    MissionError,
+    MissionFileError,
     MissionGenericError,
     MissionInvalid,
     MissionInvalidParam,
     MissionInvalidSequence,
     MissionNoSpace,
-    MissionResult,
     MissionTimeout,
+    MissionTransferError,
     MissionUnsupported,
     MissionUnsupportedFrame,
     PlanSpeedError,
     ProtocolError,
     error_for_result,
 )
+from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
 from utm_gcs.protocol.mission_items import MissionItem, frame_without_int
 from utm_gcs.protocol.plan_mission import (GUIDED_POS_VEL_MASK, GuidedSetpoint, PlannedMission, WaypointNav,
                                            build_mission, guided_setpoint)
-from utm_gcs.protocol.qgc import MissionFileError, from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
+from utm_gcs.protocol.names import COPTER_MODES, CommandResult, MissionResult, command_name, mode_name
+from utm_gcs.protocol.qgc import from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
 from utm_gcs.protocol.mission_transfer import (
     MissionCleared,
     MissionClearer,
@@ -52,6 +62,8 @@ from utm_gcs.protocol.mission_transfer import (
 )
 
 __all__ = [
+    "COPTER_MODES",
+    "mode_name",
     "GUIDED_POS_VEL_MASK",
     "GuidedSetpoint",
     "MissionBuildError",
@@ -87,7 +99,7 @@ __all__ = [
     "MissionClearer",
     "MissionDenied",
     "MissionDownloader",
-    "MissionError",
+    "MissionTransferError",
     "MissionGenericError",
     "MissionInvalid",
     "MissionInvalidParam",

@@ -20,58 +20,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from utm_gcs.protocol.codec import mavlink
-from utm_gcs.protocol.errors import ProtocolError
+from utm_gcs.protocol.errors import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandTimeout,
+                                     CommandUnsupported, ProtocolError)
+from utm_gcs.protocol.names import CommandResult, command_name
 
 __all__ = ["CommandResult", "CommandError", "CommandRejected", "CommandDenied", "CommandUnsupported",
            "CommandFailed", "CommandTimeout", "CommandSender", "CommandState", "command_name"]
-
-
-class CommandResult(enum.IntEnum):
-    """MAV_RESULT values of COMMAND_ACK."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-
-
-def command_name(command: int) -> str:
-    """``MAV_CMD_NAV_TAKEOFF`` for 22, or ``MAV_CMD 12345`` for an id the dialect does not know."""
-    entry = mavlink.enums["MAV_CMD"].get(int(command))
-    return entry.name if entry is not None else f"MAV_CMD {command}"
-
-
-class CommandError(ProtocolError):
-    """A command was not accepted; ``result`` is the :class:`CommandResult` (None on timeout)."""
-
-    def __init__(self, command: int, result: CommandResult | None, message: str | None = None) -> None:
-        self.command = int(command)
-        self.result = result
-        what = "no COMMAND_ACK" if result is None else f"COMMAND_ACK {result.name}"
-        super().__init__(message or f"{command_name(command)}: {what}")
-
-
-class CommandRejected(CommandError, RuntimeError):
-    """TEMPORARILY_REJECTED or CANCELLED: the vehicle may accept it later."""
-
-
-class CommandDenied(CommandError, PermissionError):
-    """DENIED: not allowed in the current state (mode, arming, parameters)."""
-
-
-class CommandUnsupported(CommandError, NotImplementedError):
-    """UNSUPPORTED: the vehicle does not know this command (or not in this message kind)."""
-
-
-class CommandFailed(CommandError, RuntimeError):
-    """FAILED: accepted for execution but it failed (e.g. a mode change or arming check)."""
-
-
-class CommandTimeout(CommandError, TimeoutError):
-    """No acknowledgement after every retry."""
 
 
 _ERRORS = {CommandResult.TEMPORARILY_REJECTED: CommandRejected, CommandResult.CANCELLED: CommandRejected,

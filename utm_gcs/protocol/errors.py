@@ -7,21 +7,27 @@ only know builtins still catch it. Mission-transfer errors carry the MISSION_ACK
 
 from __future__ import annotations
 
-import enum
+from utm_gcs.protocol.names import CommandResult, MissionResult, command_name
 
 __all__ = [
+    "CommandDenied",
+    "CommandError",
+    "CommandFailed",
+    "CommandRejected",
+    "CommandTimeout",
+    "CommandUnsupported",
+    "MissionFileError",
     "MissionBuildError",
     "MissionCancelled",
     "MissionCapacityError",
     "MissionDenied",
-    "MissionError",
     "MissionGenericError",
     "MissionInvalid",
     "MissionInvalidParam",
     "MissionInvalidSequence",
     "MissionNoSpace",
-    "MissionResult",
     "MissionTimeout",
+    "MissionTransferError",
     "MissionUnsupported",
     "MissionUnsupportedFrame",
     "PlanSpeedError",
@@ -30,32 +36,11 @@ __all__ = [
 ]
 
 
-class MissionResult(enum.IntEnum):
-    """MAV_MISSION_RESULT values (the ``type`` field of MISSION_ACK)."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_PARAM2 = 7
-    INVALID_PARAM3 = 8
-    INVALID_PARAM4 = 9
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
-
-
 class ProtocolError(Exception):
     """Base of every error raised by :mod:`utm_gcs.protocol`."""
 
 
-class MissionError(ProtocolError):
+class MissionTransferError(ProtocolError):
     """A mission transfer failed.
 
     Attributes
@@ -72,44 +57,48 @@ class MissionError(ProtocolError):
         self.origin = origin
 
 
-class MissionTimeout(MissionError, TimeoutError):
+class MissionTimeout(MissionTransferError, TimeoutError):
     """The peer stopped answering (retries exhausted)."""
 
 
-class MissionGenericError(MissionError, RuntimeError):
+class MissionGenericError(MissionTransferError, RuntimeError):
     """MAV_MISSION_ERROR (1): storage failure, clear while running, bad DO_JUMP target."""
 
 
-class MissionUnsupportedFrame(MissionError, ValueError):
+class MissionUnsupportedFrame(MissionTransferError, ValueError):
     """MAV_MISSION_UNSUPPORTED_FRAME (2)."""
 
 
-class MissionUnsupported(MissionError, ValueError):
+class MissionUnsupported(MissionTransferError, ValueError):
     """MAV_MISSION_UNSUPPORTED (3): unknown command."""
 
 
-class MissionNoSpace(MissionError, OverflowError):
+class MissionNoSpace(MissionTransferError, OverflowError):
     """MAV_MISSION_NO_SPACE (4): more items than the vehicle stores."""
 
 
-class MissionInvalid(MissionError, ValueError):
+class MissionInvalid(MissionTransferError, ValueError):
     """MAV_MISSION_INVALID (5): command id 0 or 1, or otherwise malformed."""
 
 
-class MissionInvalidParam(MissionError, ValueError):
+class MissionInvalidParam(MissionTransferError, ValueError):
     """MAV_MISSION_INVALID_PARAM1..7 (6-12); ``result`` says which parameter."""
 
 
-class MissionInvalidSequence(MissionError, ValueError):
+class MissionInvalidSequence(MissionTransferError, ValueError):
     """MAV_MISSION_INVALID_SEQUENCE (13)."""
 
 
-class MissionDenied(MissionError, PermissionError):
+class MissionDenied(MissionTransferError, PermissionError):
     """MAV_MISSION_DENIED (14): another GCS is mid-transfer, or a download during an upload."""
 
 
-class MissionCancelled(MissionError, ConnectionAbortedError):
+class MissionCancelled(MissionTransferError, ConnectionAbortedError):
     """MAV_MISSION_OPERATION_CANCELLED (15): the peer gave up (for instance the 8 s upload timeout)."""
+
+
+class MissionFileError(ProtocolError, ValueError):
+    """A mission file (QGC .plan, WPL) could not be read; the message names the line or item."""
 
 
 class MissionBuildError(ProtocolError, ValueError):
@@ -149,10 +138,41 @@ class MissionCapacityError(MissionBuildError, OverflowError):
         self.capacity = capacity
 
 
-def error_for_result(result: MissionResult, origin: str) -> MissionError:
+class CommandError(ProtocolError):
+    """A command was not accepted; ``result`` is the :class:`CommandResult` (None on timeout)."""
+
+    def __init__(self, command: int, result: CommandResult | None, message: str | None = None) -> None:
+        self.command = int(command)
+        self.result = result
+        what = "no COMMAND_ACK" if result is None else f"COMMAND_ACK {result.name}"
+        super().__init__(message or f"{command_name(command)}: {what}")
+
+
+class CommandRejected(CommandError, RuntimeError):
+    """TEMPORARILY_REJECTED or CANCELLED: the vehicle may accept it later."""
+
+
+class CommandDenied(CommandError, PermissionError):
+    """DENIED: not allowed in the current state (mode, arming, parameters)."""
+
+
+class CommandUnsupported(CommandError, NotImplementedError):
+    """UNSUPPORTED: the vehicle does not know this command (or not in this message kind)."""
+
+
+class CommandFailed(CommandError, RuntimeError):
+    """FAILED: accepted for execution but it failed (e.g. a mode change or arming check)."""
+
+
+class CommandTimeout(CommandError, TimeoutError):
+    """No acknowledgement after every retry."""
+
+
+
+def error_for_result(result: MissionResult, origin: str) -> MissionTransferError:
     """Return the typed error for a non-ACCEPTED MISSION_ACK result."""
     if MissionResult.INVALID_PARAM1 <= result <= MissionResult.INVALID_PARAM7:
-        cls: type[MissionError] = MissionInvalidParam
+        cls: type[MissionTransferError] = MissionInvalidParam
     else:
         cls = {
             MissionResult.ERROR: MissionGenericError,

@@ -14,7 +14,7 @@ truncates and starts requesting items with MISSION_REQUEST (id 40), re-requests 
 an item, and cancels after 8 s with OPERATION_CANCELLED. Item 0 is home: dropped on upload and
 reported from the current home on download. The GCS roles (:class:`MissionUploader`,
 :class:`MissionDownloader`, :class:`MissionClearer`) retry their own requests and end in DONE or
-FAILED with a typed :class:`~utm_gcs.protocol.errors.MissionError`.
+FAILED with a typed :class:`~utm_gcs.protocol.errors.MissionTransferError`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from utm_gcs.protocol.codec import mavlink
-from utm_gcs.protocol.errors import MissionError, MissionResult, MissionTimeout, error_for_result
+from utm_gcs.protocol.errors import MissionTimeout, MissionTransferError, error_for_result
+from utm_gcs.protocol.names import MissionResult
 from utm_gcs.protocol.mission_items import GLOBAL_FRAMES, MissionItem
 
 __all__ = [
@@ -352,7 +353,7 @@ class _GcsMachine(_Machine):
         self.target_component = target_component
         self.retry_s = retry_s
         self.max_retries = max_retries
-        self.error: MissionError | None = None
+        self.error: MissionTransferError | None = None
         self._retries = 0
         self._last_sent: Any = None
 
@@ -370,7 +371,7 @@ class _GcsMachine(_Machine):
         self._outgoing.append(msg)
         self._deadline = now + self.retry_s
 
-    def _fail(self, error: MissionError) -> None:
+    def _fail(self, error: MissionTransferError) -> None:
         self.state = TransferState.FAILED
         self.error = error
         self._deadline = None

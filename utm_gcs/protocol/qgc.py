@@ -22,14 +22,10 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from utm_gcs.protocol.errors import ProtocolError
+from utm_gcs.protocol.errors import MissionFileError
 from utm_gcs.protocol.mission_items import GLOBAL_FRAMES, MissionItem
 
 __all__ = ["MissionFileError", "to_qgc_plan", "from_qgc_plan", "to_wpl", "from_wpl"]
-
-
-class MissionFileError(ProtocolError, ValueError):
-    """A mission file could not be read; the message names the line or item."""
 
 
 def _xy_out(item: MissionItem) -> tuple[float, float]:

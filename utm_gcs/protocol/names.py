@@ -1,0 +1,65 @@
+"""MAVLink and ArduCopter names shared by the ground station, the simulator and the tests.
+
+One place for the numbers both ends of a link must agree on: MAV_RESULT values, MAV_CMD names
+(from pymavlink's dialect, never retyped), ArduCopter's flight-mode numbers.
+"""
+
+from __future__ import annotations
+
+import enum
+
+from utm_gcs.protocol.codec import mavlink
+
+__all__ = ["COPTER_MODES", "CommandResult", "MissionResult", "command_name", "mode_name"]
+
+
+class MissionResult(enum.IntEnum):
+    """MAV_MISSION_RESULT values (the ``type`` field of MISSION_ACK)."""
+
+    ACCEPTED = 0
+    ERROR = 1
+    UNSUPPORTED_FRAME = 2
+    UNSUPPORTED = 3
+    NO_SPACE = 4
+    INVALID = 5
+    INVALID_PARAM1 = 6
+    INVALID_PARAM2 = 7
+    INVALID_PARAM3 = 8
+    INVALID_PARAM4 = 9
+    INVALID_PARAM5_X = 10
+    INVALID_PARAM6_Y = 11
+    INVALID_PARAM7 = 12
+    INVALID_SEQUENCE = 13
+    DENIED = 14
+    OPERATION_CANCELLED = 15
+
+
+class CommandResult(enum.IntEnum):
+    """MAV_RESULT values of COMMAND_ACK."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+def command_name(command: int) -> str:
+    """``MAV_CMD_NAV_TAKEOFF`` for 22, or ``MAV_CMD 12345`` for an id the dialect does not know."""
+    entry = mavlink.enums["MAV_CMD"].get(int(command))
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+#: ArduCopter custom_mode numbers (ArduCopter/mode.h).
+COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
+                "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
+                "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
+                "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
+_MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+
+
+def mode_name(custom_mode: int) -> str:
+    """``GUIDED`` for 4; ``MODE 99`` for a number ArduCopter does not define."""
+    return _MODE_NAMES.get(int(custom_mode), f"MODE {custom_mode}")
