@@ -45,18 +45,14 @@ async def _fly(mode: str, *, wind: float, noise: float, hold: tuple[int, float] 
         flights = [Flight(p.op_id, p.cells, t, s) for p, t, s in zip(plans, trajs, sessions)]
         params = ControllerParams.for_vehicle(vehicle, theta_s=theta_s)
         adj = neighbour_matrix([p.cells for p in plans], r_cells=2, m_steps=2)
-        ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=events.append,
+
+        def on_event(e) -> None:
+            events.append(e)
+            if hold is not None and e.kind is EventKind.STARTED and e.op_id == plans[hold[0] - 1].op_id:
+                sim.sim.inject_hold(*hold)  # the vehicle gets stuck right after it starts
+
+        ex = FleetExecutor(g, flights, params, adj, FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=on_event,
                            red=red)
-        if hold is not None:
-            sysid, seconds = hold
-            orig = ex._emit
-
-            def emit(kind, k, t_s, reason="", _orig=orig):
-                _orig(kind, k, t_s, reason)
-                if kind is EventKind.STARTED and k == sysid - 1:
-                    sim.sim.inject_hold(sysid, seconds)  # the vehicle gets stuck right after it starts
-
-            ex._emit = emit  # type: ignore[method-assign]
         reports = await ex.run(timeout=180)  # a hang guard: the paced simulator slows down on a busy machine
     return reports, events, plans, ex
 

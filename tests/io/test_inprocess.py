@@ -122,17 +122,29 @@ async def test_operations_expire_on_the_injected_plan_clock(small, tmp_path) -> 
 
     broker = InProcessBroker()
     now_s = [0.0]  # plan-clock seconds; small has dt_s = 5
+    reads = [0]    # how often the ANSP has looked at the plan clock
+
+    def plan_clock() -> float:
+        reads[0] += 1
+        return now_s[0]
+
+    async def clock_read_twice() -> None:  # the expiry pass has seen the time set before this call
+        n = reads[0]
+        while reads[0] < n + 2:
+            await asyncio.sleep(0.005)
+
     stop = asyncio.Event()
     ansp = asyncio.create_task(serve_ansp(small, lambda user: (lambda: broker.client(user)), airspace="test",
                                           store_dir=str(tmp_path), config=AnspConfig(), stop=stop.wait,
-                                          plan_clock=lambda: now_s[0], expire_every_s=0.01))
+                                          plan_clock=plan_clock, expire_every_s=0.01))
     try:
         async with _client(broker, small, "alice") as alice:
             plan = await alice.plan((0, 0), (3, 0), 0, op_id="a1", timeout=10)
             last = int(plan.cells[-1, 0])
             now_s[0] = 5.0 * last  # the last step is now: not over yet
-            await asyncio.sleep(0.1)
-            assert "a1" in alice.replica.ledger.ops
+            await asyncio.wait_for(clock_read_twice(), 10)
+            await alice.wait_synced(1, timeout=5)
+            assert "a1" in alice.replica.ledger.ops and alice.replica.seq == 1
             now_s[0] = 5.0 * (last + 1)
             await alice.wait_synced(2, timeout=5)
             assert "a1" not in alice.replica.ledger.ops and alice.replica.ledger.released == {"a1": 2}

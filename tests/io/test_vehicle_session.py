@@ -22,6 +22,14 @@ def _fleet(count: int = 1, boot_s: float = 1.0) -> SimRunner:
                      udp=("127.0.0.1", 0), shared=True)
 
 
+async def _ekf_ready(v) -> None:
+    """Until the vehicle reports a position (ArduPilot sends 0, 0 before its EKF has an origin)."""
+    await v.request_streams(10)
+    async for p in v.positions(timeout=10.0):
+        if (p.lat_deg, p.lon_deg) != (0.0, 0.0):
+            return
+
+
 async def test_arm_takeoff_guided_target_and_telemetry() -> None:
     async with _fleet() as sim, MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \
             MavRouter(conn) as router, router.session(1) as v:
@@ -29,7 +37,7 @@ async def test_arm_takeoff_guided_target_and_telemetry() -> None:
         await v.request_streams(10)
         assert await v.param_get("WPNAV_SPEED") == 1000.0
         assert await v.param_set("WPNAV_SPEED", 800) == 800.0
-        await asyncio.sleep(0.2)  # EKF ready after 1 simulated second
+        await _ekf_ready(v)
         await v.set_mode("GUIDED")
         await v.arm()
         assert v.armed
@@ -59,7 +67,7 @@ async def test_refusals_carry_the_vehicles_reason() -> None:
             await v.set_mode("WARP")
     async with _fleet() as sim, MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \
             MavRouter(conn) as router, router.session(1) as v:
-        await asyncio.sleep(0.2)
+        await _ekf_ready(v)
         await v.set_mode("LAND")
         with pytest.raises((CommandFailed, CommandDenied), match="LAND mode not armable"):
             await v.arm()

@@ -32,29 +32,41 @@ async def _takeoff(gcs: GcsLink, alt_m: float = 10.0) -> None:
     await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > (alt_m - 0.3) * 1000, 5)
 
 
+async def _sim_seconds(fleet: SimRunner, seconds: float) -> None:
+    """Until ``seconds`` of simulated time have passed (the simulator runs in this process)."""
+    end = fleet.sim_time_s + seconds
+    while fleet.sim_time_s < end:
+        await asyncio.sleep(0.01)
+
+
+def _in_window(msgs: list, t0_ms: float, t1_ms: float) -> list:
+    return [m for m in msgs if t0_ms <= m.time_boot_ms < t1_ms]
+
+
 async def test_heartbeat_boot_and_streams_off_until_requested(fleet: SimRunner, gcs: GcsLink) -> None:
     hb = await gcs.wait_type("HEARTBEAT")
     assert (hb.type, hb.autopilot, hb.base_mode, hb.custom_mode, hb.get_srcSystem(), hb.get_srcComponent()) == (
         2, 3, 81, 0, 1, 1)
-    await asyncio.sleep(0.3)
+    await _sim_seconds(fleet, 1.5)  # a simulated second and a half with no stream asked for
+    assert len(gcs.of_type("HEARTBEAT")) >= 2
     assert not gcs.of_type("GLOBAL_POSITION_INT") and not gcs.of_type("ATTITUDE")
     gcs.send(mavlink.MAVLink_request_data_stream_message(1, 1, 6, 5, 1))  # POSITION at 5 Hz
-    t0 = time.monotonic()
-    await asyncio.sleep(1.0)
-    got = gcs.of_type("GLOBAL_POSITION_INT", since=t0 + 0.1)
-    sim_s = 0.9 * fleet.speedup
-    assert 0.7 * 5 * sim_s <= len(got) <= 1.3 * 5 * sim_s
-    times = [m.time_boot_ms for m in got]
-    assert np.allclose(np.diff(times), 200, atol=60)  # 5 Hz in simulated time
-    assert gcs.of_type("LOCAL_POSITION_NED") and not gcs.of_type("ATTITUDE")
+    first = await gcs.wait_type("GLOBAL_POSITION_INT")
+    t0 = first.time_boot_ms + 100  # counted in simulated time, by the messages' own clock
+    await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms >= t0 + 2000, 10)
+    got = _in_window(gcs.of_type("GLOBAL_POSITION_INT"), t0, t0 + 2000)
+    assert len(got) == 10  # 5 Hz for 2 simulated seconds
+    assert np.allclose(np.diff([m.time_boot_ms for m in got]), 200, atol=60)
+    assert _in_window(gcs.of_type("LOCAL_POSITION_NED"), t0, t0 + 2000) and not gcs.of_type("ATTITUDE")
     # SET_MESSAGE_INTERVAL for ATTITUDE (30) at 2 Hz; -1 stops GLOBAL_POSITION_INT
     assert await gcs.command(511, 30, 500_000) == ACCEPTED
     assert await gcs.command(511, 33, -1) == ACCEPTED
+    stopped_ms = 1000 * fleet.sim_time_s
     assert await gcs.command(511, 9999, 1000) == DENIED
-    await asyncio.sleep(0.2)
-    t1 = time.monotonic()
-    await asyncio.sleep(0.5)
-    assert gcs.of_type("ATTITUDE", since=t1) and not gcs.of_type("GLOBAL_POSITION_INT", since=t1)
+    await gcs.wait_for(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= stopped_ms + 2000, 10)
+    att = _in_window(gcs.of_type("ATTITUDE"), stopped_ms + 500, stopped_ms + 2000)
+    assert len(att) == 3 and np.allclose(np.diff([m.time_boot_ms for m in att]), 500, atol=60)
+    assert not _in_window(gcs.of_type("GLOBAL_POSITION_INT"), stopped_ms + 100, math.inf)
 
 
 async def test_timesync_and_system_time_follow_simulated_time(fleet: SimRunner, gcs: GcsLink) -> None:
@@ -235,7 +247,7 @@ async def test_guided_velocity_timeout_and_position_target(fleet: SimRunner, gcs
     gcs.send(
         mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, mask_vel, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0)
     )
-    await asyncio.sleep(0.5)
+    await _sim_seconds(fleet, 2.0)  # the dropped target would have reached 5 m/s well within this
     assert abs(fleet.sim.fleet.vel[0]).max() < 0.2
     # DO_REPOSITION only as COMMAND_INT
     assert await gcs.command(192, -1, 1, 0, 0, 0, 0, 10) == UNSUPPORTED
