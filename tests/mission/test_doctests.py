@@ -6,6 +6,7 @@ import doctest
 import enum
 import importlib
 import inspect
+import re
 
 import pytest
 
@@ -19,6 +20,18 @@ def test_docstring_examples(name):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0, f"{name} has no examples"
     assert result.failed == 0
+
+
+def _mentions(doc: str, name: str) -> bool:
+    """Whether ``doc`` names the argument ``name`` as a word: anywhere for a name of three letters or more,
+    inside a ``code`` span or as a numpydoc field (``name : type``) for a shorter one, which a bare
+    substring test would find in any text."""
+    word = rf"(?<![\w.]){re.escape(name)}(?!\w)"
+    if len(name) > 2 and re.search(word, doc):
+        return True
+    spans = re.findall(r"`+([^`]+)`+", doc)
+    fields = re.findall(r"^\s*((?:\*{0,2}\w+\s*,\s*)*\*{0,2}\w+)\s*:", doc, re.M)
+    return any(re.search(word, text) for text in spans + fields)
 
 
 def _undocumented(module) -> list[str]:
@@ -36,7 +49,7 @@ def _undocumented(module) -> list[str]:
             except (TypeError, ValueError):
                 continue
             doc = inspect.getdoc(fn) or ""
-            missing += [f"{label}({p})" for p in params if p not in ("self", "cls") and p not in doc]
+            missing += [f"{label}({p})" for p in params if p not in ("self", "cls") and not _mentions(doc, p)]
     return missing
 
 
@@ -59,3 +72,18 @@ def test_the_check_catches_an_undocumented_argument():
 
     fake = types.SimpleNamespace(__all__=["f"], f=f)
     assert _undocumented(fake) == ["f(forgotten)"]
+
+    def g(a, xy, speed):
+        """Takes a speed in m/s; ``xy`` is a point."""  # 'a' only as an article: too short to count
+
+    def h(a, xy, speed):
+        """Uses ``a``.
+
+        Parameters
+        ----------
+        xy : tuple
+        speed : float
+        """
+
+    fake = types.SimpleNamespace(__all__=["g", "h"], g=g, h=h)
+    assert _undocumented(fake) == ["g(a)"]

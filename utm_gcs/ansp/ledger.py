@@ -63,7 +63,7 @@ _VERSION = 1
 
 
 def checksum(d: NDArray[np.int16], q: NDArray[np.int16]) -> str:
-    """16 hex digits of BLAKE2b over the little-endian bytes of d and then q."""
+    """16 hex digits of BLAKE2b over the little-endian bytes of ``d`` and then ``q``."""
     h = hashlib.blake2b(digest_size=8)
     h.update(memoryview(np.ascontiguousarray(d, dtype="<i2")).cast("B"))  # no copy when already "<i2"
     h.update(memoryview(np.ascontiguousarray(q, dtype="<i2")).cast("B"))

@@ -196,7 +196,7 @@ class Ansp:
         return self.handle(sender, req, now)
 
     def handle(self, sender: str, req: Request, now: float | None = None) -> Outcome:
-        """Handle one decoded request from ``sender`` at time ``now`` (see :meth:`receive`)."""
+        """Handle one decoded request ``req`` from ``sender`` at time ``now`` (see :meth:`receive`)."""
         out = Outcome()
         if isinstance(req, SyncRequest):
             if now is not None and not self._sync_allowed(sender, now):
