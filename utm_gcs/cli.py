@@ -459,9 +459,14 @@ def _mqtt(args: argparse.Namespace):
 def _add_ansp(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ansp", help="run the ANSP service (Algorithm 1) on an MQTT broker",
                        description="Serve plan, release, sync and zone requests for one airspace; the event log "
-                                   "is kept in STORE/AIRSPACE.sqlite and survives restarts. Stops on SIGINT/SIGTERM.")
+                                   "is kept in STORE/AIRSPACE.sqlite (or in PostgreSQL) and survives restarts. "
+                                   "Stops on SIGINT/SIGTERM.")
     _bus_args(p)
-    p.add_argument("--store", type=Path, required=True, help="folder of the durable event log")
+    p.add_argument("--store", required=True,
+                   help="folder of the durable event log (sqlite), or postgresql://USER@HOST:PORT/DB: a log that "
+                        "several `utm-gcs ansp` processes share, one leading and the others standing by")
+    p.add_argument("--store-retry-s", type=float, default=30.0, metavar="S",
+                   help="retry an unreachable database for this long before stopping (default 30)")
     p.add_argument("--username", default=None, help="broker user of the ANSP (default: from the URL, else ansp)")
     p.add_argument("--operators", default=None,
                    help="comma-separated known operators (default: any the broker lets in)")
@@ -497,7 +502,7 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
     offset = args.plan_clock_offset_s
     seq = asyncio.run(serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
                                  user=args.username or settings.username or "ansp", out=env.stdout,
-                                 snapshot_every=args.snapshot_every,
+                                 snapshot_every=args.snapshot_every, store_retry_s=args.store_retry_s,
                                  plan_clock=None if offset is None else (lambda: time.time() - offset)))
     print(f"ansp stopped at seq={seq}", file=env.stdout)
     return ExitStatus.SUCCESS

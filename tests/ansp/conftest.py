@@ -24,3 +24,29 @@ SMALL = {
 @pytest.fixture(scope="session")
 def small() -> Scenario:
     return parse_scenario(SMALL, name="small")
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def open_log(request, tmp_path):
+    """``open_log(airspace, fingerprint)``: an event store of the parametrised backend, a new
+    connection to the same log at every call; a PostgreSQL one holds the lease, as a leader does,
+    unless ``lead=False`` (a reader)."""
+    if request.param == "sqlite":
+        from utm_gcs.ansp import EventStore
+
+        return lambda airspace, fp, lead=True: EventStore(tmp_path, airspace, fp)
+    from utm_gcs.ansp.pgstore import PgEventStore
+
+    url = request.getfixturevalue("pg_url")
+
+    class Leader(PgEventStore):
+        def close(self) -> None:  # a clean stop gives the lease up, so the next open leads at once
+            if self.term is not None:
+                self.resign()
+            super().close()
+
+    def open_pg(airspace: str, fp: str, lead: bool = True) -> PgEventStore:
+        store = Leader(url, airspace, fp)
+        assert not lead or store.acquire(30.0) is not None
+        return store
+    return open_pg

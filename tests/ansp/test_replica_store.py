@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import sqlite3
-
 import numpy as np
 import pytest
 
 from mission.costmap import CostMap
-from utm_gcs.ansp import (Ansp, AnspConfig, AnspService, EventStore, OperationAccepted, PlanRequest, Replica,
-                          ReplicaDiverged, StoreError, ZoneBox, encode, fingerprint, snapshot_seq)
+from utm_gcs.ansp import (Ansp, AnspConfig, AnspService, OperationAccepted, PlanRequest, Replica, ReplicaDiverged,
+                          StoreError, ZoneBox, encode, fingerprint, snapshot_seq)
 from utm_gcs.ansp.messages import ZonesRequest
 
 
@@ -87,18 +85,31 @@ def test_snapshot_of_another_airspace_or_corrupt_is_refused(small) -> None:
     assert fingerprint(tweak) == fingerprint(small)
 
 
-def test_store_commits_before_the_reply_and_restart_rebuilds_the_state(small, tmp_path) -> None:
-    with EventStore(tmp_path, "small", fingerprint(small)) as store:
+def test_ledger_refuses_an_event_that_contradicts_it(small) -> None:
+    from utm_gcs.ansp import LedgerError
+
+    rep = Replica(small)
+    rep.receive_event(OperationAccepted(1, "a", "alice", np.array([[0, 0, 0]])))
+    with pytest.raises(LedgerError):
+        rep.receive_event(OperationAccepted(2, "a", "alice", np.array([[1, 0, 0]])))
+    assert rep.seq == 1 and int(rep.ledger.d.sum()) == 1
+
+
+# -- the store, on both backends (sqlite, PostgreSQL) ----------------------------------------------------
+def test_store_commits_before_the_reply_and_restart_rebuilds_the_state(small, open_log) -> None:
+    with open_log("small", fingerprint(small)) as store:
         svc = AnspService(small, store, snapshot_every=3)
         out = svc.receive("alice", encode(PlanRequest("r", "first", 0, np.array([[0, 0, 0]]))))
         assert out.replies[0][1].seq == 1
         # another connection sees the event already: it was committed before receive returned
-        seen = sqlite3.connect(tmp_path / "small.sqlite").execute("SELECT seq FROM events").fetchall()
-        assert seen == [(1,)]
+        with open_log("small", fingerprint(small), lead=False) as other:
+            assert [e.seq for e in other.events()] == [1] and other.incarnation == store.incarnation
         events = _drive(svc)
         state = (svc.seq, svc.ansp.ledger.d.tobytes(), svc.ansp.ledger.q.tobytes(), sorted(svc.ansp.ledger.ops))
-        assert store.latest_snapshot()[0] == 9
-    with EventStore(tmp_path, "small", fingerprint(small)) as store:
+        assert store.latest_snapshot()[0] == 9 and store.last_seq() == 9
+        inc = store.incarnation
+    with open_log("small", fingerprint(small)) as store:
+        assert store.incarnation == inc
         again = AnspService(small, store, snapshot_every=3)
         assert (again.seq, again.ansp.ledger.d.tobytes(), again.ansp.ledger.q.tobytes(),
                 sorted(again.ansp.ledger.ops)) == state
@@ -109,20 +120,15 @@ def test_store_commits_before_the_reply_and_restart_rebuilds_the_state(small, tm
         assert [e.seq for e in batch.events] == list(range(1, 10))
         stale = again.receive("bob", encode(PlanRequest("q", "b1", 2, np.array([[29, 11, 5]])))).replies[0][1]
         assert stale.reason == "too-old"
+        with pytest.raises(StoreError):  # seq 9 is taken: the log never gets a second event 9
+            store.append([OperationAccepted(9, "x", "alice", np.array([[5, 5, 5]]))])
+        assert [e.seq for e in store.events(after=7)] == [8, 9]
     assert len(events) == 8
 
 
-def test_store_of_another_airspace_is_refused(small, tmp_path) -> None:
-    EventStore(tmp_path, "small", fingerprint(small)).close()
+def test_store_of_another_airspace_is_refused(small, open_log) -> None:
+    open_log("small", fingerprint(small)).close()
     with pytest.raises(StoreError, match="fingerprint"):
-        EventStore(tmp_path, "small", "0" * 16)
-
-
-def test_ledger_refuses_an_event_that_contradicts_it(small) -> None:
-    from utm_gcs.ansp import LedgerError
-
-    rep = Replica(small)
-    rep.receive_event(OperationAccepted(1, "a", "alice", np.array([[0, 0, 0]])))
-    with pytest.raises(LedgerError):
-        rep.receive_event(OperationAccepted(2, "a", "alice", np.array([[1, 0, 0]])))
-    assert rep.seq == 1 and int(rep.ledger.d.sum()) == 1
+        open_log("small", "0" * 16)
+    with open_log("other", "0" * 16) as other:  # another airspace beside it is another log
+        assert other.last_seq() == 0

@@ -13,6 +13,8 @@ __all__ = [
     "ReplicaDiverged",
     "IncarnationChanged",
     "StoreError",
+    "StoreUnavailable",
+    "Fenced",
     "PlanRejected",
     "BusTimeout",
     "BusClosed",
@@ -64,6 +66,14 @@ class IncarnationChanged(ReplicaDiverged):
 
 class StoreError(AnspError, OSError):
     """The event store on disk is unreadable or belongs to another airspace."""
+
+
+class StoreUnavailable(StoreError):
+    """The event store's database cannot be reached now; the same call may succeed after it is back."""
+
+
+class Fenced(StoreError):
+    """This ANSP no longer holds the lease of a shared store (another leads): its append was refused."""
 
 
 class PlanRejected(AnspError, RuntimeError):

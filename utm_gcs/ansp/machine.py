@@ -162,6 +162,11 @@ class Ansp:
     def seq(self) -> int:
         return self.ledger.seq
 
+    def apply(self, ev: Event) -> None:
+        """Apply ``ev``, the next event of the log decided by another ANSP process (a standby follows
+        the leader this way, keeping the footprints the stale rule needs when it takes over)."""
+        self._apply(ev)
+
     def _apply(self, ev: Event) -> None:
         fp = self.ledger.footprint(ev)
         gone = self.ledger.ops.get(ev.op_id) if isinstance(ev, OperationReleased) else None

@@ -7,7 +7,7 @@ events for the caller to send: nothing is acknowledged that is not on disk.
 from __future__ import annotations
 
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import StoreError
+from utm_gcs.ansp.errors import StoreError, StoreUnavailable
 from utm_gcs.ansp.machine import Ansp, AnspConfig, Outcome
 from utm_gcs.ansp.messages import Event, ZoneBox
 from utm_gcs.ansp.store import EventStore
@@ -21,7 +21,9 @@ class AnspService:
     Parameters
     ----------
     scenario : Scenario
-    store : EventStore
+    store : EventStore or PgEventStore
+        The sqlite file of one process, or the PostgreSQL log several processes share (one leads,
+        the others :meth:`follow` it).
     config : AnspConfig
     snapshot_every : int
         Store a snapshot every this many events (restart then replays at most that many).
@@ -34,7 +36,7 @@ class AnspService:
         snap = store.latest_snapshot()
         after = snap[0] if snap else 0
         self.ansp = Ansp(scenario, config, snapshot=snap[1] if snap else None, events=store.events(after=after),
-                         archive=lambda since, limit: list(store.events(after=since, limit=limit)))
+                         archive=self._archive)
         self.ansp.ledger.incarnation = store.incarnation  # its snapshots name the log they belong to
         self._last_snapshot = after
         self._broken = False
@@ -74,6 +76,23 @@ class AnspService:
     def snapshot(self) -> bytes:
         return self.ansp.ledger.snapshot()
 
+    def _archive(self, since: int, limit: int) -> list[Event] | None:
+        try:
+            return list(self.store.events(after=since, limit=limit))
+        except StoreUnavailable:
+            return None  # the sync is answered "snapshot-needed": the retained snapshot serves it
+
+    def follow(self, limit: int = 2000) -> int:
+        """Apply the events other processes appended to the shared store since our seq (a standby
+        following the leader); returns how many."""
+        if self._broken:
+            raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
+        n = 0
+        for ev in self.store.events(after=self.seq, limit=limit):
+            self.ansp.apply(ev)
+            n += 1
+        return n
+
     def events_after(self, since: int, limit: int = 500) -> list[Event]:
         """At most ``limit`` events after ``since``, from the store."""
         return list(self.store.events(after=since, limit=limit))
@@ -81,11 +100,15 @@ class AnspService:
     def commit(self, events: list[Event], snapshot: tuple[int, bytes] | None = None) -> None:
         """Make ``events`` (consecutive seqs, then the optional ``(seq, snapshot)``) durable in one
         transaction: one fsync for a whole batch of decisions. Raises :class:`StoreError`, after
-        which every later call refuses (the memory is ahead of the disk: restart from the disk)."""
+        which every later call refuses (the memory is ahead of the disk: restart from the disk), except
+        :class:`StoreUnavailable`: the database could not be reached and the same batch may be
+        committed again (the store finds out whether the cut-off attempt committed)."""
         if self._broken:
             raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
         try:
             self.store.append(events, snapshot=snapshot)
+        except StoreUnavailable:
+            raise
         except StoreError:
             self._broken = True  # nothing of these events was acknowledged; a restart replays the disk
             raise

@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from utm_gcs.ansp.errors import SchemaError, StoreError
 from utm_gcs.ansp.messages import Event, decode_event, encode
 
-__all__ = ["EventStore"]
+__all__ = ["EventStore", "open_store", "check_rows"]
 
 
 class EventStore:
@@ -35,6 +35,8 @@ class EventStore:
     A context manager; :meth:`close` is idempotent. Raises :class:`StoreError` when the file
     belongs to another airspace configuration or cannot be read.
     """
+
+    shared = False  # one process owns the file: no lease, no terms
 
     def __init__(self, directory: str | Path, airspace: str, fingerprint: str) -> None:
         path = Path(directory)
@@ -114,16 +116,7 @@ class EventStore:
                                       (after, -1 if limit is None else limit)).fetchall()
         except sqlite3.Error as exc:
             raise StoreError(f"cannot read the events after {after} from {self.path}: {exc}") from exc
-        expected = after + 1
-        for seq, body in rows:
-            try:
-                ev = decode_event(bytes(body))
-            except SchemaError as exc:
-                raise StoreError(f"event {seq} in {self.path} is unreadable: {exc}") from exc
-            if ev.seq != seq or seq != expected:
-                raise StoreError(f"{self.path}: event log has a hole or mismatch at seq {seq}")
-            expected += 1
-            yield ev
+        return check_rows(rows, after, str(self.path))
 
     def put_snapshot(self, seq: int, data: bytes) -> None:
         """Keep the snapshot ``data`` taken at ``seq`` (and drop older ones)."""
@@ -139,3 +132,34 @@ class EventStore:
         except sqlite3.Error as exc:
             raise StoreError(f"cannot read the snapshot of {self.path}: {exc}") from exc
         return None if row is None else (int(row[0]), bytes(row[1]))
+
+
+def check_rows(rows: list, after: int, where: str) -> Iterator[Event]:
+    """Decode ``(seq, body)`` rows that must be the events ``after + 1, after + 2, …`` of ``where``."""
+    expected = after + 1
+    for seq, body in rows:
+        try:
+            ev = decode_event(bytes(body))
+        except SchemaError as exc:
+            raise StoreError(f"event {seq} in {where} is unreadable: {exc}") from exc
+        if ev.seq != seq or seq != expected:
+            raise StoreError(f"{where}: event log has a hole or mismatch at seq {seq}")
+        expected += 1
+        yield ev
+
+
+def is_database_url(spec: str) -> bool:
+    """Whether a ``--store`` value names a PostgreSQL database rather than a folder."""
+    return str(spec).startswith(("postgresql://", "postgres://"))
+
+
+def open_store(spec: str | Path, airspace: str, fingerprint: str, **options):
+    """The event store ``spec`` names: a ``postgresql://`` URL (:class:`~utm_gcs.ansp.pgstore.PgEventStore`,
+    shared by several ANSP processes) or a folder (:class:`EventStore`, sqlite)."""
+    if is_database_url(str(spec)):
+        try:
+            from utm_gcs.ansp.pgstore import PgEventStore
+        except ImportError as exc:
+            raise StoreError(f"a postgresql:// store needs psycopg: pip install 'utm-gcs[postgres]' ({exc})") from None
+        return PgEventStore(str(spec), airspace, fingerprint, **options)
+    return EventStore(spec, airspace, fingerprint)

@@ -34,7 +34,7 @@ from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 
-from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, StoreError
+from utm_gcs.ansp.errors import BusClosed, BusRefused, BusTimeout, StoreError, StoreUnavailable
 from utm_gcs.ansp.machine import Outcome
 from utm_gcs.ansp.messages import ErrorReply, encode
 from utm_gcs.ansp.service import AnspService
@@ -72,17 +72,23 @@ class AnspRunner:
     publish_timeout_s : float
         A batch of publications not acknowledged within this many seconds ends the connection
         (it is then re-sent on the next one).
+    store_retry_s : float
+        How long a commit is retried while the store's database is unreachable
+        (:class:`StoreUnavailable`) before the runner stops with :class:`StoreError`. Meanwhile
+        requests are still decided, but nothing is answered until its events are stored.
     """
 
     def __init__(self, service: AnspService, connect: Callable[[], AbstractAsyncContextManager[Transport]],
                  topics: Topics, *, snapshot_every: int = 200, reconnect_s: float = 0.2,
-                 publish_timeout_s: float = 10.0) -> None:
+                 publish_timeout_s: float = 10.0, store_retry_s: float = 30.0) -> None:
         self.service = service
         self.connect = connect
         self.topics = topics
         self.snapshot_every = int(snapshot_every)
         self.reconnect_s = float(reconnect_s)
         self.publish_timeout_s = float(publish_timeout_s)
+        self.store_retry_s = float(store_retry_s)
+        self.store_outages = 0  # times the store's database was unreachable (then back)
         self.ready = asyncio.Event()
         self.connections = 0
         self.errors = 0
@@ -180,7 +186,7 @@ class AnspRunner:
             events = [ev for out in d.outcomes for ev in out.events]
             if events or d.stored is not None:
                 try:
-                    await asyncio.to_thread(self.service.commit, events, d.stored)
+                    await self._commit(events, d.stored)
                 except BaseException as exc:
                     for w in d.waiters + self._decided.waiters:
                         if not w.done():
@@ -195,6 +201,32 @@ class AnspRunner:
                 if not w.done():
                     w.set_result(None)
             self._wake_publish.set()
+
+    async def _commit(self, events: list, stored: tuple[int, bytes] | None) -> None:
+        """Commit one batch, retrying (bounded by ``store_retry_s``, pauses from 50 ms doubling to
+        1 s) while the database is unreachable."""
+        deadline: float | None = None
+        pause = 0.05
+        while True:
+            try:
+                await asyncio.to_thread(self.service.commit, events, stored)
+            except StoreUnavailable as exc:
+                now = time.monotonic()
+                if deadline is None:
+                    deadline = now + self.store_retry_s
+                    self.store_outages += 1
+                    log.error("%s; nothing is answered until it is stored: retrying for up to %g s", exc,
+                              self.store_retry_s)
+                if now >= deadline:
+                    raise StoreError(f"{exc}; still unreachable after {self.store_retry_s:g} s of retries: the ANSP "
+                                     "stops (every answer it gave is stored)") from exc
+                await asyncio.sleep(min(pause, max(deadline - now, 0.0)))
+                pause = min(pause * 2, 1.0)
+                continue
+            if deadline is not None:
+                log.warning("the event store is back: events %s committed", f"{events[0].seq}..{events[-1].seq}"
+                            if events else "(none, a snapshot)")
+            return
 
     def _enqueue(self, out: Outcome) -> None:
         for ev in out.events:

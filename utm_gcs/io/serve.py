@@ -5,8 +5,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import secrets
 import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractAsyncContextManager
@@ -17,18 +19,20 @@ from mission.errors import PlanningError
 from mission.metrics import airspace_metrics
 from mission.planners import Operation
 from mission.scenario import Scenario
-from utm_gcs.ansp.errors import AnspError, BusTimeout
+from utm_gcs.ansp.errors import AnspError, BusTimeout, Fenced, StoreError, StoreUnavailable
 from utm_gcs.ansp.ledger import checksum, fingerprint
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.ansp.service import AnspService
-from utm_gcs.ansp.store import EventStore
+from utm_gcs.ansp.store import open_store
 from utm_gcs.io.ansp_runner import AnspRunner
-from utm_gcs.io.bus import InProcessBroker, Transport
+from utm_gcs.io.bus import InProcessBroker, Transport, cancel_and_wait
 from utm_gcs.io.mqtt import MqttSettings, MqttTransport
 from utm_gcs.io.operator import OperatorClient
 from utm_gcs.io.topics import Topics, acl_allows
 
-__all__ = ["serve_ansp", "run_operators", "OperatorsResult", "failure_reason"]
+__all__ = ["serve_ansp", "run_operators", "OperatorsResult", "failure_reason", "LeaseTimes", "LeaseLost"]
+
+log = logging.getLogger("utm_gcs.ansp")
 
 Connect = Callable[[str], Callable[[], AbstractAsyncContextManager[Transport]]]
 
@@ -53,12 +57,39 @@ async def _until_signalled() -> None:
     await stop.wait()
 
 
+@dataclass(frozen=True)
+class LeaseTimes:
+    """Leadership timings of ANSP processes sharing a PostgreSQL log (seconds).
+
+    The leader renews its ``lease_s`` lease every ``renew_s`` from a thread of its own (not the
+    event loop, which a long decision may hold), so a renewal may be late by ``lease_s - renew_s``
+    (1.2 s by default: far beyond the scheduling delays of a loaded machine) before the lease
+    lapses. A standby polls the log and the lease every ``poll_s``, so it leads at most about
+    ``lease_s + poll_s`` after the leader died, plus its bus connection.
+    """
+
+    lease_s: float = 1.5
+    renew_s: float = 0.3
+    poll_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0 < self.renew_s < self.lease_s or self.poll_s <= 0:
+            raise ValueError(f"lease timings need 0 < renew ({self.renew_s:g} s) < lease ({self.lease_s:g} s) and "
+                             f"poll > 0 ({self.poll_s:g} s)")
+
+
+class LeaseLost(AnspError):
+    """The leader could not renew its lease in time, or another ANSP took it over."""
+
+
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None, plan_clock: Callable[[], float] | None = None,
-                     expire_every_s: float = 5.0, ready_timeout_s: float = 30.0) -> int:
-    """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, machine ``config``) as
-    ``user`` on the bus of ``connect(user)`` until SIGINT/SIGTERM (or until ``stop()`` returns).
+                     expire_every_s: float = 5.0, ready_timeout_s: float = 30.0,
+                     lease: LeaseTimes = LeaseTimes(), store_retry_s: float = 30.0) -> int:
+    """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, a folder or a
+    ``postgresql://`` URL; machine ``config``) as ``user`` on the bus of ``connect(user)`` until
+    SIGINT/SIGTERM (or until ``stop()`` returns).
 
     Prints a ready line and, at the end, a JSON line of traffic counters to ``out``; refreshes the
     retained snapshot every ``snapshot_every`` events. With ``plan_clock`` (plan-clock seconds now),
@@ -66,31 +97,138 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
     last seq. Raises the runner's error (:class:`~utm_gcs.ansp.errors.StoreError`,
     :class:`~utm_gcs.ansp.errors.BusRefused`) as soon as it stops, and
     :class:`~utm_gcs.ansp.errors.BusTimeout` when not connected within ``ready_timeout_s``.
+
+    On a PostgreSQL log several such processes serve one airspace: each starts as a standby that
+    follows the log, the one that takes the lease (:class:`LeaseTimes`) leads, connects to the bus
+    and announces itself with a fresh retained snapshot. A leader that loses its lease (deposed,
+    or fenced on append) stops serving at once and becomes a standby again, rebuilt from the log.
+    An unreachable database is retried for ``store_retry_s`` seconds.
     """
-    with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
-        service = AnspService(scenario, store, config)
-        runner = AnspRunner(service, connect(user), Topics(airspace), snapshot_every=snapshot_every)
-        tasks = [asyncio.create_task(runner.run())]
-        if plan_clock is not None:
-            tasks.append(asyncio.create_task(runner.expire_loop(plan_clock, every_s=expire_every_s)))
-        try:
-            # the runner's own failure (a dead store, refused credentials) ends the service at
-            # once, with that error: never a process that is up but no longer answers
-            await _first(tasks, runner.ready.wait(), ready_timeout_s, f"the ANSP did not connect to the bus within "
-                         f"{ready_timeout_s:g} s")
-            if out is not None:
-                print(f"ansp ready airspace={airspace} seq={service.seq}", file=out, flush=True)
-            await _first(tasks, stop() if stop is not None else _until_signalled())
-        finally:
-            for task in tasks:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):  # its error was raised by _first
-                    await task
+    with open_store(store_dir, airspace, fingerprint(scenario)) as store:
+        while True:
+            service = AnspService(scenario, store, config)
+            runner = AnspRunner(service, connect(user), Topics(airspace), snapshot_every=snapshot_every,
+                                store_retry_s=store_retry_s)
+            tasks = [asyncio.create_task(runner.run(), name="ansp-runner")] if not store.shared else []
+            stopper = asyncio.ensure_future(stop() if stop is not None else _until_signalled())
+            keeper: _LeaseKeeper | None = None
+            try:
+                if store.shared:
+                    waiting = asyncio.ensure_future(_standby(store, service, lease, airspace, out))
+                    await asyncio.wait({stopper, waiting}, return_when=asyncio.FIRST_COMPLETED)
+                    if not waiting.done():
+                        await cancel_and_wait(waiting)
+                        raise _Stopped()
+                    waiting.result()
+                    keeper = _LeaseKeeper(store, lease)
+                    tasks = [asyncio.create_task(runner.run(), name="ansp-runner"),
+                             asyncio.create_task(keeper.lost(), name="ansp-lease")]
+                if plan_clock is not None:
+                    tasks.append(asyncio.create_task(runner.expire_loop(plan_clock, every_s=expire_every_s)))
+                # the runner's own failure (a dead store, refused credentials) ends the service at
+                # once, with that error: never a process that is up but no longer answers
+                await _first(tasks, runner.ready.wait(), ready_timeout_s, f"the ANSP did not connect to the bus "
+                             f"within {ready_timeout_s:g} s")
+                if out is not None:
+                    term = f" term={store.term}" if store.shared else ""
+                    print(f"ansp ready airspace={airspace} seq={service.seq}{term}", file=out, flush=True)
+                await _first(tasks, stopper)
+            except (Fenced, LeaseLost) as exc:
+                log.warning("ANSP deposed (%s): back to standby", exc)
+                if out is not None:
+                    print(f"ansp deposed airspace={airspace} term={store.term}: {exc}", file=out, flush=True)
+                continue
+            except _Stopped:
+                pass
+            finally:
+                if not stopper.done():
+                    stopper.cancel()
+                for task in tasks:
+                    task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, Exception):  # its error was raised by _first
+                        await task
+                if keeper is not None:
+                    keeper.stop()
+            if store.shared and store.term is not None:
+                with contextlib.suppress(StoreError):
+                    await asyncio.to_thread(store.resign)  # a clean stop: the standby need not wait
+            break
         if out is not None:
             print(json.dumps({"seq": service.seq, "messages_in": runner.messages_in, "bytes_in": runner.bytes_in,
                               "bytes_out": runner.bytes_out, "errors": runner.errors,
-                              "connections": runner.connections}), file=out, flush=True)
+                              "connections": runner.connections, "store_outages": runner.store_outages}),
+                  file=out, flush=True)
         return service.seq
+
+
+class _Stopped(Exception):
+    """Stopped (a signal, or ``stop()``) while still a standby."""
+
+
+async def _standby(store, service: AnspService, lease: LeaseTimes, airspace: str, out: TextIO | None) -> None:
+    """Follow the shared log until this process takes the lease; then read the log to its end
+    (the fence guarantees the deposed leader appends nothing more) and return."""
+    if out is not None:
+        print(f"ansp standby airspace={airspace} seq={service.seq} holder={store.holder}", file=out, flush=True)
+    complained = False
+    while True:
+        try:
+            await asyncio.to_thread(service.follow)
+            term = await asyncio.to_thread(store.acquire, lease.lease_s)
+            if term is not None:
+                while await asyncio.to_thread(service.follow):
+                    pass
+                log.info("ANSP leads airspace %s from seq %d in term %d", airspace, service.seq, term)
+                if out is not None:
+                    print(f"ansp leading airspace={airspace} seq={service.seq} term={term}", file=out, flush=True)
+                return
+            complained = False
+        except StoreUnavailable as exc:
+            if not complained:
+                log.error("standby: %s; still trying every %g s", exc, lease.poll_s)
+                complained = True
+        await asyncio.sleep(lease.poll_s)
+
+
+class _LeaseKeeper:
+    """Renews the lease every ``renew_s`` in a thread of its own; :meth:`lost` returns (raising
+    :class:`LeaseLost`) when it was taken over or could not be renewed before it lapsed."""
+
+    def __init__(self, store, lease: LeaseTimes) -> None:
+        self.store = store
+        self.lease = lease
+        self.loop = asyncio.get_running_loop()
+        self.failed: asyncio.Future[None] = self.loop.create_future()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._renew, name="ansp-lease", daemon=True)
+        self._thread.start()
+
+    def _renew(self) -> None:
+        valid_until = time.monotonic() + self.lease.lease_s  # just taken
+        while not self._stop.wait(self.lease.renew_s):
+            asked = time.monotonic()
+            try:
+                if self.store.renew(self.lease.lease_s):
+                    valid_until = asked + self.lease.lease_s
+                    continue
+                why = f"the lease of term {self.store.term} was taken over by another ANSP"
+            except StoreError as exc:
+                if time.monotonic() < valid_until:
+                    continue  # try again: the lease still holds
+                why = f"the lease could not be renewed before it lapsed: {exc}"
+            self.loop.call_soon_threadsafe(self._fail, why)
+            return
+
+    def _fail(self, why: str) -> None:
+        if not self.failed.done():
+            self.failed.set_exception(LeaseLost(why))
+
+    async def lost(self) -> None:
+        await self.failed
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
 
 
 async def _first(tasks: list[asyncio.Task], aw, timeout: float | None = None, what: str = "") -> None:
