@@ -191,8 +191,12 @@ async def _standby(store, service: AnspService, lease: LeaseTimes, airspace: str
 
 
 class _LeaseKeeper:
-    """Renews the lease every ``renew_s`` in a thread of its own; :meth:`lost` returns (raising
-    :class:`LeaseLost`) when it was taken over or could not be renewed before it lapsed."""
+    """Renews the lease every ``renew_s`` in a thread of its own; :meth:`lost` raises
+    :class:`LeaseLost` once another ANSP took it over.
+
+    A database that cannot be reached deposes nobody: the commit stage's bounded retry stops the
+    ANSP if it stays away, and should another ANSP take the lease meanwhile, the fence refuses
+    every append of ours."""
 
     def __init__(self, store, lease: LeaseTimes) -> None:
         self.store = store
@@ -204,19 +208,15 @@ class _LeaseKeeper:
         self._thread.start()
 
     def _renew(self) -> None:
-        valid_until = time.monotonic() + self.lease.lease_s  # just taken
         while not self._stop.wait(self.lease.renew_s):
-            asked = time.monotonic()
             try:
                 if self.store.renew(self.lease.lease_s):
-                    valid_until = asked + self.lease.lease_s
                     continue
-                why = f"the lease of term {self.store.term} was taken over by another ANSP"
             except StoreError as exc:
-                if time.monotonic() < valid_until:
-                    continue  # try again: the lease still holds
-                why = f"the lease could not be renewed before it lapsed: {exc}"
-            self.loop.call_soon_threadsafe(self._fail, why)
+                log.warning("cannot renew the lease now: %s", exc)
+                continue
+            self.loop.call_soon_threadsafe(self._fail, f"the lease of term {self.store.term} was taken over by "
+                                                       "another ANSP")
             return
 
     def _fail(self, why: str) -> None:
