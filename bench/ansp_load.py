@@ -17,7 +17,13 @@ Per level it prints one JSON line: accepted/s, decisions/s (plan and release ans
 rate, p50/p99 request->decision latency, failures by reason, the ANSP's RSS and CPU (from
 /proc), this process's CPU, wall time and the machine load (os.getloadavg()).
 
-Usage: ``python bench/ansp_load.py [--levels 10,20,50,100] [--duration 60] [--scenario fig2]``.
+With ``--store postgresql`` the ANSP keeps its log in a PostgreSQL server the bench starts in a
+temporary folder (``utm_gcs.io.pgserver``, fsync on like sqlite's ``synchronous=FULL``; one fresh
+database per level) instead of sqlite; ``--store both`` runs every level on each, sqlite first,
+and prints the ratio of accepted/s. The PostgreSQL server's CPU is reported beside the ANSP's.
+
+Usage: ``python bench/ansp_load.py [--levels 10,20,50,100] [--duration 60] [--scenario fig2]
+[--store sqlite|postgresql|both]``.
 """
 
 from __future__ import annotations
@@ -25,10 +31,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import collections
+import contextlib
 import itertools
 import json
 import os
 import random
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -171,8 +179,34 @@ def proc_mem_mb(pid: int) -> dict:
     return out
 
 
-async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Path) -> dict:
+def server_cpu_s(pg) -> float:
+    """CPU seconds of the PostgreSQL server: the postmaster, its live children (the backends, the
+    WAL writer...) and the children it already reaped."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(stat.parent.name) == pg.proc.pid:
+            total += sum(int(f) for f in fields[11:15]) / tick
+        elif int(fields[1]) == pg.proc.pid:
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def new_database(pg, name: str) -> str:
+    import psycopg
+
+    with psycopg.connect(pg.url, autocommit=True) as db:
+        db.execute(f"CREATE DATABASE {name}")
+    return pg.url.rsplit("/", 1)[0] + f"/{name}"
+
+
+async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Path, pg=None) -> dict:
     airspace = f"load{n_clients}"
+    store = new_database(pg, f"{airspace}_{time.monotonic_ns()}") if pg else str(folder / f"store-{n_clients}")
     topics = Topics(airspace)
     pw = folder / "pw"
     pw.write_text(PASSWORD + "\n")
@@ -180,10 +214,12 @@ async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Pa
     log = open(folder / f"ansp-{n_clients}.log", "w")
     ansp = subprocess.Popen([sys.executable, "-m", "utm_gcs", "ansp", "--mqtt", f"mqtt://ansp@127.0.0.1:{broker.port}",
                              "--password-file", str(pw), "--airspace", airspace, "--scenario", args.scenario,
-                             "--store", str(folder / f"store-{n_clients}")], cwd=ROOT, env=env,
+                             "--store", store], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=log, text=True)
     try:
         line = await asyncio.wait_for(asyncio.to_thread(ansp.stdout.readline), 60)
+        while line.startswith(("ansp standby", "ansp leading")):  # a shared store: it leads, being alone
+            line = await asyncio.wait_for(asyncio.to_thread(ansp.stdout.readline), 60)
         if not line.startswith("ansp ready"):
             raise RuntimeError(f"the ANSP did not start: {line!r}")
         state = {"seq": 0, "ready": asyncio.Event()}
@@ -192,11 +228,13 @@ async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Pa
         await asyncio.wait_for(state["ready"].wait(), 30)
         stats = Stats()
         cpu0, wall0, own0 = proc_cpu_s(ansp.pid), time.monotonic(), time.process_time()
+        db0 = server_cpu_s(pg) if pg else 0.0
         end = time.monotonic() + args.duration
         await asyncio.gather(*(client(f"load-{n}", settings(f"load-{n}"), topics, sc, state, stats, end, args,
                                       random.Random(args.seed * 1000 + n)) for n in range(n_clients)))
         wall = time.monotonic() - wall0
         cpu = proc_cpu_s(ansp.pid) - cpu0
+        db_cpu = server_cpu_s(pg) - db0 if pg else None
         mem = proc_mem_mb(ansp.pid)
         watcher.cancel()
         await asyncio.gather(watcher, return_exceptions=True)
@@ -211,6 +249,7 @@ async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Pa
     plans = stats.accepted + stats.stale + sum(v for k, v in stats.failures.items() if not k.startswith("release"))
     return {
         "clients": n_clients,
+        "store": "postgresql" if pg else "sqlite",
         "scenario": args.scenario,
         "wall_s": round(wall, 2),
         "accepted_per_s": round(stats.accepted / wall, 1),
@@ -228,6 +267,7 @@ async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Pa
             "rss_mb": mem.get("VmRSS"),
             "peak_rss_mb": mem.get("VmHWM"),
         },
+        "postgres_cpu_s": None if db_cpu is None else round(db_cpu, 2),
         "bench_process_cpu_s": round(time.process_time() - own0, 2),
         "loadavg": [round(x, 2) for x in os.getloadavg()],
     }
@@ -238,12 +278,28 @@ async def main_async(args) -> None:
     levels = [int(x) for x in args.levels.split(",")]
     if max(levels) > MAX_CLIENTS or min(levels) < 1:
         raise SystemExit(f"ansp_load: levels must be 1..{MAX_CLIENTS}")
-    with tempfile.TemporaryDirectory() as tmp:
+    stores = ["sqlite", "postgresql"] if args.store == "both" else [args.store]
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         users = ["ansp"] + [f"load-{n}" for n in range(max(levels))]
+        pg = None
+        if "postgresql" in stores:
+            from utm_gcs.io.pgserver import LocalPostgres
+
+            pg_folder = tempfile.mkdtemp(prefix="utm-gcs-bench-pg-")  # not under tmp: the server's user reads it
+            stack.callback(shutil.rmtree, pg_folder, True)
+            pg = stack.enter_context(LocalPostgres(pg_folder, fsync=True))
         with LocalMosquitto(Path(tmp) / "broker", users, PASSWORD) as broker:
             for n in levels:
-                print(json.dumps(await asyncio.wait_for(run_level(broker, sc, n, args, Path(tmp)),
-                                                        args.duration + 120)), flush=True)
+                rate = {}
+                for kind in stores:
+                    row = await asyncio.wait_for(run_level(broker, sc, n, args, Path(tmp),
+                                                           pg if kind == "postgresql" else None), args.duration + 120)
+                    rate[kind] = row["accepted_per_s"]
+                    print(json.dumps(row), flush=True)
+                if len(rate) == 2:
+                    print(json.dumps({"clients": n, "postgresql_over_sqlite": round(rate["postgresql"] /
+                                                                                    max(rate["sqlite"], 1e-9), 2)}),
+                          flush=True)
 
 
 def main() -> None:
@@ -256,6 +312,8 @@ def main() -> None:
     p.add_argument("--deadline-s", type=float, default=10.0, help="one deadline per request, re-sends included")
     p.add_argument("--nudge-s", type=float, default=3.0, help="re-send an unanswered request after this long")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--store", choices=["sqlite", "postgresql", "both"], default="sqlite",
+                   help="where the ANSP keeps its log (both: each level on each, and their ratio)")
     asyncio.run(main_async(p.parse_args()))
 
 
