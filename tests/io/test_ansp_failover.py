@@ -167,12 +167,19 @@ async def test_sigkill_of_the_leader_five_times_a_standby_leads_and_nothing_is_l
                 await traffic.acknowledged(3)  # the operators plan through every takeover
                 leader.kill()
                 killed = time.monotonic()
-                t_ready, text = await standby.line("ansp ready", timeout=30)
+                # a fresh standby starts at once; whichever standby takes the lease leads
+                fresh = await AnspProcess.start(mosquitto, pg_url, airspace, tmp_path, f"ansp-{n + 2}")
+                procs.append(fresh)
+                ready = {asyncio.ensure_future(p.line("ansp ready", timeout=30)): p for p in (standby, fresh)}
+                done, waiting = await asyncio.wait(ready, return_when=asyncio.FIRST_COMPLETED)
+                for w in waiting:
+                    w.cancel()
+                first = done.pop()
+                t_ready, text = first.result()
                 takeovers.append((round(t_ready - killed, 2), text))
                 await leader.proc.wait()
-                leader, standby = standby, await AnspProcess.start(mosquitto, pg_url, airspace, tmp_path,
-                                                                   f"ansp-{n + 2}")
-                procs.append(standby)
+                leader = ready[first]
+                standby = fresh if leader is standby else standby
                 await standby.line("ansp standby")
             await traffic.acknowledged(3)
             traffic.stop.set()

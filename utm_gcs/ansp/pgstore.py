@@ -203,6 +203,7 @@ class PgEventStore:
                        "COALESCE(MAX(seq), 0) FROM ansp_events WHERE airspace = %s",
                        (self.airspace, term, self.holder, self.airspace))
         self.term = term
+        self._in_doubt = None  # a batch in doubt from an earlier term was either committed or fenced
         return term
 
     def renew(self, duration_s: float) -> bool:
