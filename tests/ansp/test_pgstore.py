@@ -45,6 +45,29 @@ def test_a_deposed_leader_is_fenced_and_the_log_records_who_appended_what(small,
         assert b.leader()[:2] == ("B", 2)
 
 
+def test_a_leader_paused_inside_an_append_does_not_block_the_takeover(small, pg_url) -> None:
+    import threading
+
+    fp = fingerprint(small)
+    with PgEventStore(pg_url, "a", fp, holder="A", idle_in_transaction_s=0.5) as a, \
+            PgEventStore(pg_url, "a", fp, holder="B") as b:
+        assert a.acquire(0.0) == 1  # a lease that lapses at once
+        db = a._writer.get()  # A stops between the fence and its COMMIT, holding the lease row's lock
+        db.execute("BEGIN")
+        db.execute("SELECT term FROM ansp_lease WHERE airspace = 'a' FOR UPDATE")
+        took: list[int | None] = []
+        taker = threading.Thread(target=lambda: took.append(b.acquire(30.0)))
+        taker.start()
+        taker.join(60)  # the server ends A's idle transaction, and the takeover goes through
+        assert took == [2]
+        late = [OperationAccepted(1, "x", "alice", np.array([[0, 0, 0]]))]
+        with pytest.raises(StoreUnavailable, match="idle-in-transaction"):  # A wakes: its session was ended
+            a.append(late)
+        with pytest.raises(Fenced):  # and the retry, on a new connection, finds A deposed
+            a.append(late)
+        assert b.event_terms() == []
+
+
 def test_an_in_doubt_append_is_retried_without_a_second_copy(small, pg_url) -> None:
     fp = fingerprint(small)
     with PgEventStore(pg_url, "a", fp) as st:

@@ -74,9 +74,10 @@ class _Conn:
     """One autocommit connection, reconnected on the next use after it broke; a lock, since the
     commit worker thread and the event loop's thread both read."""
 
-    def __init__(self, url: str, timeout_s: float) -> None:
+    def __init__(self, url: str, timeout_s: float, idle_in_transaction_s: float | None = None) -> None:
         self.url = url
         self.timeout_s = timeout_s
+        self.idle_in_transaction_s = idle_in_transaction_s
         self.lock = threading.Lock()
         self.conn: psycopg.Connection | None = None
 
@@ -85,8 +86,15 @@ class _Conn:
             if self.conn is not None:
                 self.conn.close()
             self.conn = None
-            self.conn = psycopg.connect(self.url, autocommit=True, connect_timeout=max(1, round(self.timeout_s)),
-                                        application_name="utm-gcs-ansp")
+            conn = psycopg.connect(self.url, autocommit=True, connect_timeout=max(1, round(self.timeout_s)),
+                                   application_name="utm-gcs-ansp")
+            try:
+                if self.idle_in_transaction_s is not None:
+                    conn.execute(f"SET idle_in_transaction_session_timeout = {int(self.idle_in_transaction_s * 1000)}")
+            except BaseException:
+                conn.close()
+                raise
+            self.conn = conn
         return self.conn
 
     def close(self) -> None:
@@ -102,19 +110,24 @@ class PgEventStore:
     Without a lease (:meth:`acquire`) nothing can be appended: several processes may open the
     same log and follow it (:meth:`events`), one appends. Raises :class:`StoreError` when the log
     belongs to another airspace configuration, :class:`StoreUnavailable` when the server cannot
-    be reached within ``connect_timeout_s``.
+    be reached within ``connect_timeout_s``. A transaction of ours left open for
+    ``idle_in_transaction_s`` (a paused process) is ended by the server, so it cannot hold the
+    lease row's lock against a takeover.
     """
 
     shared = True  # several processes share this log: leadership through the lease
 
     def __init__(self, url: str, airspace: str, fingerprint: str, *, holder: str | None = None,
-                 connect_timeout_s: float = 3.0) -> None:
+                 connect_timeout_s: float = 3.0, idle_in_transaction_s: float = 5.0) -> None:
         self.url = url
         self.path = f"{_redact(url)} (airspace {airspace})"  # what errors name
         self.airspace = airspace
         self.holder = holder or holder_id()
         self.term: int | None = None  # the lease term this process appends in, once it leads
-        self._writer = _Conn(url, connect_timeout_s)
+        # A leader paused inside an append (SIGSTOP, a swapped-out host) holds the lease row's lock,
+        # and a takeover would wait for it forever: the server ends such a transaction after
+        # idle_in_transaction_s (its session too; this process reconnects when it wakes).
+        self._writer = _Conn(url, connect_timeout_s, idle_in_transaction_s)
         self._reader = _Conn(url, connect_timeout_s)
         self._in_doubt: tuple[int, int] | None = None
         try:

@@ -79,7 +79,7 @@ class LeaseTimes:
 
 
 class LeaseLost(AnspError):
-    """The leader could not renew its lease in time, or another ANSP took it over."""
+    """Another ANSP took the lease over (a renewal found it no longer ours)."""
 
 
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
