@@ -1,7 +1,7 @@
 """The MQTT transport: aiomqtt against a real broker (mosquitto), QoS 1 both ways.
 
 Reconnection is the caller's policy (as aiomqtt intends): :meth:`MqttTransport.messages`
-raises :class:`~utm_gcs.ansp.errors.BusClosed` when the link drops, and the ANSP runner and the
+raises :class:`~utm_gcs.io.errors.BusClosed` when the link drops, and the ANSP runner and the
 operator client reconnect with a fresh transport and resynchronise.
 """
 
