@@ -84,7 +84,7 @@ class AnspService:
 
     def follow(self, limit: int = 2000) -> int:
         """Apply the events other processes appended to the shared store since our seq (a standby
-        following the leader); returns how many."""
+        following the leader), at most ``limit`` of them; returns how many."""
         if self._broken:
             raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
         n = 0

@@ -155,7 +155,8 @@ def is_database_url(spec: str) -> bool:
 
 def open_store(spec: str | Path, airspace: str, fingerprint: str, **options):
     """The event store ``spec`` names: a ``postgresql://`` URL (:class:`~utm_gcs.ansp.pgstore.PgEventStore`,
-    shared by several ANSP processes) or a folder (:class:`EventStore`, sqlite)."""
+    shared by several ANSP processes; ``options`` go to it) or a folder (:class:`EventStore`, sqlite), for
+    the log of ``airspace`` whose configuration has ``fingerprint``."""
     if is_database_url(str(spec)):
         try:
             from utm_gcs.ansp.pgstore import PgEventStore
