@@ -35,9 +35,8 @@ def open_log(request, tmp_path):
         from utm_gcs.ansp import EventStore
 
         return lambda airspace, fp, lead=True: EventStore(tmp_path, airspace, fp)
+    url = request.getfixturevalue("pg_url")  # skips when PostgreSQL or psycopg is missing
     from utm_gcs.ansp.pgstore import PgEventStore
-
-    url = request.getfixturevalue("pg_url")
 
     class Leader(PgEventStore):
         def close(self) -> None:  # a clean stop gives the lease up, so the next open leads at once

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-import psycopg
 import pytest
 
 from utm_gcs.ansp import AnspService, PlanRequest, StoreError, encode, fingerprint
 from utm_gcs.ansp.errors import Fenced, StoreUnavailable
 from utm_gcs.ansp.messages import OperationAccepted
-from utm_gcs.ansp.pgstore import PgEventStore
+
+psycopg = pytest.importorskip("psycopg", reason="psycopg is not installed (pip install -e '.[test]')")
+from utm_gcs.ansp.pgstore import PgEventStore  # noqa: E402
 
 pytestmark = pytest.mark.integration
 

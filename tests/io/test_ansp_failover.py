@@ -14,8 +14,10 @@ import pytest
 
 from utm_gcs.ansp import Ansp, PlanRejected, checksum, fingerprint
 from utm_gcs.ansp.messages import OperationAccepted, OperationReleased
-from utm_gcs.ansp.pgstore import PgEventStore
 from utm_gcs.io import MqttSettings, MqttTransport, OperatorClient, Topics
+
+pytest.importorskip("psycopg", reason="psycopg is not installed (pip install -e '.[test]')")
+from utm_gcs.ansp.pgstore import PgEventStore  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -43,7 +43,7 @@ def _undocumented(module) -> list[str]:
 ANSP_MODULES = ["utm_gcs.ansp.messages", "utm_gcs.ansp.ledger", "utm_gcs.ansp.machine", "utm_gcs.ansp.replica",
                 "utm_gcs.ansp.service", "utm_gcs.ansp.store", "utm_gcs.ansp.audit", "utm_gcs.io.topics",
                 "utm_gcs.io.bus", "utm_gcs.io.mqtt", "utm_gcs.io.broker", "utm_gcs.io.ansp_runner",
-                "utm_gcs.io.operator", "utm_gcs.io.serve"]
+                "utm_gcs.io.operator", "utm_gcs.io.serve", "utm_gcs.ansp.pgstore", "utm_gcs.io.pgserver"]
 
 
 @pytest.mark.parametrize("name", [*MODULES, "utm_gcs.experiments.robustness", *ANSP_MODULES])

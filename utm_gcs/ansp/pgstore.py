@@ -106,6 +106,7 @@ class _Conn:
 class PgEventStore:
     """The event log of ``airspace`` in the PostgreSQL database at ``url`` (a libpq URL,
     ``postgresql://user@host:port/db``); ``fingerprint`` must match the one stored on creation.
+    ``holder`` names this process in the lease (default: :func:`holder_id`).
 
     Without a lease (:meth:`acquire`) nothing can be appended: several processes may open the
     same log and follow it (:meth:`events`), one appends. Raises :class:`StoreError` when the log
@@ -202,8 +203,8 @@ class PgEventStore:
 
     # -- leadership -------------------------------------------------------------------------------
     def acquire(self, duration_s: float) -> int | None:
-        """Take the lease if it lapsed (or is ours): returns the new term, else None. The new term
-        and the log's last seq are recorded in ``ansp_terms``."""
+        """Take the lease for ``duration_s`` seconds if it lapsed (or is ours): returns the new term,
+        else None. The new term and the log's last seq are recorded in ``ansp_terms``."""
         with self._use(self._writer, "take the lease of") as db, db.transaction():
             row = db.execute("UPDATE ansp_lease SET holder = %s, term = term + 1, expires = now() + %s "
                              "WHERE airspace = %s AND (expires < now() OR holder = %s) RETURNING term",
@@ -317,6 +318,7 @@ class PgEventStore:
         return check_rows(rows, after, self.path)
 
     def put_snapshot(self, seq: int, data: bytes) -> None:
+        """Keep the snapshot ``data`` taken at ``seq`` (and drop older ones), fenced like an append."""
         self.append([], snapshot=(seq, data))
 
     def latest_snapshot(self) -> tuple[int, bytes] | None:

@@ -83,8 +83,8 @@ class AnspService:
             return None  # the sync is answered "snapshot-needed": the retained snapshot serves it
 
     def follow(self, limit: int = 2000) -> int:
-        """Apply the events other processes appended to the shared store since our seq (a standby
-        following the leader); returns how many."""
+        """Apply the events other processes appended to the shared store since our seq, at most
+        ``limit`` of them (a standby following the leader); returns how many."""
         if self._broken:
             raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
         n = 0

@@ -154,8 +154,9 @@ def is_database_url(spec: str) -> bool:
 
 
 def open_store(spec: str | Path, airspace: str, fingerprint: str, **options):
-    """The event store ``spec`` names: a ``postgresql://`` URL (:class:`~utm_gcs.ansp.pgstore.PgEventStore`,
-    shared by several ANSP processes) or a folder (:class:`EventStore`, sqlite)."""
+    """The event store ``spec`` names for ``airspace`` and its ``fingerprint``: a ``postgresql://``
+    URL (:class:`~utm_gcs.ansp.pgstore.PgEventStore`, shared by several ANSP processes, which takes
+    the keyword ``options``) or a folder (:class:`EventStore`, sqlite)."""
     if is_database_url(str(spec)):
         try:
             from utm_gcs.ansp.pgstore import PgEventStore

@@ -40,7 +40,8 @@ def postgres_bin_dir() -> Path | None:
 
 class LocalPostgres:
     """A PostgreSQL cluster in ``folder`` on a free loopback port; :attr:`url` connects as the
-    superuser to database ``postgres`` (no password: trust on loopback and the folder's socket)."""
+    superuser to database ``postgres`` (no password: trust on loopback and the folder's socket).
+    ``fsync`` as the module notes say (off only where a machine crash is not what is tested)."""
 
     def __init__(self, folder: str | Path, *, fsync: bool = True) -> None:
         bindir = postgres_bin_dir()
