@@ -22,7 +22,8 @@ from mission.airspace import Zone
 from mission.planners import Plan, plan_sequence
 from mission.scenario import load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
-from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from mission.trajectory import DesignLimits, build_trajectory
+from mission.vehicle import VehicleLimits
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.executor import FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter
@@ -34,7 +35,7 @@ async def fly(args: argparse.Namespace) -> list[dict[str, object]]:
     sc = dataclasses.replace(base, grid=dataclasses.replace(base.grid, dt_s=args.dt))
     g, red = sc.grid, sc.zones == Zone.RED
     fast = args.dt < 10
-    vehicle = VehicleLimits(wpnav_accel_cm_s2=500.0, wpnav_jerk_m_s3=5.0) if fast else VehicleLimits()
+    vehicle = VehicleLimits(accel_m_s2=5.0, jerk_m_s3=5.0) if fast else VehicleLimits()
     limits = DesignLimits.from_vehicle(vehicle, accel_fraction=0.8) if fast else DesignLimits.from_vehicle(vehicle)
     plans = [
         r for r in plan_sequence(sc.costmap(), sc.operations, planner="exact", pp=sc.planner) if isinstance(r, Plan)

@@ -11,6 +11,7 @@ CostMap, Mode            the RFTT cost map (5), incremental; baseline modes
 Operation, Plan          planner input and output
 plan_exact, plan_greedy  (6) and (7); plan_sequence for N operations in order
 Scenario, load_scenario  scenario files and the shipped scenarios
+VehicleLimits            a vehicle's speed, acceleration, jerk and waypoint radius (SI)
 congestion_metrics       cumulative, maximum, overload and per-step curves
 """
 
@@ -22,10 +23,11 @@ from mission.grid import Grid
 from mission.params import CostParams, PlannerParams
 from mission.planners import Operation, Plan, PlanFailure, plan_exact, plan_greedy, plan_operation, plan_sequence
 from mission.scenario import Scenario, builtin_scenarios, load_scenario
+from mission.vehicle import VehicleLimits
 
 __all__ = [
     "Airspace", "CostMap", "CostParams", "Grid", "GridError", "InfeasiblePlan", "MissionError", "Mode",
     "Operation", "Plan", "PlanFailure", "PlannerParams", "PlannerStalled", "PlanningError", "Scenario",
-    "ScenarioError", "Zone", "builtin_scenarios", "capacity", "congestion", "demand", "load_scenario",
+    "ScenarioError", "VehicleLimits", "Zone", "builtin_scenarios", "capacity", "congestion", "demand", "load_scenario",
     "plan_exact", "plan_greedy", "plan_operation", "plan_sequence",
 ]

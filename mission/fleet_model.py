@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mission._checks import check_fields
 from mission.errors import ControlError
-from mission.trajectory import VehicleLimits
+from mission.vehicle import VehicleLimits
 
 __all__ = ["FleetParams", "FleetState", "KinematicFleet", "ardupilot_clock_rate"]
 
@@ -85,11 +85,11 @@ class FleetParams:
 
     @classmethod
     def from_vehicle(cls, vehicle: VehicleLimits, **kwargs: float) -> FleetParams:
-        """Limits from a vehicle's WPNAV_SPEED and WPNAV_ACCEL; other fields by keyword.
+        """Limits from a vehicle's speed and acceleration; other fields by keyword.
 
         Examples
         --------
-        >>> FleetParams.from_vehicle(VehicleLimits(wpnav_speed_cm_s=500)).speed_max_m_s
+        >>> FleetParams.from_vehicle(VehicleLimits(speed_m_s=5.0)).speed_max_m_s
         5.0
         """
         return cls(speed_max_m_s=vehicle.speed_m_s, accel_max_m_s2=vehicle.accel_m_s2, **kwargs)

@@ -34,7 +34,8 @@ A scenario file has these tables (every key not listed here is an error)::
 
     [params]                           # optional, mission.params.CostParams (Table I defaults)
     [planner]                          # optional, mission.params.PlannerParams: l, horizon, …
-    [vehicle]                          # optional: wpnav_speed_m_s = 10.0, design_fraction = 0.8
+    [vehicle]                          # optional, mission.vehicle.VehicleLimits (ArduPilot defaults):
+    speed_m_s = 10.0; accel_m_s2 = 2.5 # the plan moves at most 0.8 × speed_m_s (l·cell_m/dt_s)
 
     [[operations]]                     # explicit operations …
     id = "op1"; t0 = 0; start = [2, 3]; goal = [27, 25]
@@ -71,28 +72,11 @@ from mission.geozones import utc_instant, zones_from_ed269, zones_from_ed318
 from mission.grid import Grid
 from mission.params import CostParams, PlannerParams
 from mission.planners import Operation
+from mission.vehicle import DESIGN_FRACTION, VehicleLimits
 from mission.zonemaps import ZONE_NAMES, zones_from_geojson, zones_from_image, zones_from_rows
 
-__all__ = ["Scenario", "VehicleLimits", "RandomOperations", "load_scenario", "builtin_scenarios",
+__all__ = ["Scenario", "RandomOperations", "load_scenario", "builtin_scenarios",
            "random_operations", "parse_scenario"]
-
-
-@dataclass(frozen=True)
-class VehicleLimits:
-    """The vehicle speed the plan must respect: ``design_fraction × WPNAV_SPEED`` (m/s)."""
-
-    wpnav_speed_m_s: float = 10.0
-    design_fraction: float = 0.8
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.wpnav_speed_m_s) and self.wpnav_speed_m_s > 0):
-            raise ScenarioError("must be a positive speed", where="vehicle.wpnav_speed_m_s")
-        if not 0 < self.design_fraction <= 1:
-            raise ScenarioError("must lie in (0, 1]", where="vehicle.design_fraction")
-
-    @property
-    def design_speed_m_s(self) -> float:
-        return self.wpnav_speed_m_s * self.design_fraction
 
 
 @dataclass(frozen=True)
@@ -122,15 +106,28 @@ class Scenario:
     description: str = ""
 
     def __post_init__(self) -> None:
-        speed = self.planner.l * self.grid.cell_m / self.grid.dt_s
-        if speed > self.vehicle.design_speed_m_s + 1e-9:
-            raise ScenarioError(
-                f"l·cell_m/dt_s = {self.planner.l:g}·{self.grid.cell_m:g}/{self.grid.dt_s:g} = {speed:.2f} m/s exceeds "
-                f"the vehicle's design speed {self.vehicle.design_speed_m_s:.2f} m/s "
-                f"({self.vehicle.design_fraction:g} × WPNAV_SPEED {self.vehicle.wpnav_speed_m_s:g} m/s)",
-                where="planner.l")
+        self.check_vehicle(self.vehicle, who="the scenario's [vehicle]", where="planner.l",
+                           speed_text=f"speed_m_s {self.vehicle.speed_m_s:g} m/s")
         for op in self.explicit_operations:
             _check_operation(self, op)
+
+    def check_vehicle(self, vehicle: VehicleLimits, *, who: str, where: str | None = None,
+                      speed_text: str | None = None) -> None:
+        """Refuse a vehicle too slow for this grid: a plan may move ``l`` cells per step, so the vehicle's
+        design speed (``DESIGN_FRACTION`` × its waypoint speed) must reach ``l·cell_m/dt_s``. ``who`` names
+        the vehicle and ``speed_text`` its speed as the vehicle names it (``"WPNAV_SPEED 500 cm/s"``).
+
+        Raises
+        ------
+        ScenarioError
+        """
+        speed = self.planner.l * self.grid.cell_m / self.grid.dt_s
+        if speed > vehicle.design_speed_m_s + 1e-9:
+            raise ScenarioError(
+                f"l·cell_m/dt_s = {self.planner.l:g}·{self.grid.cell_m:g}/{self.grid.dt_s:g} = {speed:.2f} m/s exceeds "
+                f"the design speed {vehicle.design_speed_m_s:.2f} m/s of {who} "
+                f"({DESIGN_FRACTION:g} × {speed_text or f'speed {vehicle.speed_m_s:g} m/s'})",
+                where=where)
 
     @property
     def operations(self) -> tuple[Operation, ...]:
@@ -161,8 +158,7 @@ class Scenario:
                 "rho": self.rho if isinstance(self.rho, int) else "array", "q_max": self.q_max,
                 "params": self.cost.to_dict(),
                 "planner": {f.name: getattr(self.planner, f.name) for f in fields(self.planner)},
-                "vehicle": {"wpnav_speed_m_s": self.vehicle.wpnav_speed_m_s,
-                            "design_fraction": self.vehicle.design_fraction},
+                "vehicle": {f.name: getattr(self.vehicle, f.name) for f in fields(self.vehicle)},
                 "random": None if self.random is None else {"n": self.random.n, "seed": self.random.seed,
                                                             "t0_max": self.random.t0_max},
                 "n_operations": len(self.explicit_operations) + (0 if self.random is None else self.random.n)}
@@ -215,7 +211,7 @@ _CHANGE = {"steps", "zone", "cells"}
 _CAP = {"rho", "q_max"}
 _OP = {"id", "t0", "start", "goal"}
 _RANDOM = {"n", "seed", "t0_max"}
-_VEHICLE = {"wpnav_speed_m_s", "design_fraction"}
+_VEHICLE = {f.name for f in fields(VehicleLimits)}
 
 
 def _table(doc: Any, where: str, allowed: set[str], required: set[str] = frozenset()) -> dict[str, Any]:
@@ -244,6 +240,14 @@ def _num(v: Any, where: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ScenarioError(f"must be a finite number, got {v!r}", where=where)
     return float(v)
+
+
+def _vehicle(doc: dict[str, Any]) -> VehicleLimits:
+    values = {k: _num(v, f"vehicle.{k}") for k, v in doc.items()}
+    for k, v in values.items():
+        if v <= 0:
+            raise ScenarioError("must be positive", where=f"vehicle.{k}")
+    return VehicleLimits(**values)
 
 
 def _cell(v: Any, where: str) -> tuple[int, int]:
@@ -354,8 +358,7 @@ def parse_scenario(doc: dict[str, Any], *, base_dir: Path | None = None, name: s
     cost = _params(CostParams, doc.get("params"), "params")
     planner = _params(PlannerParams, doc.get("planner"), "planner")
     vdoc = doc.get("vehicle")
-    vehicle = VehicleLimits() if vdoc is None else VehicleLimits(
-        **{k: _num(v, f"vehicle.{k}") for k, v in _table(vdoc, "vehicle", _VEHICLE).items()})
+    vehicle = VehicleLimits() if vdoc is None else _vehicle(_table(vdoc, "vehicle", _VEHICLE))
     ops = []
     seen: set[str] = set()
     for n, od in enumerate(doc.get("operations", [])):

@@ -26,9 +26,9 @@ where ``y_i`` is the vehicle's measured position. The terms, and their signs:
 The rate is kept in ``[rate_min, rate_max]`` and ``|ζ̈| ≤ zeta_accel_max``: the actual speed is
 ``ζ̇ ‖p'(ζ)‖ ≤ rate_max · v_μ``, so ``rate_max = v_max / v_μ`` keeps the vehicle within its
 own limit (the rewritten constraints after (8)). Given the vehicle's limits
-(:meth:`ControllerParams.for_vehicle`) the cap follows the path instead:
+(:meth:`ControllerParams.for_vehicles`) the cap follows the path instead:
 ``ζ̇ ≤ min(v_max / ‖p'(ζ)‖, sqrt(a_max / ‖p''(ζ)‖))``, so a late operation may catch up faster
-where the path is gentle.
+where the path is gentle; each operation is capped by its own vehicle's limits.
 
 Abort rule (9): an active operation with ``|ζ_i − t| > θ`` is aborted; the controller stops
 integrating it, reports an :class:`Abort` with the reason, and drops it from its neighbours'
@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -55,7 +55,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from mission._checks import check_count, check_fields
 from mission.errors import ControlError
-from mission.trajectory import TrajectoryBundle, VehicleLimits
+from mission.trajectory import TrajectoryBundle
+from mission.vehicle import RATE_MAX, VehicleLimits
 
 __all__ = [
     "Abort",
@@ -98,14 +99,16 @@ class ControllerParams:
     theta_s : float
         Abort threshold θ of (9), seconds of plan clock.
     rate_min, rate_max : float
-        Bounds on ``ζ̇`` (dimensionless), ``0 <= rate_min < 1 < rate_max``.
+        Bounds on ``ζ̇`` (dimensionless), ``0 <= rate_min < 1 < rate_max``; ``rate_max`` defaults to
+        :data:`~mission.vehicle.RATE_MAX` (``1 / DESIGN_FRACTION``).
     zeta_accel_max : float
         Bound on ``|ζ̈|``, 1/s (``inf`` = none).
-    speed_max_m_s, accel_max_m_s2 : float or None
-        The vehicle's own limits (WPNAV_SPEED, WPNAV_ACCEL in SI). When given, the rate is also
+    speed_max_m_s, accel_max_m_s2 : float, tuple of float, or None
+        The vehicles' own limits (:class:`~mission.vehicle.VehicleLimits`): one value for every
+        operation, or one per operation (:meth:`for_vehicles`). When given, the rate is also
         capped where the path needs it: ``ζ̇ ≤ speed_max / ‖p'(ζ)‖`` and
         ``ζ̇ ≤ sqrt(accel_max / ‖p''(ζ)‖)``, so a late operation may catch up fast on gentle
-        stretches without asking more of the vehicle than it has.
+        stretches without asking more of its vehicle than it has.
 
     Examples
     --------
@@ -119,10 +122,10 @@ class ControllerParams:
     c: float = 0.25
     theta_s: float = 10.0
     rate_min: float = 0.0
-    rate_max: float = 1.25
+    rate_max: float = RATE_MAX
     zeta_accel_max: float = np.inf
-    speed_max_m_s: float | None = None
-    accel_max_m_s2: float | None = None
+    speed_max_m_s: float | tuple[float, ...] | None = None
+    accel_max_m_s2: float | tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         check_fields(self, ("a", "b", "delta_v", "c"), ControlError, positive=False)
@@ -131,20 +134,53 @@ class ControllerParams:
             raise ControlError(f"need 0 <= rate_min <= 1 <= rate_max < inf, got {self.rate_min!r}, {self.rate_max!r}")
         if not self.zeta_accel_max > 0:
             raise ControlError(f"zeta_accel_max must be positive, got {self.zeta_accel_max!r}")
-        check_fields(self, [n for n in ("speed_max_m_s", "accel_max_m_s2") if getattr(self, n) is not None],
-                     ControlError, positive=True)
+        for name in ("speed_max_m_s", "accel_max_m_s2"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            values = np.asarray(value, dtype=np.float64)
+            if values.ndim > 1 or values.size == 0 or not np.all(np.isfinite(values) & (values > 0)):
+                raise ControlError(f"{name} must be None, or one or more positive finite numbers, got {value!r}")
 
     @classmethod
     def for_vehicle(cls, vehicle: VehicleLimits, **gains: float) -> ControllerParams:
-        """Parameters whose path-dependent rate cap uses the vehicle's WPNAV_SPEED and WPNAV_ACCEL.
+        """Parameters whose path-dependent rate cap uses one vehicle's limits for every operation.
 
         Examples
         --------
-        >>> prm = ControllerParams.for_vehicle(VehicleLimits(wpnav_speed_cm_s=1200), rate_max=2.0)
+        >>> prm = ControllerParams.for_vehicle(VehicleLimits(speed_m_s=12.0), rate_max=2.0)
         >>> prm.speed_max_m_s, prm.accel_max_m_s2, prm.rate_max
         (12.0, 2.5, 2.0)
         """
         return cls(speed_max_m_s=vehicle.speed_m_s, accel_max_m_s2=vehicle.accel_m_s2, **gains)
+
+    @classmethod
+    def for_vehicles(cls, vehicles: Sequence[VehicleLimits], **gains: float) -> ControllerParams:
+        """Parameters capping each operation's rate by its own vehicle's limits (operation ``k`` flies
+        on ``vehicles[k]``): a fast vehicle is not held to a slow one's speed, nor to the acceleration
+        of another.
+
+        Examples
+        --------
+        >>> prm = ControllerParams.for_vehicles([VehicleLimits(speed_m_s=5.0), VehicleLimits(accel_m_s2=1.0)])
+        >>> prm.speed_max_m_s, prm.accel_max_m_s2
+        ((5.0, 10.0), (2.5, 1.0))
+        """
+        if not vehicles:
+            raise ControlError("for_vehicles needs at least one vehicle")
+        return cls(speed_max_m_s=tuple(float(v.speed_m_s) for v in vehicles),
+                   accel_max_m_s2=tuple(float(v.accel_m_s2) for v in vehicles), **gains)
+
+    def select(self, indices: Sequence[int]) -> ControllerParams:
+        """These parameters for the operations ``indices`` only (per-operation caps taken with them).
+
+        >>> ControllerParams(speed_max_m_s=(5.0, 6.0, 7.0)).select([2, 0]).speed_max_m_s
+        (7.0, 5.0)
+        """
+        def pick(value: float | tuple[float, ...] | None) -> float | tuple[float, ...] | None:
+            return tuple(value[i] for i in indices) if isinstance(value, tuple) else value
+
+        return replace(self, speed_max_m_s=pick(self.speed_max_m_s), accel_max_m_s2=pick(self.accel_max_m_s2))
 
     def rate_cap(self, dp_dzeta_m_s: NDArray[np.float64], d2p_dzeta2_m_s2: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(n,)`` upper bound on ζ̇ where the paths have derivatives p' and p''.
@@ -165,9 +201,10 @@ class ControllerParams:
         cap = np.full(dp_dzeta_m_s.shape[0], self.rate_max)
         with np.errstate(divide="ignore"):
             if self.speed_max_m_s is not None:
-                cap = np.minimum(cap, self.speed_max_m_s / np.linalg.norm(dp_dzeta_m_s, axis=1))
+                cap = np.minimum(cap, np.asarray(self.speed_max_m_s) / np.linalg.norm(dp_dzeta_m_s, axis=1))
             if self.accel_max_m_s2 is not None:
-                cap = np.minimum(cap, np.sqrt(self.accel_max_m_s2 / np.linalg.norm(d2p_dzeta2_m_s2, axis=1)))
+                accel = np.asarray(self.accel_max_m_s2)
+                cap = np.minimum(cap, np.sqrt(accel / np.linalg.norm(d2p_dzeta2_m_s2, axis=1)))
         return np.maximum(cap, 1.0)  # the plan itself (ζ̇ = 1) is always allowed
 
 
@@ -490,6 +527,10 @@ class TimeCriticalController:
         if not isinstance(params, ControllerParams):
             raise ControlError(f"params must be a ControllerParams, got {type(params).__name__}")
         n = len(trajectories)
+        for name in ("speed_max_m_s", "accel_max_m_s2"):
+            cap = getattr(params, name)
+            if isinstance(cap, tuple) and len(cap) != n:
+                raise ControlError(f"params.{name} has {len(cap)} per-operation values for {n} operations")
         adj = np.asarray(adjacency, dtype=bool)
         if adj.shape != (n, n):
             raise ControlError(f"adjacency must have shape ({n}, {n}), got {adj.shape}")

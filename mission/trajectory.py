@@ -38,7 +38,7 @@ Bézier pieces on that clock:
    never breaks a limit or enters red.
 
 Limits (8) are conservative design values ``v_μ < v_max`` and ``a_μ < a_max`` derived from the
-vehicle's ArduPilot parameters (:class:`VehicleLimits` → :class:`DesignLimits`). The head-room
+vehicle's ArduPilot parameters (:class:`~mission.vehicle.VehicleLimits` → :class:`DesignLimits`). The head-room
 between them is what the time-critical controller may spend speeding a mission up
 (actual speed is ``ζ̇ ‖p'(ζ)‖``). The spline is C² between stops, but acceleration may jump at
 a stop or a detour turn (the chain is only guaranteed C¹), so jerk is only checked within pieces
@@ -60,12 +60,12 @@ from mission._checks import check_count, check_fields
 from mission.bezier import _de_casteljau, _hodograph, _split
 from mission.errors import InfeasibleTrajectory, TrajectoryError
 from mission.grid import Grid
+from mission.vehicle import DESIGN_FRACTION, VehicleLimits
 
 __all__ = [
     "DesignLimits",
     "Trajectory",
     "TrajectoryBundle",
-    "VehicleLimits",
     "build_trajectory",
     "validate_plan",
 ]
@@ -74,53 +74,6 @@ _REL = 1e-9  # relative slack on limit comparisons (float rounding only)
 
 
 # -- limits -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class VehicleLimits:
-    """A vehicle's horizontal navigation limits, in ArduPilot's own parameter units.
-
-    Parameters
-    ----------
-    wpnav_speed_cm_s : float
-        WPNAV_SPEED, cm/s (ArduPilot range 10–2000, default 1000).
-    wpnav_accel_cm_s2 : float
-        WPNAV_ACCEL, cm/s² (range 50–500, default 250).
-    wpnav_jerk_m_s3 : float
-        WPNAV_JERK, m/s³ (range 1–20, default 1).
-
-    Examples
-    --------
-    >>> v = VehicleLimits()
-    >>> v.speed_m_s, v.accel_m_s2, v.jerk_m_s3
-    (10.0, 2.5, 1.0)
-    """
-
-    wpnav_speed_cm_s: float = 1000.0
-    wpnav_accel_cm_s2: float = 250.0
-    wpnav_jerk_m_s3: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name, lo, hi in (
-            ("wpnav_speed_cm_s", 10.0, 2000.0),
-            ("wpnav_accel_cm_s2", 50.0, 500.0),
-            ("wpnav_jerk_m_s3", 1.0, 20.0),
-        ):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and lo <= value <= hi):
-                raise TrajectoryError(f"{name} must lie in ArduPilot's range [{lo:g}, {hi:g}], got {value!r}")
-
-    @property
-    def speed_m_s(self) -> float:
-        return self.wpnav_speed_cm_s / 100.0
-
-    @property
-    def accel_m_s2(self) -> float:
-        return self.wpnav_accel_cm_s2 / 100.0
-
-    @property
-    def jerk_m_s3(self) -> float:
-        return float(self.wpnav_jerk_m_s3)
-
-
 @dataclass(frozen=True)
 class DesignLimits:
     """Conservative design values ``v_μ, a_μ`` of (8) (and optionally a jerk bound), SI units.
@@ -152,14 +105,15 @@ class DesignLimits:
         cls,
         vehicle: VehicleLimits,
         *,
-        speed_fraction: float = 0.8,
+        speed_fraction: float = DESIGN_FRACTION,
         accel_fraction: float = 0.5,
         jerk_fraction: float | None = None,
     ) -> DesignLimits:
-        """``v_μ = speed_fraction · WPNAV_SPEED``, ``a_μ = accel_fraction · WPNAV_ACCEL`` (SI).
+        """``v_μ = speed_fraction · v_max``, ``a_μ = accel_fraction · a_max`` of the vehicle's limits.
 
-        The fractions must lie in ``(0, 1)``: (8) is strict. The defaults leave the controller
-        a rate head-room ``ζ̇ ≤ 1/0.8 = 1.25`` and keep ``a_μ ζ̇² < a_max`` at that rate.
+        The fractions must lie in ``(0, 1)``: (8) is strict. The defaults (``speed_fraction`` is
+        :data:`~mission.vehicle.DESIGN_FRACTION`) leave the controller a rate head-room
+        ``ζ̇ ≤ RATE_MAX = 1.25`` and keep ``a_μ ζ̇² < a_max`` at that rate.
         ``jerk_fraction=None`` leaves jerk unchecked (see the module notes).
 
         Examples

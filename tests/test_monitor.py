@@ -14,7 +14,8 @@ from mission.grid import Grid
 from mission.planners import Plan, plan_sequence
 from mission.scenario import load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
-from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from mission.trajectory import DesignLimits, build_trajectory
+from mission.vehicle import VehicleLimits
 from utm_gcs.monitor import (ChangeSpeed, EventKind, ExecutorEvent, FleetMonitor, FlightOptions, MonitoredFlight,
                              SetMode, Setpoint)
 from utm_gcs.protocol import MavCodec, mavlink

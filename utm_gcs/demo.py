@@ -42,11 +42,10 @@ from mission.errors import MissionError, PlanningError
 from mission.planners import Operation, Plan, plan_sequence
 from mission.scenario import Scenario, load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
-from mission.trajectory import DesignLimits, Trajectory, VehicleLimits, build_trajectory
 from utm_gcs.ansp.errors import AnspError
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
-from utm_gcs.fly import operation_entry, plans_document, read_limits, scenario_ref
+from utm_gcs.fly import check_near_grid, flight_for, operation_entry, plans_document, scenario_ref
 from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
@@ -55,7 +54,10 @@ from utm_gcs.io.serve import Connect, failure_reason, serve_ansp
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.io.topics import Topics, acl_allows
 from utm_gcs.live import FleetProgress, FleetView, event_line
+from mission.trajectory import Trajectory
+from utm_gcs.protocol.errors import ProtocolError
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
+from utm_gcs.protocol.vehicle_params import VehicleParams
 
 __all__ = ["DemoOptions", "SimFleet", "run_demo"]
 
@@ -342,36 +344,31 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 view.phase("waiting for the vehicles' heartbeats")
                 sessions = await _sessions(routers, len(planned), stack)
                 for s in sessions:
-                    await _check_near(s, g)
+                    await check_near_grid(s, g)
                 if not o.connect:
                     _say_speedup(view, o, stats, routers)
-                    for name, value in o.params:
-                        got = await s.param_set(name, value)
-                        if abs(got - value) > 1e-4 * max(1.0, abs(value)):
-                            raise IoError(f"vehicle {s.system_id} kept {name} at {got:g} (asked for {value:g})")
-                read = await asyncio.gather(*(read_limits(s) for s in sessions), return_exceptions=True)
-                limits = []
+                read = await asyncio.gather(*(_vehicle(s, o.params) for s in sessions), return_exceptions=True)
                 for d, s, got in zip(planned, sessions, read):
                     d.system_id = s.system_id
                     if isinstance(got, BaseException):
-                        if not isinstance(got, (IoError, ConnectionError, TimeoutError)):
+                        if not isinstance(got, (IoError, ConnectionError, TimeoutError, ProtocolError)):
                             raise got
                         d.status, d.reason = "aborted", f"vehicle {s.system_id}: {got}"  # this one only
                         view.say(f"{d.op_id}: not flown: {d.reason}")
                         release(d.op_id, "aborted")
                         continue
-                    lim, nav = got
-                    limits.append(got)
-                    traj = _trajectory(d, sc, red, lim)
-                    if traj is None:
+                    try:
+                        flight = flight_for(sc, red, d.op_id, d.cells, s, got)
+                    except MissionError as exc:
+                        d.status, d.reason = "aborted", str(exc)
                         release(d.op_id, "aborted")
                         continue
-                    _write_mission(out / "missions", d, traj, red, sc.alt_m, nav)
-                    flights.append(Flight(d.op_id, d.cells, traj, s))
+                    _write_mission(out / "missions", d, flight.trajectory, red, sc.alt_m, got.nav)
+                    flights.append(flight)
                     d.tlog = tlogs[routers.index(s.router)]
             # 4. fly
             if flights:
-                params = ControllerParams.for_vehicle(min((lim for lim, _ in limits), key=lambda v: v.wpnav_speed_cm_s))
+                params = ControllerParams.for_vehicles([f.vehicle.limits for f in flights])  # type: ignore[union-attr]
                 adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
                 stats["theta_s"] = params.theta_s
 
@@ -470,30 +467,14 @@ async def _sessions(routers: Sequence[MavRouter], count: int, stack: contextlib.
     return sessions
 
 
-async def _check_near(session: VehicleSession, grid: Any, *, margin_m: float = 1000.0) -> None:
-    """Refuse a vehicle that is far from the scenario's grid (a SITL started at its default home)."""
-    await session.request_streams(10.0)
-    async for p in session.positions(timeout=30.0):
-        if p.lat_deg == 0.0 and p.lon_deg == 0.0:  # ArduPilot sends 0, 0 until its EKF has an origin
-            continue
-        e, n = grid.geodetic_to_enu([p.lat_deg, p.lon_deg, 0.0])[:2]
-        out = max(-e, e - grid.nx * grid.cell_m, -n, n - grid.ny * grid.cell_m, 0.0)
-        if out > margin_m:
-            o = grid.enu_to_geodetic([grid.nx * grid.cell_m / 2, grid.ny * grid.cell_m / 2, 0.0])
-            raise IoError(f"vehicle {session.system_id} is at {p.lat_deg:.5f}, {p.lon_deg:.5f}, {out / 1000:.1f} km "
-                          f"outside the scenario's grid; start it near {o[0]:.5f},{o[1]:.5f} (SITL: --home "
-                          f"{o[0]:.5f},{o[1]:.5f},0,0)")
-        return
-
-
-def _trajectory(d: DemoOp, sc: Scenario, red: np.ndarray, lim: VehicleLimits) -> Trajectory | None:
-    try:
-        return build_trajectory(d.cells, sc.grid, red, limits=DesignLimits.from_vehicle(lim))
-    except MissionError as exc:
-        d.status = "aborted"
-        d.reason = (f"not flyable by vehicle {d.system_id} (WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, "
-                    f"WPNAV_ACCEL {lim.wpnav_accel_cm_s2:g} cm/s²): {exc}")
-        return None
+async def _vehicle(session: VehicleSession, params: Sequence[tuple[str, float]]) -> VehicleParams:
+    """Set ``--param`` values (named in either ArduPilot naming, translated for this vehicle), then
+    read its limits once."""
+    for name, value in params:
+        own, want, got = await session.param_set_translated(name, value)
+        if abs(got - want) > 1e-4 * max(1.0, abs(want)):
+            raise IoError(f"vehicle {session.system_id} kept {own} at {got:g} (asked for {want:g})")
+    return await session.vehicle_params()
 
 
 def _write_mission(folder: Path, d: DemoOp, traj: Trajectory, red: np.ndarray, alt_m: float, nav: WaypointNav) -> None:

@@ -1,8 +1,12 @@
 """``utm-gcs fly``: fly the operations of a plans.json on connected vehicles (GUIDED or AUTO, outer loop).
 
 The scenario named in plans.json (a shipped name or the file it was planned from) gives the grid
-and the red cells; each vehicle's WPNAV_SPEED/WPNAV_ACCEL (or WP_SPD/WP_ACC on 2026 firmware) are
-read first, and a plan that the vehicle cannot fly within them is refused with the segment named.
+and the red cells. Before anything is armed, a vehicle more than 1 km outside the grid is refused
+(naming the home to start it at), and each vehicle's limits are read once, in its own naming
+(WPNAV_SPEED, WPNAV_ACCEL, WPNAV_JERK, WPNAV_RADIUS, or WP_SPD, WP_ACC, WP_JERK, WP_RADIUS_M on 2026
+firmware): a vehicle too slow for the scenario's grid, or a plan it cannot fly within them, is
+refused with the segment named. The limits fly with the vehicle: its trajectory, its AUTO mission
+and its own rate cap in the outer loop.
 ``--mode auto`` uploads each operation as an AUTO mission (``utm_gcs.protocol.plan_mission``) and
 corrects its speed with DO_CHANGE_SPEED; ``guided`` (the default) streams setpoints.
 Operations go to system ids in order (``--sysid`` overrides). Every event (started, completed,
@@ -23,15 +27,17 @@ from mission.airspace import Zone
 from mission.errors import MissionError
 from mission.planners import Operation
 from mission.scenario import Scenario, load_scenario
+from mission.grid import Grid
 from mission.timecritical import ControllerParams, neighbour_matrix
-from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
-from utm_gcs.io.connection import MavlinkConnection
+from mission.trajectory import DesignLimits, build_trajectory
+from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.executor import ExecutorEvent, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.live import FleetProgress, FleetView, event_line
-from utm_gcs.protocol.plan_mission import WaypointNav
+from utm_gcs.protocol.vehicle_params import VehicleParams
 
-__all__ = ["fly_plans", "operation_entry", "plans_document", "read_limits", "read_plans", "scenario_ref"]
+__all__ = ["check_near_grid", "flight_for", "fly_plans", "operation_entry", "plans_document", "read_plans",
+           "scenario_ref"]
 
 
 def scenario_ref(arg: str, sc: Scenario) -> str:
@@ -70,15 +76,45 @@ def read_plans(path: Path, op_ids: Sequence[str] = ()) -> tuple[dict[str, Any], 
     return doc, ops
 
 
-async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointNav]:
-    """The vehicle's waypoint speed and acceleration (the trajectory's limits) and its waypoint
-    navigation settings (the mission's), read from it."""
-    p = await session.waypoint_params()
-    if "WPNAV_SPEED" in p:
-        lim = VehicleLimits(wpnav_speed_cm_s=p["WPNAV_SPEED"], wpnav_accel_cm_s2=p["WPNAV_ACCEL"])
-    else:
-        lim = VehicleLimits(wpnav_speed_cm_s=100.0 * p["WP_SPD"], wpnav_accel_cm_s2=100.0 * p["WP_ACC"])
-    return lim, WaypointNav.from_params(p)
+async def check_near_grid(session: VehicleSession, grid: Grid, *, margin_m: float = 1000.0) -> None:
+    """Refuse a vehicle more than ``margin_m`` outside the grid (a SITL left at its default home), naming
+    the grid's south-west corner to start it at, before anything is armed.
+
+    Raises
+    ------
+    IoError
+    """
+    await session.request_streams(10.0)
+    async for p in session.positions(timeout=30.0):
+        if p.lat_deg == 0.0 and p.lon_deg == 0.0:  # ArduPilot sends 0, 0 until its EKF has an origin
+            continue
+        e, n = grid.geodetic_to_enu([p.lat_deg, p.lon_deg, 0.0])[:2]
+        out = max(-e, e - grid.nx * grid.cell_m, -n, n - grid.ny * grid.cell_m, 0.0)
+        if out > margin_m:
+            o = f"{grid.origin_lat_deg:.5f},{grid.origin_lon_deg:.5f}"
+            raise IoError(f"vehicle {session.system_id} is at {p.lat_deg:.5f}, {p.lon_deg:.5f}, {out / 1000:.1f} km "
+                          f"outside the scenario's grid; start it at the grid's south-west corner {o} "
+                          f"(sim_vehicle.py -l {o},0,0; the SITL binary --home {o},0,0; vehicle-sim --home {o},10)")
+        return
+
+
+def flight_for(sc: Scenario, red: np.ndarray, op_id: str, cells: np.ndarray, session: VehicleSession,
+               vehicle: VehicleParams) -> Flight:
+    """Operation ``op_id`` on this vehicle, within its own limits: the scenario's grid must suit its speed
+    and the plan must be flyable within its speed and acceleration.
+
+    Raises
+    ------
+    MissionError
+        Naming the operation, the vehicle, its limits in its own naming and units, and the cause.
+    """
+    who = f"vehicle {session.system_id}"
+    try:
+        sc.check_vehicle(vehicle.limits, who=who, speed_text=vehicle.describe(("speed_m_s",)))
+        traj = build_trajectory(cells, sc.grid, red, limits=DesignLimits.from_vehicle(vehicle.limits))
+    except MissionError as exc:
+        raise MissionError(f"operation {op_id} cannot be flown by {who} ({vehicle.describe()}): {exc}") from exc
+    return Flight(op_id, cells, traj, session, vehicle)
 
 
 async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),
@@ -112,18 +148,12 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
             MavRouter(conn) as router,
             router.sessions(ids, heartbeat_timeout_s=15.0) as sessions,
         ):
-            limits = [(await read_limits(s))[0] for s in sessions]
-            flights = []
-            for op, s, lim in zip(ops, sessions, limits):
-                cells = np.asarray(op["cells"], dtype=np.int64)
-                try:
-                    traj = build_trajectory(cells, grid, red, limits=DesignLimits.from_vehicle(lim))
-                except MissionError as exc:
-                    raise MissionError(f"operation {op['id']} cannot be flown by vehicle {s.system_id} "
-                                       f"(WPNAV_SPEED {lim.wpnav_speed_cm_s:g} cm/s, WPNAV_ACCEL "
-                                       f"{lim.wpnav_accel_cm_s2:g} cm/s²): {exc}") from exc
-                flights.append(Flight(op["id"], cells, traj, s))
-            params = ControllerParams.for_vehicle(min(limits, key=lambda v: v.wpnav_speed_cm_s))
+            for s in sessions:
+                await check_near_grid(s, grid)
+            vehicles = [await s.vehicle_params() for s in sessions]
+            flights = [flight_for(sc, red, op["id"], np.asarray(op["cells"], dtype=np.int64), s, vp)
+                       for op, s, vp in zip(ops, sessions, vehicles)]
+            params = ControllerParams.for_vehicles([vp.limits for vp in vehicles])
             adj = neighbour_matrix([f.cells for f in flights], r_cells=2, m_steps=2)
             view.emit(f"flying {len(flights)} operation(s) of {sc.name} on systems {ids} over {connect}", out)
             ex = FleetExecutor(grid, flights, params, adj, options, on_event=on_event, red=red)

@@ -625,21 +625,38 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self._queue_param_list()
 
     def _on_param_request_read(self, msg: Any, now: float) -> None:
+        """PARAM_VALUE, or PARAM_ERROR DOES_NOT_EXIST for a name (or index) this vehicle has not, as
+        ArduPilot's ``GCS_MAVLINK::param_io_timer`` / ``send_parameter_async_replies`` answer
+        (libraries/GCS_MAVLink/GCS_Param.cpp): the name as asked, the index as asked."""
         index = int(msg.param_index)
         name = self.params.by_index(index) if index >= 0 else _param_name(msg.param_id)
-        if name is None:
-            return
-        out = self._param_value(name, self.params.index_of(name) if name in self.params else index)
-        if out is not None:
-            self.outbox.append(out)
+        out = None if name is None else self._param_value(name, self.params.index_of(name) if name in self.params
+                                                          else index)
+        if out is None:
+            out = self._param_error(msg, "" if index >= 0 else _param_name(msg.param_id), index,
+                                    mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+        self.outbox.append(out)
+
+    @staticmethod
+    def _param_error(msg: Any, name: str, index: int, error: int) -> Any:
+        return mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                   name.encode()[:16], index, error)
 
     def _on_param_set(self, msg: Any, now: float) -> None:
+        """As ArduPilot's ``GCS_MAVLINK::handle_param_set``: PARAM_ERROR DOES_NOT_EXIST for an unknown
+        name, VALUE_OUT_OF_RANGE for NaN or Inf, PERMISSION_DENIED (and the value kept) for one it
+        will not let a ground station write."""
         name = _param_name(msg.param_id)
-        result = self.params.set_exposed(name, float(msg.param_value))
+        value = float(msg.param_value)
+        result = self.params.set_exposed(name, value)
         if result is None:
+            error = (mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST if name not in self.params
+                     else mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+            self.outbox.append(self._param_error(msg, name, -1, error))
             return
         if result is False:
-            self.text(SEV_WARNING, "Param write denied")
+            self.text(SEV_WARNING, f"Param write denied ({name})")
+            self.outbox.append(self._param_error(msg, name, -1, mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED))
         self._apply_param_changes(now)
         out = self._param_value(name, 65535)
         if out is not None:

@@ -12,7 +12,8 @@ from mission.airspace import Zone
 from mission.planners import Plan, plan_sequence
 from mission.scenario import load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
-from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
+from mission.trajectory import DesignLimits, build_trajectory
+from mission.vehicle import VehicleLimits
 from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.executor import EventKind, FleetExecutor, Flight, FlightOptions

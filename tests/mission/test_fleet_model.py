@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 
 from mission.errors import ControlError
 from mission.fleet_model import FleetParams, FleetState, KinematicFleet, ardupilot_clock_rate
-from mission.trajectory import VehicleLimits
+from mission.vehicle import VehicleLimits
 
 
 def fleet(seed=0, **kw) -> KinematicFleet:
@@ -109,7 +109,7 @@ def test_ardupilot_clock_waits_for_a_vehicle_that_falls_behind():
 
 
 def test_limits_from_the_vehicle_and_validation():
-    p = FleetParams.from_vehicle(VehicleLimits(wpnav_speed_cm_s=1200, wpnav_accel_cm_s2=400))
+    p = FleetParams.from_vehicle(VehicleLimits(speed_m_s=12.0, accel_m_s2=4.0))
     assert (p.speed_max_m_s, p.accel_max_m_s2) == (12.0, 4.0)
     with pytest.raises(ControlError, match="noise_var"):
         FleetParams(noise_var=-1.0)

@@ -13,10 +13,10 @@ from mission.grid import Grid
 from mission.trajectory import (
     DesignLimits,
     TrajectoryBundle,
-    VehicleLimits,
     build_trajectory,
     validate_plan,
 )
+from mission.vehicle import VehicleLimits
 
 GRID = Grid(nx=8, ny=8, n_steps=40, cell_m=10.0, dt_s=10.0)
 EASY = DesignLimits(speed_m_s=5.0, accel_m_s2=2.0)
@@ -224,12 +224,14 @@ def test_plan_validation_red_and_l():
 
 
 def test_limits_from_ardupilot_parameters():
-    d = DesignLimits.from_vehicle(VehicleLimits(wpnav_speed_cm_s=500, wpnav_accel_cm_s2=100), speed_fraction=0.9)
+    d = DesignLimits.from_vehicle(VehicleLimits(speed_m_s=5.0, accel_m_s2=1.0), speed_fraction=0.9)
     assert (d.speed_m_s, d.accel_m_s2) == (4.5, 0.5)
+    assert DesignLimits.from_vehicle(VehicleLimits(speed_m_s=5.0)).speed_m_s == 4.0  # DESIGN_FRACTION
     with pytest.raises(TrajectoryError, match="strictly"):
         DesignLimits.from_vehicle(VehicleLimits(), speed_fraction=1.0)
-    with pytest.raises(TrajectoryError, match="range"):
-        VehicleLimits(wpnav_accel_cm_s2=600)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(TrajectoryError, match="accel_m_s2 must be positive"):
+            VehicleLimits(accel_m_s2=bad)
 
 
 def test_bundle_matches_each_trajectory():

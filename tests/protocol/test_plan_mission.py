@@ -17,15 +17,17 @@ import dataclasses
 
 from mission.scenario import load_scenario
 from mission.errors import InfeasibleTrajectory
-from mission.trajectory import DesignLimits, Trajectory, VehicleLimits, build_trajectory
+from mission.trajectory import DesignLimits, Trajectory, build_trajectory
+from mission.vehicle import VehicleLimits
 from utm_gcs.protocol import MavCodec, from_qgc_plan, from_wpl, validate_item
 from utm_gcs.protocol.errors import MissionBuildError, MissionCapacityError, PlanSpeedError, ProtocolError
 from utm_gcs.protocol.mission_transfer import MissionResult
+from utm_gcs.protocol.vehicle_params import VehicleParams
 from utm_gcs.protocol.plan_mission import (GUIDED_POS_VEL_MASK, PlannedMission, WaypointNav, build_mission,
                                            guided_setpoint)
 
 # The fig1 plans move 2 cells per 5 s step from a hover: they need WPNAV_ACCEL 500 cm/s² (README).
-VEHICLE = VehicleLimits(wpnav_speed_cm_s=1000, wpnav_accel_cm_s2=500)
+VEHICLE = VehicleLimits(speed_m_s=10.0, accel_m_s2=5.0)
 DESIGN = DesignLimits.from_vehicle(VEHICLE, accel_fraction=0.8)
 SIM_PARAMS = {"WPNAV_ACCEL": 500.0, "WPNAV_JERK": 5.0}
 SMALL = Grid(nx=6, ny=6, n_steps=20, cell_m=10.0, dt_s=10.0, origin_lat_deg=37.5072, origin_lon_deg=-122.2605)
@@ -96,11 +98,7 @@ def test_guided_message_mask_frame_and_wire_round_trip() -> None:
         guided_setpoint(small_traj([[0, 1, 1], [1, 2, 1]]), 5.0, rate=-1.0, alt_m=20.0)
 
 
-def test_waypoint_nav_reads_classic_and_2026_names() -> None:
-    assert WaypointNav.from_params({"WPNAV_SPEED": 450.0, "WPNAV_RADIUS": 150.0}) == WaypointNav(4.5, 1.5)
-    assert WaypointNav.from_params({"WP_SPD": 4.5, "WP_RADIUS_M": 1.5, "WPNAV_SPEED": 900.0}) == WaypointNav(4.5, 1.5)
-    assert WaypointNav.from_params({}) == WaypointNav(10.0, 2.0)
-    assert WaypointNav.from_params({"WPNAV_SPEED": 0.0, "WPNAV_RADIUS": 0.0}) == WaypointNav(0.1, 0.05)
+def test_waypoint_nav_refuses_a_bad_speed() -> None:
     with pytest.raises(MissionBuildError):
         WaypointNav(speed_m_s=float("nan"))
 
@@ -182,11 +180,11 @@ def test_merge_collinear_and_capacity(fig1) -> None:
 def test_refuses_a_plan_faster_than_the_waypoint_speed(fig1) -> None:
     sc, trajs, red = fig1
     with pytest.raises(PlanSpeedError, match=r"leg 0 \(plan steps 0->1, cells \(2, 3\)->\(4, 3\)\) needs 4 m/s") as err:
-        build_mission(trajs[0], red, alt_m=sc.alt_m, nav=WaypointNav.from_params({"WPNAV_SPEED": 350.0}))
+        build_mission(trajs[0], red, alt_m=sc.alt_m, nav=VehicleParams.decode({"WPNAV_SPEED": 350.0}).nav)
     assert err.value.leg == 0 and err.value.limit_m_s == 3.5 and isinstance(err.value, ValueError)
     with pytest.raises(PlanSpeedError, match="3.9 m/s"):
-        build_mission(trajs[0], red, alt_m=sc.alt_m, nav=WaypointNav.from_params({"WP_SPD": 3.9}))
-    build_mission(trajs[0], red, alt_m=sc.alt_m, nav=WaypointNav.from_params({"WP_SPD": 4.0}))
+        build_mission(trajs[0], red, alt_m=sc.alt_m, nav=VehicleParams.decode({"WP_SPD": 3.9}).nav)
+    build_mission(trajs[0], red, alt_m=sc.alt_m, nav=VehicleParams.decode({"WP_SPD": 4.0}).nav)
 
 
 def test_refuses_a_radius_that_cuts_corners_out_of_the_cell() -> None:

@@ -59,7 +59,8 @@ from mission.metrics import congestion_metrics
 from mission.planners import Plan, plan_sequence
 from mission.scenario import Scenario, load_scenario
 from mission.timecritical import ControllerParams, OpStatus, TimeCriticalController, neighbour_matrix
-from mission.trajectory import DesignLimits, Trajectory, TrajectoryBundle, VehicleLimits, build_trajectory
+from mission.trajectory import DesignLimits, Trajectory, TrajectoryBundle, build_trajectory
+from mission.vehicle import DESIGN_FRACTION, VehicleLimits
 
 __all__ = ["ARMS", "DELAYS", "RobustnessConfig", "run_robustness", "simulate"]
 
@@ -78,7 +79,7 @@ class RobustnessConfig:
     and ``noise_var`` the disturbances; ``max_ops`` keeps only the first operations (None = all);
     ``tail_s`` is how long the simulation may run past the last planned step.
 
-    The vehicle is an ArduCopter with WPNAV_SPEED 10 m/s and WPNAV_ACCEL 5 m/s² (the top of its
+    The vehicle is an ArduCopter with a waypoint speed of 10 m/s and an acceleration of 5 m/s² (the top of its
     range): the fig2 plans move up to 2 cells (20 m) per 5 s step straight from a hover, which needs
     a peak acceleration of about 3.75 m/s² through the cell centres; with the default 2.5 m/s² no
     fig2 plan is flyable (see README).
@@ -86,8 +87,8 @@ class RobustnessConfig:
 
     scenario: str = "fig2"
     planner: str = "exact"
-    vehicle: VehicleLimits = field(default_factory=lambda: VehicleLimits(wpnav_speed_cm_s=1000, wpnav_accel_cm_s2=500))
-    speed_fraction: float = 0.8
+    vehicle: VehicleLimits = field(default_factory=lambda: VehicleLimits(speed_m_s=10.0, accel_m_s2=5.0))
+    speed_fraction: float = DESIGN_FRACTION
     accel_fraction: float = 0.8
     control_dt_s: float = 0.5
     a: float = 0.1

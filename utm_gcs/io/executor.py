@@ -34,7 +34,7 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 AUTO
 ----
 The mission is :func:`~utm_gcs.protocol.plan_mission.build_mission` of the trajectory, checked
-against ``red``, for the vehicle's own WPNAV_SPEED and WPNAV_RADIUS (read after setting
+against ``red``, for the vehicle's own WPNAV_SPEED and WPNAV_RADIUS (``Flight.vehicle``; read after setting
 ``FlightOptions.wpnav_params``, if any): straight legs between cell centres at the turns, each
 leg's planned speed as a DO_CHANGE_SPEED item, LAND (or RTL) at the end. After the GUIDED
 preparation, DO_SET_MISSION_CURRENT makes waypoint 0 (the start cell, where the vehicle holds) the
@@ -93,6 +93,7 @@ from utm_gcs.monitor import (
 )
 from utm_gcs.protocol import CommandError
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav, build_mission
+from utm_gcs.protocol.vehicle_params import VehicleParams
 
 __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightReport", "FleetExecutor"]
 
@@ -109,6 +110,7 @@ class Flight:
     cells: np.ndarray
     trajectory: Trajectory
     session: VehicleSession
+    vehicle: VehicleParams | None = None  # its limits as read (None: read before an AUTO upload)
 
 
 class FleetExecutor:
@@ -245,10 +247,13 @@ class FleetExecutor:
                 raise IoError(f"{f.op_id}: vehicle {v.system_id} armed in {v.mode}, not GUIDED")
 
     async def _upload(self, k: int) -> None:
-        """AUTO: build the mission for this vehicle's own waypoint speed and radius, and upload it."""
+        """AUTO: build the mission for this vehicle's own waypoint speed and radius (as read with its
+        flight; read here only when the flight came without them or ``wpnav_params`` changed them), and
+        upload it."""
         f, o = self.flights[k], self.options
         v = f.session
-        nav = WaypointNav.from_params(await v.waypoint_params())
+        fresh = f.vehicle is None or bool(o.wpnav_params)  # wpnav_params were just set: what was read is stale
+        nav = (await v.vehicle_params() if fresh else f.vehicle).nav  # type: ignore[union-attr]
         end = "rtl" if o.final_action.upper() == "RTL" else "land"
         mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
         await v.upload_mission(mission.wire_items())
@@ -267,7 +272,7 @@ class FleetExecutor:
         mon = self.monitor = FleetMonitor(
             self.grid, [MonitoredFlight(f.op_id, f.session.system_id, f.cells, f.trajectory, self.missions[k],
                                         self._navs[k]) for k, f in zip(ready, flights)],
-            self.params, self.adjacency[np.ix_(ready, ready)], self.options)
+            self.params.select(ready), self.adjacency[np.ix_(ready, ready)], self.options)
         for j, k in enumerate(ready):
             mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
         mon.anchor([f.session.position.time_boot_s for f in flights], loop.time())  # type: ignore[union-attr]

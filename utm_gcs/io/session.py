@@ -13,8 +13,8 @@ speed-up 8 gets 8 heartbeats per wall second and its FS_GCS_TIMEOUT (5 s) is not
 
 :class:`VehicleSession` is the async face of one vehicle. It keeps the latest HEARTBEAT,
 GLOBAL_POSITION_INT, HOME_POSITION and STATUSTEXTs, and runs the sans-I/O protocol machines
-(commands with ack, mission transfers) with ``loop.time()`` as their clock: the session feeds
-them every message and wakes the awaiting coroutine, which calls ``handle_timeout`` at their
+(commands with ack, mission transfers, parameter reads and writes) with ``loop.time()`` as their
+clock: the session feeds them every message and wakes the awaiting coroutine, which calls ``handle_timeout`` at their
 deadlines. Every await takes ``timeout=`` and raises :class:`~utm_gcs.io.connection.IoTimeout`;
 telemetry iterators raise :class:`VehicleLost` when the vehicle falls silent or the link closes,
 instead of hanging. Errors of the vehicle (a refused arm, a rejected mission) are the typed
@@ -45,10 +45,15 @@ from utm_gcs.protocol import (
     MissionItem,
     MissionTimeout,
     MissionUploader,
+    ParamError,
+    ParamTimeout,
+    ParamUnknown,
     PeerLost,
     mavlink,
 )
 from utm_gcs.protocol.plan_mission import GuidedSetpoint
+from utm_gcs.protocol.vehicle_params import (NAMINGS, ParamExchange, VehicleParams, limit_names, naming_of,
+                                             translate)
 
 __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
 
@@ -58,6 +63,11 @@ COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4
                 "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
                 "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
 _MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+
+
+def _deadline(timeout: float | None) -> dict[str, float]:
+    """A parameter exchange's own deadline: the caller's timeout (none: ask until answered)."""
+    return {"deadline_s": math.inf if timeout is None else timeout}
 
 
 class VehicleLost(IoError, ConnectionError):
@@ -227,6 +237,7 @@ class VehicleSession:
         self.items_reached: list[int] = []
         self.position_seq = 0  # GLOBAL_POSITION_INT received so far
         self.position_rx_s: float | None = None  # loop time the latest one arrived
+        self.naming: str | None = None  # "classic" or "2026", once a parameter read has told it
         self._machines: set[Any] = set()
         self._wake = asyncio.Event()
         self._position_events: set[asyncio.Event] = set()
@@ -387,67 +398,76 @@ class VehicleSession:
 
     # -- parameters -----------------------------------------------------------------------------
     async def param_get(self, name: str, *, timeout: float | None = 10.0) -> float:
-        """Read a parameter (PARAM_REQUEST_READ, re-sent every 0.7 s until ``timeout``) and return its value."""
+        """Read a parameter, named as the vehicle names it (asked again every 0.5 s until ``timeout``).
+
+        Raises
+        ------
+        ParamUnknown
+            The vehicle answered PARAM_ERROR: it has no such parameter (at once, no waiting).
+        IoTimeout
+            Neither PARAM_VALUE nor PARAM_ERROR came; the message names the parameter.
+        """
         return (await self.param_get_any((name,), timeout=timeout))[1]
 
     async def param_get_any(self, names: Sequence[str], *, timeout: float | None = 10.0) -> tuple[str, float]:
-        """Read whichever of ``names`` the vehicle has: one request for each is sent (and re-sent every
-        0.7 s until ``timeout``), and the first PARAM_VALUE that answers one of them wins. The firmware's
-        naming is told by its answer, never by a timeout; a vehicle that answers none raises
-        :class:`IoTimeout` naming every parameter asked for and how long it waited."""
-        keys = [n.encode()[:16] for n in names]
-        wanted = set(names)
-        msg = await self._param_exchange(
-            lambda: [
-                mavlink.MAVLink_param_request_read_message(self.system_id, self.component_id, k, -1) for k in keys
-            ],
-            lambda m: m.param_id in wanted,
-            timeout,
-            " or ".join(names),
-        )
-        return str(msg.param_id), float(msg.param_value)
+        """Read whichever of ``names`` (one quantity in several namings) the vehicle has: all are asked
+        at once, the first PARAM_VALUE wins, a name answered with PARAM_ERROR is not asked again; if
+        every one is, :class:`ParamUnknown`. The naming is told by the answers, never by a timeout."""
+        ex = await self._params(ParamExchange(self.system_id, self.component_id, [tuple(names)], required=True,
+                                              **_deadline(timeout)), timeout)
+        name, value = next(iter(ex.values.items()))
+        return name, value
 
     async def param_set(self, name: str, value: float, *, timeout: float | None = 10.0) -> float:
-        """Set a parameter and return the value the vehicle reports back."""
-        key = name.encode()[:16]
-        msg = await self._param_exchange(
-            lambda: [mavlink.MAVLink_param_set_message(self.system_id, self.component_id, key, float(value),
-                                                       mavlink.MAV_PARAM_TYPE_REAL32)],
-            lambda m: m.param_id == name, timeout, name)
-        return float(msg.param_value)
+        """Set a parameter (named as the vehicle names it) and return the value the vehicle reports back.
+        A PARAM_ERROR answer (unknown name, value out of range, read-only) raises at once."""
+        ex = await self._params(ParamExchange(self.system_id, self.component_id, [(name,)], set_value=value,
+                                              **_deadline(timeout)), timeout)
+        return ex.values[name]
 
-    async def _param_exchange(self, requests: Any, answers: Any, timeout: float | None, what: str) -> Any:
-        loop = asyncio.get_running_loop()
-        start = loop.time()
-        end = None if timeout is None else start + timeout
-        while True:
-            for m in requests():
-                self.send(m)
-            left = None if end is None else end - loop.time()
-            try:
-                return await self.wait_message(lambda m: m.get_type() == "PARAM_VALUE" and answers(m),
-                                               timeout=0.7 if left is None else max(0.01, min(0.7, left)))
-            except IoTimeout:
-                if end is not None and loop.time() >= end:
-                    raise IoTimeout(f"system {self.system_id}: no PARAM_VALUE for {what} within "
-                                    f"{loop.time() - start:.1f} s") from None
+    async def param_set_translated(self, name: str, value: float, *,
+                                   timeout: float | None = 10.0) -> tuple[str, float, float]:
+        """Set ``name = value`` given in either ArduPilot naming (``WPNAV_ACCEL=500`` or ``WP_ACC=5``),
+        translated into this vehicle's (:meth:`detect_naming`); returns the name and value sent and the
+        value the vehicle reports back."""
+        own, own_value = translate(name, value, await self.detect_naming(timeout=timeout))
+        return own, own_value, await self.param_set(own, own_value, timeout=timeout)
 
-    # -- flight ---------------------------------------------------------------------------------
-    async def waypoint_params(self, *, timeout: float | None = 10.0) -> dict[str, float]:
-        """The waypoint navigation parameters, by whichever names the firmware has: WPNAV_SPEED,
-        WPNAV_ACCEL, WPNAV_RADIUS (cm), or WP_SPD, WP_ACC (SI) and WP_RADIUS_M on ArduPilot master
-        (2026); the naming is the one the vehicle answers first. For :meth:`WaypointNav.from_params`
-        and the trajectory's vehicle limits. ``timeout`` applies to each parameter."""
-        first, value = await self.param_get_any(("WPNAV_SPEED", "WP_SPD"), timeout=timeout)
-        params = {first: value}
-        if first == "WPNAV_SPEED":
-            for n in ("WPNAV_ACCEL", "WPNAV_RADIUS"):
-                params[n] = await self.param_get(n, timeout=timeout)
-            return params
-        params["WP_ACC"] = await self.param_get("WP_ACC", timeout=timeout)
-        with contextlib.suppress(IoTimeout):  # named WP_RADIUS_M only since 2026; older 2026-named builds lack it
-            params["WP_RADIUS_M"] = await self.param_get("WP_RADIUS_M", timeout=min(timeout or 3.0, 3.0))
-        return params
+    async def detect_naming(self, *, timeout: float | None = 10.0) -> str:
+        """This vehicle's parameter naming, ``"classic"`` or ``"2026"``: told once by its answer to the
+        waypoint speed asked by both names (PARAM_VALUE for one, PARAM_ERROR for the other), then kept."""
+        if self.naming is None:
+            name, _ = await self.param_get_any(tuple(limit_names(n)[0] for n in NAMINGS), timeout=timeout)
+            self.naming = naming_of(name)
+        return self.naming  # type: ignore[return-value]
+
+    async def _params(self, ex: ParamExchange, timeout: float | None) -> ParamExchange:
+        what = "parameter " + " or ".join(n for g in ex.groups for n in g)
+        try:
+            await self._run(ex, None if timeout is None else timeout + 1.0, what)
+        except ParamTimeout as exc:
+            raise IoTimeout(f"system {self.system_id}: {exc}") from None
+        except ParamError as exc:
+            exc.args = (f"system {self.system_id}: {exc}",)
+            raise
+        return ex
+
+    async def vehicle_params(self, *, timeout: float | None = 10.0) -> VehicleParams:
+        """The vehicle's speed, acceleration, jerk and waypoint radius, read in one exchange and decoded
+        once (:class:`~utm_gcs.protocol.vehicle_params.VehicleParams`). The first read asks both
+        namings (WPNAV_SPEED … and WP_SPD …) and keeps the one the vehicle answers in
+        :attr:`naming`; later reads ask only that one. The speed must answer; a limit the vehicle
+        answers with PARAM_ERROR takes ArduPilot's default. ``timeout`` bounds the whole read."""
+        namings = [self.naming] if self.naming else list(NAMINGS)
+        groups = [tuple(limit_names(n)[k] for n in namings) for k in range(4)]
+        ex = await self._params(ParamExchange(self.system_id, self.component_id, groups, **_deadline(timeout)),
+                                timeout)
+        if groups[0] in ex.unknown:
+            raise ParamUnknown(f"system {self.system_id}: the vehicle has no parameter {' or '.join(groups[0])}",
+                               names=groups[0])
+        decoded = VehicleParams.decode(ex.values)
+        self.naming = decoded.naming
+        return decoded
 
     async def request_streams(self, rate_hz: float = 10.0, *, timeout: float | None = 5.0) -> None:
         """Ask for GLOBAL_POSITION_INT at ``rate_hz`` and the mission/system messages at 2 Hz."""

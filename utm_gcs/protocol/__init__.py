@@ -10,7 +10,10 @@
 - Mission files: QGroundControl ``.plan`` and ``QGC WPL 110`` (:func:`to_qgc_plan`, :func:`to_wpl`, ...).
 - Trajectory → AUTO mission (:func:`build_mission` → :class:`PlannedMission`, from the vehicle's
   :class:`WaypointNav`) and → GUIDED targets (:func:`guided_setpoint` → :class:`GuidedSetpoint`).
-- Errors: :class:`ProtocolError` and the :class:`MissionError` family, one per MISSION_ACK result.
+- Vehicle parameters in either ArduPilot naming: :class:`VehicleParams` (the one decoder into
+  ``mission.vehicle.VehicleLimits``), :func:`translate`, and the read/write :class:`ParamExchange`.
+- Errors: :class:`ProtocolError`, the :class:`MissionError` family, one per MISSION_ACK result, and
+  the :class:`ParamError` family.
 """
 
 from utm_gcs.protocol.codec import LinkSigning, MavCodec, SigningCounts, mavlink, signing_timestamp
@@ -32,6 +35,10 @@ from utm_gcs.protocol.errors import (
     MissionTimeout,
     MissionUnsupported,
     MissionUnsupportedFrame,
+    ParamError,
+    ParamRefused,
+    ParamTimeout,
+    ParamUnknown,
     PlanSpeedError,
     ProtocolError,
     error_for_result,
@@ -39,6 +46,7 @@ from utm_gcs.protocol.errors import (
 from utm_gcs.protocol.mission_items import MissionItem, frame_without_int
 from utm_gcs.protocol.plan_mission import (GUIDED_POS_VEL_MASK, GuidedSetpoint, PlannedMission, WaypointNav,
                                            build_mission, guided_setpoint)
+from utm_gcs.protocol.vehicle_params import ParamExchange, VehicleParams, translate
 from utm_gcs.protocol.qgc import MissionFileError, from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
 from utm_gcs.protocol.mission_transfer import (
     MissionCleared,
@@ -56,8 +64,15 @@ __all__ = [
     "GuidedSetpoint",
     "MissionBuildError",
     "MissionCapacityError",
+    "ParamError",
+    "ParamExchange",
+    "ParamRefused",
+    "ParamTimeout",
+    "ParamUnknown",
     "PlanSpeedError",
     "PlannedMission",
+    "VehicleParams",
+    "translate",
     "WaypointNav",
     "build_mission",
     "guided_setpoint",

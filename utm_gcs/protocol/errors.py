@@ -24,6 +24,10 @@ __all__ = [
     "MissionTimeout",
     "MissionUnsupported",
     "MissionUnsupportedFrame",
+    "ParamError",
+    "ParamRefused",
+    "ParamTimeout",
+    "ParamUnknown",
     "PlanSpeedError",
     "ProtocolError",
     "error_for_result",
@@ -110,6 +114,26 @@ class MissionDenied(MissionError, PermissionError):
 
 class MissionCancelled(MissionError, ConnectionAbortedError):
     """MAV_MISSION_OPERATION_CANCELLED (15): the peer gave up (for instance the 8 s upload timeout)."""
+
+
+class ParamError(ProtocolError):
+    """A parameter read or write failed; ``names`` are the parameters asked for, as sent."""
+
+    def __init__(self, message: str, *, names: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.names = names
+
+
+class ParamUnknown(ParamError, LookupError):
+    """The vehicle answered PARAM_ERROR MAV_PARAM_ERROR_DOES_NOT_EXIST for every name asked."""
+
+
+class ParamRefused(ParamError, ValueError):
+    """The vehicle answered a PARAM_SET with PARAM_ERROR (value out of range, read-only, denied)."""
+
+
+class ParamTimeout(ParamError, TimeoutError):
+    """No PARAM_VALUE (nor PARAM_ERROR) answered before the deadline, however often it was asked."""
 
 
 class MissionBuildError(ProtocolError, ValueError):

@@ -60,7 +60,6 @@ PosVelAccel sub-mode), velocity in NED (north = ENU y, east = ENU x, down = −u
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,12 +106,8 @@ class WaypointNav:
     radius_m : float
         Waypoint radius (WPNAV_RADIUS / 100, or WP_RADIUS_M): the bound on corner cutting.
 
-    Examples
-    --------
-    >>> WaypointNav.from_params({"WPNAV_SPEED": 500.0, "WPNAV_RADIUS": 200.0})
-    WaypointNav(speed_m_s=5.0, radius_m=2.0)
-    >>> WaypointNav.from_params({"WP_SPD": 7.5, "WP_RADIUS_M": 1.0})
-    WaypointNav(speed_m_s=7.5, radius_m=1.0)
+    A vehicle's own come from its parameters through the one decoder,
+    :attr:`utm_gcs.protocol.vehicle_params.VehicleParams.nav`.
     """
 
     speed_m_s: float = 10.0
@@ -123,24 +118,6 @@ class WaypointNav:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise MissionBuildError(f"{name} must be a positive finite number, got {value!r}")
-
-    @classmethod
-    def from_params(cls, params: Mapping[str, float]) -> WaypointNav:
-        """Read the vehicle's parameters, classic (WPNAV_SPEED cm/s, WPNAV_RADIUS cm) or 2026 (WP_SPD m/s,
-        WP_RADIUS_M m) names; the 2026 names win when both are present. Missing ones take ArduPilot's
-        defaults (10 m/s, 2 m). ArduPilot raises WPNAV_SPEED to at least 10 cm/s and WPNAV_RADIUS to 5 cm."""
-        speed = _param_si(params, "WP_SPD", "WPNAV_SPEED", floor_cm=10.0, default=10.0)
-        radius = _param_si(params, "WP_RADIUS_M", "WPNAV_RADIUS", floor_cm=5.0, default=2.0)
-        return cls(speed, radius)
-
-
-def _param_si(params: Mapping[str, float], si_name: str, cm_name: str, *, floor_cm: float, default: float) -> float:
-    """A 2026 SI parameter if present, else the classic centimetre one (raised to ArduPilot's floor), in metres."""
-    if si_name in params:
-        return float(params[si_name])
-    if cm_name in params:
-        return max(float(params[cm_name]), floor_cm) / 100.0
-    return default
 
 
 # -- the mission --------------------------------------------------------------------------------
@@ -330,7 +307,7 @@ def build_mission(
         Flight altitude above home, metres (the scenario's ``alt_m``).
     nav : WaypointNav, optional
         The vehicle's waypoint speed and radius (default ArduPilot's 10 m/s, 2 m); read them with
-        :meth:`WaypointNav.from_params`.
+        ``VehicleParams.nav`` (:mod:`utm_gcs.protocol.vehicle_params`).
     end : {"land", "rtl"}
         Last item: NAV_LAND at the last cell, or NAV_RETURN_TO_LAUNCH.
     capacity_items : int
