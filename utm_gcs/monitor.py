@@ -82,7 +82,7 @@ class FlightOptions:
     abort_action: str = "LOITER"
     final_action: str = "LAND"
     position_tolerance_m: float = 1.5
-    prepare_timeout_s: float = 120.0
+    prepare_timeout_s: float = 120.0  # vehicle seconds for each preparation step (boot, arm, take-off, start cell)
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
 
     # AUTO only (see the executor's module notes, "AUTO")
@@ -91,7 +91,7 @@ class FlightOptions:
     speed_deadband_m_s: float = 0.15
     speed_min_interval_s: float = 0.5
     speed_gain_1_s: float = 1.0
-    # param_set on every vehicle first (both modes), e.g. (("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0))
+    # set on every vehicle first (both modes), in either naming, e.g. (("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0))
     wpnav_params: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:

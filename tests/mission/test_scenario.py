@@ -13,6 +13,7 @@ from mission.datasets import DATA_DIR, data_file, data_files
 from mission.errors import ScenarioError
 from mission.grid import Grid
 from mission.scenario import builtin_scenarios, load_scenario, parse_scenario
+from mission.vehicle import VehicleLimits
 from mission.zonemaps import zones_from_geojson, zones_from_image, zones_from_rows, zones_to_rows
 
 BASE = {
@@ -138,6 +139,10 @@ def test_zone_changes_make_time_varying_red() -> None:
         ({"operations": [{"t0": 0, "start": [0, 0], "goal": [1, 0], "speed": 3}]}, "unknown key 'speed'"),
         ({"planner": {"l": 5}}, "planner.l: l·cell_m/dt_s = 5·10/5 = 10.00 m/s exceeds"),
         ({"planner": {"l": 0.5}}, "planner.l: l must be a number >= 1"),
+        ({"vehicle": {"speed_m_s": 4.0}},
+         r"planner.l: .* 3.20 m/s of the scenario's \[vehicle\] \(0.8 × speed_m_s 4 m/s\)"),
+        ({"vehicle": {"wpnav_speed_m_s": 10.0}}, "vehicle: unknown key 'wpnav_speed_m_s'"),
+        ({"vehicle": {"accel_m_s2": 0}}, "vehicle.accel_m_s2: must be positive"),
         ({"params": {"gamma": 1.5}}, "params.gamma"),
         ({"params": {"k_attt": 1}}, "params: unknown key 'k_attt'"),
         ({"capacity__rho": 3}, "capacity.rho: ρ must lie in"),
@@ -150,6 +155,18 @@ def test_zone_changes_make_time_varying_red() -> None:
 def test_bad_scenarios_say_what_and_where(changes, message) -> None:
     with pytest.raises(ScenarioError, match=message):
         parse_scenario(_doc(**changes))
+
+
+def test_the_grid_is_checked_against_each_real_vehicle() -> None:
+    """The scenario's l·cell_m/dt_s check runs against a vehicle's own limits, named as it names them;
+    the scenario's [vehicle] table (all four limits) round-trips through to_dict."""
+    sc = parse_scenario(_doc(vehicle={"speed_m_s": 7.0, "accel_m_s2": 1.5, "jerk_m_s3": 2.0, "radius_m": 1.0}))
+    assert sc.to_dict()["vehicle"] == {"speed_m_s": 7.0, "accel_m_s2": 1.5, "jerk_m_s3": 2.0, "radius_m": 1.0}
+    assert sc.planner.l * sc.grid.cell_m / sc.grid.dt_s == 4.0  # BASE: l = 2, 10 m cells, 5 s steps
+    sc.check_vehicle(VehicleLimits(speed_m_s=5.0), who="vehicle 3")  # 0.8 × 5 = 4: just enough
+    with pytest.raises(ScenarioError, match=r"4.00 m/s exceeds the design speed 3.92 m/s of vehicle 3 "
+                                            r"\(0.8 × WP_SPD 4.9 m/s\)"):
+        sc.check_vehicle(VehicleLimits(speed_m_s=4.9), who="vehicle 3", speed_text="WP_SPD 4.9 m/s")
 
 
 def test_scenario_files_toml_and_json(tmp_path: Path) -> None:

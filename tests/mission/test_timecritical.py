@@ -22,6 +22,7 @@ from mission.timecritical import (
     neighbour_matrix,
 )
 from mission.trajectory import DesignLimits, TrajectoryBundle, build_trajectory
+from mission.vehicle import RATE_MAX, VehicleLimits
 
 GRID = Grid(nx=12, ny=12, n_steps=40, cell_m=10.0, dt_s=10.0)
 LIMITS = DesignLimits(speed_m_s=5.0, accel_m_s2=2.0)
@@ -213,6 +214,28 @@ def test_rate_stays_within_its_bounds():
         state, cmd = ctl.step(state, t_s=20.0 + k * 0.5, dt_s=0.5, positions_m=ctl.trajectories.position(state.zeta_s))
         assert 0.0 <= cmd.rate[0] <= 1.1 + 1e-12
     assert cmd.rate[0] == pytest.approx(1.1)
+
+
+def test_each_operation_is_capped_by_its_own_vehicle():
+    """Vehicle 0 is slow but agile, vehicle 1 fast but sluggish: each operation's rate cap takes its own
+    vehicle's speed and acceleration, never the slowest vehicle's speed paired with its acceleration."""
+    prm = ControllerParams.for_vehicles([VehicleLimits(speed_m_s=5.0, accel_m_s2=5.0),
+                                         VehicleLimits(speed_m_s=10.0, accel_m_s2=1.0)], rate_max=3.0)
+    assert prm.rate_max == 3.0 and ControllerParams().rate_max == RATE_MAX == 1.25
+    dp = np.array([[4.0, 0.0], [4.0, 0.0]])    # both at 4 m/s of path per plan second, on a straight
+    ddp = np.zeros((2, 2))
+    assert_allclose(prm.rate_cap(dp, ddp), [1.25, 2.5])  # 5 / 4 and 10 / 4
+    dp = np.zeros((2, 2))                      # both in a turn of 1 m/s² of path acceleration
+    ddp = np.array([[1.0, 0.0], [1.0, 0.0]])
+    assert_allclose(prm.rate_cap(dp, ddp), [np.sqrt(5.0), 1.0])
+    picked = prm.select([1])
+    assert picked.speed_max_m_s == (10.0,) and picked.accel_max_m_s2 == (1.0,)
+    ctl = controller(prm.select([0, 1]), plans=PLANS[:2])
+    assert ctl.params.speed_max_m_s == (5.0, 10.0)
+    with pytest.raises(ControlError, match="2 per-operation values for 4 operations"):
+        controller(prm)
+    with pytest.raises(ControlError, match="speed_max_m_s must be"):
+        ControllerParams(speed_max_m_s=(5.0, -1.0))
 
 
 def test_controller_validation():

@@ -107,8 +107,24 @@ async def test_parameters(fleet: SimRunner, gcs: GcsLink) -> None:
     gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 500.0, 9))
     pv = await gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "WPNAV_SPEED")
     assert pv.param_value == 500.0 and pv.param_index == 65535
+    sent = time.monotonic()
     gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9))
     gcs.send(mavlink.MAVLink_param_set_message(1, 1, b"WPNAV_ACCEL", math.nan, 9))
+    # ArduPilot answers rather than staying silent (libraries/GCS_MAVLink/GCS_Param.cpp): handle_param_set
+    # sends PARAM_ERROR DOES_NOT_EXIST for an unknown name and VALUE_OUT_OF_RANGE for NaN/Inf;
+    # param_io_timer + send_parameter_async_replies answer a PARAM_REQUEST_READ of an unknown name (or
+    # index) with PARAM_ERROR DOES_NOT_EXIST carrying the name and the index as asked.
+    errors = [await gcs.wait_type("PARAM_ERROR", after=sent, param_id=n) for n in ("NO_SUCH_PARAM", "WPNAV_ACCEL")]
+    assert [e.error for e in errors] == [mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                                         mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE]
+    assert (errors[0].target_system, errors[0].param_index) == (255, -1)
+    sent = time.monotonic()
+    gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"WP_SPD", -1))  # the 2026 name on a classic vehicle
+    gcs.send(mavlink.MAVLink_param_request_read_message(1, 1, b"", 9999))
+    unknown = await gcs.wait_type("PARAM_ERROR", after=sent, param_id="WP_SPD")
+    assert (unknown.error, unknown.param_index) == (mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST, -1)
+    by_index = await gcs.wait_type("PARAM_ERROR", after=sent, param_index=9999)
+    assert (by_index.param_id, by_index.error) == ("", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
     gcs.send(mavlink.MAVLink_param_request_list_message(1, 1))
     await gcs.text("ArduCopter V4")
     first = await gcs.wait_type("PARAM_VALUE", param_index=0)

@@ -183,14 +183,14 @@ class FleetExecutor:
         v = f.session
         await v.request_streams(max(o.rate_hz, 10.0))
         for name, value in o.wpnav_params:
-            await v.param_set(name, value)
+            await v.param_set_translated(name, value)  # either naming, for the vehicle's
         if o.mode == "auto":
             await self._upload(k)
         await self._arm_and_take_off(k)
         start = f.trajectory.position([f.trajectory.start_s])[0]
         lat, lon = self._latlon(start)
         loop = asyncio.get_running_loop()
-        end = loop.time() + o.prepare_timeout_s
+        end = loop.time() + v.wall_s(o.prepare_timeout_s)
         async for p in v.positions(timeout=5.0):
             v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
             d = float(np.linalg.norm(self._enu(p) - start))
@@ -200,7 +200,7 @@ class FleetExecutor:
                 return
             if loop.time() > end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
-                                f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
+                                f"({d:.1f} m away after {o.prepare_timeout_s:g} s of vehicle time)")
 
     async def _arm_and_take_off(self, k: int) -> None:
         """Arm in GUIDED and take off, judged by what the vehicle does: a refused takeoff of a vehicle
@@ -210,7 +210,7 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         loop = asyncio.get_running_loop()
-        end = loop.time() + o.prepare_timeout_s
+        end = loop.time() + v.wall_s(o.prepare_timeout_s)
         for attempt in range(1, 4):
             await self._arm_in_guided(k)
             try:
@@ -233,10 +233,10 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         loop = asyncio.get_running_loop()
-        end = loop.time() + o.prepare_timeout_s
+        end = loop.time() + v.wall_s(o.prepare_timeout_s)
         if v.heartbeat is None or int(v.heartbeat.system_status) in _BOOTING:
             await v.wait_message(lambda m: m.get_type() == "HEARTBEAT" and int(m.system_status) not in _BOOTING,
-                                 timeout=o.prepare_timeout_s)
+                                 timeout=v.wall_s(o.prepare_timeout_s))
         while True:
             await v.set_mode("GUIDED")
             await v.arm_when_ready(timeout=max(1.0, end - loop.time()))

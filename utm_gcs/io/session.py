@@ -396,6 +396,12 @@ class VehicleSession:
                 exc.args = (f"{exc.args[0]} ({'; '.join(texts[-3:])})",)
             raise
 
+    def wall_s(self, vehicle_s: float) -> float:
+        """Ground-station seconds for ``vehicle_s`` seconds of this vehicle's clock, at the rate the router
+        measures the vehicles' clocks run (``time_boot_ms``; 1 until measured, and never below 1): a
+        timeout stated in vehicle time, as ArduPilot's own are, for SITL at --speedup 5 as for a real vehicle."""
+        return vehicle_s / self.router.monitor.time_scale
+
     # -- parameters -----------------------------------------------------------------------------
     async def param_get(self, name: str, *, timeout: float | None = 10.0) -> float:
         """Read a parameter, named as the vehicle names it (asked again every 0.5 s until ``timeout``).
