@@ -14,6 +14,7 @@ from pymavlink import mavutil
 
 from mission.scenario import load_scenario
 from utm_gcs.cli import Environment, ExitStatus, main
+from utm_gcs.fly import read_vehicle
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.session import MavRouter
 from utm_gcs.protocol import ParamUnknown
@@ -100,7 +101,8 @@ def test_a_vehicle_too_slow_for_the_grid_is_refused_in_its_own_naming(tmp_path: 
 def test_a_2026_vehicle_is_read_once_in_its_naming_and_set_by_either_name(tmp_path: Path) -> None:
     """Item 6: on a 2026-named vehicle the first read asks both namings; each classic name is answered
     PARAM_ERROR and never asked again (the naming is known from then on); `WPNAV_ACCEL=500` is set as
-    WP_ACC 5 m/s²; an unknown name fails at once with the name, not after a timeout."""
+    WP_ACC 5 m/s² (and WP_ACC=4 on a classic vehicle as WPNAV_ACCEL 400); an unknown name fails at once
+    with the name, not after a timeout."""
     tlog = tmp_path / "session.tlog"
 
     async def run() -> None:
@@ -110,15 +112,22 @@ def test_a_2026_vehicle_is_read_once_in_its_naming_and_set_by_either_name(tmp_pa
             first = await v.vehicle_params()
             assert first.naming == "2026" == v.naming and first.limits.accel_m_s2 == 2.5
             assert await v.param_set_translated("WPNAV_ACCEL", 500.0) == ("WP_ACC", 5.0, 5.0)
-            assert await v.param_set_translated("WP_JERK", 4.0) == ("WP_JERK", 4.0, 4.0)
-            again = await v.vehicle_params()
+            again = await read_vehicle(v, (("WP_JERK", 4.0),))  # demo --param's path: set, then read once
             assert (again.limits.accel_m_s2, again.limits.jerk_m_s3) == (5.0, 4.0)
             assert sim.sim.vehicle(1).params["WPNAV_ACCEL"] == 500.0  # stored in cm/s² inside
             assert "WP_ACC 5 m/s²" in again.describe()
             with pytest.raises(ParamUnknown, match="system 1: .*no parameter WPNAV_SPEED"):
                 await v.param_get("WPNAV_SPEED", timeout=None)  # no deadline: only PARAM_ERROR can end it
 
+    async def classic() -> None:  # and the other way: WP_ACC=4 (m/s²) is WPNAV_ACCEL 400 (cm/s²)
+        async with _sim("classic") as sim, MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \
+                MavRouter(conn) as router, router.session(1) as v:
+            got = await read_vehicle(v, (("WP_ACC", 4.0),))
+            assert got.naming == "classic" and got.limits.accel_m_s2 == 4.0 and got.describe().endswith("400 cm/s²")
+            assert sim.sim.vehicle(1).params["WPNAV_ACCEL"] == 400.0
+
     asyncio.run(run())
+    asyncio.run(classic())
     msgs = _sent(tlog)
     sets = [i for i, m in enumerate(msgs) if m.get_type() == "PARAM_SET"]
     assert {(msgs[i].param_id, msgs[i].param_value) for i in sets} == {("WP_ACC", 5.0), ("WP_JERK", 4.0)}

@@ -225,7 +225,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                         "fleet; repeatable, one link per vehicle or one link carrying several")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set this vehicle parameter on every vehicle before flying (e.g. WPNAV_ACCEL=500 for "
-                        "the 5 s steps of fig2); repeatable")
+                        "the 5 s steps of fig2), named in either ArduPilot naming: WPNAV_ACCEL=500 and "
+                        "WP_ACC=5 (2026 firmware, SI units) are the same, translated for each vehicle; "
+                        "repeatable")
     _signing_arg(p)
     p.add_argument("--operators", type=int, default=3, help="number of operator clients (default 3)")
     p.add_argument("--planner", choices=("exact", "greedy"), default="exact")

@@ -45,7 +45,7 @@ from mission.timecritical import ControllerParams, neighbour_matrix
 from utm_gcs.ansp.errors import AnspError
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
-from utm_gcs.fly import check_near_grid, flight_for, operation_entry, plans_document, scenario_ref
+from utm_gcs.fly import check_near_grid, flight_for, operation_entry, plans_document, read_vehicle, scenario_ref
 from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.executor import EventKind, ExecutorEvent, FleetExecutor, Flight, FlightOptions
@@ -57,7 +57,6 @@ from utm_gcs.live import FleetProgress, FleetView, event_line
 from mission.trajectory import Trajectory
 from utm_gcs.protocol.errors import ProtocolError
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
-from utm_gcs.protocol.vehicle_params import VehicleParams
 
 __all__ = ["DemoOptions", "SimFleet", "run_demo"]
 
@@ -347,7 +346,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                     await check_near_grid(s, g)
                 if not o.connect:
                     _say_speedup(view, o, stats, routers)
-                read = await asyncio.gather(*(_vehicle(s, o.params) for s in sessions), return_exceptions=True)
+                read = await asyncio.gather(*(read_vehicle(s, o.params) for s in sessions), return_exceptions=True)
                 for d, s, got in zip(planned, sessions, read):
                     d.system_id = s.system_id
                     if isinstance(got, BaseException):
@@ -465,16 +464,6 @@ async def _sessions(routers: Sequence[MavRouter], count: int, stack: contextlib.
     for r, s in heard[:count]:
         sessions.append(await stack.enter_async_context(r.session(s, heartbeat_timeout_s=15.0)))
     return sessions
-
-
-async def _vehicle(session: VehicleSession, params: Sequence[tuple[str, float]]) -> VehicleParams:
-    """Set ``--param`` values (named in either ArduPilot naming, translated for this vehicle), then
-    read its limits once."""
-    for name, value in params:
-        own, want, got = await session.param_set_translated(name, value)
-        if abs(got - want) > 1e-4 * max(1.0, abs(want)):
-            raise IoError(f"vehicle {session.system_id} kept {own} at {got:g} (asked for {want:g})")
-    return await session.vehicle_params()
 
 
 def _write_mission(folder: Path, d: DemoOp, traj: Trajectory, red: np.ndarray, alt_m: float, nav: WaypointNav) -> None:

@@ -37,7 +37,7 @@ from utm_gcs.live import FleetProgress, FleetView, event_line
 from utm_gcs.protocol.vehicle_params import VehicleParams
 
 __all__ = ["check_near_grid", "flight_for", "fly_plans", "operation_entry", "plans_document", "read_plans",
-           "scenario_ref"]
+           "read_vehicle", "scenario_ref"]
 
 
 def scenario_ref(arg: str, sc: Scenario) -> str:
@@ -98,6 +98,24 @@ async def check_near_grid(session: VehicleSession, grid: Grid, *, margin_m: floa
         return
 
 
+async def read_vehicle(session: VehicleSession, params: Sequence[tuple[str, float]] = ()) -> VehicleParams:
+    """Set ``params`` (``demo --param``: each named in either ArduPilot naming, translated for this vehicle),
+    then read the vehicle's limits, once.
+
+    Raises
+    ------
+    IoError
+        The vehicle kept another value than the one asked for (or did not answer).
+    ParamError
+        It has no such parameter, or refused the value.
+    """
+    for name, value in params:
+        own, want, got = await session.param_set_translated(name, value)
+        if abs(got - want) > 1e-4 * max(1.0, abs(want)):
+            raise IoError(f"vehicle {session.system_id} kept {own} at {got:g} (asked for {want:g})")
+    return await session.vehicle_params()
+
+
 def flight_for(sc: Scenario, red: np.ndarray, op_id: str, cells: np.ndarray, session: VehicleSession,
                vehicle: VehicleParams) -> Flight:
     """Operation ``op_id`` on this vehicle, within its own limits: the scenario's grid must suit its speed
@@ -150,7 +168,7 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
         ):
             for s in sessions:
                 await check_near_grid(s, grid)
-            vehicles = [await s.vehicle_params() for s in sessions]
+            vehicles = [await read_vehicle(s) for s in sessions]
             flights = [flight_for(sc, red, op["id"], np.asarray(op["cells"], dtype=np.int64), s, vp)
                        for op, s, vp in zip(ops, sessions, vehicles)]
             params = ControllerParams.for_vehicles([vp.limits for vp in vehicles])
