@@ -14,12 +14,13 @@ speed-up 8 gets 8 heartbeats per wall second and its FS_GCS_TIMEOUT (5 s) is not
 :class:`VehicleSession` is the async face of one vehicle. It keeps the latest HEARTBEAT,
 GLOBAL_POSITION_INT, HOME_POSITION and STATUSTEXTs, and runs the sans-I/O protocol machines
 (commands with ack, mission transfers, parameter reads and writes) with ``loop.time()`` as their
-clock: the session feeds them every message and wakes the awaiting coroutine, which calls ``handle_timeout`` at their
-deadlines. Every await takes ``timeout=`` and raises :class:`~utm_gcs.io.connection.IoTimeout`;
-telemetry iterators raise :class:`VehicleLost` when the vehicle falls silent or the link closes,
-instead of hanging. Errors of the vehicle (a refused arm, a rejected mission) are the typed
-protocol errors (:class:`~utm_gcs.protocol.CommandError`, :class:`~utm_gcs.protocol.MissionError`)
-with the vehicle's own explanation (its last ``PreArm:``/``Mode change`` STATUSTEXT) appended.
+clock: the session feeds them every message and wakes the awaiting coroutine, which calls
+``handle_timeout`` at their deadlines. Every await takes ``timeout=`` and raises
+:class:`~utm_gcs.io.connection.IoTimeout`; telemetry iterators raise :class:`VehicleLost` when
+the vehicle falls silent or the link closes, instead of hanging. Errors of the vehicle (a refused
+arm, a rejected mission) are the typed protocol errors (:class:`~utm_gcs.protocol.CommandError`,
+:class:`~utm_gcs.protocol.MissionError`) with the vehicle's own explanation (its last
+``PreArm:``/``Mode change`` STATUSTEXT) appended.
 """
 
 from __future__ import annotations
