@@ -9,13 +9,18 @@ import io
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
 from mission.scenario import load_scenario
+from mission.timecritical import ControllerParams
+from mission.trajectory import DesignLimits, build_trajectory
+from mission.vehicle import VehicleLimits
 from utm_gcs.cli import Environment, ExitStatus, main
 from utm_gcs.fly import read_vehicle
 from utm_gcs.io.connection import MavlinkConnection
+from utm_gcs.io.executor import FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter
 from utm_gcs.protocol import ParamUnknown
 from vehicle_sim import SimConfig, SimRunner, VehicleConfig
@@ -136,3 +141,29 @@ def test_a_2026_vehicle_is_read_once_in_its_naming_and_set_by_either_name(tmp_pa
         errors = [i for i, m in enumerate(before) if m.get_type() == "PARAM_ERROR" and m.param_id == name]
         asks = [i for i, m in enumerate(before) if m.get_type() == "PARAM_REQUEST_READ" and m.param_id == name]
         assert errors and asks and max(asks) < errors[0], (name, asks, errors)
+
+
+def test_preparation_timeouts_are_in_vehicle_time() -> None:
+    """Item 3: a 20 s preparation timeout is 20 s of the vehicle's clock, not of the ground station's.
+    The start cell is about 560 m from home; at 20× a wall-clock 20 s (400 vehicle seconds) would have
+    let the vehicle get there, 20 vehicle seconds (at most 200 m at 10 m/s) do not. The vehicle is
+    landed; its clock says how long the ground station waited for it."""
+    cells = np.array([[0, 5, 5], [1, 6, 5], [2, 7, 5]])
+    traj = build_trajectory(cells, GRID, np.zeros(GRID.shape, bool), limits=DesignLimits.from_vehicle(VehicleLimits()))
+
+    async def run() -> tuple[Any, float, float]:
+        async with _sim(home=(ORIGIN[0] - 500 / 111_132.0, ORIGIN[1], 10.0)) as sim, \
+                MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, \
+                MavRouter(conn) as router, router.session(1) as v:
+            ex = FleetExecutor(GRID, [Flight("far", cells, traj, v)], ControllerParams(), [[False]],
+                               FlightOptions(alt_m=10.0, prepare_timeout_s=20.0))
+            await ex.run()
+            assert v.position is not None
+            north = GRID.geodetic_to_enu([v.position.lat_deg, v.position.lon_deg, 0.0])[1]
+            return ex.reports[0], float(north), v.router.monitor.time_scale
+
+    report, north_m, scale = asyncio.run(run())
+    assert report.status == "aborted", report
+    assert "did not reach its start cell" in report.reason and "after 20 s of vehicle time" in report.reason, report
+    assert north_m < 55.0 - 300.0, north_m  # stopped short, more than 300 m south of the start cell's centre
+    assert scale > 2.0  # the router measured the vehicle's clock running fast, and the timeout followed it
