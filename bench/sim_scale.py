@@ -91,7 +91,7 @@ def measure(n: int, sim_seconds: float) -> dict[str, float]:
             second += 1
             flying.append(_flying(sim))
             _targets(sim, gcs, second)
-        sim.advance_to(sim.time_s + sim.config.dt_s)  # one step, then flush: what SimRunner does
+        sim.advance_to(sim.time_s + sim.config.physics_dt_s)  # one step, then flush: what SimRunner does
         for _, data in sim.pop_datagrams():
             out.sendto(data, addr)
             frames += 1
@@ -120,7 +120,7 @@ def main() -> None:
     rows = [measure(int(n), args.sim_seconds) for n in args.sizes.split(",")]
     ok = [r["vehicles"] for r in rows if r["speedup_wall"] >= 10.0]
     ok_cpu = [r["vehicles"] for r in rows if r["speedup_cpu"] >= 10.0]
-    print(json.dumps({"telemetry_hz_per_vehicle": 10, "dt_s": 0.05, "cpus": os.cpu_count(), "results": rows,
+    print(json.dumps({"telemetry_hz_per_vehicle": 10, "physics_dt_s": 0.05, "cpus": os.cpu_count(), "results": rows,
                       "largest_fleet_at_10x_wall": max(ok) if ok else 0,
                       "largest_fleet_at_10x_cpu": max(ok_cpu) if ok_cpu else 0}, indent=1))
 

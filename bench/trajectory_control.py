@@ -53,8 +53,8 @@ def main() -> None:
         state = ctl.initial_state()
         t_mid = float(np.median(bundle.start_s)) + 20.0
         y = bundle.position(np.clip(np.full(len(bundle), t_mid), bundle.start_s, bundle.end_s))
-        state, _ = ctl.step(state, t_s=t_mid, dt_s=0.5, positions_m=y)  # activate
-        return _per_call(lambda: ctl.step(state, t_s=t_mid + 0.5, dt_s=0.5, positions_m=y), 200)
+        state, _ = ctl.step(state, t_s=t_mid, control_dt_s=0.5, positions_m=y)  # activate
+        return _per_call(lambda: ctl.step(state, t_s=t_mid + 0.5, control_dt_s=0.5, positions_m=y), 200)
 
     step_100 = controller_step(setup.bundle, setup.adjacency)
     big = TrajectoryBundle(list(setup.bundle.trajectories) * 10)
@@ -64,7 +64,7 @@ def main() -> None:
     fs = FleetState.at_rest(setup.bundle.position(setup.bundle.start_s))
     zeros = np.zeros(2)
     fleet_step = _per_call(lambda: fleet.step(fs, ref_position_m=fs.position_m, ref_velocity_m_s=zeros,
-                                              ref_accel_m_s2=zeros, dt_s=0.5), 200)
+                                              ref_accel_m_s2=zeros, physics_dt_s=0.5), 200)
     figures = {
         "fig2_plans": len(setup.plans),
         "trajectory_build_ms_per_plan": 1e3 * build_s / len(setup.plans),

@@ -151,7 +151,7 @@ class KinematicFleet:
     >>> fleet = KinematicFleet(FleetParams(noise_var=0.0), np.random.default_rng(0))
     >>> s = FleetState.at_rest([[1.0, 2.0]])
     >>> s = fleet.step(s, ref_position_m=[[1.0, 2.0]], ref_velocity_m_s=[0.0, 0.0],
-    ...                ref_accel_m_s2=[0.0, 0.0], dt_s=0.1)
+    ...                ref_accel_m_s2=[0.0, 0.0], physics_dt_s=0.1)
     >>> s.position_m.tolist(), s.velocity_m_s.tolist()
     ([[1.0, 2.0]], [[0.0, 0.0]])
     """
@@ -171,18 +171,18 @@ class KinematicFleet:
         ref_position_m: ArrayLike,
         ref_velocity_m_s: ArrayLike,
         ref_accel_m_s2: ArrayLike,
-        dt_s: float,
+        physics_dt_s: float,
         wind_m_s: ArrayLike = (0.0, 0.0),
         held: ArrayLike | None = None,
     ) -> FleetState:
-        """Advance all vehicles by ``dt_s``.
+        """Advance all vehicles by ``physics_dt_s``.
 
         Parameters
         ----------
         state : FleetState
         ref_position_m, ref_velocity_m_s, ref_accel_m_s2 : (n, 2) or (2,) float array-like
             Setpoints of the autopilot tracker.
-        dt_s : float
+        physics_dt_s : float
         wind_m_s : (n, 2) or (2,) float array-like
             Wind velocity at each vehicle.
         held : (n,) bool array-like, optional
@@ -193,8 +193,8 @@ class KinematicFleet:
         FleetState
         """
         n = state.position_m.shape[0]
-        if not (np.isfinite(dt_s) and dt_s > 0):
-            raise ControlError(f"dt_s must be positive and finite, got {dt_s!r}")
+        if not (np.isfinite(physics_dt_s) and physics_dt_s > 0):
+            raise ControlError(f"physics_dt_s must be positive and finite, got {physics_dt_s!r}")
         r = _vec2("ref_position_m", ref_position_m, n)
         rd = _vec2("ref_velocity_m_s", ref_velocity_m_s, n)
         rdd = _vec2("ref_accel_m_s2", ref_accel_m_s2, n)
@@ -206,7 +206,7 @@ class KinematicFleet:
         y, v, integral = state.position_m, state.velocity_m_s, state.integral_m_s
         omega = self.rng.normal(0.0, np.sqrt(p.noise_var), size=(n, 2)) if p.noise_var > 0 else np.zeros((n, 2))
         disturbance = omega + p.drag_per_s * wind
-        h = dt_s / p.substeps
+        h = physics_dt_s / p.substeps
         free = ~hold[:, None]
         for k in range(p.substeps):
             tau = k * h

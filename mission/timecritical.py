@@ -510,8 +510,8 @@ class TimeCriticalController:
     ...                         limits=DesignLimits(speed_m_s=5.0, accel_m_s2=1.0))
     >>> ctl = TimeCriticalController(TrajectoryBundle([traj]), [[False]], ControllerParams())
     >>> state = ctl.initial_state()
-    >>> state, cmd = ctl.step(state, t_s=0.0, dt_s=0.5, positions_m=traj.position([0.0]))
-    >>> state, cmd = ctl.step(state, t_s=0.5, dt_s=0.5, positions_m=traj.position([0.5]))
+    >>> state, cmd = ctl.step(state, t_s=0.0, control_dt_s=0.5, positions_m=traj.position([0.0]))
+    >>> state, cmd = ctl.step(state, t_s=0.5, control_dt_s=0.5, positions_m=traj.position([0.5]))
     >>> float(cmd.zeta_s[0]), float(cmd.rate[0]), float(cmd.zeta_accel[0]), float(state.zeta_s[0])
     (0.5, 1.0, 0.0, 1.0)
     >>> bool(np.isclose(cmd.speed_m_s[0], np.linalg.norm(traj.velocity([0.5])[0])))
@@ -555,10 +555,10 @@ class TimeCriticalController:
         return ControllerState(self.trajectories.start_s.copy(), np.ones(n), status)
 
     def step(
-        self, state: ControllerState, *, t_s: float, dt_s: float, positions_m: ArrayLike,
+        self, state: ControllerState, *, t_s: float, control_dt_s: float, positions_m: ArrayLike,
         remote_zeta_s: ArrayLike | None = None,
     ) -> tuple[ControllerState, Command]:
-        """Advance every operation by ``dt_s`` from the measurements at plan time ``t_s``.
+        """Advance every operation by ``control_dt_s`` from the measurements at plan time ``t_s``.
 
         Parameters
         ----------
@@ -566,7 +566,7 @@ class TimeCriticalController:
             The state valid at ``t_s``.
         t_s : float
             Plan-clock time of the measurement.
-        dt_s : float
+        control_dt_s : float
             Integration step, seconds (> 0).
         positions_m : (n_ops, 2) float array-like
             Measured vehicle positions, local ENU metres; rows of operations that are not
@@ -578,14 +578,14 @@ class TimeCriticalController:
         Returns
         -------
         (ControllerState, Command)
-            The state valid at ``t_s + dt_s``, and the setpoints for now: ``p(ζ(t))``,
-            ``p'(ζ) ζ̇`` and ``p''(ζ) ζ̇² + p'(ζ) ζ̈`` (a zero-order hold over the next ``dt_s``).
+            The state valid at ``t_s + control_dt_s``, and the setpoints for now: ``p(ζ(t))``,
+            ``p'(ζ) ζ̇`` and ``p''(ζ) ζ̇² + p'(ζ) ζ̈`` (a zero-order hold over the next ``control_dt_s``).
             Sending the next state's point instead would lead the vehicle, and through ᾱ the
             lead feeds back into ζ (a positive loop), so the setpoint is deliberately the present one.
         """
         n = self.n_ops
-        if not (np.isfinite(t_s) and np.isfinite(dt_s) and dt_s > 0):
-            raise ControlError(f"t_s must be finite and dt_s positive, got {t_s!r}, {dt_s!r}")
+        if not (np.isfinite(t_s) and np.isfinite(control_dt_s) and control_dt_s > 0):
+            raise ControlError(f"t_s must be finite and control_dt_s positive, got {t_s!r}, {control_dt_s!r}")
         y = np.asarray(positions_m, dtype=np.float64)
         if y.shape != (n, 2):
             raise ControlError(f"positions_m must have shape ({n}, 2), got {y.shape}")
@@ -621,15 +621,15 @@ class TimeCriticalController:
         err = pos - np.where(active[:, None], y, 0.0)
         u = _law_terms(zeta, rate, float(t_s), dp, err, self._links, active, prm, present=active | present).total
         u = np.clip(u, -prm.zeta_accel_max, prm.zeta_accel_max)
-        new_rate = np.clip(rate + u * dt_s, prm.rate_min, prm.rate_cap(dp, ddp))
-        u = np.where(active, (new_rate - rate) / dt_s, 0.0)
+        new_rate = np.clip(rate + u * control_dt_s, prm.rate_min, prm.rate_cap(dp, ddp))
+        u = np.where(active, (new_rate - rate) / control_dt_s, 0.0)
         rate_now = np.where(active, rate, 0.0)
         command = Command(
             float(t_s), zeta.copy(), rate_now, u, pos, dp * rate_now[:, None],
             ddp * rate_now[:, None] ** 2 + dp * u[:, None], status.copy(), aborts,
         )
         rate = np.where(active, new_rate, rate)
-        zeta = np.where(active, zeta + rate * dt_s, zeta)
+        zeta = np.where(active, zeta + rate * control_dt_s, zeta)
         done = active & (zeta >= self.trajectories.end_s)
         zeta[done] = self.trajectories.end_s[done]
         status[done] = OpStatus.DONE

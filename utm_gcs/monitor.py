@@ -373,7 +373,7 @@ class FleetMonitor:
     def _step(self, t: float, dt: float, now_s: float, time_scale: float) -> None:
         n = len(self.flights)
         o = self.options
-        self._state, cmd = self.controller.step(self._state, t_s=t, dt_s=dt, positions_m=self._enu)
+        self._state, cmd = self.controller.step(self._state, t_s=t, control_dt_s=dt, positions_m=self._enu)
         for a in cmd.aborts:
             k = a.op
             self._finished[k] = True  # the abort action below takes the vehicle out of AUTO too

@@ -265,7 +265,7 @@ class SimRunner:
         elif self._held_since is not None:
             self.paced_s += wall - self._held_since
             self._held_since = None
-        self.sim.advance_to(target, max_steps=max(1, int(_MAX_LAG_S / self.sim.config.dt_s)))
+        self.sim.advance_to(target, max_steps=max(1, int(_MAX_LAG_S / self.sim.config.physics_dt_s)))
         self.lag_s = max(0.0, target - self.sim.time_s)
         if self.lag_s > _MAX_LAG_S:
             # behind (a stall of this process or the machine): slip the clock rather than burst
@@ -290,13 +290,13 @@ class SimRunner:
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
-        dt_wall = self.sim.config.dt_s / self.speedup
+        dt_wall = self.sim.config.physics_dt_s / self.speedup
         self._alive_wall_s, self._alive_sim_s = loop.time(), self.sim.time_s
         while True:
             self._catch_up()
             self._keep_alive(loop.time())
             self._flush()
-            next_sim = self.sim.time_s + self.sim.config.dt_s
+            next_sim = self.sim.time_s + self.sim.config.physics_dt_s
             delay = self._t0 + next_sim / self.speedup - loop.time()
             if self._held_since is not None:
                 delay = dt_wall  # held: the ground station's next message wakes us, or we look again

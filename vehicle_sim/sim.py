@@ -2,7 +2,7 @@
 
 :class:`Simulation` owns the :class:`~vehicle_sim.dynamics.Fleet` arrays and one
 :class:`~vehicle_sim.autopilot.Vehicle` per system id. ``advance_to(t_s)`` steps physics,
-autopilots and telemetry in fixed steps of ``dt_s`` simulated seconds; ``deliver`` hands decoded
+autopilots and telemetry in fixed steps of ``physics_dt_s`` simulated seconds; ``deliver`` hands decoded
 messages to the vehicles at the current simulated time; ``pop_datagrams`` returns each vehicle's
 packed output, several MAVLink frames per datagram as ArduPilot does over UDP.
 """
@@ -45,7 +45,7 @@ class SimConfig:
     wind_from_deg: float = 0.0
     gust_m_s: float = 0.0
     noise_m_s2: float = 0.0
-    dt_s: float = 0.05
+    physics_dt_s: float = 0.05
     spacing_m: float = 5.0
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
 
@@ -55,8 +55,8 @@ class SimConfig:
         lat, lon, _ = self.home
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             raise ValueError(f"home must be a valid latitude/longitude, got {self.home}")
-        if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
-            raise ValueError(f"dt_s must be positive, got {self.dt_s}")
+        if not (self.physics_dt_s > 0 and math.isfinite(self.physics_dt_s)):
+            raise ValueError(f"physics_dt_s must be positive, got {self.physics_dt_s}")
         for name in ("wind_m_s", "gust_m_s", "noise_m_s2"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -104,7 +104,7 @@ class Simulation:
 
     def advance_to(self, t_s: float, *, max_steps: int | None = None) -> int:
         """Step until simulated time reaches ``t_s``; returns the number of steps taken."""
-        dt = self.config.dt_s
+        dt = self.config.physics_dt_s
         taken = 0
         while self.time_s + dt <= t_s + 1e-9 and (max_steps is None or taken < max_steps):
             self.fleet.step(dt)

@@ -18,7 +18,7 @@ def fleet(seed=0, **kw) -> KinematicFleet:
 def hover(f: KinematicFleet, state: FleetState, steps: int, dt: float = 0.1, **kw) -> FleetState:
     for _ in range(steps):
         state = f.step(state, ref_position_m=np.zeros(2), ref_velocity_m_s=np.zeros(2),
-                       ref_accel_m_s2=np.zeros(2), dt_s=dt, **kw)
+                       ref_accel_m_s2=np.zeros(2), physics_dt_s=dt, **kw)
     return state
 
 
@@ -26,7 +26,7 @@ def test_noise_has_the_papers_variance_per_channel():
     # One inner step from rest on the setpoint: Δv = ω·dt, so Var(Δv / dt) = noise_var = 0.1 per channel.
     f = fleet(seed=3, noise_var=0.1, substeps=1)
     s = f.step(FleetState.at_rest(np.zeros((20000, 2))), ref_position_m=np.zeros(2), ref_velocity_m_s=np.zeros(2),
-               ref_accel_m_s2=np.zeros(2), dt_s=0.5)
+               ref_accel_m_s2=np.zeros(2), physics_dt_s=0.5)
     w = s.velocity_m_s / 0.5
     assert_allclose(w.var(axis=0), [0.1, 0.1], rtol=0.05)
     assert abs(np.corrcoef(w.T)[0, 1]) < 0.03  # independent channels
@@ -57,7 +57,7 @@ def test_speed_and_acceleration_limits():
     far = np.array([[1000.0, 0.0]])
     v_prev = 0.0
     for _ in range(100):
-        s = f.step(s, ref_position_m=far, ref_velocity_m_s=np.zeros(2), ref_accel_m_s2=np.zeros(2), dt_s=0.1)
+        s = f.step(s, ref_position_m=far, ref_velocity_m_s=np.zeros(2), ref_accel_m_s2=np.zeros(2), physics_dt_s=0.1)
         speed = np.linalg.norm(s.velocity_m_s)
         assert speed <= 3.0 + 1e-12
         assert speed - v_prev <= 1.0 * 0.1 + 1e-12
@@ -69,7 +69,7 @@ def test_a_held_vehicle_does_not_move():
     f = fleet(noise_var=0.1)
     s = FleetState(np.array([[0.0, 0.0], [1.0, 1.0]]), np.array([[2.0, 0.0], [2.0, 0.0]]))
     s2 = f.step(s, ref_position_m=[[5.0, 0.0], [5.0, 1.0]], ref_velocity_m_s=[2.0, 0.0], ref_accel_m_s2=[0.0, 0.0],
-                dt_s=0.5, held=[True, False])
+                physics_dt_s=0.5, held=[True, False])
     assert_allclose(s2.position_m[0], [0.0, 0.0])
     assert_allclose(s2.velocity_m_s[0], [0.0, 0.0])
     assert s2.position_m[1, 0] > 1.0
@@ -80,7 +80,7 @@ def test_tracks_a_moving_setpoint_with_feedforward_exactly_without_noise():
     s = FleetState(np.array([[0.0, 0.0]]), np.array([[2.0, 0.0]]))
     for k in range(1, 50):
         s = f.step(s, ref_position_m=[[2.0 * 0.1 * (k - 1), 0.0]], ref_velocity_m_s=[2.0, 0.0],
-                   ref_accel_m_s2=[0.0, 0.0], dt_s=0.1)
+                   ref_accel_m_s2=[0.0, 0.0], physics_dt_s=0.1)
     assert_allclose(s.position_m, [[2.0 * 0.1 * 49, 0.0]], atol=1e-9)
 
 
@@ -93,7 +93,7 @@ def test_inner_loops_carry_the_target_forward():
         s = FleetState.at_rest([[0.0, 0.0]])
         for k in range(6):
             s = f.step(s, ref_position_m=[[0.5 * k * k, 0.0]], ref_velocity_m_s=[float(k), 0.0],
-                       ref_accel_m_s2=[1.0, 0.0], dt_s=1.0)
+                       ref_accel_m_s2=[1.0, 0.0], physics_dt_s=1.0)
         errors.append(abs(s.velocity_m_s[0, 0] - 6.0))
     assert errors[0] == pytest.approx(2.0) and errors[1] < 0.1
 
@@ -119,4 +119,4 @@ def test_limits_from_the_vehicle_and_validation():
         KinematicFleet(FleetParams(), 42)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"ref_position_m must be finite with shape \(1, 2\)"):
         fleet().step(FleetState.at_rest([[0.0, 0.0]]), ref_position_m=[[0.0, 0.0, 0.0]], ref_velocity_m_s=[0, 0],
-                     ref_accel_m_s2=[0, 0], dt_s=0.1)
+                     ref_accel_m_s2=[0, 0], physics_dt_s=0.1)

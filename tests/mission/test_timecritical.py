@@ -126,7 +126,7 @@ def test_controller_aborts_exactly_past_theta():
     for zeta, expect in ((t - 5.0, False), (np.nextafter(t - 5.0, 0), True), (t + 5.0, False), (t + 5.000001, True)):
         state = active_state(ctl, [zeta])
         y = ctl.trajectories.position([zeta])
-        new, cmd = ctl.step(state, t_s=t, dt_s=0.5, positions_m=y)
+        new, cmd = ctl.step(state, t_s=t, control_dt_s=0.5, positions_m=y)
         assert bool(new.status[0] == OpStatus.ABORTED) is expect
         assert len(cmd.aborts) == int(expect)
         if expect:
@@ -145,7 +145,7 @@ def test_fixed_point_on_schedule_gives_no_correction():
         t = k * dt
         state_zeta = np.where(state.status == OpStatus.ACTIVE, state.zeta_s, t)
         y = ctl.trajectories.position(state_zeta)  # every vehicle exactly on its desired point
-        state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=y)
+        state, cmd = ctl.step(state, t_s=t, control_dt_s=dt, positions_m=y)
         active = cmd.status == OpStatus.ACTIVE
         assert_allclose(cmd.zeta_accel, 0.0, atol=1e-12)
         assert_allclose(cmd.rate[active], 1.0)
@@ -159,13 +159,13 @@ def test_life_cycle_pending_active_done():
     ctl = controller(ControllerParams(), PLANS[2:3])  # starts at step 1 = 10 s, ends at 60 s
     state = ctl.initial_state()
     assert state.status[0] == OpStatus.PENDING and state.zeta_s[0] == 10.0
-    state, cmd = ctl.step(state, t_s=5.0, dt_s=1.0, positions_m=[[np.nan, np.nan]])
+    state, cmd = ctl.step(state, t_s=5.0, control_dt_s=1.0, positions_m=[[np.nan, np.nan]])
     assert cmd.status[0] == OpStatus.PENDING
     assert_allclose(cmd.position_m, [[5.0, 25.0]])  # the start point, to hover at
-    state, cmd = ctl.step(state, t_s=10.0, dt_s=1.0, positions_m=[[5.0, 25.0]])
+    state, cmd = ctl.step(state, t_s=10.0, control_dt_s=1.0, positions_m=[[5.0, 25.0]])
     assert cmd.status[0] == OpStatus.ACTIVE and cmd.zeta_s[0] == 10.0 and state.zeta_s[0] == pytest.approx(11.0)
     with pytest.raises(ControlError, match="operation 0 is active"):
-        ctl.step(state, t_s=11.0, dt_s=1.0, positions_m=[[np.nan, 0.0]])
+        ctl.step(state, t_s=11.0, control_dt_s=1.0, positions_m=[[np.nan, 0.0]])
 
 
 def run_with_hold(params: ControllerParams, hold=(12.0, 20.0), dt=0.25, t_end=40.0):
@@ -178,7 +178,7 @@ def run_with_hold(params: ControllerParams, hold=(12.0, 20.0), dt=0.25, t_end=40
     lag = []
     for k in range(int(t_end / dt)):
         t = k * dt
-        state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=y)
+        state, cmd = ctl.step(state, t_s=t, control_dt_s=dt, positions_m=y)
         lag.append(np.where(cmd.status == OpStatus.ACTIVE, t - cmd.zeta_s, np.nan))
         frozen = y[0].copy()
         y = ctl.trajectories.position(state.zeta_s)  # where a perfect tracker is at t + dt
@@ -211,7 +211,8 @@ def test_rate_stays_within_its_bounds():
     ctl = controller(ControllerParams(c=5.0, rate_max=1.1, theta_s=100.0), PLANS[:1])
     state = active_state(ctl, [5.0])  # 15 s late at t = 20
     for k in range(20):
-        state, cmd = ctl.step(state, t_s=20.0 + k * 0.5, dt_s=0.5, positions_m=ctl.trajectories.position(state.zeta_s))
+        state, cmd = ctl.step(state, t_s=20.0 + k * 0.5, control_dt_s=0.5,
+                              positions_m=ctl.trajectories.position(state.zeta_s))
         assert 0.0 <= cmd.rate[0] <= 1.1 + 1e-12
     assert cmd.rate[0] == pytest.approx(1.1)
 
@@ -241,7 +242,7 @@ def test_each_operation_is_capped_by_its_own_vehicle():
 def test_controller_validation():
     ctl = controller(ControllerParams(), PLANS[:2])
     with pytest.raises(ControlError, match=r"positions_m must have shape \(2, 2\)"):
-        ctl.step(ctl.initial_state(), t_s=0.0, dt_s=0.5, positions_m=[[0.0, 0.0]])
+        ctl.step(ctl.initial_state(), t_s=0.0, control_dt_s=0.5, positions_m=[[0.0, 0.0]])
     with pytest.raises(ControlError, match="symmetric"):
         TimeCriticalController(ctl.trajectories, [[False, True], [False, False]], ControllerParams())
     with pytest.raises(ControlError, match="rate_max"):
@@ -304,9 +305,9 @@ def test_two_ground_stations_exchanging_zeta_equal_one_controller():
     for k in range(int(45 / dt)):
         t = k * dt
         ra, rb = report(sb), report(sa)  # what each station hears from the other
-        s1, c1 = one.step(s1, t_s=t, dt_s=dt, positions_m=y)
-        sa, ca = a.step(sa, t_s=t, dt_s=dt, positions_m=np.where([[1], [1], [0]], y, np.nan), remote_zeta_s=ra)
-        sb, cb = b.step(sb, t_s=t, dt_s=dt, positions_m=np.where([[0], [0], [1]], y, np.nan), remote_zeta_s=rb)
+        s1, c1 = one.step(s1, t_s=t, control_dt_s=dt, positions_m=y)
+        sa, ca = a.step(sa, t_s=t, control_dt_s=dt, positions_m=np.where([[1], [1], [0]], y, np.nan), remote_zeta_s=ra)
+        sb, cb = b.step(sb, t_s=t, control_dt_s=dt, positions_m=np.where([[0], [0], [1]], y, np.nan), remote_zeta_s=rb)
         assert_allclose(ca.zeta_s[:2], c1.zeta_s[:2], atol=1e-12)
         assert_allclose(cb.zeta_s[2], c1.zeta_s[2], atol=1e-12)
         assert_allclose(ca.velocity_m_s[:2], c1.velocity_m_s[:2], atol=1e-12)
@@ -323,9 +324,9 @@ def test_a_silent_remote_neighbour_does_not_count():
     remote = TimeCriticalController(ctl.trajectories, ctl.adjacency, ctl.params, remote=[False, True])
     state = remote.initial_state()
     y = ctl.trajectories.position([0.0, 0.0])
-    _, cmd = remote.step(state, t_s=0.0, dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, -3.0])
+    _, cmd = remote.step(state, t_s=0.0, control_dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, -3.0])
     assert cmd.zeta_accel[0] == pytest.approx(-0.1 * (0.0 - (-3.0)))  # −a (ζ_0 − ζ_1) with ζ_1 = −3
-    _, cmd = remote.step(state, t_s=0.0, dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, np.nan])
+    _, cmd = remote.step(state, t_s=0.0, control_dt_s=0.5, positions_m=y, remote_zeta_s=[np.nan, np.nan])
     assert cmd.zeta_accel[0] == 0.0
 
 

@@ -56,7 +56,7 @@ def _fly(sim: Simulation, seconds: float) -> np.ndarray:
     rows = []
     end = sim.time_s + seconds
     while sim.time_s < end:
-        sim.advance_to(sim.time_s + sim.config.dt_s)
+        sim.advance_to(sim.time_s + sim.config.physics_dt_s)
         f = sim.fleet
         rows.append([sim.time_s, *f.pos[0], *f.vel[0], *f.acc[0, :2]])
     return np.array(rows)
@@ -99,7 +99,7 @@ def test_straight_legs_respect_speed_accel_and_stop_at_the_last_waypoint() -> No
     speed = np.hypot(track[:, 4], track[:, 5])
     acc = np.hypot(track[:, 7], track[:, 8])
     assert 9.9 < speed.max() <= 10.0 + 1e-6 and acc.max() <= 2.5 + 1e-6
-    jerk = np.abs(np.diff(acc)) / sim.config.dt_s
+    jerk = np.abs(np.diff(acc)) / sim.config.physics_dt_s
     assert np.percentile(jerk, 99) <= 1.0 + 0.1  # WPNAV_JERK, up to the bang-bang chatter at the boundary
     assert np.linalg.norm(track[-1, 1:4] - _enu(sim, item)) < 0.05 and speed[-1] < 0.01
     assert "Mission complete" in _texts(msgs) and sim.vehicle(1).mode.name == "AUTO"  # holds in AUTO

@@ -269,7 +269,7 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
             max_speed = max(max_speed, float(np.linalg.norm(vehicles.velocity_m_s[airborne], axis=1).max()))
 
         if ctl is not None:
-            state, cmd = ctl.step(state, t_s=t, dt_s=dt, positions_m=y)
+            state, cmd = ctl.step(state, t_s=t, control_dt_s=dt, positions_m=y)
             zeta, status = cmd.zeta_s, cmd.status
             ref_p, ref_v, ref_a = cmd.position_m, cmd.velocity_m_s, cmd.accel_m_s2
             for ab in cmd.aborts:
@@ -291,7 +291,7 @@ def simulate(setup: Setup, cfg: RobustnessConfig, *, arm: str, delay: str, seed:
         held = np.zeros(n, dtype=bool)
         held[held_op] = hold_t0 <= t < hold_t1
         vehicles = fleet.step(vehicles, ref_position_m=ref_p, ref_velocity_m_s=ref_v, ref_accel_m_s2=ref_a,
-                              dt_s=dt, wind_m_s=wind, held=held)
+                              physics_dt_s=dt, wind_m_s=wind, held=held)
         done = status == OpStatus.DONE
         cell_after = grid.enu_to_cell(vehicles.position_m)
         arrived |= done & np.all(cell_after == final_cell, axis=1)
