@@ -82,7 +82,7 @@ class FlightOptions:
     abort_action: str = "LOITER"
     final_action: str = "LAND"
     position_tolerance_m: float = 1.5
-    prepare_timeout_s: float = 120.0
+    prepare_timeout_s: float = 120.0  # vehicle seconds for each preparation step (boot, arm, take-off, start cell)
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
 
     # AUTO only (see the executor's module notes, "AUTO")
@@ -91,7 +91,7 @@ class FlightOptions:
     speed_deadband_m_s: float = 0.15
     speed_min_interval_s: float = 0.5
     speed_gain_1_s: float = 1.0
-    # param_set on every vehicle first (both modes), e.g. (("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0))
+    # set on every vehicle first (both modes), in either naming, e.g. (("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0))
     wpnav_params: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
@@ -373,7 +373,7 @@ class FleetMonitor:
     def _step(self, t: float, dt: float, now_s: float, time_scale: float) -> None:
         n = len(self.flights)
         o = self.options
-        self._state, cmd = self.controller.step(self._state, t_s=t, dt_s=dt, positions_m=self._enu)
+        self._state, cmd = self.controller.step(self._state, t_s=t, control_dt_s=dt, positions_m=self._enu)
         for a in cmd.aborts:
             k = a.op
             self._finished[k] = True  # the abort action below takes the vehicle out of AUTO too

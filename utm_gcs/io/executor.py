@@ -34,7 +34,7 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 AUTO
 ----
 The mission is :func:`~utm_gcs.protocol.plan_mission.build_mission` of the trajectory, checked
-against ``red``, for the vehicle's own WPNAV_SPEED and WPNAV_RADIUS (read after setting
+against ``red``, for the vehicle's own WPNAV_SPEED and WPNAV_RADIUS (``Flight.vehicle``; read after setting
 ``FlightOptions.wpnav_params``, if any): straight legs between cell centres at the turns, each
 leg's planned speed as a DO_CHANGE_SPEED item, LAND (or RTL) at the end. After the GUIDED
 preparation, DO_SET_MISSION_CURRENT makes waypoint 0 (the start cell, where the vehicle holds) the
@@ -93,6 +93,7 @@ from utm_gcs.monitor import (
 )
 from utm_gcs.protocol import CommandError
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav, build_mission
+from utm_gcs.protocol.vehicle_params import VehicleParams
 
 __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightReport", "FleetExecutor"]
 
@@ -109,6 +110,7 @@ class Flight:
     cells: np.ndarray
     trajectory: Trajectory
     session: VehicleSession
+    vehicle: VehicleParams | None = None  # its limits as read (None: read before an AUTO upload)
 
 
 class FleetExecutor:
@@ -181,14 +183,14 @@ class FleetExecutor:
         v = f.session
         await v.request_streams(max(o.rate_hz, 10.0))
         for name, value in o.wpnav_params:
-            await v.param_set(name, value)
+            await v.param_set_translated(name, value)  # either naming, for the vehicle's
         if o.mode == "auto":
             await self._upload(k)
         await self._arm_and_take_off(k)
         start = f.trajectory.position([f.trajectory.start_s])[0]
         lat, lon = self._latlon(start)
         loop = asyncio.get_running_loop()
-        end = loop.time() + o.prepare_timeout_s
+        end = loop.time() + v.wall_s(o.prepare_timeout_s)
         async for p in v.positions(timeout=5.0):
             v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
             d = float(np.linalg.norm(self._enu(p) - start))
@@ -198,7 +200,7 @@ class FleetExecutor:
                 return
             if loop.time() > end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
-                                f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
+                                f"({d:.1f} m away after {o.prepare_timeout_s:g} s of vehicle time)")
 
     async def _arm_and_take_off(self, k: int) -> None:
         """Arm in GUIDED and take off, judged by what the vehicle does: a refused takeoff of a vehicle
@@ -208,7 +210,7 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         loop = asyncio.get_running_loop()
-        end = loop.time() + o.prepare_timeout_s
+        end = loop.time() + v.wall_s(o.prepare_timeout_s)
         for attempt in range(1, 4):
             await self._arm_in_guided(k)
             try:
@@ -231,10 +233,10 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         loop = asyncio.get_running_loop()
-        end = loop.time() + o.prepare_timeout_s
+        end = loop.time() + v.wall_s(o.prepare_timeout_s)
         if v.heartbeat is None or int(v.heartbeat.system_status) in _BOOTING:
             await v.wait_message(lambda m: m.get_type() == "HEARTBEAT" and int(m.system_status) not in _BOOTING,
-                                 timeout=o.prepare_timeout_s)
+                                 timeout=v.wall_s(o.prepare_timeout_s))
         while True:
             await v.set_mode("GUIDED")
             await v.arm_when_ready(timeout=max(1.0, end - loop.time()))
@@ -245,10 +247,13 @@ class FleetExecutor:
                 raise IoError(f"{f.op_id}: vehicle {v.system_id} armed in {v.mode}, not GUIDED")
 
     async def _upload(self, k: int) -> None:
-        """AUTO: build the mission for this vehicle's own waypoint speed and radius, and upload it."""
+        """AUTO: build the mission for this vehicle's own waypoint speed and radius (as read with its
+        flight; read here only when the flight came without them or ``wpnav_params`` changed them), and
+        upload it."""
         f, o = self.flights[k], self.options
         v = f.session
-        nav = WaypointNav.from_params(await v.waypoint_params())
+        fresh = f.vehicle is None or bool(o.wpnav_params)  # wpnav_params were just set: what was read is stale
+        nav = (await v.vehicle_params() if fresh else f.vehicle).nav  # type: ignore[union-attr]
         end = "rtl" if o.final_action.upper() == "RTL" else "land"
         mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
         await v.upload_mission(mission.wire_items())
@@ -267,7 +272,7 @@ class FleetExecutor:
         mon = self.monitor = FleetMonitor(
             self.grid, [MonitoredFlight(f.op_id, f.session.system_id, f.cells, f.trajectory, self.missions[k],
                                         self._navs[k]) for k, f in zip(ready, flights)],
-            self.params, self.adjacency[np.ix_(ready, ready)], self.options)
+            self.params.select(ready), self.adjacency[np.ix_(ready, ready)], self.options)
         for j, k in enumerate(ready):
             mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
         mon.anchor([f.session.position.time_boot_s for f in flights], loop.time())  # type: ignore[union-attr]

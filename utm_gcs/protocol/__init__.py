@@ -15,6 +15,9 @@
 - Errors (:mod:`utm_gcs.protocol.errors`): :class:`ProtocolError`, with the :class:`MissionTransferError`
   family (one per MISSION_ACK result), the :class:`CommandError` family (one per MAV_RESULT),
   :class:`MissionBuildError` and :class:`MissionFileError`.
+- Vehicle parameters in either ArduPilot naming: :class:`VehicleParams` (the one decoder into
+  ``mission.vehicle.VehicleLimits``), :func:`translate`, and the read/write :class:`ParamExchange`;
+  their errors are the :class:`ParamError` family.
 """
 
 from utm_gcs.protocol.codec import LinkSigning, MavCodec, SigningCounts, mavlink, signing_timestamp
@@ -40,6 +43,10 @@ from utm_gcs.protocol.errors import (
     MissionTransferError,
     MissionUnsupported,
     MissionUnsupportedFrame,
+    ParamError,
+    ParamRefused,
+    ParamTimeout,
+    ParamUnknown,
     PlanSpeedError,
     ProtocolError,
     error_for_result,
@@ -50,6 +57,7 @@ from utm_gcs.protocol.plan_mission import (GUIDED_POS_VEL_MASK, GuidedSetpoint, 
                                            build_mission, guided_setpoint)
 from utm_gcs.protocol.names import COPTER_MODES, CommandResult, MissionResult, command_name, mode_name
 from utm_gcs.protocol.qgc import from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
+from utm_gcs.protocol.vehicle_params import ParamExchange, VehicleParams, translate
 from utm_gcs.protocol.mission_transfer import (
     MissionCleared,
     MissionClearer,
@@ -68,8 +76,15 @@ __all__ = [
     "GuidedSetpoint",
     "MissionBuildError",
     "MissionCapacityError",
+    "ParamError",
+    "ParamExchange",
+    "ParamRefused",
+    "ParamTimeout",
+    "ParamUnknown",
     "PlanSpeedError",
     "PlannedMission",
+    "VehicleParams",
+    "translate",
     "WaypointNav",
     "build_mission",
     "guided_setpoint",
