@@ -234,7 +234,32 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=0.3, help="built-in fleet: control noise, m/s² (default 0.3)")
     p.add_argument("--timeout", type=float, default=None, help="give up flying after this many wall seconds")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    _watch_args(p)
     p.set_defaults(handler=_demo)
+
+
+def _web_address(text: str) -> str:
+    from utm_gcs.web.server import parse_address
+
+    try:
+        parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _watch_args(p: argparse.ArgumentParser, *, forward: bool = True) -> None:
+    """--web, --tiles and --forward (demo and fly)."""
+    p.add_argument("--web", nargs="?", const="", default=None, metavar="HOST:PORT", type=_web_address,
+                   help="serve a live map of the flight (read-only) at this address (default 127.0.0.1 and a free "
+                        "port; the URL is printed)")
+    p.add_argument("--tiles", default=None, metavar="URL",
+                   help="with --web: a basemap tile server, e.g. http://127.0.0.1:8080/{z}/{x}/{y}.png")
+    if forward:
+        p.add_argument("--forward", action="append", default=[], metavar="URL",
+                       help="also send every vehicle's MAVLink to this endpoint and what it sends back to the "
+                            "vehicle, as MAVProxy's --out (e.g. udpout:127.0.0.1:14550 for QGroundControl); "
+                            "repeatable")
 
 
 def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
@@ -244,7 +269,7 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.io.connection import IoError, parse_connection
     from utm_gcs.protocol.errors import ProtocolError
 
-    for url in args.connect:
+    for url in [*args.connect, *args.forward]:
         parse_connection(url)  # bad input (exit 3) before the fleet or the ANSP starts
 
     password = args.password_file.read_text().splitlines()[0] if args.password_file else None
@@ -274,6 +299,9 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
         wind_m_s=args.wind,
         noise_m_s2=args.noise,
         timeout_s=args.timeout,
+        web=args.web,
+        tiles=args.tiles,
+        forward=tuple(args.forward),
     )
     try:
         run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
@@ -338,6 +366,7 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
                    help="guided: stream position setpoints (default); auto: upload AUTO missions and correct "
                         "their speed with DO_CHANGE_SPEED")
     _signing_arg(p)
+    _watch_args(p)
     p.set_defaults(handler=_fly)
 
 
@@ -346,7 +375,8 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.io.connection import IoError, parse_connection
     from utm_gcs.protocol.errors import ProtocolError
 
-    parse_connection(args.connect)  # bad input (exit 3) before anything is read or opened
+    for url in [args.connect, *args.forward]:
+        parse_connection(url)  # bad input (exit 3) before anything is read or opened
 
     try:
         reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
@@ -357,6 +387,45 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.ERROR
     return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
+
+
+@_command
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="the live map of a finished demo, with play/pause and the time slider",
+                       description="Serve the web page of 'utm-gcs demo --web' over the output folder of a finished "
+                                   "run (its replay.json): zones, plans, tracks, κ(t, x) by step, the event log; "
+                                   "until Ctrl-C.")
+    p.add_argument("dir", type=Path, help="the demo's output folder (default of demo: out/demo)")
+    p.add_argument("--web", default="", metavar="HOST:PORT", type=_web_address,
+                   help="address (default 127.0.0.1 and a free port)")
+    p.add_argument("--tiles", default=None, metavar="URL", help="a basemap tile server")
+    p.set_defaults(handler=_replay)
+
+
+def _replay(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    import asyncio
+    import signal
+
+    from utm_gcs.web import ReplaySource
+    from utm_gcs.web.server import WebServer, parse_address
+
+    source = ReplaySource(args.dir)
+    address = parse_address(args.web)
+
+    async def serve() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGTERM, stop.set)
+        async with WebServer(source, address, tiles=args.tiles) as web:
+            print(f"web: {web.url} (replay of {args.dir}; Ctrl-C stops)", file=env.stdout, flush=True)
+            await stop.wait()
+
+    try:
+        asyncio.run(serve())
+    except OSError as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    return ExitStatus.SUCCESS
 
 
 @_command

@@ -55,6 +55,7 @@ from utm_gcs.io.serve import Connect, failure_reason, serve_ansp
 from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.io.topics import Topics, acl_allows
 from utm_gcs.live import FleetProgress, FleetView, event_line
+from utm_gcs.web.state import write_replay
 from utm_gcs.protocol.plan_mission import WaypointNav, build_mission
 
 __all__ = ["DemoOptions", "SimFleet", "run_demo"]
@@ -84,6 +85,9 @@ class DemoOptions:
     timeout_s: float | None = None       # wall seconds for the flight phase
     params: tuple[tuple[str, float], ...] = ()  # set on every vehicle before its limits are read
     signing_key: bytes | None = None     # MAVLink 2 signing on the --connect links
+    web: str | None = None               # --web [HOST:PORT]: the live page ("" : 127.0.0.1, a free port)
+    tiles: str | None = None             # --tiles URL: a basemap for the page
+    forward: tuple[str, ...] = ()        # --forward URL: every vehicle's MAVLink to these endpoints too
 
     def __post_init__(self) -> None:
         if self.vehicles is not None and self.vehicles < 1:
@@ -222,17 +226,24 @@ async def _plan_on_the_bus(sc: Scenario, ops: Sequence[Operation], clients: Sequ
 
     async def plan_all(c: OperatorClient, mine: Sequence[Operation]) -> None:
         for op in mine:
+            stale = c.stale_rejections
             try:
                 plan = await c.plan(op.start, op.goal, op.t0, op_id=op.op_id, timeout=120)
             except (PlanningError, AnspError) as exc:
                 why = failure_reason(exc)
                 result[op.op_id] = DemoOp(op.op_id, c.name, "rejected", f"{why}: {exc}")
                 progress.rejected += 1
+                progress.log("rejected", op.op_id, reason=why)
                 view.say(f"{op.op_id}: not planned ({why})")
                 continue
+            finally:
+                for _ in range(c.stale_rejections - stale):
+                    progress.log("stale", op.op_id, reason=f"{c.name} replanned on a newer map")
             result[op.op_id] = DemoOp(op.op_id, c.name, "planned", cells=np.asarray(plan.cells),
                                       cost=float(plan.cost))
             progress.planned += 1
+            progress.plans[op.op_id] = result[op.op_id].cells
+            progress.log("accepted", op.op_id, reason=f"by the ANSP for {c.name}")
 
     for c in clients:
         await c.wait_synced(0, timeout=60)
@@ -281,6 +292,8 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     failure: BaseException | None = None
     with FleetView(progress, err, live=live) as view:
         async with contextlib.AsyncExitStack() as stack:
+            if o.web is not None:
+                await _serve_web(stack, view, sc, progress, o.web, o.tiles)
             # 1. the fleet (it boots while we plan)
             if o.connect:
                 urls = list(o.connect)
@@ -299,6 +312,8 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             for url, tlog in zip(urls, tlogs):
                 conn = await stack.enter_async_context(MavlinkConnection(url, tlog=tlog, signing_key=o.signing_key))
                 routers.append(await stack.enter_async_context(MavRouter(conn)))
+            if o.forward:
+                await _forward(stack, view, [r.connection for r in routers], o.forward)
             # 2. the ANSP and the operators
             view.phase("ANSP up; operators planning on the RFTT cost map")
             stop = asyncio.Event()
@@ -335,7 +350,10 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             releases: list[asyncio.Task[Any]] = []
 
             def release(op_id: str, reason: str) -> None:
-                releases.append(asyncio.get_running_loop().create_task(owner[op_id].release(op_id, reason, timeout=30)))
+                task = asyncio.get_running_loop().create_task(owner[op_id].release(op_id, reason, timeout=30))
+                task.add_done_callback(lambda t: t.cancelled() or t.exception() or progress.log("released", op_id,
+                                                                                                reason=reason))
+                releases.append(task)
 
             flights: list[Flight] = []
             if planned:
@@ -377,6 +395,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
 
                 def on_event(e: ExecutorEvent) -> None:
                     view.say(event_line(e))
+                    progress.log(e.kind.value, e.op_id, e.t_s, e.reason)
                     if e.kind is EventKind.COMPLETED:
                         release(e.op_id, "completed")
                     elif e.kind is EventKind.ABORTED:
@@ -411,6 +430,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
             view.phase("writing the report")
         stats["wall_s"] = time.monotonic() - wall0
         run = DemoRun(sc, list(demo_ops.values()), settings=o.to_dict(), baseline=baseline, stats=stats)
+        write_replay(out, scenario_ref(o.scenario, sc), o.seed, sc, run.ops, progress.events)
         write_report(run, out)
         view.phase(f"{'stopped' if failure else 'done'} in {stats['wall_s']:.0f} s: {out / 'report.html'}")
     if isinstance(failure, TimeoutError):
@@ -418,6 +438,29 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     if failure is not None:
         raise failure
     return run
+
+
+async def _serve_web(stack: contextlib.AsyncExitStack, view: FleetView, sc: Scenario, progress: FleetProgress,
+                     address: str, tiles: str | None) -> None:
+    """--web: the live page, served from this process while it runs (the URL said once)."""
+    from utm_gcs.web import LiveSource
+    from utm_gcs.web.server import WebServer, parse_address
+
+    try:
+        host_port = parse_address(address)
+    except ValueError as exc:
+        raise MissionError(str(exc)) from None
+    web = await stack.enter_async_context(WebServer(LiveSource(sc, progress), host_port, tiles=tiles))
+    view.say(f"web: {web.url} (live map; read-only)")
+
+
+async def _forward(stack: contextlib.AsyncExitStack, view: FleetView, links: Sequence[MavlinkConnection],
+                   urls: Sequence[str]) -> None:
+    """--forward: every vehicle link's MAVLink to ``urls`` too, and what they send back to the vehicles."""
+    from utm_gcs.io.forward import MavForward
+
+    fwd = await stack.enter_async_context(MavForward(links, urls))
+    view.say(f"forwarding the fleet's MAVLink to {', '.join(str(s) for s in fwd.specs)}")
 
 
 def _say_speedup(view: FleetView, o: DemoOptions, stats: dict[str, Any], routers: Sequence[MavRouter]) -> None:

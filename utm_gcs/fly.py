@@ -12,6 +12,7 @@ aborted) and each flight's report go to a JSON-lines log; every MAVLink message 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -84,11 +85,13 @@ async def read_limits(session: VehicleSession) -> tuple[VehicleLimits, WaypointN
 async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (), sysids: Sequence[int] = (),
                     log_path: Path, tlog_path: Path | None, out: TextIO, timeout_s: float | None = None,
                     options: FlightOptions | None = None, mode: str = "guided", err: TextIO | None = None,
-                    live: bool = False, signing_key: bytes | None = None) -> list[dict[str, Any]]:
+                    live: bool = False, signing_key: bytes | None = None, web: str | None = None,
+                    tiles: str | None = None, forward: Sequence[str] = ()) -> list[dict[str, Any]]:
     """Fly the planned operations; returns the flight reports as dicts.
 
     With ``live`` a rich table of every vehicle (state, ζ − t, steps in cell, speed commands) is
-    drawn on ``err`` while they fly; events go to ``out`` either way.
+    drawn on ``err`` while they fly; events go to ``out`` either way. ``web`` serves the live page
+    there (``""``: 127.0.0.1, a free port), ``forward`` copies the link to those MAVLink endpoints.
     """
     doc, ops = read_plans(plans_path, op_ids)
     sc = load_scenario(doc["scenario"])
@@ -101,17 +104,32 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
     progress = FleetProgress(phase=f"flying {sc.name}", total=len(ops), planned=len(ops))
+    progress.airspace = sc.airspace()
+    for op in ops:
+        progress.plans[op["id"]] = cells = np.asarray(op["cells"], dtype=np.int64)
+        progress.airspace.add_plan(cells)
     with log_path.open("w") as log, FleetView(progress, err or out, live=live) as view:
         def on_event(e: ExecutorEvent) -> None:
             log.write(json.dumps({"event": e.kind.value, "op": e.op_id, "t_s": e.t_s, "reason": e.reason}) + "\n")
             log.flush()
+            progress.log(e.kind.value, e.op_id, e.t_s, e.reason)
             view.emit(event_line(e), out)
 
-        async with (
-            MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key) as conn,
-            MavRouter(conn) as router,
-            router.sessions(ids, heartbeat_timeout_s=15.0) as sessions,
-        ):
+        async with contextlib.AsyncExitStack() as stack:
+            if web is not None:
+                from utm_gcs.web import LiveSource
+                from utm_gcs.web.server import WebServer, parse_address
+
+                page = await stack.enter_async_context(WebServer(LiveSource(sc, progress), parse_address(web),
+                                                                 tiles=tiles))
+                view.emit(f"web: {page.url} (live map; read-only)", out)
+            conn = await stack.enter_async_context(MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key))
+            if forward:
+                from utm_gcs.io.forward import MavForward
+
+                await stack.enter_async_context(MavForward([conn], forward))
+            router = await stack.enter_async_context(MavRouter(conn))
+            sessions = await stack.enter_async_context(router.sessions(ids, heartbeat_timeout_s=15.0))
             limits = [(await read_limits(s))[0] for s in sessions]
             flights = []
             for op, s, lim in zip(ops, sessions, limits):
@@ -142,4 +160,5 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
 def run_fly(args: Any, out: TextIO, err: TextIO | None = None, *, live: bool = False) -> list[dict[str, Any]]:
     return asyncio.run(fly_plans(args.plans, args.connect, op_ids=args.op or (), sysids=args.sysid or (),
                                  log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout,
-                                 mode=args.mode, err=err, live=live, signing_key=args.signing_key))
+                                 mode=args.mode, err=err, live=live, signing_key=args.signing_key, web=args.web,
+                                 tiles=args.tiles, forward=args.forward))

@@ -33,6 +33,12 @@ class FleetProgress:
     executor: FleetExecutor | None = None
     airspace: Any = None           # the ANSP replica's Airspace (for the current max congestion)
     lines: list[str] = field(default_factory=list)
+    plans: dict[str, Any] = field(default_factory=dict)         # op id -> accepted plan cells (the web page's)
+    events: list[dict[str, Any]] = field(default_factory=list)  # the event log (the web page's and replay's)
+
+    def log(self, kind: str, op_id: str, t_s: float | None = None, reason: str = "") -> None:
+        """One event of the log: planned, rejected, stale, started, completed, aborted, released."""
+        self.events.append({"kind": kind, "op": op_id, "t_s": t_s, "reason": reason})
 
     def counts(self) -> dict[str, int]:
         reps = self.executor.reports if self.executor else []

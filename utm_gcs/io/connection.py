@@ -275,6 +275,7 @@ class MavlinkConnection:
         self._max_queued = int(max_queued)
         self._sink: Callable[[Any], None] | None = None
         self._on_close: Callable[[], None] | None = None
+        self._taps: list[Callable[[Any], None]] = []  # see add_tap (MAVLink forwarding)
         self.dropped = 0  # messages recv() never saw: the queue was full
         self._peers: dict[int, Any] = {}
         self._tlog_path = Path(tlog) if tlog is not None else None
@@ -412,6 +413,8 @@ class MavlinkConnection:
             self._peers[msg.get_srcSystem()] = addr
             if self._tlog is not None:
                 self._tlog.write(bytes(msg.get_msgbuf()))
+            for tap in self._taps:
+                tap(msg)
             if self._sink is not None:
                 self._sink(msg)
             else:
@@ -491,6 +494,19 @@ class MavlinkConnection:
         """Hand every message to ``on_message`` as it is decoded (and call ``on_close`` when the
         link closes) instead of queueing it for :meth:`recv`; None goes back to queueing."""
         self._sink, self._on_close = on_message, (on_close if on_message is not None else None)
+
+    def add_tap(self, fn: Callable[[Any], None]) -> None:
+        """Also hand every decoded message to ``fn`` (before the sink or queue), e.g. to forward it."""
+        self._taps.append(fn)
+
+    def remove_tap(self, fn: Callable[[Any], None]) -> None:
+        with contextlib.suppress(ValueError):
+            self._taps.remove(fn)
+
+    @property
+    def signing_key(self) -> bytes | None:
+        """The link's signing key (None: unsigned)."""
+        return None if self._signing is None else bytes(self._signing.state.secret_key)
 
     async def recv(self, *, timeout: float | None = None) -> Any:
         """The next message (any system); raises :class:`LinkClosed` or :class:`IoTimeout`."""
