@@ -34,6 +34,17 @@ def _host_port(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
+_FORWARD_KINDS = ("udpout", "udpin", "udp", "tcp", "tcpin")
+
+
+def _forward_url(text: str) -> tuple[str, str, int]:
+    kind, _, rest = text.partition(":")
+    if kind not in _FORWARD_KINDS:
+        raise argparse.ArgumentTypeError(f"expected {'|'.join(_FORWARD_KINDS)}:HOST:PORT, got {text!r}")
+    host, port = _host_port(rest)
+    return kind, host, port
+
+
 def _floats(n: int):  # type: ignore[no-untyped-def]
     def parse(text: str) -> tuple[float, ...]:
         try:
@@ -54,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--udp-out", action="store_true", help="also send to HOST:PORT+10*i from the start")
     p.add_argument("--tcp", type=_host_port, default=None, help="TCP HOST:PORT; vehicle i on PORT+10*i")
     p.add_argument("--shared", action="store_true", help="one endpoint (the base port) for the whole fleet")
+    p.add_argument("--forward", type=_forward_url, action="append", default=[], metavar="URL",
+                   help="also carry the whole fleet on this link, as MAVProxy's --out: udpout:HOST:PORT sends to a "
+                        "ground station there (QGroundControl: udpout:127.0.0.1:14550), udpin:/tcpin: listen, tcp: "
+                        "connects; what it sends goes to the vehicles; repeatable")
     p.add_argument("--home", type=_floats(3), default=(-35.363261, 149.165230, 584.0), help="LAT,LON,ALT (AMSL m)")
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall-clock second (at most)")
     p.add_argument("--exit-with-parent", action="store_true",
@@ -85,9 +100,12 @@ async def _serve(args: argparse.Namespace, stdout: TextIO) -> None:
         loop.add_signal_handler(sig, stop.set)
     try:
         async with SimRunner(config, speedup=args.speedup, udp=udp, tcp=args.tcp, shared=args.shared,
-                             udp_out=args.udp_out, paced=args.paced, pace_slack_s=args.pace_slack) as runner:
+                             udp_out=args.udp_out, paced=args.paced, pace_slack_s=args.pace_slack,
+                             forward=tuple(args.forward)) as runner:
             for ep in runner.endpoints:
                 print(f"endpoint {ep}", file=stdout)
+            for fw in runner.forwards:
+                print(f"forward {fw} (all)", file=stdout)
             print(f"ready: {args.count} vehicles, speedup {args.speedup:g}{' (paced)' if args.paced else ''}",
                   file=stdout, flush=True)
             wall0, sim0 = loop.time(), runner.sim_time_s

@@ -8,6 +8,11 @@ endpoint a free port chosen by the OS; read the real ones from :attr:`SimRunner.
 UDP endpoints answer the addresses that have sent to them (like ArduPilot's UDP server); with
 ``udp_out=True`` they also send from the start to ``host:port + 10 * i`` (a GCS listening there).
 
+``forward`` (``vehicle-sim --forward URL``, as MAVProxy's ``--out``) adds links that carry the whole
+fleet, like a shared endpoint: every vehicle's output goes to each, and what comes in goes to every
+vehicle (each answers what is addressed to it). ``("udpout", host, port)`` sends to a ground station
+listening there (QGroundControl's 14550), ``udpin`` listens, ``tcp`` connects, ``tcpin`` listens.
+
 Pacing
 ------
 Free-running, simulated time follows the wall clock × ``speedup``; when this process
@@ -132,7 +137,7 @@ class SimRunner:
     def __init__(self, config: SimConfig, *, speedup: float = 1.0, udp: tuple[str, int] | None = ("127.0.0.1", 0),
                  tcp: tuple[str, int] | None = None, shared: bool = False, udp_out: bool = False,
                  paced: bool = True, pace_slack_s: float = 0.15, pace_deadman_s: float = 2.0,
-                 pace_release_s: float = 3.0) -> None:
+                 pace_release_s: float = 3.0, forward: tuple[tuple[str, str, int], ...] = ()) -> None:
         if not speedup > 0:
             raise ValueError(f"speedup must be positive, got {speedup}")
         for name, value in (("pace_slack_s", pace_slack_s), ("pace_deadman_s", pace_deadman_s),
@@ -157,6 +162,10 @@ class SimRunner:
         self._tcp: list[_TcpLink] = []
         self._servers: list[asyncio.base_events.Server] = []
         self._links: dict[int | None, list[Any]] = {}
+        self._forward_spec = tuple(forward)
+        self._forward: list[Any] = []  # links that carry the whole fleet (module notes)
+        self.forwards: list[str] = []  # each as "kind:host:port" (the real port of port 0)
+        self._forward_tasks: list[asyncio.Task[None]] = []
         self._task: asyncio.Task[None] | None = None
         self._t0 = 0.0
         self.lag_s = 0.0
@@ -193,9 +202,39 @@ class SimRunner:
                 self._tcp.append(link)
                 self._links.setdefault(index, []).append(link)
                 self.endpoints.append(Endpoint("tcp", host, server.sockets[0].getsockname()[1], sysid))
+        for kind, host, port in self._forward_spec:
+            await self._open_forward(kind, host, port)
         self._t0 = loop.time()
         self._task = asyncio.create_task(self._run(), name="vehicle-sim")
         return self
+
+    async def _open_forward(self, kind: str, host: str, port: int) -> None:
+        loop = asyncio.get_running_loop()
+        if kind in ("udpout", "udpin", "udp"):
+            proto = _Udp(self, None)
+            if kind == "udpout":
+                await loop.create_datagram_endpoint(lambda: proto, local_addr=(host, 0))
+                proto.peers[(host, port)] = None
+            else:
+                await loop.create_datagram_endpoint(lambda: proto, local_addr=(host, port))
+                assert proto.transport is not None
+                port = proto.transport.get_extra_info("sockname")[1]
+            self._udp.append(proto)
+            self._forward.append(proto)
+        elif kind in ("tcp", "tcpin"):
+            link = _TcpLink(self, None)
+            if kind == "tcp":
+                reader, writer = await asyncio.open_connection(host, port)
+                self._forward_tasks.append(loop.create_task(link.serve(reader, writer)))
+            else:
+                server = await asyncio.start_server(link.serve, host, port)
+                self._servers.append(server)
+                port = server.sockets[0].getsockname()[1]
+            self._tcp.append(link)
+            self._forward.append(link)
+        else:
+            raise ValueError(f"cannot forward to {kind}: udpout, udpin, udp, tcp or tcpin")
+        self.forwards.append(f"{kind}:{host}:{port}")
 
     async def __aexit__(self, *exc: object) -> None:
         if self._task is not None:
@@ -276,6 +315,8 @@ class SimRunner:
     def _flush(self) -> None:
         for index, data in self.sim.pop_datagrams():
             for link in self._links.get(None if self.shared else index, ()):
+                link.send(data)
+            for link in self._forward:
                 link.send(data)
 
     def _keep_alive(self, wall: float) -> None:

@@ -24,6 +24,7 @@ import pytest
 from chromium import CHROMIUM, Chromium  # tests/web is on sys.path (pytest's rootdir-relative import)
 
 from mission.scenario import load_scenario
+from utm_gcs.io.connection import MavlinkConnection
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow,
               pytest.mark.skipif(not shutil.which(CHROMIUM), reason="Debian's chromium is not installed (.ci/run)")]
@@ -68,11 +69,26 @@ async def _slide(page: Chromium, step: int) -> dict[str, Any]:
     return await page.until(f"utm.heat && utm.heat.step === {step} && utm.heat.demand === 'planned'", "utm.heat")
 
 
+async def _listen(conn: MavlinkConnection, heard: dict[str, set[int]]) -> None:
+    async for m in conn.messages():
+        heard.setdefault(m.get_type(), set()).add(m.get_srcSystem())
+
+
 async def _watch_demo(out: Path, shots: Path) -> dict[str, Any]:
-    seen: dict[str, Any] = {}
+    seen: dict[str, Any] = {"forwarded": {}}
+    async with MavlinkConnection("udpin:127.0.0.1:0") as qgc:  # where --forward sends (QGroundControl's role)
+        listen = asyncio.create_task(_listen(qgc, seen["forwarded"]))
+        try:
+            return await _watch_demo_forwarded(out, shots, seen, qgc.local_address[1])
+        finally:
+            listen.cancel()
+
+
+async def _watch_demo_forwarded(out: Path, shots: Path, seen: dict[str, Any], port: int) -> dict[str, Any]:
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "utm_gcs", "demo", "--scenario", "fig1", "--vehicles", "2", "--web", "127.0.0.1:0",
-        "--out", str(out), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=_env(), cwd=ROOT)
+        "--forward", f"udpout:127.0.0.1:{port}", "--out", str(out),
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=_env(), cwd=ROOT)
     assert proc.stderr is not None and proc.stdout is not None
     lines: list[str] = []
     try:
@@ -151,6 +167,11 @@ def test_the_live_page_follows_the_flight(live: dict[str, Any]) -> None:
     assert live["table1"] != live["table2"]
     for op, text in live["table2"].items():
         assert float(text) == pytest.approx(live["pushed"][op], abs=0.051), (op, text)
+
+
+def test_demo_forwards_every_vehicles_mavlink(live: dict[str, Any]) -> None:
+    assert any(line.startswith("forwarding the fleet's MAVLink to udpout:127.0.0.1:") for line in live["lines"])
+    assert live["forwarded"]["HEARTBEAT"] >= {1, 2} and live["forwarded"]["GLOBAL_POSITION_INT"] >= {1, 2}
 
 
 def test_the_slider_changes_the_heat_layer(live: dict[str, Any]) -> None:
