@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import time
 from importlib import resources
 from typing import Any
 
@@ -48,7 +49,9 @@ class WebServer:
         self._runner: web.AppRunner | None = None
         self._task: asyncio.Task[None] | None = None
         self._lock = asyncio.Lock()  # one frame at a time, so every page gets them in order
-        self.frames = 0  # frames built (for the bench)
+        self.frames = 0  # frames built
+        self.cpu_s = 0.0  # CPU seconds of this thread spent building and sending them (bench/web_cost.py)
+        self.sent_bytes = 0
 
     @property
     def url(self) -> str:
@@ -95,11 +98,14 @@ class WebServer:
         return web.json_response({**self.source.scene(), "tiles": self.tiles})
 
     async def _kappa(self, request: web.Request) -> web.Response:
+        cpu0 = time.thread_time()
         try:
             step = int(request.query.get("step", "0"))
             body = self.source.kappa(step, request.query.get("demand", "auto"))
         except ValueError as exc:
             return web.json_response({"error": str(exc)}, status=400)
+        finally:
+            self.cpu_s += time.thread_time() - cpu0
         return web.json_response(body)
 
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
@@ -122,16 +128,21 @@ class WebServer:
         async with self._lock:
             if not self._clients:
                 return
-            frame = self.source.frame()
-            if frame is None:
-                return
-            self.frames += 1
-            text = json.dumps(frame)
-            for ws in list(self._clients):
-                try:
-                    await ws.send_str(text)
-                except (ConnectionError, RuntimeError):
-                    self._clients.discard(ws)
+            cpu0 = time.thread_time()
+            try:
+                frame = self.source.frame()
+                if frame is None:
+                    return
+                self.frames += 1
+                text = json.dumps(frame)
+                for ws in list(self._clients):
+                    try:
+                        await ws.send_str(text)  # a write to the socket; it waits only when a page is slow to read
+                        self.sent_bytes += len(text)
+                    except (ConnectionError, RuntimeError):
+                        self._clients.discard(ws)
+            finally:
+                self.cpu_s += time.thread_time() - cpu0
 
     async def _push(self) -> None:
         while True:

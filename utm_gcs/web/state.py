@@ -162,27 +162,34 @@ class LiveSource(_Base):
     def now_s(self) -> float | None:
         return self.p.plan_time()
 
-    def _advance(self, r: Any) -> tuple[list[list[float]], list[list[float]]]:
-        """The track points and ζ samples of report ``r`` not sent yet (track thinned to TRACK_MIN_DT_S)."""
+    def _new_rows(self, r: Any) -> tuple[list[tuple[float, float, float]], list[list[float]]]:
+        """The track rows and ζ − t samples of report ``r`` not sent yet, thinned to one per
+        TRACK_MIN_DT_S of plan time (the newest track row always: it is where the vehicle is)."""
         v = self._ops.setdefault(r.op_id, _OpView(r.op_id))
         rows = r.track[v.sent_track:]
         v.sent_track += len(rows)
         keep = []
-        for n, (t, e, nn) in enumerate(rows):
-            if t - v.last_t >= TRACK_MIN_DT_S or n == len(rows) - 1:
-                keep.append((t, e, nn))
-                v.last_t = t
-        new_track: list[list[float]] = []
-        if keep:
-            arr = np.asarray(keep, dtype=np.float64)
-            lla = self.grid.enu_to_geodetic(np.column_stack([arr[:, 1:3], np.zeros(len(arr))]))
-            new_track = [[_r(t, 2), _r(la), _r(lo)] for t, la, lo in zip(arr[:, 0], lla[:, 0], lla[:, 1])]
-            v.track.extend(new_track)
+        last = len(rows) - 1
+        for n, row in enumerate(rows):
+            if row[0] - v.last_t >= TRACK_MIN_DT_S or n == last:
+                keep.append(row)
+                v.last_t = row[0]
         zrows = r.zeta[v.sent_zeta:]
         v.sent_zeta += len(zrows)
-        new_zeta = [[_r(t, 2), _r(z - t, 2)] for t, z in zrows]
-        v.zeta.extend(new_zeta)
-        return new_track, new_zeta
+        zeta = []
+        for t, z in zrows:
+            if not v.zeta or t - v.zeta[-1][0] >= TRACK_MIN_DT_S:
+                zeta.append([_r(t, 2), _r(z - t, 2)])
+                v.zeta.append(zeta[-1])
+        return keep, zeta
+
+    def _latlon(self, rows: list[tuple[float, float, float]]) -> list[list[float]]:
+        """(t, east, north) rows as [t, lat, lon], in one conversion."""
+        if not rows:
+            return []
+        arr = np.asarray(rows, dtype=np.float64)
+        lla = self.grid.enu_to_geodetic(np.column_stack([arr[:, 1:3], np.zeros(len(arr))]))
+        return np.column_stack([np.round(arr[:, 0], 2), np.round(lla[:, :2], 7)]).tolist()
 
     def _vehicle(self, r: Any) -> dict[str, Any]:
         lag = r.zeta[-1][1] - r.zeta[-1][0] if r.zeta else None
@@ -202,14 +209,18 @@ class LiveSource(_Base):
 
     def frame(self) -> dict[str, Any]:
         """What changed since the last frame (every connected page gets the same one)."""
-        tracks, zetas, vehicles = {}, {}, []
-        for r in self._reports():
-            tr, ze = self._advance(r)
-            if tr:
-                tracks[r.op_id] = tr
+        reports = self._reports()
+        new = [self._new_rows(r) for r in reports]
+        points = self._latlon([row for rows, _ in new for row in rows])  # one conversion for the fleet
+        tracks, zetas, at = {}, {}, 0
+        for r, (rows, ze) in zip(reports, new):
+            if rows:
+                tracks[r.op_id] = points[at:at + len(rows)]
+                self._ops[r.op_id].track.extend(tracks[r.op_id])
+                at += len(rows)
             if ze:
                 zetas[r.op_id] = ze
-            vehicles.append(self._vehicle(r))
+        vehicles = [self._vehicle(r) for r in reports]
         events = self.p.events[self._events_sent:]
         self._events_sent += len(events)
         msg: dict[str, Any] = {"type": "frame", "totals": self._header(), "vehicles": vehicles, "tracks": tracks,
