@@ -81,7 +81,7 @@ async def _demo(out: Path) -> dict:
                                                            stdout=subprocess.PIPE))
         while srv.source.p.executor is None or srv.source.p.plan_time() is None:
             await asyncio.sleep(0.05)
-        marks["flight"] = (time.process_time(), srv.cpu_s, time.monotonic())
+        marks["flight"] = (time.process_time(), srv.cpu_s, time.monotonic(), srv.build_cpu_s, srv.kappa_cpu_s)
 
     load0 = os.getloadavg()
     cpu0, wall0 = time.process_time(), time.monotonic()
@@ -92,7 +92,7 @@ async def _demo(out: Path) -> dict:
     web_server.WebServer.__aenter__ = enter  # type: ignore[method-assign]
     srv = servers[0]
     got = json.loads((await client[0].communicate())[0] or b"{}")
-    fcpu0, fweb0, fwall0 = marks["flight"]
+    fcpu0, fweb0, fwall0, fbuild0, fkappa0 = marks["flight"]
     flight_cpu = cpu1 - fcpu0
     flight_web = srv.cpu_s - fweb0
     return {"scenario": "city", "vehicles": len(run.ops),
@@ -100,6 +100,10 @@ async def _demo(out: Path) -> dict:
             "process_cpu_s": round(cpu1 - cpu0, 2), "wall_s": round(wall1 - wall0, 1),
             "flight_cpu_s": round(flight_cpu, 2), "flight_wall_s": round(wall1 - fwall0, 1),
             "web_cpu_s_in_flight": round(flight_web, 3), "web_cpu_s_total": round(srv.cpu_s, 3),
+            "web_build_cpu_s_in_flight": round(srv.build_cpu_s - fbuild0, 3),
+            "web_kappa_cpu_s_in_flight": round(srv.kappa_cpu_s - fkappa0, 3),
+            "web_build_and_kappa_share": round((srv.build_cpu_s - fbuild0 + srv.kappa_cpu_s - fkappa0)
+                                               / max(flight_cpu - flight_web, 1e-9), 4),
             "web_share_of_flight_loop_cpu": round(flight_web / max(flight_cpu - flight_web, 1e-9), 4),
             "target_share": 0.05, "frames": srv.frames, "frame_hz": round(srv.frames / (wall1 - wall0), 2),
             "sent_bytes": srv.sent_bytes, "client": got,

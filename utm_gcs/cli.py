@@ -540,6 +540,7 @@ def _add_ansp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan-clock-offset-s", type=float, default=None, metavar="S",
                    help="release operations that ended, with plan-clock seconds = unix time - S "
                         "(default: never expire; step k is at the grid's epoch_s + k * dt_s)")
+    _watch_args(p, forward=False)
     p.set_defaults(handler=_ansp)
 
 
@@ -564,12 +565,30 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
     import time
 
     offset = args.plan_clock_offset_s
+    plan_clock = None if offset is None else (lambda: time.time() - offset)
     seq = asyncio.run(serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
                                  user=args.username or settings.username or "ansp", out=env.stdout,
-                                 snapshot_every=args.snapshot_every,
-                                 plan_clock=None if offset is None else (lambda: time.time() - offset)))
+                                 snapshot_every=args.snapshot_every, plan_clock=plan_clock,
+                                 page=None if args.web is None else _ansp_page(args, env, plan_clock)))
     print(f"ansp stopped at seq={seq}", file=env.stdout)
     return ExitStatus.SUCCESS
+
+
+def _ansp_page(args: argparse.Namespace, env: Environment, plan_clock: Callable[[], float] | None):
+    """ansp --web: the page of the ANSP's airspace (its reservations and κ), the URL said once."""
+    import contextlib
+
+    from utm_gcs.web.state import AnspSource
+    from utm_gcs.web.server import WebServer, parse_address
+
+    @contextlib.asynccontextmanager
+    async def page(service):  # type: ignore[no-untyped-def]
+        async with WebServer(AnspSource(service.ansp.ledger, plan_clock), parse_address(args.web),
+                             tiles=args.tiles) as web:
+            print(f"web: {web.url} (the airspace of {args.airspace}; read-only)", file=env.stdout, flush=True)
+            yield web
+
+    return page
 
 
 @_command

@@ -56,7 +56,8 @@ async def _until_signalled() -> None:
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None, plan_clock: Callable[[], float] | None = None,
-                     expire_every_s: float = 5.0, ready_timeout_s: float = 30.0) -> int:
+                     expire_every_s: float = 5.0, ready_timeout_s: float = 30.0,
+                     page: Callable[[AnspService], AbstractAsyncContextManager[Any]] | None = None) -> int:
     """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, machine ``config``) as
     ``user`` on the bus of ``connect(user)`` until SIGINT/SIGTERM (or until ``stop()`` returns).
 
@@ -66,6 +67,7 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
     last seq. Raises the runner's error (:class:`~utm_gcs.ansp.errors.StoreError`,
     :class:`~utm_gcs.ansp.errors.BusRefused`) as soon as it stops, and
     :class:`~utm_gcs.ansp.errors.BusTimeout` when not connected within ``ready_timeout_s``.
+    ``page(service)``, if given, is entered while the service runs (``ansp --web``: the live page).
     """
     with EventStore(store_dir, airspace, fingerprint(scenario)) as store:
         service = AnspService(scenario, store, config)
@@ -73,7 +75,10 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
         tasks = [asyncio.create_task(runner.run())]
         if plan_clock is not None:
             tasks.append(asyncio.create_task(runner.expire_loop(plan_clock, every_s=expire_every_s)))
+        pages = contextlib.AsyncExitStack()
         try:
+            if page is not None:
+                await pages.enter_async_context(page(service))
             # the runner's own failure (a dead store, refused credentials) ends the service at
             # once, with that error: never a process that is up but no longer answers
             await _first(tasks, runner.ready.wait(), ready_timeout_s, f"the ANSP did not connect to the bus within "
@@ -82,6 +87,7 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                 print(f"ansp ready airspace={airspace} seq={service.seq}", file=out, flush=True)
             await _first(tasks, stop() if stop is not None else _until_signalled())
         finally:
+            await pages.aclose()
             for task in tasks:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError, Exception):  # its error was raised by _first

@@ -50,7 +50,11 @@ class WebServer:
         self._task: asyncio.Task[None] | None = None
         self._lock = asyncio.Lock()  # one frame at a time, so every page gets them in order
         self.frames = 0  # frames built
-        self.cpu_s = 0.0  # CPU seconds of this thread spent building and sending them (bench/web_cost.py)
+        # CPU seconds of this thread (bench/web_cost.py): building and encoding frames, answering κ, and
+        # the whole of the sends (an upper bound: a send that waits for a slow page lets other tasks run)
+        self.build_cpu_s = 0.0
+        self.kappa_cpu_s = 0.0
+        self.cpu_s = 0.0
         self.sent_bytes = 0
 
     @property
@@ -105,15 +109,16 @@ class WebServer:
         except ValueError as exc:
             return web.json_response({"error": str(exc)}, status=400)
         finally:
+            self.kappa_cpu_s += time.thread_time() - cpu0
             self.cpu_s += time.thread_time() - cpu0
         return web.json_response(body)
 
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=20.0)
+        ws = web.WebSocketResponse(heartbeat=20.0, compress=False)  # loopback or a LAN: deflate would cost the loop
         await ws.prepare(request)
         await self._tick()  # the others get what changed up to now; this one gets it all at once
         async with self._lock:
-            await ws.send_str(json.dumps(self.source.full()))
+            await ws.send_str(json.dumps(self.source.full(), separators=(",", ":")))
             self._clients.add(ws)
         try:
             async for msg in ws:  # read only to see it close: a page cannot ask anything of the flight
@@ -134,7 +139,8 @@ class WebServer:
                 if frame is None:
                     return
                 self.frames += 1
-                text = json.dumps(frame)
+                text = json.dumps(frame, separators=(",", ":"))
+                self.build_cpu_s += time.thread_time() - cpu0
                 for ws in list(self._clients):
                     try:
                         await ws.send_str(text)  # a write to the socket; it waits only when a page is slow to read

@@ -33,7 +33,7 @@ from mission.conformance import flown_cells
 from mission.errors import MissionError
 from mission.scenario import Scenario, load_scenario
 
-__all__ = ["LiveSource", "ReplaySource", "TRACK_MIN_DT_S", "write_replay"]
+__all__ = ["AnspSource", "LiveSource", "ReplaySource", "TRACK_MIN_DT_S", "write_replay"]
 
 TRACK_MIN_DT_S = 0.5   # plan seconds between two track points sent to the page (the newest is always sent)
 REPLAY_FORMAT = "utm-gcs-replay/1"
@@ -237,6 +237,59 @@ class LiveSource(_Base):
                 "tracks": {k: v.track for k, v in self._ops.items()},
                 "zeta": {k: v.zeta for k, v in self._ops.items()},
                 "events": list(self.p.events[:self._events_sent]), "plans": self.plan_lines()}
+
+
+# -- the ANSP alone ------------------------------------------------------------------------------
+class AnspSource(_Base):
+    """``utm-gcs ansp --web``: the airspace the ANSP keeps (its ledger), no vehicles: the active
+    reservations as plans, κ of the planned demand, reservations and releases as events."""
+
+    mode = "live"
+
+    def __init__(self, ledger: Any, plan_clock: Any = None) -> None:
+        super().__init__(ledger.scenario, ledger.airspace)
+        self.ledger = ledger
+        self.plan_clock = plan_clock
+        self._known: set[str] = set()
+        self._released: set[str] = set()
+        self._events: list[dict[str, Any]] = []
+        self._plans_sent = -1
+
+    def plans(self) -> dict[str, np.ndarray]:
+        return {op: np.asarray(rec.cells) for op, rec in self.ledger.ops.items()}
+
+    def tracks_enu(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def now_s(self) -> float | None:
+        return None if self.plan_clock is None else float(self.plan_clock())
+
+    def _totals(self) -> dict[str, Any]:
+        t = self.now_s()
+        return {"phase": f"ANSP at seq {self.ledger.seq}", "total": len(self.ledger.ops) + len(self.ledger.released),
+                "planned": len(self.ledger.ops), "rejected": 0, "airborne": 0, "completed": 0,
+                "aborted": 0, "released": len(self.ledger.released), "t_s": None if t is None else _r(t, 2),
+                "max_kappa": None}
+
+    def frame(self) -> dict[str, Any]:
+        new: list[dict[str, Any]] = []
+        for op in self.ledger.ops.keys() - self._known:
+            new.append({"kind": "accepted", "op": op, "t_s": None, "reason": f"seq {self.ledger.ops[op].seq}"})
+        for op in set(self.ledger.released) - self._released:
+            new.append({"kind": "released", "op": op, "t_s": None, "reason": f"seq {self.ledger.released[op]}"})
+        self._known |= self.ledger.ops.keys()
+        self._released |= set(self.ledger.released)
+        self._events.extend(new)
+        msg: dict[str, Any] = {"type": "frame", "totals": self._totals(), "vehicles": [], "tracks": {}, "zeta": {},
+                               "events": new}
+        if self.ledger.seq != self._plans_sent:
+            self._plans_sent = self.ledger.seq
+            msg["plans"] = self.plan_lines()
+        return msg
+
+    def full(self) -> dict[str, Any]:
+        return {"type": "full", "totals": self._totals(), "vehicles": [], "tracks": {}, "zeta": {},
+                "events": list(self._events), "plans": self.plan_lines()}
 
 
 # -- replay ---------------------------------------------------------------------------------------

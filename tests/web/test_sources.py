@@ -1,0 +1,117 @@
+"""The page's data without a browser: ``ansp --web`` on a running ANSP (in-process bus), the WebSocket
+protocol (one full message, then frames at most 5 a second), κ requests and bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from pathlib import Path
+
+import aiohttp
+import pytest
+
+from mission.errors import MissionError
+from mission.scenario import load_scenario
+from utm_gcs.ansp.machine import AnspConfig
+from utm_gcs.io.bus import InProcessBroker
+from utm_gcs.io.operator import OperatorClient
+from utm_gcs.io.serve import serve_ansp
+from utm_gcs.io.topics import Topics, acl_allows
+from utm_gcs.web.server import WebServer, parse_address
+from utm_gcs.web.state import AnspSource, ReplaySource
+
+GUARD_S = 120.0  # against a hang only
+
+
+async def _next(ws: aiohttp.ClientWebSocketResponse, pred) -> dict:
+    async with asyncio.timeout(GUARD_S):
+        while True:
+            m = json.loads((await ws.receive()).data)
+            if pred(m):
+                return m
+
+
+@pytest.mark.integration
+async def test_ansp_page_shows_the_reservations_and_their_congestion(tmp_path: Path) -> None:
+    sc = load_scenario("fig1")
+    broker = InProcessBroker(acl=acl_allows)
+    connect = lambda user: (lambda: broker.client(user))  # noqa: E731
+    stop = asyncio.Event()
+    servers: list[WebServer] = []
+
+    @contextlib.asynccontextmanager
+    async def page(service):
+        async with WebServer(AnspSource(service.ansp.ledger), ("127.0.0.1", 0)) as web:
+            servers.append(web)
+            yield web
+
+    ansp = asyncio.create_task(serve_ansp(sc, connect, airspace="t", store_dir=str(tmp_path), config=AnspConfig(),
+                                          stop=stop.wait, page=page))
+    try:
+        async with asyncio.timeout(GUARD_S):
+            while not servers:
+                await asyncio.sleep(0.01)
+        url = servers[0].url
+        async with aiohttp.ClientSession() as http, http.ws_connect(f"{url}ws") as ws:
+            full = await _next(ws, lambda m: True)
+            assert full["type"] == "full" and full["plans"] == [] and full["vehicles"] == []
+            async with OperatorClient(connect("operator1"), sc, "operator1", Topics("t")) as op:
+                await op.wait_synced(0, timeout=GUARD_S)
+                ops = sc.operations[:2]
+                for o in ops:
+                    await op.plan(o.start, o.goal, o.t0, op_id=o.op_id, timeout=GUARD_S)
+                frame = await _next(ws, lambda m: len(m.get("plans", [])) == 2)
+                assert {p["id"] for p in frame["plans"]} == {o.op_id for o in ops}
+                events = [e for e in frame["events"]]
+                await op.release(ops[0].op_id, "completed", timeout=GUARD_S)
+                rel = await _next(ws, lambda m: any(e["kind"] == "released" for e in m["events"]))
+                events += rel["events"]
+                assert [(e["kind"], e["op"]) for e in events if e["kind"] == "released"] == [("released", ops[0].op_id)]
+                assert {e["op"] for e in events if e["kind"] == "accepted"} <= {o.op_id for o in ops}
+                remaining = rel["plans"] if "plans" in rel else frame["plans"]
+                assert [p["id"] for p in remaining] == [ops[1].op_id]
+                step = remaining[0]["steps"][len(remaining[0]["steps"]) // 2]
+                async with http.get(f"{url}api/kappa?step={step}&demand=planned") as r:
+                    k = await r.json()
+                assert k["demand"] == "planned" and len(k["cells"]) >= 1
+                assert all(0 < c[2] <= 1 for c in k["cells"])
+                async with http.get(f"{url}api/kappa?step=99999") as r:
+                    assert r.status == 400 and "step must be in" in (await r.json())["error"]
+            # frames come at most 5 a second: count them over a number of the server's own ticks
+            n0 = servers[0].frames
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            await _next(ws, lambda m: servers[0].frames >= n0 + 10)
+            assert (servers[0].frames - n0) / (loop.time() - t0) <= 5.0 * 1.05
+    finally:
+        stop.set()
+        await ansp
+
+
+def test_web_addresses_and_a_folder_without_a_replay(tmp_path: Path) -> None:
+    assert parse_address(None) == ("127.0.0.1", 0) and parse_address("") == ("127.0.0.1", 0)
+    assert parse_address("8080") == ("127.0.0.1", 8080) and parse_address("0.0.0.0:81") == ("0.0.0.0", 81)
+    for bad in ("x", "host:", "1:99999"):
+        with pytest.raises(ValueError, match="HOST:PORT"):
+            parse_address(bad)
+    with pytest.raises(MissionError, match="no replay.json"):
+        ReplaySource(tmp_path)
+    (tmp_path / "replay.json").write_text("{}")
+    with pytest.raises(MissionError, match="not a replay.json"):
+        ReplaySource(tmp_path)
+
+
+def test_bad_web_options_are_usage_errors(tmp_path: Path) -> None:
+    import io
+
+    from utm_gcs.cli import Environment, ExitStatus, main
+
+    err = io.StringIO()
+    status = main(["demo", "--web", "nope:x", "--out", str(tmp_path)], Environment(stdout=io.StringIO(), stderr=err))
+    assert status is ExitStatus.USAGE and "--web" in err.getvalue()
+    status = main(["replay", str(tmp_path)], Environment(stdout=io.StringIO(), stderr=(err := io.StringIO())))
+    assert status is ExitStatus.BAD_INPUT and "no replay.json" in err.getvalue()
+    status = main(["demo", "--forward", "carrier-pigeon:1", "--out", str(tmp_path)],
+                  Environment(stdout=io.StringIO(), stderr=(err := io.StringIO())))
+    assert status is ExitStatus.BAD_INPUT and "carrier-pigeon" in err.getvalue()
