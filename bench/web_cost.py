@@ -128,8 +128,8 @@ def _synthetic(n: int, plan_s: float, speedup: float = 10.0, rate_hz: float = 5.
     pos = rng.uniform(0, g.nx * g.cell_m, size=(n, 2))
     per_frame_plan_s = speedup / rate_hz
     t = 0.0
-    cpu = 0.0
-    frames = 0
+    cpu = kcpu = 0.0
+    frames = kreq = 0
     nbytes = 0
     while t < plan_s:
         for _ in range(int(round(per_frame_plan_s * 10))):  # 10 Hz of plan time between two frames
@@ -145,6 +145,11 @@ def _synthetic(n: int, plan_s: float, speedup: float = 10.0, rate_hz: float = 5.
         cpu += time.process_time() - c0
         frames += 1
         nbytes += len(text)
+        if frames % 5 == 0:  # once a second, as a page following the flight asks (flown demand behind)
+            c0 = time.process_time()
+            json.dumps(src.kappa(max(0, int(t // g.dt_s)), "flown"))
+            kcpu += time.process_time() - c0
+            kreq += 1
     c0 = time.process_time()
     for s in range(20):
         json.dumps(src.kappa(s, "planned"))
@@ -155,7 +160,8 @@ def _synthetic(n: int, plan_s: float, speedup: float = 10.0, rate_hz: float = 5.
     per_frame_ms = cpu / frames * 1e3
     return {"vehicles": n, "plan_s": plan_s, "frames": frames, "cpu_ms_per_frame": round(per_frame_ms, 3),
             "cpu_share_of_one_core_at_5_hz": round(per_frame_ms * rate_hz / 1e3, 4),
-            "bytes_per_frame": nbytes // frames, "kappa_ms": round(kappa_ms, 3),
+            "bytes_per_frame": nbytes // frames, "kappa_planned_ms": round(kappa_ms, 3),
+            "kappa_flown_ms_while_following": round(kcpu / max(kreq, 1) * 1e3, 3),
             "full_ms_after_run": round(full_ms, 1), "full_bytes_after_run": len(full)}
 
 

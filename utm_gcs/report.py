@@ -352,7 +352,15 @@ def _html(summary: dict[str, Any], out_dir: Path, figs: dict[str, dict[str, Any]
             f"<h2>Parameters</h2><h3>settings</h3>{_kv_table(_flatten(summary['settings']))}"
             f"<h3>scenario</h3>{_kv_table(_flatten(scenario))}"
             f"<h3>run statistics</h3>{_kv_table(_flatten(summary['stats']))}"
-            f"<h2>Files</h2><ul>{files}</ul></body></html>")
+            f"<h2>Files</h2>{_replay_note(out_dir, links)}<ul>{files}</ul></body></html>")
+
+
+def _replay_note(out_dir: Path, links: list[str]) -> str:
+    """How to watch the run again on the live map, when it left a replay.json."""
+    if "replay.json" not in links:
+        return ""
+    return (f"<p>Watch the flight again on the live map: <code>utm-gcs replay {html.escape(str(out_dir))}</code> "
+            "(then open the address it prints; <a href=\"replay.json\">replay.json</a> holds the run).</p>")
 
 
 def _links(out_dir: Path, run: DemoRun) -> list[str]:

@@ -193,7 +193,7 @@ def test_replay_scrubbed_to_the_end_shows_every_track_complete(live: dict[str, A
     doc = json.loads((out / "replay.json").read_text())
     want = {o["id"]: len(o["track"]) for o in doc["operations"] if o["track"]}
     assert set(want) == {"a", "b"} and min(want.values()) > 10
-    assert "replay.json" in (out / "report.html").read_text()
+    assert f"utm-gcs replay {out}" in (out / "report.html").read_text()
 
     async def go() -> dict[str, Any]:
         proc = await asyncio.create_subprocess_exec(

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from mission.airspace import Airspace, Zone, congestion
-from mission.conformance import flown_cells
+from mission.conformance import STEP_TOLERANCE_S, flown_cells
 from mission.errors import MissionError
 from mission.scenario import Scenario, load_scenario
 
@@ -64,7 +64,7 @@ class _Base:
         self.sc = scenario
         self.grid = scenario.grid
         self._airspace = airspace
-        self._q_free: dict[int, np.ndarray] = {}
+        self._flown: dict[tuple[str, int], tuple[int, int]] = {}  # (op, step) -> the cell it was in
 
     # -- overridden ------------------------------------------------------------------------
     def airspace(self) -> Airspace | None:
@@ -130,8 +130,16 @@ class _Base:
             cells = plans.get(op_id)
             if cells is None or not len(tr) or step not in cells[:, 0]:
                 continue
-            for _, i, j in flown_cells(tr, self.grid, [step]).tolist():
-                d[i, j] += 1
+            cell = self._flown.get((op_id, step))
+            if cell is None:
+                # the rule's sample (the first at or after the step's time) and what follows it: the
+                # same answer as the whole track, without reading it all on every request
+                at = int(np.searchsorted(tr[:, 0], self.grid.step_time_s(step) - STEP_TOLERANCE_S, side="left"))
+                found = flown_cells(tr[at:at + 1], self.grid, [step]).tolist()
+                if not found:
+                    continue  # not flown yet (or outside the grid)
+                cell = self._flown[(op_id, step)] = (found[0][1], found[0][2])  # a track only grows: final
+            d[cell] += 1
         return d
 
 
@@ -146,6 +154,7 @@ class LiveSource(_Base):
         self._ops: dict[str, _OpView] = {}
         self._events_sent = 0
         self._plans_sent = 0
+        self._arrays: dict[str, tuple[np.ndarray, int]] = {}  # op -> (buffer, rows used)
 
     def airspace(self) -> Airspace | None:
         return self.p.airspace
@@ -157,7 +166,20 @@ class LiveSource(_Base):
         return list(self.p.executor.reports) if self.p.executor is not None else []
 
     def tracks_enu(self) -> dict[str, np.ndarray]:
-        return {r.op_id: np.asarray(r.track, dtype=np.float64).reshape(-1, 3) for r in self._reports()}
+        """Each report's track as an array, converted only where it grew since the last call (a κ
+        request while following the flight must not cost the loop the whole track each time)."""
+        out = {}
+        for r in self._reports():
+            buf, n = self._arrays.get(r.op_id, (np.zeros((0, 3)), 0))
+            m = len(r.track)
+            if m > n:
+                if m > len(buf):  # grow by doubling: appending stays linear over the flight
+                    buf = np.concatenate([buf[:n], np.zeros((max(m - n, n, 64), 3))])
+                buf[n:m] = np.asarray(r.track[n:m], dtype=np.float64).reshape(-1, 3)
+                self._arrays[r.op_id] = (buf, m)
+                n = m
+            out[r.op_id] = buf[:n]
+        return out
 
     def now_s(self) -> float | None:
         return self.p.plan_time()
