@@ -9,17 +9,21 @@ temporary folder (their paths are printed).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import os
 import re
 import shutil
+import struct
 import sys
+import zlib
 from pathlib import Path
 from typing import Any
 
 import aiohttp
 import pytest
+from aiohttp import web
 
 from chromium import CHROMIUM, Chromium  # tests/web is on sys.path (pytest's rootdir-relative import)
 
@@ -74,20 +78,54 @@ async def _listen(conn: MavlinkConnection, heard: dict[str, set[int]]) -> None:
         heard.setdefault(m.get_type(), set()).add(m.get_srcSystem())
 
 
+def _png(w: int = 256, h: int = 256, rgb: tuple[int, int, int] = (200, 205, 215)) -> bytes:
+    """A plain PNG tile."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    rows = b"".join(b"\0" + bytes(rgb) * w for _ in range(h))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+
+
+@contextlib.asynccontextmanager
+async def _tile_server(requests: list[str]):
+    """A tile server on 127.0.0.1 (what --tiles points at when one is reachable)."""
+    tile = _png()
+
+    async def handle(request: web.Request) -> web.Response:
+        requests.append(request.path)
+        return web.Response(body=tile, content_type="image/png")
+
+    app = web.Application()
+    app.router.add_get("/{z}/{x}/{y}.png", handle)
+    runner = web.AppRunner(app, access_log=None)
+    await runner.setup()
+    site = web.TCPSite(runner, "127.0.0.1", 0)
+    await site.start()
+    try:
+        yield f"http://127.0.0.1:{site._server.sockets[0].getsockname()[1]}/{{z}}/{{x}}/{{y}}.png"
+    finally:
+        await runner.cleanup()
+
+
 async def _watch_demo(out: Path, shots: Path) -> dict[str, Any]:
-    seen: dict[str, Any] = {"forwarded": {}}
-    async with MavlinkConnection("udpin:127.0.0.1:0") as qgc:  # where --forward sends (QGroundControl's role)
+    seen: dict[str, Any] = {"forwarded": {}, "tiles": []}
+    async with (
+        MavlinkConnection("udpin:127.0.0.1:0") as qgc,  # where --forward sends (QGroundControl's role)
+        _tile_server(seen["tiles"]) as tiles,
+    ):
         listen = asyncio.create_task(_listen(qgc, seen["forwarded"]))
         try:
-            return await _watch_demo_forwarded(out, shots, seen, qgc.local_address[1])
+            return await _watch_demo_forwarded(out, shots, seen, qgc.local_address[1], tiles)
         finally:
             listen.cancel()
 
 
-async def _watch_demo_forwarded(out: Path, shots: Path, seen: dict[str, Any], port: int) -> dict[str, Any]:
+async def _watch_demo_forwarded(out: Path, shots: Path, seen: dict[str, Any], port: int,
+                                tiles: str) -> dict[str, Any]:
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "utm_gcs", "demo", "--scenario", "fig1", "--vehicles", "2", "--web", "127.0.0.1:0",
-        "--forward", f"udpout:127.0.0.1:{port}", "--out", str(out),
+        "--forward", f"udpout:127.0.0.1:{port}", "--tiles", tiles, "--out", str(out),
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=_env(), cwd=ROOT)
     assert proc.stderr is not None and proc.stdout is not None
     lines: list[str] = []
@@ -184,8 +222,9 @@ def test_the_slider_changes_the_heat_layer(live: dict[str, Any]) -> None:
     assert live["shot_busy"] != live["shot_empty"]
 
 
-def test_the_page_has_no_console_errors(live: dict[str, Any]) -> None:
+def test_the_page_has_no_console_errors_and_draws_the_basemap_it_is_given(live: dict[str, Any]) -> None:
     assert live["console_errors"] == [] and live["page_errors"] == []
+    assert live["tiles"] and all(re.fullmatch(r"/\d+/\d+/\d+\.png", p) for p in live["tiles"])
 
 
 def test_replay_scrubbed_to_the_end_shows_every_track_complete(live: dict[str, Any]) -> None:

@@ -88,6 +88,8 @@ class WebServer:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
+        with contextlib.suppress(Exception):
+            await self._tick()  # the last events and states (a flight's end) before the pages are let go
         for ws in list(self._clients):
             with contextlib.suppress(Exception):
                 await ws.close()

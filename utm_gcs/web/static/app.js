@@ -62,8 +62,9 @@ async function loadHeat(step, demand) {
       const [s, d] = heatWanted;
       const r = await fetch(`/api/kappa?step=${s}&demand=${d}`);
       if (!r.ok) throw new Error(`κ of step ${s}: HTTP ${r.status}`);
-      drawHeat(await r.json());
-      heatStep = s; heatDemand = d;
+      const h = await r.json();
+      drawHeat(h);
+      heatStep = h.demand === "none" ? -1 : s; heatDemand = d;  // no airspace yet: ask again on the next frame
     }
   } finally { heatBusy = false; }
 }
@@ -147,7 +148,7 @@ function addEvents(evs) {
 // -- live ------------------------------------------------------------------------------------------
 function onLive(m) {
   utm.frames += 1;
-  if (m.plans) setPlans(m.plans);
+  if (m.plans) { setPlans(m.plans); heatStep = -1; }  // new plans: the planned demand changed
   for (const [id, pts] of Object.entries(m.tracks || {})) { const o = op(id); o.track.push(...pts); }
   for (const [id, zs] of Object.entries(m.zeta || {})) { const o = op(id); o.zeta.push(...zs); }
   for (const v of m.vehicles || []) {
@@ -163,7 +164,7 @@ function onLive(m) {
   if (follow.checked && m.totals.t_s !== null) {
     slider.value = Math.max(0, stepOf(m.totals.t_s));
   }
-  if (follow.checked || m.type === "full") loadHeat(Number(slider.value), demandSel.value);
+  if (follow.checked || m.type === "full" || heatStep === -1) loadHeat(Number(slider.value), demandSel.value);
 }
 
 // -- replay ----------------------------------------------------------------------------------------
