@@ -8,13 +8,14 @@ sub-command is declared by one ``_add_*`` function that registers its parser and
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 __all__ = ["Environment", "ExitStatus", "main", "run"]
 
@@ -266,8 +267,7 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
     import asyncio
 
     from utm_gcs.demo import DemoOptions, run_demo
-    from utm_gcs.io.connection import IoError, parse_connection
-    from utm_gcs.protocol.errors import ProtocolError
+    from utm_gcs.io.connection import parse_connection
 
     for url in [*args.connect, *args.forward]:
         parse_connection(url)  # bad input (exit 3) before the fleet or the ANSP starts
@@ -303,11 +303,7 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
         tiles=args.tiles,
         forward=tuple(args.forward),
     )
-    try:
-        run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
-    except (IoError, ProtocolError, OSError) as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
+    run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
     done = sum(o.status == "completed" for o in run.ops)
     print(f"demo {run.scenario.name}: {len(run.ops)} operations, {done} completed, "
           f"{sum(o.status == 'aborted' for o in run.ops)} aborted, {sum(o.status == 'rejected' for o in run.ops)} "
@@ -372,20 +368,11 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
 
 def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.fly import run_fly
-    from utm_gcs.io.connection import IoError, parse_connection
-    from utm_gcs.protocol.errors import ProtocolError
+    from utm_gcs.io.connection import parse_connection
 
     for url in [args.connect, *args.forward]:
         parse_connection(url)  # bad input (exit 3) before anything is read or opened
-
-    try:
-        reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
-    except (IoError, ProtocolError) as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
-    except OSError as exc:
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
+    reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
     return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
 
 
@@ -528,9 +515,14 @@ def _mqtt(args: argparse.Namespace):
 def _add_ansp(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ansp", help="run the ANSP service (Algorithm 1) on an MQTT broker",
                        description="Serve plan, release, sync and zone requests for one airspace; the event log "
-                                   "is kept in STORE/AIRSPACE.sqlite and survives restarts. Stops on SIGINT/SIGTERM.")
+                                   "is kept in STORE/AIRSPACE.sqlite (or in PostgreSQL) and survives restarts. "
+                                   "Stops on SIGINT/SIGTERM.")
     _bus_args(p)
-    p.add_argument("--store", type=Path, required=True, help="folder of the durable event log")
+    p.add_argument("--store", required=True,
+                   help="folder of the durable event log (sqlite), or postgresql://USER@HOST:PORT/DB: a log that "
+                        "several `utm-gcs ansp` processes share, one leading and the others standing by")
+    p.add_argument("--store-retry-s", type=float, default=30.0, metavar="S",
+                   help="retry an unreachable database for this long before stopping (default 30)")
     p.add_argument("--username", default=None, help="broker user of the ANSP (default: from the URL, else ansp)")
     p.add_argument("--operators", default=None,
                    help="comma-separated known operators (default: any the broker lets in)")
@@ -566,29 +558,33 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
     offset = args.plan_clock_offset_s
     plan_clock = None if offset is None else (lambda: time.time() - offset)
-    seq = asyncio.run(serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
-                                 user=args.username or settings.username or "ansp", out=env.stdout,
-                                 snapshot_every=args.snapshot_every, plan_clock=plan_clock,
-                                 page=None if args.web is None else _ansp_page(args, env, plan_clock)))
+    services: list = []  # the ANSP's service (a new one when a standby takes over), for --web
+
+    async def serve() -> int:
+        async with contextlib.AsyncExitStack() as stack:
+            if args.web is not None:
+                await stack.enter_async_context(_ansp_page(args, env, sc, services, plan_clock))
+            return await serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
+                                    user=args.username or settings.username or "ansp", out=env.stdout,
+                                    snapshot_every=args.snapshot_every, store_retry_s=args.store_retry_s,
+                                    plan_clock=plan_clock, on_service=services.append)
+
+    seq = asyncio.run(serve())
     print(f"ansp stopped at seq={seq}", file=env.stdout)
     return ExitStatus.SUCCESS
 
 
-def _ansp_page(args: argparse.Namespace, env: Environment, plan_clock: Callable[[], float] | None):
+@contextlib.asynccontextmanager
+async def _ansp_page(args: argparse.Namespace, env: Environment, sc: Any, services: list,
+                     plan_clock: Callable[[], float] | None) -> AsyncIterator[Any]:
     """ansp --web: the page of the ANSP's airspace (its reservations and κ), the URL said once."""
-    import contextlib
-
-    from utm_gcs.web.state import AnspSource
     from utm_gcs.web.server import WebServer, parse_address
+    from utm_gcs.web.state import AnspSource
 
-    @contextlib.asynccontextmanager
-    async def page(service):  # type: ignore[no-untyped-def]
-        async with WebServer(AnspSource(service.ansp.ledger, plan_clock), parse_address(args.web),
-                             tiles=args.tiles) as web:
-            print(f"web: {web.url} (the airspace of {args.airspace}; read-only)", file=env.stdout, flush=True)
-            yield web
-
-    return page
+    source = AnspSource(sc, lambda: services[-1].ansp.ledger if services else None, plan_clock)
+    async with WebServer(source, parse_address(args.web), tiles=args.tiles) as web:
+        print(f"web: {web.url} (the airspace of {args.airspace}; read-only)", file=env.stdout, flush=True)
+        yield web
 
 
 @_command
@@ -669,7 +665,8 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     argv = sys.argv[1:] if argv is None else argv
     from mission.errors import InfeasiblePlan, MissionError, PlanningError
     from utm_gcs.ansp.errors import AnspError
-    from utm_gcs.io.connection import ConnectionStringError
+    from utm_gcs.io.errors import ConnectionStringError, IoError
+    from utm_gcs.protocol.errors import ProtocolError
 
     try:
         return _program(argv, env)
@@ -685,12 +682,18 @@ def main(argv: Sequence[str] | None = None, env: Environment | None = None) -> E
     except BadInput as exc:
         print(str(exc), file=env.stderr)
         return ExitStatus.BAD_INPUT
-    except AnspError as exc:  # before OSError: StoreError and the bus errors are ones too
-        print(f"utm-gcs: {exc}", file=env.stderr)
-        return ExitStatus.ERROR
-    except (MissionError, ConnectionStringError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except ConnectionStringError as exc:  # before IoError: a malformed --connect is bad input
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.BAD_INPUT
+    except (AnspError, IoError, ProtocolError) as exc:  # before OSError and PermissionError, which some are too
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    except (MissionError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.BAD_INPUT
+    except OSError as exc:  # a socket, a device or a disk that failed under us
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
     except KeyboardInterrupt:
         print("utm-gcs: interrupted", file=env.stderr)
         return ExitStatus.INTERRUPTED

@@ -13,15 +13,14 @@ __all__ = [
     "ReplicaDiverged",
     "IncarnationChanged",
     "StoreError",
+    "StoreUnavailable",
+    "Fenced",
     "PlanRejected",
-    "BusTimeout",
-    "BusClosed",
-    "BusRefused",
 ]
 
 
 class AnspError(Exception):
-    """Base of every error raised by :mod:`utm_gcs.ansp` and the bus side of :mod:`utm_gcs.io`."""
+    """Base of every error raised by :mod:`utm_gcs.ansp` (the bus's own errors are :mod:`utm_gcs.io.errors`)."""
 
 
 class SchemaError(AnspError, ValueError):
@@ -66,6 +65,14 @@ class StoreError(AnspError, OSError):
     """The event store on disk is unreadable or belongs to another airspace."""
 
 
+class StoreUnavailable(StoreError):
+    """The event store's database cannot be reached now; the same call may succeed after it is back."""
+
+
+class Fenced(StoreError):
+    """This ANSP no longer holds the lease of a shared store (another leads): its append was refused."""
+
+
 class PlanRejected(AnspError, RuntimeError):
     """The ANSP rejected a plan (or a release); ``reason`` is the ANSP's short code, ``detail`` its sentence."""
 
@@ -74,16 +81,3 @@ class PlanRejected(AnspError, RuntimeError):
         self.detail = detail
         self.attempts = attempts
         super().__init__(message)
-
-
-class BusTimeout(AnspError, TimeoutError):
-    """An await on the bus (publish, reply, snapshot) did not finish within its ``timeout``."""
-
-
-class BusClosed(AnspError, ConnectionError):
-    """The transport was closed or lost its connection while a caller was waiting on it."""
-
-
-class BusRefused(BusClosed, PermissionError):
-    """The broker refused the connection (bad user name or password, not authorised): trying
-    again with the same credentials cannot help, so callers stop instead of reconnecting."""

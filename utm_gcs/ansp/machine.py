@@ -162,6 +162,11 @@ class Ansp:
     def seq(self) -> int:
         return self.ledger.seq
 
+    def apply(self, ev: Event) -> None:
+        """Apply ``ev``, the next event of the log decided by another ANSP process (a standby follows
+        the leader this way, keeping the footprints the stale rule needs when it takes over)."""
+        self._apply(ev)
+
     def _apply(self, ev: Event) -> None:
         fp = self.ledger.footprint(ev)
         gone = self.ledger.ops.get(ev.op_id) if isinstance(ev, OperationReleased) else None
@@ -196,7 +201,7 @@ class Ansp:
         return self.handle(sender, req, now)
 
     def handle(self, sender: str, req: Request, now: float | None = None) -> Outcome:
-        """Handle one decoded request from ``sender`` at time ``now`` (see :meth:`receive`)."""
+        """Handle one decoded request ``req`` from ``sender`` at time ``now`` (see :meth:`receive`)."""
         out = Outcome()
         if isinstance(req, SyncRequest):
             if now is not None and not self._sync_allowed(sender, now):
