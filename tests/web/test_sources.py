@@ -4,7 +4,6 @@ protocol (one full message, then frames at most 5 a second), κ requests and bad
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 from pathlib import Path
 
@@ -38,20 +37,12 @@ async def test_ansp_page_shows_the_reservations_and_their_congestion(tmp_path: P
     broker = InProcessBroker(acl=acl_allows)
     connect = lambda user: (lambda: broker.client(user))  # noqa: E731
     stop = asyncio.Event()
-    servers: list[WebServer] = []
-
-    @contextlib.asynccontextmanager
-    async def page(service):
-        async with WebServer(AnspSource(service.ansp.ledger), ("127.0.0.1", 0)) as web:
-            servers.append(web)
-            yield web
-
+    services: list = []
+    web = WebServer(AnspSource(sc, lambda: services[-1].ansp.ledger if services else None), ("127.0.0.1", 0))
+    servers = [await web.__aenter__()]  # before the ANSP has a ledger: the page shows an empty airspace
     ansp = asyncio.create_task(serve_ansp(sc, connect, airspace="t", store_dir=str(tmp_path), config=AnspConfig(),
-                                          stop=stop.wait, page=page))
+                                          stop=stop.wait, on_service=services.append))
     try:
-        async with asyncio.timeout(GUARD_S):
-            while not servers:
-                await asyncio.sleep(0.01)
         url = servers[0].url
         async with aiohttp.ClientSession() as http, http.ws_connect(f"{url}ws") as ws:
             full = await _next(ws, lambda m: True)
@@ -87,6 +78,7 @@ async def test_ansp_page_shows_the_reservations_and_their_congestion(tmp_path: P
     finally:
         stop.set()
         await ansp
+        await web.__aexit__(None, None, None)
 
 
 def test_web_addresses_and_a_folder_without_a_replay(tmp_path: Path) -> None:

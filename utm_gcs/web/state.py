@@ -262,20 +262,41 @@ class LiveSource(_Base):
 
 
 # -- the ANSP alone ------------------------------------------------------------------------------
+@dataclass
+class _EmptyLedger:
+    seq: int = 0
+    ops: dict[str, Any] = field(default_factory=dict)
+    released: dict[str, int] = field(default_factory=dict)
+
+
+_NO_LEDGER = _EmptyLedger()
+
+
 class AnspSource(_Base):
     """``utm-gcs ansp --web``: the airspace the ANSP keeps (its ledger), no vehicles: the active
-    reservations as plans, κ of the planned demand, reservations and releases as events."""
+    reservations as plans, κ of the planned demand, reservations and releases as events.
+
+    ``ledger()`` gives the ANSP's current ledger (None before it has one; a standby that takes
+    the lease rebuilds its service, so the page asks each time)."""
 
     mode = "live"
 
-    def __init__(self, ledger: Any, plan_clock: Any = None) -> None:
-        super().__init__(ledger.scenario, ledger.airspace)
-        self.ledger = ledger
+    def __init__(self, scenario: Scenario, ledger: Any, plan_clock: Any = None) -> None:
+        super().__init__(scenario, None)
+        self._ledger = ledger
         self.plan_clock = plan_clock
         self._known: set[str] = set()
         self._released: set[str] = set()
         self._events: list[dict[str, Any]] = []
         self._plans_sent = -1
+
+    @property
+    def ledger(self) -> Any:
+        got = self._ledger()
+        return got if got is not None else _NO_LEDGER
+
+    def airspace(self) -> Airspace | None:
+        return getattr(self.ledger, "airspace", None)
 
     def plans(self) -> dict[str, np.ndarray]:
         return {op: np.asarray(rec.cells) for op, rec in self.ledger.ops.items()}
@@ -295,17 +316,18 @@ class AnspSource(_Base):
 
     def frame(self) -> dict[str, Any]:
         new: list[dict[str, Any]] = []
-        for op in self.ledger.ops.keys() - self._known:
-            new.append({"kind": "accepted", "op": op, "t_s": None, "reason": f"seq {self.ledger.ops[op].seq}"})
-        for op in set(self.ledger.released) - self._released:
-            new.append({"kind": "released", "op": op, "t_s": None, "reason": f"seq {self.ledger.released[op]}"})
-        self._known |= self.ledger.ops.keys()
-        self._released |= set(self.ledger.released)
+        led = self.ledger
+        for op in led.ops.keys() - self._known:
+            new.append({"kind": "accepted", "op": op, "t_s": None, "reason": f"seq {led.ops[op].seq}"})
+        for op in set(led.released) - self._released:
+            new.append({"kind": "released", "op": op, "t_s": None, "reason": f"seq {led.released[op]}"})
+        self._known |= led.ops.keys()
+        self._released |= set(led.released)
         self._events.extend(new)
         msg: dict[str, Any] = {"type": "frame", "totals": self._totals(), "vehicles": [], "tracks": {}, "zeta": {},
                                "events": new}
-        if self.ledger.seq != self._plans_sent:
-            self._plans_sent = self.ledger.seq
+        if led.seq != self._plans_sent:
+            self._plans_sent = led.seq
             msg["plans"] = self.plan_lines()
         return msg
 
