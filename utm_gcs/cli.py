@@ -8,13 +8,14 @@ sub-command is declared by one ``_add_*`` function that registers its parser and
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 __all__ = ["Environment", "ExitStatus", "main", "run"]
 
@@ -236,7 +237,32 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=0.3, help="built-in fleet: control noise, m/s² (default 0.3)")
     p.add_argument("--timeout", type=float, default=None, help="give up flying after this many wall seconds")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    _watch_args(p)
     p.set_defaults(handler=_demo)
+
+
+def _web_address(text: str) -> str:
+    from utm_gcs.web.server import parse_address
+
+    try:
+        parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _watch_args(p: argparse.ArgumentParser, *, forward: bool = True) -> None:
+    """--web, --tiles and --forward (demo and fly)."""
+    p.add_argument("--web", nargs="?", const="", default=None, metavar="HOST:PORT", type=_web_address,
+                   help="serve a live map of the flight (read-only) at this address (default 127.0.0.1 and a free "
+                        "port; the URL is printed)")
+    p.add_argument("--tiles", default=None, metavar="URL",
+                   help="with --web: a basemap tile server, e.g. http://127.0.0.1:8080/{z}/{x}/{y}.png")
+    if forward:
+        p.add_argument("--forward", action="append", default=[], metavar="URL",
+                       help="also send every vehicle's MAVLink to this endpoint and what it sends back to the "
+                            "vehicle, as MAVProxy's --out (e.g. udpout:127.0.0.1:14550 for QGroundControl); "
+                            "repeatable")
 
 
 def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
@@ -245,7 +271,7 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.demo import DemoOptions, run_demo
     from utm_gcs.io.connection import parse_connection
 
-    for url in args.connect:
+    for url in [*args.connect, *args.forward]:
         parse_connection(url)  # bad input (exit 3) before the fleet or the ANSP starts
 
     password = args.password_file.read_text().splitlines()[0] if args.password_file else None
@@ -275,6 +301,9 @@ def _demo(args: argparse.Namespace, env: Environment) -> ExitStatus:
         wind_m_s=args.wind,
         noise_m_s2=args.noise,
         timeout_s=args.timeout,
+        web=args.web,
+        tiles=args.tiles,
+        forward=tuple(args.forward),
     )
     run = asyncio.run(run_demo(options, err=env.stderr, live=env.stderr_isatty))
     done = sum(o.status == "completed" for o in run.ops)
@@ -335,6 +364,7 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
                    help="guided: stream position setpoints (default); auto: upload AUTO missions and correct "
                         "their speed with DO_CHANGE_SPEED")
     _signing_arg(p)
+    _watch_args(p)
     p.set_defaults(handler=_fly)
 
 
@@ -342,9 +372,49 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     from utm_gcs.fly import run_fly
     from utm_gcs.io.connection import parse_connection
 
-    parse_connection(args.connect)  # bad input (exit 3) before anything is read or opened
+    for url in [args.connect, *args.forward]:
+        parse_connection(url)  # bad input (exit 3) before anything is read or opened
     reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
     return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
+
+
+@_command
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="the live map of a finished demo, with play/pause and the time slider",
+                       description="Serve the web page of 'utm-gcs demo --web' over the output folder of a finished "
+                                   "run (its replay.json): zones, plans, tracks, κ(t, x) by step, the event log; "
+                                   "until Ctrl-C.")
+    p.add_argument("dir", type=Path, help="the demo's output folder (default of demo: out/demo)")
+    p.add_argument("--web", default="", metavar="HOST:PORT", type=_web_address,
+                   help="address (default 127.0.0.1 and a free port)")
+    p.add_argument("--tiles", default=None, metavar="URL", help="a basemap tile server")
+    p.set_defaults(handler=_replay)
+
+
+def _replay(args: argparse.Namespace, env: Environment) -> ExitStatus:
+    import asyncio
+    import signal
+
+    from utm_gcs.web import ReplaySource
+    from utm_gcs.web.server import WebServer, parse_address
+
+    source = ReplaySource(args.dir)
+    address = parse_address(args.web)
+
+    async def serve() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGTERM, stop.set)
+        async with WebServer(source, address, tiles=args.tiles) as web:
+            print(f"web: {web.url} (replay of {args.dir}; Ctrl-C stops)", file=env.stdout, flush=True)
+            await stop.wait()
+
+    try:
+        asyncio.run(serve())
+    except OSError as exc:
+        print(f"utm-gcs: {exc}", file=env.stderr)
+        return ExitStatus.ERROR
+    return ExitStatus.SUCCESS
 
 
 @_command
@@ -464,6 +534,7 @@ def _add_ansp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan-clock-offset-s", type=float, default=None, metavar="S",
                    help="release operations that ended, with plan-clock seconds = unix time - S "
                         "(default: never expire; step k is at the grid's epoch_s + k * dt_s)")
+    _watch_args(p, forward=False)
     p.set_defaults(handler=_ansp)
 
 
@@ -488,12 +559,34 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
     import time
 
     offset = args.plan_clock_offset_s
-    seq = asyncio.run(serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
-                                 user=args.username or settings.username or "ansp", out=env.stdout,
-                                 snapshot_every=args.snapshot_every, store_retry_s=args.store_retry_s,
-                                 plan_clock=None if offset is None else (lambda: time.time() - offset)))
+    plan_clock = None if offset is None else (lambda: time.time() - offset)
+    services: list = []  # the ANSP's service (a new one when a standby takes over), for --web
+
+    async def serve() -> int:
+        async with contextlib.AsyncExitStack() as stack:
+            if args.web is not None:
+                await stack.enter_async_context(_ansp_page(args, env, sc, services, plan_clock))
+            return await serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
+                                    user=args.username or settings.username or "ansp", out=env.stdout,
+                                    snapshot_every=args.snapshot_every, store_retry_s=args.store_retry_s,
+                                    plan_clock=plan_clock, on_service=services.append)
+
+    seq = asyncio.run(serve())
     print(f"ansp stopped at seq={seq}", file=env.stdout)
     return ExitStatus.SUCCESS
+
+
+@contextlib.asynccontextmanager
+async def _ansp_page(args: argparse.Namespace, env: Environment, sc: Any, services: list,
+                     plan_clock: Callable[[], float] | None) -> AsyncIterator[Any]:
+    """ansp --web: the page of the ANSP's airspace (its reservations and κ), the URL said once."""
+    from utm_gcs.web.server import WebServer, parse_address
+    from utm_gcs.web.state import AnspSource
+
+    source = AnspSource(sc, lambda: services[-1].ansp.ledger if services else None, plan_clock)
+    async with WebServer(source, parse_address(args.web), tiles=args.tiles) as web:
+        print(f"web: {web.url} (the airspace of {args.airspace}; read-only)", file=env.stdout, flush=True)
+        yield web
 
 
 @_command

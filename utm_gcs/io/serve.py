@@ -87,7 +87,8 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None, plan_clock: Callable[[], float] | None = None,
                      expire_every_s: float = 5.0, ready_timeout_s: float = 30.0,
-                     lease: LeaseTimes = LeaseTimes(), store_retry_s: float = 30.0) -> int:
+                     lease: LeaseTimes = LeaseTimes(), store_retry_s: float = 30.0,
+                     on_service: Callable[[AnspService], None] | None = None) -> int:
     """Run the ANSP of ``scenario`` for ``airspace`` (log in ``store_dir``, a folder or a
     ``postgresql://`` URL; machine ``config``) as ``user`` on the bus of ``connect(user)`` until
     SIGINT/SIGTERM (or until ``stop()`` returns).
@@ -103,11 +104,14 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
     follows the log, the one that takes the lease (:class:`LeaseTimes`) leads, connects to the bus
     and announces itself with a fresh retained snapshot. A leader that loses its lease (deposed,
     or fenced on append) stops serving at once and becomes a standby again, rebuilt from the log.
-    An unreachable database is retried for ``store_retry_s`` seconds.
+    An unreachable database is retried for ``store_retry_s`` seconds. ``on_service`` is told of each
+    service as it is made (``ansp --web`` reads the airspace of the newest).
     """
     with open_store(store_dir, airspace, fingerprint(scenario)) as store:
         while True:
             service = AnspService(scenario, store, config)
+            if on_service is not None:
+                on_service(service)
             runner = AnspRunner(service, connect(user), Topics(airspace), snapshot_every=snapshot_every,
                                 store_retry_s=store_retry_s)
             tasks = [asyncio.create_task(runner.run(), name="ansp-runner")] if not store.shared else []
