@@ -165,15 +165,22 @@ def _bfs_depth(order: NDArray[np.int32], pred: NDArray[np.int32], n_nodes: int) 
     """Depth of every node of a breadth-first search (inf where it did not reach).
 
     In BFS order the parents' positions never decrease (the queue pops parents in order and
-    appends their children), so level L + 1 starts at the first node whose parent lies at or
-    after the start of level L: one ``searchsorted`` a level instead of a pass a node.
+    appends their children), so level L + 1 starts after the root and every node whose parent
+    lies before the start of level L: a running count of the parents' positions, read once a
+    level (a scalar look-up; 150-250 levels at 256², where a ``searchsorted`` a level cost 1 ms).
     """
+    m = order.size
     pos = np.empty(n_nodes, dtype=np.intp)
-    pos[order] = np.arange(order.size)
+    pos[order] = np.arange(m)
     parent_pos = pos[pred[order[1:]]]  # order[0] is the root
+    # before[s]: the nodes (root excluded) whose parent sits at a position < s
+    before = np.zeros(m + 1, dtype=np.intp)
+    np.cumsum(np.bincount(parent_pos, minlength=m), out=before[1:])
     starts = [0, 1]
-    while starts[-1] < order.size:
-        starts.append(1 + int(np.searchsorted(parent_pos, starts[-1], side="left")))
+    s = 1
+    while s < m:
+        s = 1 + int(before[s])
+        starts.append(s)
     depth = np.full(n_nodes, np.inf)
     depth[order] = np.repeat(np.arange(len(starts) - 1, dtype=np.float64), np.diff(starts))
     return depth
@@ -642,24 +649,30 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         vnew += att[i0:i1, j0:j1]
         vnew += c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
-        vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
+        # pruned: V + lb above the bound; dead: pruned or unreached (V + lb is inf there, lb >= 0)
+        dead = np.add(vnew, lb[i0:i1, j0:j1]) > bound * (1 + tol) + tol if bound < math.inf else np.isinf(vnew)
+        np.copyto(vnew, np.inf, where=dead)
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
         goal_in = 0 <= gi < h and 0 <= gj < w
-        if goal_in and vnew[gi, gj] < best:
-            best, best_k = float(vnew[gi, gj]), k
+        if goal_in:
+            if vnew[gi, gj] < best:
+                best, best_k = float(vnew[gi, gj]), k
+            dead[gi, gj] = True  # a path through the goal only arrives later, dearer
         history.append((i0, j0, vnew))
         V[prev[0] + r:prev[1] + r, prev[2] + r:prev[3] + r] = np.inf
         win = V[i0 + r:i1 + r, j0 + r:j1 + r]
         win[...] = vnew
-        prev = (i0, i1, j0, j1)
         if goal_in:
-            win[gi, gj] = np.inf  # a path through the goal only arrives later, dearer
-        live = win < np.inf
-        rows = np.flatnonzero(live.any(axis=1))
-        if rows.size == 0:
+            win[gi, gj] = np.inf
+        prev = (i0, i1, j0, j1)
+        # the live cells' bounding box: first and last row and column with a live cell
+        live_rows = ~dead.all(axis=1)
+        a = int(live_rows.argmax())
+        if not live_rows[a]:
             break
-        cols = np.flatnonzero(live.any(axis=0))
-        box = (i0 + int(rows[0]), i0 + int(rows[-1]) + 1, j0 + int(cols[0]), j0 + int(cols[-1]) + 1)
+        live_cols = ~dead.all(axis=0)
+        c = int(live_cols.argmax())
+        box = (i0 + a, i1 - int(live_rows[::-1].argmax()), j0 + c, j1 - int(live_cols[::-1].argmax()))
     if best_k < 0:
         raise _diagnose(cm, op, mv, kmax)
 
