@@ -9,6 +9,7 @@ one set of rates per vehicle (ArduPilot keeps one per link); see README.
 from __future__ import annotations
 
 import math
+import struct
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -18,7 +19,7 @@ from utm_gcs.protocol import mavlink
 if TYPE_CHECKING:
     from vehicle_sim.autopilot import Vehicle
 
-__all__ = ["STREAM_GROUPS", "Streams", "build_message"]
+__all__ = ["STREAM_GROUPS", "PackedMessage", "Streams", "build_message"]
 
 # MAV_DATA_STREAM id -> (SRn suffix, message ids)
 STREAM_GROUPS: dict[int, tuple[str, tuple[int, ...]]] = {
@@ -77,6 +78,56 @@ class Streams:
         return out
 
 
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC16 = getattr(mavlink, "mcrf4xx", None)  # pymavlink's C CRC-16/MCRF4XX (its fastcrc dependency)
+
+
+class PackedMessage:
+    """A message kept as its class and field values, packed straight into a MAVLink 2 frame.
+
+    The position messages go out 20 times a vehicle-second; a pymavlink message object and its
+    ``pack`` (header object, bytearray, CRC object) cost several times the struct packing that
+    makes the frame. ``pack(mav)`` gives the bytes pymavlink's ``cls(*fields).pack(mav)`` gives
+    (tests/vehicle_sim/test_telemetry_frames.py); signed or MAVLink 1 frames are left to pymavlink.
+    Values are checked when packed, as pymavlink checks them (``struct.error``).
+    """
+
+    __slots__ = ("cls", "fields")
+
+    def __init__(self, cls: type, *fields: Any) -> None:
+        self.cls = cls
+        self.fields = fields
+
+    def get_type(self) -> str:
+        return self.cls.msgname
+
+    def __getattr__(self, name: str) -> Any:
+        if name in PackedMessage.__slots__:  # not set yet (copy, pickle)
+            raise AttributeError(name)
+        try:
+            return self.fields[self.cls.fieldnames.index(name)]
+        except ValueError:
+            raise AttributeError(name) from None
+
+    def message(self) -> Any:
+        """The pymavlink message object with these fields."""
+        return self.cls(*self.fields)
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        if force_mavlink1 or mav.signing.sign_outgoing or _CRC16 is None:
+            return self.message().pack(mav, force_mavlink1=force_mavlink1)
+        cls = self.cls
+        # MAVLink 2 drops the payload's trailing zero bytes, keeping at least one (pymavlink's _pack)
+        payload = cls.unpacker.pack(*self.fields).rstrip(b"\0") or b"\0"
+        frame = _V2_HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, cls.id & 0xFFFF,
+                                cls.id >> 16) + payload
+        return frame + struct.pack("<H", _CRC16(frame[1:] + _CRC_EXTRA[cls.id], 0xFFFF))
+
+
+_CRC_EXTRA = {cls.id: bytes((cls.crc_extra,)) for cls in (mavlink.MAVLink_global_position_int_message,
+                                                          mavlink.MAVLink_local_position_ned_message)}
+
+
 def build_message(v: Vehicle, msg_id: int, now: float) -> Any | None:
     """The message ``msg_id`` describing vehicle ``v`` at ``now``, or None if it has none to give."""
     builder = _BUILDERS.get(msg_id)
@@ -97,9 +148,9 @@ def _global_position_int(v: Vehicle, now: float) -> Any:
     ve, vn, vu = f.vel[i].tolist()
     hdg = int(math.degrees(float(f.yaw_rad[i])) * 100) % 36000
     rel_alt = float(f.pos[i, 2]) - float(v.home_enu[2])  # Vehicle.rel_alt_m, in floats
-    return mavlink.MAVLink_global_position_int_message(
-        _boot_ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(round(rel_alt * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
+    return PackedMessage(mavlink.MAVLink_global_position_int_message,
+                         _boot_ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                         int(round(rel_alt * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
 
 
 def _i16(x: float) -> int:
@@ -113,7 +164,8 @@ def _local_position_ned(v: Vehicle, now: float) -> Any | None:
     pe, pn, pu = f.pos[i].tolist()
     oe, on, ou = v.origin_enu.tolist()
     ve, vn, vu = f.vel[i].tolist()
-    return mavlink.MAVLink_local_position_ned_message(_boot_ms(now), pn - on, pe - oe, ou - pu, vn, ve, -vu)
+    return PackedMessage(mavlink.MAVLink_local_position_ned_message, _boot_ms(now), pn - on, pe - oe, ou - pu, vn, ve,
+                         -vu)
 
 
 def _attitude(v: Vehicle, now: float) -> Any:

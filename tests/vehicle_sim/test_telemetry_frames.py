@@ -1,0 +1,80 @@
+"""The simulator's packed position messages: the same frames pymavlink packs, and what a GCS decodes."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from utm_gcs.protocol import LinkSigning, MavCodec, mavlink
+from vehicle_sim import SimConfig, Simulation, VehicleConfig
+from vehicle_sim.telemetry import PackedMessage
+
+GPI = mavlink.MAVLink_global_position_int_message
+LPN = mavlink.MAVLink_local_position_ned_message
+
+
+def _gpi_fields(rng: np.random.Generator) -> tuple:
+    zeros = rng.random(9) < 0.4  # trailing zeros exercise MAVLink 2's payload truncation
+    vals = [int(rng.integers(0, 2**32)), int(rng.integers(-900_000_000, 900_000_000)),
+            int(rng.integers(-1_800_000_000, 1_800_000_000)), int(rng.integers(-10**6, 10**7)),
+            int(rng.integers(-10**6, 10**7)), *(int(x) for x in rng.integers(-32768, 32768, 3)),
+            int(rng.integers(0, 36000))]
+    return tuple(0 if z else x for z, x in zip(zeros, vals))
+
+
+def _lpn_fields(rng: np.random.Generator) -> tuple:
+    zeros = rng.random(7) < 0.4
+    vals = [int(rng.integers(0, 2**32)), *(float(x) for x in rng.normal(0, 300, 6))]
+    return tuple(0 if z else x for z, x in zip(zeros, vals))
+
+
+def test_packed_frames_equal_pymavlink_frames() -> None:
+    rng = np.random.default_rng(7)
+    ours, theirs = MavCodec(17, 1), MavCodec(17, 1)
+    cases = [(GPI, (0,) * 9), (LPN, (0,) * 7), (GPI, (5,) + (0,) * 8)]
+    cases += [(GPI, _gpi_fields(rng)) for _ in range(300)] + [(LPN, _lpn_fields(rng)) for _ in range(300)]
+    for cls, fields in cases:
+        packed = PackedMessage(cls, *fields)
+        assert packed.get_type() == cls.msgname and packed.time_boot_ms == fields[0]
+        frame = ours.encode(packed)
+        assert frame == theirs.encode(cls(*fields))
+        (decoded,) = MavCodec(255, 190).decode(frame)
+        assert decoded.get_type() == cls.msgname
+        assert decoded.time_boot_ms == fields[0]
+
+
+def test_packed_frames_signed_and_out_of_range() -> None:
+    key = bytes(range(32))
+    ours = MavCodec(3, 1, signing=LinkSigning(key, initial_timestamp=1000))
+    theirs = MavCodec(3, 1, signing=LinkSigning(key, initial_timestamp=1000))
+    fields = (1234, -353632610, 1491652300, 600000, 30000, -5, 7, 0, 9000)
+    assert ours.encode(PackedMessage(GPI, *fields)) == theirs.encode(GPI(*fields))
+    with pytest.raises(struct.error):  # as pymavlink refuses it, when packed
+        MavCodec(3, 1).encode(PackedMessage(GPI, 0, 0, 0, 0, 0, 40000, 0, 0, 0))
+    with pytest.raises(AttributeError):
+        _ = PackedMessage(GPI, *fields).no_such_field
+
+
+def test_simulator_position_datagrams_decode_to_the_fleet_state() -> None:
+    sim = Simulation(SimConfig(count=3, vehicle=VehicleConfig(boot_s=1.0)))
+    gcs = MavCodec(255, 190)
+    for sysid in (1, 2, 3):
+        sim.deliver(sysid - 1, gcs.decode(gcs.encode(mavlink.MAVLink_request_data_stream_message(sysid, 1, 6, 10, 1))))
+    sim.advance_to(2.0)  # booted: the EKF has an origin, positions are real (vehicles 5 m apart, at rest)
+    sim.pop_datagrams()
+    sim.advance_to(2.2)
+    got: dict[tuple[int, str], object] = {}
+    for index, data in sim.pop_datagrams():
+        for msg in gcs.decode(data):
+            got[(index, msg.get_type())] = msg
+    for v in sim.vehicles:
+        gpi, lpn = got[(v.index, "GLOBAL_POSITION_INT")], got[(v.index, "LOCAL_POSITION_NED")]
+        lat, lon, _ = v.lla.tolist()
+        assert (gpi.lat, gpi.lon) == (int(round(lat * 1e7)), int(round(lon * 1e7)))
+        assert gpi.time_boot_ms == lpn.time_boot_ms == sim.sent_position_ms[v.index][-1] > 2000
+        pe, pn, _ = sim.fleet.pos[v.index].tolist()
+        oe, on, _ = v.origin_enu.tolist()
+        assert lpn.x == pytest.approx(pn - on, abs=1e-4) and lpn.y == pytest.approx(pe - oe, abs=1e-4)
+    assert sim.errors == 0
