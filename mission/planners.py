@@ -206,6 +206,8 @@ class _Moves:
         self._labels: NDArray[np.int32] | None = None
         self._graph = None
         self._near: dict[int, _Near] = {}
+        self._arrivals: dict[int, list[tuple[int, int]]] = {}
+        self.floor_dist: dict[float, NDArray[np.float64]] = {}  # ⌊|offset| / l⌋ tables (see _floor_dist_view)
         self._hypot: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self.last_predecessors: NDArray[np.int32] | None = None
 
@@ -216,6 +218,7 @@ class _Moves:
             self._static = self._penalty = self._dest_penalty = self._labels = self._graph = None
             self._penalty_by_cell = self._free = None
             self._near = {}
+            self._arrivals = {}
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
                 self._penalty = np.where(self._static, 0.0, np.inf)
@@ -334,6 +337,19 @@ class _Moves:
             ok = np.flatnonzero((ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny))
             ok = ok[self._static[ok, ci[ok], cj[ok]]]
             hit = self._near[key] = (ci[ok], cj[ok], ok.tolist())
+        return hit
+
+    def arrivals(self, cell: tuple[int, int], k: int) -> list[tuple[int, int]]:
+        """The moves that may arrive at ``cell`` at step k, as offsets (dx, dy) in offset
+        order (cached per cell on a static map: backtracking asks once a step of every plan)."""
+        self._refresh()
+        key = cell[0] * self.cm.airspace.grid.ny + cell[1]
+        hit = self._arrivals.get(key) if self._static is not None else None
+        if hit is None:
+            ok = self.at(k)[:, cell[0], cell[1]].tolist()
+            hit = [(dx, dy) for n, (dx, dy) in enumerate(self.offsets.tolist()) if ok[n]]
+            if self._static is not None:
+                self._arrivals[key] = hit
         return hit
 
     def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
@@ -472,6 +488,16 @@ def _attraction_view(mv: _Moves, cm: CostMap,
     return dist_t[a:a + nx, b:b + ny], att_t[a:a + nx, b:b + ny]
 
 
+def _floor_dist_view(mv: _Moves, cm: CostMap, goal: tuple[int, int], l: float) -> NDArray[np.float64]:
+    """⌊|x − x^g| / l⌋ over the (nx, ny) cells, a view into one table per map and l."""
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    table = mv.floor_dist.get(l)
+    if table is None:
+        table = mv.floor_dist[l] = np.floor(mv.hypot_tables(cm.params.k_att)[0] / l)
+    a, b = nx - 1 - goal[0], ny - 1 - goal[1]
+    return table[a:a + nx, b:b + ny]
+
+
 def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
     pp = pp or PlannerParams()
@@ -586,11 +612,17 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         n_more = hops
         ub = min(ub, _hop_path_cost(cm, op, mv, att, kmax))
     c_min = _c_min(cm, op.t0, kmax)
-    finite = np.isfinite(n_more)
-    n = np.where(finite, n_more, 0.0)
-    s_star = np.minimum(n, np.floor(dist / pp.l))
-    lb = n * c_min + cm.params.k_att * (s_star * dist - pp.l * s_star * (s_star + 1) / 2)
-    lb[~finite] = np.inf
+    # lb = n·c_min + k_att·s·(|x − x^g| − l·(s + 1)/2), s = min(n, ⌊|x − x^g|/l⌋); inf where n is
+    # (unreachable). In place: n_more is this call's own array.
+    s_star = np.minimum(n_more, _floor_dist_view(mv, cm, op.goal, pp.l))
+    lb = n_more
+    lb *= c_min
+    part = s_star + 1.0
+    part *= -pp.l / 2
+    part += dist
+    part *= s_star
+    part *= cm.params.k_att
+    lb += part
     tol = 1e-9
     if small:
         return _exact_free_cells(cm, op, mv, att, lb, ub, start_cost, kmax, tol)
@@ -680,22 +712,20 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     # (ties: the first offset, as min over (value, offset) would take).
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
-    off_list = off.tolist()
     for k in range(best_k, op.t0, -1):
         i0, j0, win = history[k - 1 - op.t0]
         h, w = win.shape
-        allowed = mv.at(k)[:, x[0], x[1]].tolist()
-        # plain Python: 13 scalar look-ups cost less than the numpy calls that would vectorise them
-        value, o = math.inf, -1
-        for n, (dx, dy) in enumerate(off_list):
+        # plain Python: a dozen scalar look-ups cost less than the numpy calls that would vectorise them
+        value, o = math.inf, None
+        for dx, dy in mv.arrivals(x, k):
             a, b = x[0] - dx - i0, x[1] - dy - j0
-            if allowed[n] and 0 <= a < h and 0 <= b < w:
-                v = float(win[a, b])
+            if 0 <= a < h and 0 <= b < w:
+                v = win.item(a, b)
                 if v < value:
-                    value, o = v, n
-        if o < 0:
+                    value, o = v, (dx, dy)
+        if o is None:
             raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
-        x = (x[0] - off_list[o][0], x[1] - off_list[o][1])
+        x = (x[0] - o[0], x[1] - o[1])
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:

@@ -105,8 +105,8 @@ class PackedMessage:
         if name in PackedMessage.__slots__:  # not set yet (copy, pickle)
             raise AttributeError(name)
         try:
-            return self.fields[self.cls.fieldnames.index(name)]
-        except ValueError:
+            return self.fields[_FIELD_INDEX[self.cls][name]]
+        except KeyError:
             raise AttributeError(name) from None
 
     def message(self) -> Any:
@@ -124,8 +124,9 @@ class PackedMessage:
         return frame + struct.pack("<H", _CRC16(frame[1:] + _CRC_EXTRA[cls.id], 0xFFFF))
 
 
-_CRC_EXTRA = {cls.id: bytes((cls.crc_extra,)) for cls in (mavlink.MAVLink_global_position_int_message,
-                                                          mavlink.MAVLink_local_position_ned_message)}
+_PACKED = (mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_local_position_ned_message)
+_CRC_EXTRA = {cls.id: bytes((cls.crc_extra,)) for cls in _PACKED}
+_FIELD_INDEX = {cls: {name: k for k, name in enumerate(cls.fieldnames)} for cls in _PACKED}
 
 
 def build_message(v: Vehicle, msg_id: int, now: float) -> Any | None:
