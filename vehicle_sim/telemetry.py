@@ -65,9 +65,9 @@ class Streams:
             for msg_id in STREAM_GROUPS[group][1]:
                 self.set_interval(msg_id, 1.0 / rate_hz if rate_hz > 0 else None, now)
 
-    def due(self, now: float) -> list[int]:
+    def due(self, now: float) -> list[int] | tuple[()]:
         if now < self.earliest_s:
-            return []
+            return ()  # most steps (20 Hz physics, 10 Hz streams): no new list
         out = []
         for msg_id, t in self.next_due_s.items():
             if now >= t:
@@ -147,15 +147,15 @@ def _global_position_int(v: Vehicle, now: float) -> Any:
     # ArduPilot sends 0, 0 until the EKF has an origin
     lat, lon, alt = v.lla.tolist() if v.ekf_ready else (0.0, 0.0, 0.0)
     ve, vn, vu = f.vel[i].tolist()
-    hdg = int(math.degrees(float(f.yaw_rad[i])) * 100) % 36000
-    rel_alt = float(f.pos[i, 2]) - float(v.home_enu[2])  # Vehicle.rel_alt_m, in floats
-    return PackedMessage(mavlink.MAVLink_global_position_int_message,
-                         _boot_ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                         int(round(rel_alt * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
+    hdg = int(math.degrees(f.yaw_rad.item(i)) * 100) % 36000
+    rel_alt = f.pos.item(i, 2) - v.home_enu.item(2)  # Vehicle.rel_alt_m, in floats
+    return PackedMessage(mavlink.MAVLink_global_position_int_message,  # round() of a float is an int
+                         _boot_ms(now), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                         round(rel_alt * 1000), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
 
 
 def _i16(x: float) -> int:
-    return int(max(-32768, min(32767, round(x))))
+    return max(-32768, min(32767, round(x)))
 
 
 def _local_position_ned(v: Vehicle, now: float) -> Any | None:
