@@ -643,6 +643,10 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
                                                            np.array([[start_cost]]))]
     best, best_k = math.inf, -1
     c_rep = cm.c_rep
+    # C_att, +inf on red cells on a static map (the destination's penalty of the plain moves;
+    # the other paths' penalties have it already): 0 or inf added to att, exactly as before
+    att_step = att if dest_pen is None else att + dest_pen
+    lim, lim_for = lb, math.nan  # bound·(1 + tol) + tol − lb, for the bound lim_for
     # V[y − o] for every cell y and move o: windows[y][src_i[o], src_j[o]] (a view, no copy)
     windows = np.lib.stride_tricks.sliding_window_view(V, (2 * r + 1, 2 * r + 1))
     src_i, src_j = r - off[:, 0], r - off[:, 1]
@@ -662,13 +666,12 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
             if dest_pen is not None:
                 # static map: V is inf on red cells, so a plain move (no swept cell) is allowed
                 # wherever its source is finite and its destination free: one pass a move, and
-                # the destination's penalty once
+                # the destination's penalty once, with the attraction (att_step)
                 a, b = shifts[0]
                 vnew = V[i0 + a:i1 + a, j0 + b:j1 + b].copy()
                 for o in plain[1:]:
                     a, b = shifts[o]
                     np.minimum(vnew, V[i0 + a:i1 + a, j0 + b:j1 + b], out=vnew)
-                vnew += dest_pen[i0:i1, j0:j1]
                 rest = swept
             else:
                 vnew = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
@@ -678,11 +681,15 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
                 a, b = shifts[o]
                 np.add(V[i0 + a:i1 + a, j0 + b:j1 + b], pen[o, i0:i1, j0:j1], out=tmp)
                 np.minimum(vnew, tmp, out=vnew)
-        vnew += att[i0:i1, j0:j1]
+        vnew += att_step[i0:i1, j0:j1]
         vnew += c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
-        # pruned: V + lb above the bound; dead: pruned or unreached (V + lb is inf there, lb >= 0)
-        dead = np.add(vnew, lb[i0:i1, j0:j1]) > bound * (1 + tol) + tol if bound < math.inf else np.isinf(vnew)
+        if bound < math.inf:
+            if bound != lim_for:  # the first bound and each cheaper arrival: a few times a plan
+                lim, lim_for = (bound * (1 + tol) + tol) - lb, bound
+            dead = vnew > lim[i0:i1, j0:j1]  # V + lb above the bound, or unreached (V inf; lim -inf where lb is)
+        else:
+            dead = np.isinf(vnew)
         np.copyto(vnew, np.inf, where=dead)
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
         goal_in = 0 <= gi < h and 0 <= gj < w
