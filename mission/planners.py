@@ -165,15 +165,22 @@ def _bfs_depth(order: NDArray[np.int32], pred: NDArray[np.int32], n_nodes: int) 
     """Depth of every node of a breadth-first search (inf where it did not reach).
 
     In BFS order the parents' positions never decrease (the queue pops parents in order and
-    appends their children), so level L + 1 starts at the first node whose parent lies at or
-    after the start of level L: one ``searchsorted`` a level instead of a pass a node.
+    appends their children), so level L + 1 starts after the root and every node whose parent
+    lies before the start of level L: a running count of the parents' positions, read once a
+    level (a scalar look-up; 150-250 levels at 256², where a ``searchsorted`` a level cost 1 ms).
     """
+    m = order.size
     pos = np.empty(n_nodes, dtype=np.intp)
-    pos[order] = np.arange(order.size)
+    pos[order] = np.arange(m)
     parent_pos = pos[pred[order[1:]]]  # order[0] is the root
+    # before[s]: the nodes (root excluded) whose parent sits at a position < s
+    before = np.zeros(m + 1, dtype=np.intp)
+    np.cumsum(np.bincount(parent_pos, minlength=m), out=before[1:])
     starts = [0, 1]
-    while starts[-1] < order.size:
-        starts.append(1 + int(np.searchsorted(parent_pos, starts[-1], side="left")))
+    s = 1
+    while s < m:
+        s = 1 + int(before[s])
+        starts.append(s)
     depth = np.full(n_nodes, np.inf)
     depth[order] = np.repeat(np.arange(len(starts) - 1, dtype=np.float64), np.diff(starts))
     return depth
@@ -199,6 +206,8 @@ class _Moves:
         self._labels: NDArray[np.int32] | None = None
         self._graph = None
         self._near: dict[int, _Near] = {}
+        self._arrivals: dict[int, list[tuple[int, int]]] = {}
+        self.floor_dist: dict[float, NDArray[np.float64]] = {}  # ⌊|offset| / l⌋ tables (see _floor_dist_view)
         self._hypot: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self.last_predecessors: NDArray[np.int32] | None = None
 
@@ -209,6 +218,7 @@ class _Moves:
             self._static = self._penalty = self._dest_penalty = self._labels = self._graph = None
             self._penalty_by_cell = self._free = None
             self._near = {}
+            self._arrivals = {}
             if a.static_zones:
                 self._static = _allowed(a.zones[0] == Zone.RED, self.offsets, self.swept, self.pp.no_corner_cut)
                 self._penalty = np.where(self._static, 0.0, np.inf)
@@ -327,6 +337,19 @@ class _Moves:
             ok = np.flatnonzero((ci >= 0) & (ci < nx) & (cj >= 0) & (cj < ny))
             ok = ok[self._static[ok, ci[ok], cj[ok]]]
             hit = self._near[key] = (ci[ok], cj[ok], ok.tolist())
+        return hit
+
+    def arrivals(self, cell: tuple[int, int], k: int) -> list[tuple[int, int]]:
+        """The moves that may arrive at ``cell`` at step k, as offsets (dx, dy) in offset
+        order (cached per cell on a static map: backtracking asks once a step of every plan)."""
+        self._refresh()
+        key = cell[0] * self.cm.airspace.grid.ny + cell[1]
+        hit = self._arrivals.get(key) if self._static is not None else None
+        if hit is None:
+            ok = self.at(k)[:, cell[0], cell[1]].tolist()
+            hit = [(dx, dy) for n, (dx, dy) in enumerate(self.offsets.tolist()) if ok[n]]
+            if self._static is not None:
+                self._arrivals[key] = hit
         return hit
 
     def same_component(self, a_cell: tuple[int, int], b_cell: tuple[int, int]) -> bool | None:
@@ -465,6 +488,16 @@ def _attraction_view(mv: _Moves, cm: CostMap,
     return dist_t[a:a + nx, b:b + ny], att_t[a:a + nx, b:b + ny]
 
 
+def _floor_dist_view(mv: _Moves, cm: CostMap, goal: tuple[int, int], l: float) -> NDArray[np.float64]:
+    """⌊|x − x^g| / l⌋ over the (nx, ny) cells, a view into one table per map and l."""
+    nx, ny = cm.airspace.grid.nx, cm.airspace.grid.ny
+    table = mv.floor_dist.get(l)
+    if table is None:
+        table = mv.floor_dist[l] = np.floor(mv.hypot_tables(cm.params.k_att)[0] / l)
+    a, b = nx - 1 - goal[0], ny - 1 - goal[1]
+    return table[a:a + nx, b:b + ny]
+
+
 def plan_greedy(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _mv: _Moves | None = None) -> Plan:
     """Plan ``op`` with the greedy rule (7). Raises :class:`InfeasiblePlan` or :class:`PlannerStalled`."""
     pp = pp or PlannerParams()
@@ -579,11 +612,17 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
         n_more = hops
         ub = min(ub, _hop_path_cost(cm, op, mv, att, kmax))
     c_min = _c_min(cm, op.t0, kmax)
-    finite = np.isfinite(n_more)
-    n = np.where(finite, n_more, 0.0)
-    s_star = np.minimum(n, np.floor(dist / pp.l))
-    lb = n * c_min + cm.params.k_att * (s_star * dist - pp.l * s_star * (s_star + 1) / 2)
-    lb[~finite] = np.inf
+    # lb = n·c_min + k_att·s·(|x − x^g| − l·(s + 1)/2), s = min(n, ⌊|x − x^g|/l⌋); inf where n is
+    # (unreachable). In place: n_more is this call's own array.
+    s_star = np.minimum(n_more, _floor_dist_view(mv, cm, op.goal, pp.l))
+    lb = n_more
+    lb *= c_min
+    part = s_star + 1.0
+    part *= -pp.l / 2
+    part += dist
+    part *= s_star
+    part *= cm.params.k_att
+    lb += part
     tol = 1e-9
     if small:
         return _exact_free_cells(cm, op, mv, att, lb, ub, start_cost, kmax, tol)
@@ -604,6 +643,10 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
                                                            np.array([[start_cost]]))]
     best, best_k = math.inf, -1
     c_rep = cm.c_rep
+    # C_att, +inf on red cells on a static map (the destination's penalty of the plain moves;
+    # the other paths' penalties have it already): 0 or inf added to att, exactly as before
+    att_step = att if dest_pen is None else att + dest_pen
+    lim, lim_for = lb, math.nan  # bound·(1 + tol) + tol − lb, for the bound lim_for
     # V[y − o] for every cell y and move o: windows[y][src_i[o], src_j[o]] (a view, no copy)
     windows = np.lib.stride_tricks.sliding_window_view(V, (2 * r + 1, 2 * r + 1))
     src_i, src_j = r - off[:, 0], r - off[:, 1]
@@ -623,13 +666,12 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
             if dest_pen is not None:
                 # static map: V is inf on red cells, so a plain move (no swept cell) is allowed
                 # wherever its source is finite and its destination free: one pass a move, and
-                # the destination's penalty once
+                # the destination's penalty once, with the attraction (att_step)
                 a, b = shifts[0]
                 vnew = V[i0 + a:i1 + a, j0 + b:j1 + b].copy()
                 for o in plain[1:]:
                     a, b = shifts[o]
                     np.minimum(vnew, V[i0 + a:i1 + a, j0 + b:j1 + b], out=vnew)
-                vnew += dest_pen[i0:i1, j0:j1]
                 rest = swept
             else:
                 vnew = V[i0 + r:i1 + r, j0 + r:j1 + r] + pen[0, i0:i1, j0:j1]  # offset (0, 0): stay
@@ -639,27 +681,37 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
                 a, b = shifts[o]
                 np.add(V[i0 + a:i1 + a, j0 + b:j1 + b], pen[o, i0:i1, j0:j1], out=tmp)
                 np.minimum(vnew, tmp, out=vnew)
-        vnew += att[i0:i1, j0:j1]
+        vnew += att_step[i0:i1, j0:j1]
         vnew += c_rep[k, i0:i1, j0:j1]
         bound = min(best, ub)
-        vnew[vnew + lb[i0:i1, j0:j1] > bound * (1 + tol) + tol] = np.inf
+        if bound < math.inf:
+            if bound != lim_for:  # the first bound and each cheaper arrival: a few times a plan
+                lim, lim_for = (bound * (1 + tol) + tol) - lb, bound
+            dead = vnew > lim[i0:i1, j0:j1]  # V + lb above the bound, or unreached (V inf; lim -inf where lb is)
+        else:
+            dead = np.isinf(vnew)
+        np.copyto(vnew, np.inf, where=dead)
         gi, gj = op.goal[0] - i0, op.goal[1] - j0
         goal_in = 0 <= gi < h and 0 <= gj < w
-        if goal_in and vnew[gi, gj] < best:
-            best, best_k = float(vnew[gi, gj]), k
+        if goal_in:
+            if vnew[gi, gj] < best:
+                best, best_k = float(vnew[gi, gj]), k
+            dead[gi, gj] = True  # a path through the goal only arrives later, dearer
         history.append((i0, j0, vnew))
         V[prev[0] + r:prev[1] + r, prev[2] + r:prev[3] + r] = np.inf
         win = V[i0 + r:i1 + r, j0 + r:j1 + r]
         win[...] = vnew
-        prev = (i0, i1, j0, j1)
         if goal_in:
-            win[gi, gj] = np.inf  # a path through the goal only arrives later, dearer
-        live = win < np.inf
-        rows = np.flatnonzero(live.any(axis=1))
-        if rows.size == 0:
+            win[gi, gj] = np.inf
+        prev = (i0, i1, j0, j1)
+        # the live cells' bounding box: first and last row and column with a live cell
+        live_rows = ~dead.all(axis=1)
+        a = int(live_rows.argmax())
+        if not live_rows[a]:
             break
-        cols = np.flatnonzero(live.any(axis=0))
-        box = (i0 + int(rows[0]), i0 + int(rows[-1]) + 1, j0 + int(cols[0]), j0 + int(cols[-1]) + 1)
+        live_cols = ~dead.all(axis=0)
+        c = int(live_cols.argmax())
+        box = (i0 + a, i1 - int(live_rows[::-1].argmax()), j0 + c, j1 - int(live_cols[::-1].argmax()))
     if best_k < 0:
         raise _diagnose(cm, op, mv, kmax)
 
@@ -667,22 +719,20 @@ def plan_exact(cm: CostMap, op: Operation, pp: PlannerParams | None = None, *, _
     # (ties: the first offset, as min over (value, offset) would take).
     path = [(best_k, op.goal[0], op.goal[1])]
     x = op.goal
-    off_list = off.tolist()
     for k in range(best_k, op.t0, -1):
         i0, j0, win = history[k - 1 - op.t0]
         h, w = win.shape
-        allowed = mv.at(k)[:, x[0], x[1]].tolist()
-        # plain Python: 13 scalar look-ups cost less than the numpy calls that would vectorise them
-        value, o = math.inf, -1
-        for n, (dx, dy) in enumerate(off_list):
+        # plain Python: a dozen scalar look-ups cost less than the numpy calls that would vectorise them
+        value, o = math.inf, None
+        for dx, dy in mv.arrivals(x, k):
             a, b = x[0] - dx - i0, x[1] - dy - j0
-            if allowed[n] and 0 <= a < h and 0 <= b < w:
-                v = float(win[a, b])
+            if 0 <= a < h and 0 <= b < w:
+                v = win.item(a, b)
                 if v < value:
-                    value, o = v, n
-        if o < 0:
+                    value, o = v, (dx, dy)
+        if o is None:
             raise PlanningError(f"{op.op_id}: internal error: no predecessor of {path[-1]} in the DP table")
-        x = (x[0] - off_list[o][0], x[1] - off_list[o][1])
+        x = (x[0] - o[0], x[1] - o[1])
         path.append((k - 1, x[0], x[1]))
     path.reverse()
     if (path[0][1], path[0][2]) != op.start:

@@ -9,6 +9,7 @@ one set of rates per vehicle (ArduPilot keeps one per link); see README.
 from __future__ import annotations
 
 import math
+import struct
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -18,7 +19,7 @@ from utm_gcs.protocol import mavlink
 if TYPE_CHECKING:
     from vehicle_sim.autopilot import Vehicle
 
-__all__ = ["STREAM_GROUPS", "Streams", "build_message"]
+__all__ = ["STREAM_GROUPS", "PackedMessage", "Streams", "build_message"]
 
 # MAV_DATA_STREAM id -> (SRn suffix, message ids)
 STREAM_GROUPS: dict[int, tuple[str, tuple[int, ...]]] = {
@@ -64,9 +65,9 @@ class Streams:
             for msg_id in STREAM_GROUPS[group][1]:
                 self.set_interval(msg_id, 1.0 / rate_hz if rate_hz > 0 else None, now)
 
-    def due(self, now: float) -> list[int]:
+    def due(self, now: float) -> list[int] | tuple[()]:
         if now < self.earliest_s:
-            return []
+            return ()  # most steps (20 Hz physics, 10 Hz streams): no new list
         out = []
         for msg_id, t in self.next_due_s.items():
             if now >= t:
@@ -75,6 +76,57 @@ class Streams:
                 self.next_due_s[msg_id] = t + interval if now - t < interval else now + interval
         self.earliest_s = min(self.next_due_s.values(), default=math.inf)
         return out
+
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC16 = getattr(mavlink, "mcrf4xx", None)  # pymavlink's C CRC-16/MCRF4XX (its fastcrc dependency)
+
+
+class PackedMessage:
+    """A message kept as its class and field values, packed straight into a MAVLink 2 frame.
+
+    The position messages go out 20 times a vehicle-second; a pymavlink message object and its
+    ``pack`` (header object, bytearray, CRC object) cost several times the struct packing that
+    makes the frame. ``pack(mav)`` gives the bytes pymavlink's ``cls(*fields).pack(mav)`` gives
+    (tests/vehicle_sim/test_telemetry_frames.py); signed or MAVLink 1 frames are left to pymavlink.
+    Values are checked when packed, as pymavlink checks them (``struct.error``).
+    """
+
+    __slots__ = ("cls", "fields")
+
+    def __init__(self, cls: type, *fields: Any) -> None:
+        self.cls = cls
+        self.fields = fields
+
+    def get_type(self) -> str:
+        return self.cls.msgname
+
+    def __getattr__(self, name: str) -> Any:
+        if name in PackedMessage.__slots__:  # not set yet (copy, pickle)
+            raise AttributeError(name)
+        try:
+            return self.fields[_FIELD_INDEX[self.cls][name]]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def message(self) -> Any:
+        """The pymavlink message object with these fields."""
+        return self.cls(*self.fields)
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        if force_mavlink1 or mav.signing.sign_outgoing or _CRC16 is None:
+            return self.message().pack(mav, force_mavlink1=force_mavlink1)
+        cls = self.cls
+        # MAVLink 2 drops the payload's trailing zero bytes, keeping at least one (pymavlink's _pack)
+        payload = cls.unpacker.pack(*self.fields).rstrip(b"\0") or b"\0"
+        frame = _V2_HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, cls.id & 0xFFFF,
+                                cls.id >> 16) + payload
+        return frame + struct.pack("<H", _CRC16(frame[1:] + _CRC_EXTRA[cls.id], 0xFFFF))
+
+
+_PACKED = (mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_local_position_ned_message)
+_CRC_EXTRA = {cls.id: bytes((cls.crc_extra,)) for cls in _PACKED}
+_FIELD_INDEX = {cls: {name: k for k, name in enumerate(cls.fieldnames)} for cls in _PACKED}
 
 
 def build_message(v: Vehicle, msg_id: int, now: float) -> Any | None:
@@ -95,15 +147,15 @@ def _global_position_int(v: Vehicle, now: float) -> Any:
     # ArduPilot sends 0, 0 until the EKF has an origin
     lat, lon, alt = v.lla.tolist() if v.ekf_ready else (0.0, 0.0, 0.0)
     ve, vn, vu = f.vel[i].tolist()
-    hdg = int(math.degrees(float(f.yaw_rad[i])) * 100) % 36000
-    rel_alt = float(f.pos[i, 2]) - float(v.home_enu[2])  # Vehicle.rel_alt_m, in floats
-    return mavlink.MAVLink_global_position_int_message(
-        _boot_ms(now), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(round(rel_alt * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
+    hdg = int(math.degrees(f.yaw_rad.item(i)) * 100) % 36000
+    rel_alt = f.pos.item(i, 2) - v.home_enu.item(2)  # Vehicle.rel_alt_m, in floats
+    return PackedMessage(mavlink.MAVLink_global_position_int_message,  # round() of a float is an int
+                         _boot_ms(now), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                         round(rel_alt * 1000), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
 
 
 def _i16(x: float) -> int:
-    return int(max(-32768, min(32767, round(x))))
+    return max(-32768, min(32767, round(x)))
 
 
 def _local_position_ned(v: Vehicle, now: float) -> Any | None:
@@ -113,7 +165,8 @@ def _local_position_ned(v: Vehicle, now: float) -> Any | None:
     pe, pn, pu = f.pos[i].tolist()
     oe, on, ou = v.origin_enu.tolist()
     ve, vn, vu = f.vel[i].tolist()
-    return mavlink.MAVLink_local_position_ned_message(_boot_ms(now), pn - on, pe - oe, ou - pu, vn, ve, -vu)
+    return PackedMessage(mavlink.MAVLink_local_position_ned_message, _boot_ms(now), pn - on, pe - oe, ou - pu, vn, ve,
+                         -vu)
 
 
 def _attitude(v: Vehicle, now: float) -> Any:
