@@ -203,12 +203,15 @@ def test_ctrl_c_exits_130_with_the_report_written_and_the_vehicles_held(tmp_path
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(tmp_path / "tlogs" / "vehicle1.tlog"))
-    modes = []
-    while (m := log.recv_match(type="COMMAND_LONG")) is not None:
-        if m.command == 176:
+    modes, hold = [], None
+    while (m := log.recv_match(type=["COMMAND_LONG", "SET_POSITION_TARGET_GLOBAL_INT"])) is not None:
+        if m.get_type() == "COMMAND_LONG" and m.command == 176:
             modes.append(int(m.param2))
+        elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+            hold = m
     log.close()
-    assert modes[-1] == 5  # LOITER, the abort action, was the last mode asked of it
+    assert modes[-1] == 4  # GUIDED: the abort action HOLD was the last mode asked of it...
+    assert hold is not None and hold.type_mask & 0b111111 == 0b111000  # ...and its last target a plain position
 
 
 def test_the_speed_up_is_said_and_an_explicit_one_that_is_not_held_warns_once() -> None:

@@ -15,8 +15,8 @@ from mission.planners import Plan, plan_sequence
 from mission.scenario import load_scenario
 from mission.timecritical import ControllerParams, neighbour_matrix
 from mission.trajectory import DesignLimits, VehicleLimits, build_trajectory
-from utm_gcs.monitor import (ChangeSpeed, EventKind, ExecutorEvent, FleetMonitor, FlightOptions, MonitoredFlight,
-                             SetMode, Setpoint)
+from utm_gcs.monitor import (AbortVehicle, ChangeSpeed, EventKind, ExecutorEvent, FleetMonitor, FlightOptions,
+                             MonitoredFlight, SetMode, Setpoint)
 from utm_gcs.protocol import MavCodec, mavlink
 from utm_gcs.protocol.plan_mission import GuidedSetpoint
 from vehicle_sim import SimConfig, Simulation, VehicleConfig
@@ -140,6 +140,33 @@ def test_a_stalled_ground_station_is_not_a_lost_link_when_positions_are_waiting(
     assert mon.ages_s[-4:] == [pytest.approx(2.0)] * 4
 
 
+def test_a_vehicle_whose_first_position_has_not_arrived_is_waited_for_then_aborted_as_silent() -> None:
+    """Issue 19 item 4 (four vehicles through one MAVProxy link on SITL): the controller is not stepped
+    on a missing position ("operation 2 is active but its measured position is not finite"); the others
+    wait for it, and once its link times out it alone is aborted and the rest fly on."""
+    mon = _anchored()  # position_timeout_s 5 s of ground-station time
+    starts = _start_positions()
+    t0 = float(min(t.start_s for t in TRAJS))
+    steps_before, events = 0, []
+    for n in range(0, 120):  # 12 s of plan time: well past every start (lead 2 s)
+        now = n * 0.1
+        for k, (lat, lon) in enumerate(starts):
+            if k != 2:  # vehicle 3's first position never comes
+                mon.observe(k, 100.0 + now, lat, lon, now_s=now)
+        out = mon.tick(now)
+        events += [o for o in out if isinstance(o, ExecutorEvent)]
+        if now < 5.0:
+            assert not any(isinstance(o, Setpoint) for o in out), now  # no step on a missing position
+            steps_before += bool(out)
+    assert steps_before == 0
+    aborted = [e for e in events if e.kind is EventKind.ABORTED]
+    assert [e.op_id for e in aborted] == [PLANS[2].op_id] and "no position within 5 s" in aborted[0].reason
+    assert mon.reports[2].status == "aborted" and mon.reports[2].reason.startswith("link lost")
+    started = {e.op_id for e in events if e.kind is EventKind.STARTED}
+    assert started == {p.op_id for k, p in enumerate(PLANS) if k != 2 and TRAJS[k].start_s < t0 + 9.0}
+    assert all(mon.reports[k].status in ("pending", "flying") for k in (0, 1, 3))
+
+
 def test_an_abort_by_rule_9_shows_its_lag_and_where_it_happened() -> None:
     """A vehicle that never leaves its start cell is aborted by (9); its report's max |zeta - t| is at
     least the lag in the abort's reason and its schedule ends at the abort."""
@@ -154,7 +181,7 @@ def test_an_abort_by_rule_9_shows_its_lag_and_where_it_happened() -> None:
         out = mon.tick(step * 0.1)
         aborts += [o for o in out if isinstance(o, ExecutorEvent) and o.kind is EventKind.ABORTED]
         if any(e.op_id == PLANS[0].op_id for e in aborts):
-            assert SetMode(0, "LOITER") in out
+            assert AbortVehicle(0) in out  # the abort action, carried out by the executor
             break
     (e,) = [e for e in aborts if e.op_id == PLANS[0].op_id]
     assert "abort rule (9)" in e.reason and t0 < e.t_s < t0 + 20

@@ -13,8 +13,9 @@ Theory of operation
   plan steps that came due (:class:`mission.conformance.StepChecker`, the rule shared with the
   report and the robustness experiment) and, once ``1 / rate_hz`` of plan time has passed since
   the last step, steps the :class:`~mission.timecritical.TimeCriticalController` on the newest
-  positions. It returns the commands (:class:`Setpoint`, :class:`ChangeSpeed`, :class:`SetMode`)
-  and events (:class:`ExecutorEvent`) for the runner to carry out.
+  positions. It returns the commands (:class:`Setpoint`, :class:`ChangeSpeed`, :class:`SetMode`,
+  :class:`AbortVehicle`) and events (:class:`ExecutorEvent`) for the runner to carry out. No step is
+  taken while a flying vehicle's first position is missing (it is waited for, up to the link timeout).
 - :meth:`~FleetMonitor.lost`, :meth:`~FleetMonitor.item_reached` and
   :meth:`~FleetMonitor.speed_done` report a lost link, a MISSION_ITEM_REACHED and the answer to a
   speed command.
@@ -48,7 +49,7 @@ from mission.timecritical import ControllerParams, OpStatus, TimeCriticalControl
 from mission.trajectory import Trajectory, TrajectoryBundle
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav
 
-__all__ = ["ChangeSpeed", "EventKind", "ExecutorEvent", "FleetMonitor", "FlightOptions", "FlightReport",
+__all__ = ["AbortVehicle", "ChangeSpeed", "EventKind", "ExecutorEvent", "FleetMonitor", "FlightOptions", "FlightReport",
            "MonitoredFlight", "SetMode", "Setpoint"]
 
 _DO_CHANGE_SPEED = 178
@@ -71,6 +72,14 @@ class ExecutorEvent:
     reason: str = ""
 
 
+# What an aborted vehicle does (FlightOptions.abort_action; the executor's abort_vehicle carries it out):
+# HOLD: GUIDED with a position target at its current point, held with no timeout (the default: it neither
+# moves into a neighbour's cells nor descends); RTL; LAND where it is; BRAKE (holds, altitude too).
+# LOITER is for a vehicle with a pilot at mid-stick: with its RC throttle at minimum (no pilot, a bare
+# SITL) ArduCopter's LOITER descends at PILOT_SPEED_DN and lands where it aborted.
+ABORT_ACTIONS = ("HOLD", "RTL", "LAND", "BRAKE", "LOITER")
+
+
 @dataclass(frozen=True)
 class FlightOptions:
     """How to fly (see the module notes of :mod:`utm_gcs.io.executor`)."""
@@ -79,7 +88,7 @@ class FlightOptions:
     alt_m: float = 30.0
     rate_hz: float = 10.0
     lead_s: float = 2.0
-    abort_action: str = "LOITER"
+    abort_action: str = "HOLD"  # see ABORT_ACTIONS
     final_action: str = "LAND"
     position_tolerance_m: float = 1.5
     prepare_timeout_s: float = 120.0
@@ -102,8 +111,8 @@ class FlightOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if self.abort_action.upper() not in ("LOITER", "RTL", "LAND", "BRAKE"):
-            raise ValueError(f"abort_action must be LOITER, RTL, LAND or BRAKE, got {self.abort_action!r}")
+        if self.abort_action.upper() not in ABORT_ACTIONS:
+            raise ValueError(f"abort_action must be one of {', '.join(ABORT_ACTIONS)}, got {self.abort_action!r}")
         if self.final_action.upper() not in ("LAND", "RTL", "LOITER"):
             raise ValueError(f"final_action must be LAND, RTL or LOITER, got {self.final_action!r}")
         if not (self.rate_hz >= 5.0 and math.isfinite(self.rate_hz)):
@@ -182,13 +191,20 @@ class ChangeSpeed:
 
 @dataclass(frozen=True)
 class SetMode:
-    """A mode change of vehicle ``k`` (abort action, final action, the switch to AUTO)."""
+    """A mode change of vehicle ``k`` (final action, the switch to AUTO)."""
 
     k: int
     mode: str
 
 
-Output = Setpoint | ChangeSpeed | SetMode | ExecutorEvent
+@dataclass(frozen=True)
+class AbortVehicle:
+    """Take vehicle ``k`` out of its flight with the abort action (``FlightOptions.abort_action``)."""
+
+    k: int
+
+
+Output = Setpoint | ChangeSpeed | SetMode | AbortVehicle | ExecutorEvent
 
 
 @dataclass
@@ -324,6 +340,8 @@ class FleetMonitor:
             self._convert()
         if not step:
             return out
+        if any(not self._finished[k] and not np.all(np.isfinite(self._enu[k])) for k in range(len(self.flights))):
+            return out  # a vehicle whose first position has not arrived: wait for it (or for its link timeout)
         assert t is not None
         dt = period if self._t_last is None else t - self._t_last
         self._t_last = t
@@ -382,7 +400,7 @@ class FleetMonitor:
             rep.max_schedule_error_s = max(rep.max_schedule_error_s, abs(a.zeta_s - a.t_s))
             rep.zeta.append((a.t_s, a.zeta_s))  # where it happened, for the schedule figure
             self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id, t, a.reason))
-            self._out.append(SetMode(k, o.abort_action.upper()))
+            self._out.append(AbortVehicle(k))
         guided: list[int] = []
         for i in range(n):
             if self._finished[i]:

@@ -23,7 +23,7 @@ from vehicle_sim.geo import Geo
 from vehicle_sim.failsafe import FailsafeMixin
 from vehicle_sim.guided import GuidedMixin, GuidedState
 from vehicle_sim.mission_exec import AutoMixin
-from vehicle_sim.modes import MODE_RULES, Mode
+from vehicle_sim.modes import MODE_RULES, PILOT_CLIMB_MODES, Mode
 from vehicle_sim.params import ParamStore
 from vehicle_sim.telemetry import STREAM_GROUPS, Streams, build_message
 
@@ -91,6 +91,10 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self._land_target_alt = 0.0
         self._param_queue: list[int] = []
         self._gcs_last_s: float | None = None
+        # RC input as on SITL without a transmitter: present, throttle (RC3) at 1000 us, below RC3_MIN, so
+        # the stick reads its minimum; RC_CHANNELS_OVERRIDE from the GCS replaces it for RC_OVERRIDE_TIME
+        self.rc_throttle_us = 1000
+        self._rc_override: tuple[int, float] | None = None  # (throttle us, when)
         self.failsafe_gcs = False
         self.failsafe_battery = False
         self.hold_until_s = 0.0
@@ -193,6 +197,8 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         if kind == "HEARTBEAT" or kind in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"):
             if msg.get_srcSystem() == int(self._p("SYSID_MYGCS")):
                 self._gcs_last_s = now
+                if kind == "RC_CHANNELS_OVERRIDE" and msg.target_system in (0, self.sysid):
+                    self._on_rc_override(int(msg.chan3_raw), now)
             return
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
@@ -689,6 +695,8 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
                 self._rtl_run(now)
             elif self.mode is Mode.LAND:
                 self._land_run(now)
+            elif self.mode in PILOT_CLIMB_MODES:
+                self._pilot_run(now)
         elif now >= self._next_prearm_text_s and self._booted_texts:
             reason = self.prearm_failure()
             if reason is not None:
@@ -766,6 +774,51 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
                 self._landed_since_s = now
         else:
             self._landed_since_s = None
+
+    # ------------------------------------------------------------------ the pilot's throttle
+
+    def _on_rc_override(self, chan3_us: int, now: float) -> None:
+        if chan3_us == 65535:
+            return  # UINT16_MAX: leave the channel as it is
+        self._rc_override = None if chan3_us == 0 else (chan3_us, now)  # 0 releases it back to the RC input
+
+    def throttle_control(self, now: float) -> float:
+        """The throttle stick, 0..1000 (RC3 between RC3_MIN and RC3_MAX; an override while it is fresh)."""
+        us = self.rc_throttle_us
+        if self._rc_override is not None:
+            value, when = self._rc_override
+            if now - when <= self._p("RC_OVERRIDE_TIME") or self._p("RC_OVERRIDE_TIME") < 0:
+                us = value
+            else:
+                self._rc_override = None
+        lo, hi = self._p("RC3_MIN"), self._p("RC3_MAX")
+        return float(np.clip((us - lo) / max(hi - lo, 1.0) * 1000.0, 0.0, 1000.0))
+
+    def pilot_climb_rate_m_s(self, now: float) -> float:
+        """Copter::get_pilot_desired_climb_rate: 0 inside THR_DZ about mid-stick, down to -PILOT_SPEED_DN
+        (0 means PILOT_SPEED_UP) at the bottom, up to PILOT_SPEED_UP at the top."""
+        thr = self.throttle_control(now)
+        dz = float(np.clip(self._p("THR_DZ"), 0, 400))
+        bottom, top = 500.0 - dz, 500.0 + dz
+        up = self._p("PILOT_SPEED_UP") / 100.0
+        dn = (abs(self._p("PILOT_SPEED_DN")) or self._p("PILOT_SPEED_UP")) / 100.0
+        if thr < bottom:
+            return dn * (thr - bottom) / bottom
+        if thr > top:
+            return up * (thr - top) / (1000.0 - top)
+        return 0.0
+
+    def _pilot_run(self, now: float) -> None:
+        """ALT_HOLD, LOITER, POSHOLD: hold the horizontal position, climb or sink as the throttle says."""
+        if self.guided.submode == "takeoff":  # a takeoff command in these modes climbs first
+            if self._takeoff_done():
+                self.guided.submode = "none"
+            return
+        if self.land_complete:
+            return
+        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        self.fleet.set_velocity(self.index, np.array([0.0, 0.0, self.pilot_climb_rate_m_s(now)]), amax_xy=acc,
+                                amax_z=self._p("PILOT_ACCEL_Z") / 100.0, jerk=self._p("PSC_JERK_XY"))
 
     def _on_set_mode(self, msg: Any, now: float) -> None:
         if int(msg.base_mode) & 1:

@@ -9,6 +9,14 @@ delay whose next NAV item is a WAYPOINT/SPLINE/LOITER in the same altitude frame
 (pass-through, blended corner), otherwise the vehicle stops there and the waypoint counts once the profile has
 finished and the vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
 item the mission is COMPLETE and the vehicle holds in AUTO (or disarms if landed).
+Entering AUTO re-initialises the waypoint controller (ModeAuto::init: wp_and_spline_init, desired
+speed overrides cleared): the speed is WPNAV_SPEED again, and the first leg starts from where the vehicle
+*is* (its stopping point), not from the previous mode's target. A lower speed reaching a leg whose
+S-curve has started (SCurve::set_speed_max) only takes effect if the rest of its cruise lasts more than
+12 jerk times (about 3.6 s with the default WPNAV_JERK and ATC_INPUT_TC); otherwise the leg flies out
+the profile it was planned with, and the new speed applies from the next leg. So a mission resumed at a
+waypoint flies the leg after it at WPNAV_SPEED unless a DO_CHANGE_SPEED runs *before* that waypoint
+starts (make the speed item current, AP_Mission::resume restarts the current DO item first).
 SPLINE_WAYPOINT flies a cubic Hermite curve (tangents from the arrival direction and the next
 waypoint) as short blended legs; LOITER_TURNS flies to its location and stops (no circling).
 """
@@ -22,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from utm_gcs.protocol import MissionItem, mavlink
-from vehicle_sim.dynamics import leg_limit
+from vehicle_sim.dynamics import leg_limit, stopping_distance, stopping_speed
 from vehicle_sim.modes import Mode
 
 if TYPE_CHECKING:
@@ -37,6 +45,39 @@ _NAMES = {16: "WP", 17: "LoitUnlim", 18: "LoitTurns", 19: "LoitTime", 20: "RTL",
           114: "CondDist", 115: "CondYaw", 177: "Jump", 178: "ChangeSpeed", 179: "SetHome", 201: "SetROI",
           189: "LandStart", 183: "SetServo", 181: "SetRelay", 206: "SetCamTriggDst", 92: "GuidedEnable"}
 NOT_STARTED, ACTIVE, COMPLETE = 2, 3, 5
+
+
+def _lowered_limit(length_m: float, s_m: float, v: float, a: float, vmax_old: float, vmax_new: float, amax: float,
+                   jerk: float, input_tc_s: float) -> tuple[float, float | None]:
+    """The speed limit a started leg (at ``s_m`` of ``length_m``, speed ``v``, accel ``a``) flies with when
+    its limit is lowered from ``vmax_old`` to ``vmax_new``, as SCurve::set_speed_max allows, and the limit
+    it takes once its acceleration has ended (None: no change then).
+
+    A leg still accelerating reaches at least what its profile can no longer give up (the speed at the end
+    of the jerk-down, or at the end of the jerk-up phase when the constant-accel phase can still be cut);
+    below that only a speed-change phase *after* the acceleration can slow it, and only if the cruise
+    then lasts more than 12 jerk times (``jerk_time * 12 < L / V``; snap as
+    AC_WPNav::calc_scurve_jerk_and_snap). A cruising leg slows at once under the same condition.
+    """
+    arr = lambda x: np.array([x], dtype=float)  # noqa: E731
+    if vmax_new >= vmax_old:
+        return vmax_new, None
+    peak = min(vmax_old, max(float(stopping_speed(arr(length_m / 2.0), arr(amax), arr(jerk))[0]), v))
+    accelerating = a > 0 and v < peak - 0.05
+    if accelerating:
+        floor = min(peak, max(v + a * a / (2.0 * jerk), min(peak, amax * amax / jerk)))
+    else:
+        floor = max(v, 0.1)
+    if vmax_new >= floor:
+        return vmax_new, None
+    snap = jerk * math.pi / (2.0 * max(input_tc_s, 0.1)) * 0.5
+    jerk_time = min((abs(floor - vmax_new) * math.pi / (4.0 * snap)) ** (1.0 / 3.0), jerk * math.pi / (2.0 * snap))
+    accel_d = (v + floor) / 2.0 * max(floor - v, 0.0) / max(amax, 1e-3) if accelerating else 0.0
+    stop_d = float(stopping_distance(arr(floor), arr(0.0), arr(amax), arr(jerk))[0])
+    room = jerk_time * 12.0 < (length_m - s_m - accel_d - stop_d) / floor
+    if not room:
+        return floor, None
+    return (floor, vmax_new) if accelerating else (vmax_new, None)
 
 
 def _alt_frame_class(frame: int) -> int:
@@ -62,6 +103,7 @@ class AutoMixin:
         self._jump_counts: dict[int, int] = {}
         self.speed_override: dict[int, float] = {}
         self._pending_speed: dict[int, float] = {}
+        self._slow_after_accel: tuple[tuple[bytes, float], float] | None = None
         self._paused = False
 
     @property
@@ -95,11 +137,14 @@ class AutoMixin:
         return False
 
     def _enter_auto(self: Vehicle, now: float) -> None:
-        self.speed_override = {}
+        f, i = self.fleet, self.index
+        self.speed_override = {}  # ModeAuto::init: desired_speed_override = {0, 0, 0}, WPNAV_SPEED in force
         self._pending_speed = {}
         self._paused = False
         if not self.armed:
             return
+        if not self.land_complete:  # wp_and_spline_init: the controller restarts from the vehicle itself
+            f.tpos[i], f.tvel[i], f.tacc[i] = f.pos[i].copy(), f.vel[i].copy(), 0.0
         if self.land_complete:
             self.auto_armed = bool(int(self._p("AUTO_OPTIONS")) & 2)
             if not self.auto_armed:
@@ -368,6 +413,8 @@ class AutoMixin:
         """Check the current NAV item for completion (called every autopilot step while armed in AUTO)."""
         if not self.mission_active or self._nav is None:
             return
+        if self._slow_after_accel is not None:
+            self._speed_change_phase()
         f, i = self.fleet, self.index
         stage = self._nav_stage
         if stage == "takeoff":
@@ -443,9 +490,11 @@ class AutoMixin:
             self._preloaded_seq = 0
             self._begin_at(seq, now)
             return True
-        # not running: only the resume point moves; a completed mission does not restart by itself
+        # not running: only the resume point moves; a completed mission does not restart by itself. A DO
+        # item made current runs first when the mission resumes (AP_Mission::resume), MISSION_CURRENT
+        # shows the NAV item after it
         self._resume_seq = seq
-        self.nav_seq = seq
+        self.nav_seq = seq if self._item(seq).command in NAV_COMMANDS else (self._next_nav(seq) or seq)
         if self.mission_state == COMPLETE:
             self.mission_state = NOT_STARTED
         if resume and self.mode is Mode.AUTO and self.armed and not self.land_complete:
@@ -513,10 +562,34 @@ class AutoMixin:
         xy = self._rtl_speed if self._nav_stage == "rtl" or self.mode is Mode.RTL else self.speed_override.get(0, spd)
         vmax = leg_limit(u, xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
         stopping = not f.has_next[i]
+        tc = self._p("ATC_INPUT_TC")
         if not (stopping and f.braking(i)):
+            later = None
+            if f.s[i] > 0 or f.v[i] > 0:
+                vmax, later = _lowered_limit(f.leg_len[i], f.s[i], f.v[i], f.a[i], f.vmax[i], vmax, f.amax[i],
+                                             f.jerk[i], tc)
             f.vmax[i] = vmax
+            self._slow_after_accel = None if later is None else (self._leg_key(), later)
         if f.has_next[i]:
-            f.vmax2[i] = leg_limit(f.nxt_u[i], xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
+            vmax2 = leg_limit(f.nxt_u[i], xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
+            if f.blending[i] and (f.s2[i] > 0 or f.v2[i] > 0):
+                vmax2 = _lowered_limit(f.nxt_len[i], f.s2[i], f.v2[i], f.a2[i], f.vmax2[i], vmax2, f.amax2[i],
+                                       f.jerk[i], tc)[0]
+            f.vmax2[i] = vmax2
+
+    def _leg_key(self: Vehicle) -> tuple[bytes, float]:
+        f, i = self.fleet, self.index
+        return f.leg_a[i].tobytes(), float(f.leg_len[i])
+
+    def _speed_change_phase(self: Vehicle) -> None:
+        """A lower speed that waited for the end of the current leg's acceleration (SCurve's speed change)."""
+        f, i = self.fleet, self.index
+        key, vmax = self._slow_after_accel  # type: ignore[misc]
+        if key != self._leg_key() or f.kind[i] != 1:
+            self._slow_after_accel = None  # the leg it was meant for is over
+        elif f.a[i] <= 1e-3 or f.v[i] >= f.vmax[i] - 0.01:  # the acceleration has ended
+            f.vmax[i] = min(f.vmax[i], vmax)
+            self._slow_after_accel = None
 
     def wpnav_changed(self: Vehicle, name: str, now: float) -> None:
         """A live WPNAV_* change: SPEED applies when no override is active; SPEED_UP/DN always."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-__all__ = ["MODE_RULES", "Mode", "ModeRule"]
+__all__ = ["MODE_RULES", "PILOT_CLIMB_MODES", "Mode", "ModeRule"]
 
 
 class Mode(enum.IntEnum):
@@ -78,3 +78,8 @@ MODE_RULES: dict[Mode, ModeRule] = {
     Mode.AUTO_RTL: ModeRule(False, True, False, True),
     Mode.TURTLE: ModeRule(False, False, False, False),
 }
+
+# Modes whose climb rate is the pilot's throttle stick (Copter::get_pilot_desired_climb_rate): with
+# the stick at its minimum, as RC inputs sit on a bare SITL or a vehicle without a pilot, they descend
+# at PILOT_SPEED_DN (0: PILOT_SPEED_UP) until they land, and then disarm after DISARM_DELAY.
+PILOT_CLIMB_MODES = frozenset({Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD})

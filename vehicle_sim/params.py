@@ -50,6 +50,7 @@ def _specs() -> tuple[ParamSpec, ...]:
         s("ATC_INPUT_TC", f, 0.15), s("ATC_RATE_R_MAX", f, 0), s("ATC_RATE_P_MAX", f, 0),
         s("ATC_ACCEL_R_MAX", f, 110000), s("ATC_ACCEL_P_MAX", f, 110000),
         s("PILOT_SPEED_UP", i16, 250), s("PILOT_SPEED_DN", i16, 0), s("PILOT_ACCEL_Z", i16, 250),
+        s("THR_DZ", i16, 100), s("RC3_MIN", i16, 1100), s("RC3_MAX", i16, 1900), s("RC_OVERRIDE_TIME", f, 3.0),
         s("LAND_SPEED", i16, 50, "LAND_SPD_MS", f, 100), s("LAND_SPEED_HIGH", i16, 0), s("LAND_ALT_LOW", i16, 1000),
         s("RTL_ALT", i32, 1500, "RTL_ALT_M", f, 100), s("RTL_ALT_FINAL", i32, 0), s("RTL_CLIMB_MIN", i16, 0),
         s("RTL_LOIT_TIME", i32, 5000), s("RTL_SPEED", i16, 0), s("RTL_CONE_SLOPE", f, 3.0), s("RTL_ALT_TYPE", i8, 0),

@@ -79,6 +79,9 @@ async def test_auto_fleet_stays_in_its_cells_under_wind_and_noise() -> None:
         # the vehicle flew its uploaded mission: AUTO, past the waypoints, towards the final LAND
         v = flight.session
         assert v.mode == "AUTO"
+        # issue 19 item 1: leg 0's speed item ran first, before waypoint 0 (made current at waypoint 0, the
+        # first leg was flown at WPNAV_SPEED's S-curve, 6 m/s instead of 2, 22/25 steps in cell)
+        assert mission.start_seq < mission.first_waypoint_seq and v.items_reached[0] == mission.start_seq
         # every waypoint was reached: its own seq, or that of the DO items run as it completed (ArduPilot
         # keeps one reached index, so a waypoint followed by DO_CHANGE_SPEED is reported as the latter)
         wps = mission.waypoint_seq.tolist()
@@ -113,7 +116,7 @@ def _assert_report_reads_the_monitored_cells(reports, plans, tmp_path):
 @pytest.mark.parametrize("mode", ["guided", "auto"])
 async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str, tmp_path) -> None:
     reports, events, plans, ex = await _fly(mode, wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
-    assert ex.flights[1].session.mode == "LOITER"  # the abort action took it out of AUTO/GUIDED
+    assert ex.flights[1].session.mode == "GUIDED"  # the abort action HOLD took it out of AUTO (or kept GUIDED)
     stuck = reports[1]
     assert stuck.status == "aborted" and "abort rule (9)" in stuck.reason
     aborted = [e for e in events if e.kind is EventKind.ABORTED]
@@ -152,3 +155,32 @@ async def test_link_loss_mid_flight_becomes_an_abort_event(mode: str) -> None:
         await sim.__aexit__(None, None, None)
     assert report.status == "aborted" and report.reason.startswith("link lost")
     assert [e.kind for e in events] == [EventKind.STARTED, EventKind.ABORTED]
+
+
+async def test_an_interrupted_flight_holds_its_vehicles_where_they_are_in_guided() -> None:
+    """Issue 19 item 2: the abort action (here on cancellation, as on Ctrl-C or the run's timeout) holds
+    the vehicle in GUIDED at its current point. The old one, LOITER, lands a vehicle without a pilot
+    (throttle stick at minimum: ArduCopter's LOITER sinks at 2.5 m/s), wherever it aborted."""
+    sc, plans, trajs, vehicle, red = _fig1()
+    g = sc.grid
+    config = SimConfig(count=1, home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), vehicle=VehicleConfig(boot_s=1.0))
+    async with SimRunner(config, speedup=8, udp=("127.0.0.1", 0), shared=True) as sim, \
+            MavlinkConnection(f"udpout:127.0.0.1:{sim.endpoints[0].port}") as conn, MavRouter(conn) as router, \
+            router.session(1) as v:
+        flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
+        ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
+                           FlightOptions(mode="guided", alt_m=sc.alt_m))
+        task = asyncio.get_running_loop().create_task(ex.run(timeout=180))
+        ex.on_event = lambda e: e.kind is EventKind.STARTED and task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        p0 = v.position
+        assert p0 is not None and p0.relative_alt_m > sc.alt_m - 1.0
+        lowest, t_end = p0.relative_alt_m, p0.time_boot_s + 15.0  # LOITER would sink 30 m in 12 s and land
+        async for p in v.positions(timeout=10.0):
+            lowest = min(lowest, p.relative_alt_m)
+            if p.time_boot_s >= t_end:
+                break
+        assert lowest > sc.alt_m - 1.0 and v.mode == "GUIDED" and v.armed
+        now, then = g.geodetic_to_enu(np.array([[p.lat_deg, p.lon_deg, 0.0], [p0.lat_deg, p0.lon_deg, 0.0]]))[:, :2]
+        assert np.hypot(*(now - then)) < 3.0  # held near where it was interrupted (it was flying at ~2 m/s)

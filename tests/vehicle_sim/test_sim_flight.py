@@ -390,3 +390,85 @@ def test_spline_waypoints_fly_a_smooth_curve_within_the_limits() -> None:
     mid = (track[:, 1] > start[0] + 25) & (track[:, 1] < start[0] + 35)
     assert np.abs(track[mid, 2] - (start[1] + 60)).max() > 1.0
     assert np.linalg.norm(track[-1, 1:3] - _enu(sim, items[-1])[:2]) < 0.06 and speed[-1] < 0.01
+
+
+def _speed_item(speed_m_s: float) -> MissionItem:
+    return MissionItem(178, frame=2, param1=1.0, param2=speed_m_s, param3=-1.0)
+
+
+@pytest.mark.parametrize("offset_m", [0.0, 0.3])
+def test_auto_resumed_at_a_waypoint_flies_the_next_leg_at_wpnav_speed_unless_a_speed_item_runs_first(
+        offset_m: float) -> None:
+    """Issue 19 item 1, as ArduCopter does it: entering AUTO clears the speed override (ModeAuto::init:
+    wp_and_spline_init, desired_speed_override = {0, 0, 0}); a mission made current at waypoint 0 skips the
+    DO_CHANGE_SPEED before it, and the one after it runs when waypoint 0 completes, once leg 0's S-curve has
+    started at WPNAV_SPEED, and SCurve::set_speed_max cannot pull a short leg's peak back (SITL: 7 m/s
+    instead of 2). Made current at the speed item, AP_Mission::resume runs it before waypoint 0 starts
+    (``set_current_cmd(_do_cmd.index)``). ``offset_m``: how far from waypoint 0 the vehicle hovers
+    (within the executor's 0.5 m)."""
+    peaks = {}
+    for current in (3, 2):  # waypoint 0; the speed item before it
+        sim = _flying()
+        here = sim.fleet.pos[0, :2].copy()
+        wp0 = here + np.array([offset_m, 0.0])
+        items = [MissionItem(22, frame=6, z=10.0), _speed_item(2.0), _at(sim, *wp0), _speed_item(2.0),
+                 _at(sim, wp0[0], wp0[1] + 40.0), _at(sim, wp0[0] + 40.0, wp0[1] + 40.0), MissionItem(21, frame=6)]
+        v = sim.vehicle(1)
+        v.mission.items = items
+        _cmd(sim, 224, current, 0)
+        assert v.nav_seq == 3  # a DO item made current: MISSION_CURRENT shows the NAV item after it
+        _cmd(sim, 176, 1, 3)
+        track = _fly(sim, 25.0)  # leg 0 (40 m) at 2 m/s takes 20 s
+        msgs = _out(sim)
+        assert [m.result for m in msgs if m.get_type() == "COMMAND_ACK"] == [0, 0]
+        reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
+        first = [4] if current == 3 else [2, 4]
+        assert reached[:len(first)] == first and v.speed_override[0] == 2.0
+        peaks[current] = float(np.hypot(track[:, 4], track[:, 5]).max())
+    assert peaks[3] > 5.0  # WPNAV_SPEED's S-curve: it can only be cut to A^2/J = 6.25 m/s on a 40 m leg
+    assert peaks[2] <= 2.0 + 1e-6
+
+
+def test_a_lower_speed_in_the_acceleration_of_a_long_leg_slows_it_after_the_acceleration() -> None:
+    """SCurve::set_speed_max on a leg with room for a speed-change phase (cruise > 12 jerk times): the
+    acceleration finishes at the speed it can no longer give up, then the leg slows to the new speed."""
+    sim = _flying()
+    here = sim.fleet.pos[0, :2].copy()
+    sim.vehicle(1).mission.items = [_at(sim, here[0], here[1] + 300.0)]
+    _cmd(sim, 176, 1, 3)
+    _fly(sim, 1.0)
+    _cmd(sim, 178, 1, 3.0)  # accelerating from the hover towards 10 m/s
+    track = _fly(sim, 20.0)
+    speed = np.hypot(track[:, 4], track[:, 5])
+    assert 5.5 < speed.max() < 6.5  # the jerk-up phase still ends at A^2/J = 6.25 m/s
+    assert abs(speed[-1] - 3.0) < 0.05
+
+
+def test_loiter_and_alt_hold_without_a_pilot_descend_and_land_as_on_sitl() -> None:
+    """Issue 19 item 2: with RC input present and the throttle stick at its minimum (SITL's RC3 = 1000 us
+    below RC3_MIN, a vehicle with nobody at the sticks), Copter::get_pilot_desired_climb_rate gives
+    -PILOT_SPEED_DN (0: PILOT_SPEED_UP, 2.5 m/s); the vehicle lands where it is and disarms after
+    DISARM_DELAY. A pilot's mid-stick (RC_CHANNELS_OVERRIDE from the GCS) holds the altitude."""
+    for mode in (5, 2):  # LOITER, ALT_HOLD
+        sim = _flying(alt_m=30.0)
+        _fly(sim, 10.0)  # the climb to 30 m ends
+        v = sim.vehicle(1)
+        here = sim.fleet.pos[0].copy()
+        _cmd(sim, 176, 1, mode)
+        track = _fly(sim, 6.0)
+        assert track[-1, 3] < here[2] - 10.0 and abs(track[-1, 6] + 2.5) < 0.05  # sinking at 2.5 m/s
+        _fly(sim, 12.0)
+        assert v.land_complete and v.armed and v.mode.value == mode and sim.fleet.pos[0, 2] < 0.05
+        assert np.hypot(*(sim.fleet.pos[0, :2] - here[:2])) < 0.5  # where it was
+        _fly(sim, 10.5)
+        assert not v.armed and "Auto disarm" in _texts(_out(sim))
+    sim = _flying(alt_m=30.0)
+    _fly(sim, 10.0)  # the climb to 30 m ends
+    _cmd(sim, 176, 1, 5)
+    alt = []
+    for _ in range(10):  # a pilot at mid-stick, the override refreshed within RC_OVERRIDE_TIME (3 s)
+        _send(sim, mavlink.MAVLink_rc_channels_override_message(1, 1, 1500, 1500, 1500, 1500, 0, 0, 0, 0))
+        alt.append(_fly(sim, 1.0)[:, 3])
+    assert np.ptp(np.concatenate(alt)) < 0.2
+    _fly(sim, 4.0)  # the override times out: back to the minimum stick
+    assert sim.fleet.vel[0, 2] < -2.0

@@ -135,7 +135,7 @@ def test_do_change_speed_rejections_and_persistence_in_auto() -> None:
     peak = 0.0
     for _ in range(1400):
         sim.advance_to(sim.time_s + 0.05)
-        if sim.time_s > 25:
+        if sim.time_s > 35:  # sent while accelerating: the leg first ends its acceleration (SCurve), then slows
             peak = max(peak, float(np.hypot(*sim.fleet.vel[0, :2])))
     assert 2.9 < peak <= 3.0 + 0.01  # the override survives the next waypoint
 

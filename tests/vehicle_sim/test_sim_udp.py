@@ -15,7 +15,7 @@ from vehicle_sim import MAV_CMD_SIM_HOLD, SimRunner
 
 pytestmark = pytest.mark.integration
 
-GUIDED, AUTO, LOITER, RTL, LAND = 4, 3, 5, 6, 9
+GUIDED, AUTO, LOITER, RTL, LAND, BRAKE = 4, 3, 5, 6, 9, 17
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
 
 
@@ -231,7 +231,8 @@ async def test_guided_velocity_timeout_and_position_target(fleet: SimRunner, gcs
                             and abs(m.vx) < 0.1, timeout=8.0)
     assert abs(lp.z + 12.0) < 0.3
     # an invalid mask (yaw only) stops the vehicle; targets outside GUIDED are dropped silently
-    assert await gcs.command(176, 1, LOITER) == ACCEPTED
+    # (BRAKE: LOITER with the throttle stick at minimum, no pilot, would sink and land meanwhile)
+    assert await gcs.command(176, 1, BRAKE) == ACCEPTED
     gcs.send(
         mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, mask_vel, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0)
     )
@@ -240,7 +241,7 @@ async def test_guided_velocity_timeout_and_position_target(fleet: SimRunner, gcs
     # DO_REPOSITION only as COMMAND_INT
     assert await gcs.command(192, -1, 1, 0, 0, 0, 0, 10) == UNSUPPORTED
     lat, lon = int(fleet.sim.vehicle(1).lla[0] * 1e7), int(fleet.sim.vehicle(1).lla[1] * 1e7)
-    assert await gcs.command_int(192, 6, -1, 0, 0, 0, lat + 1000, lon, 10.0) == DENIED  # LOITER, no CHANGE_MODE bit
+    assert await gcs.command_int(192, 6, -1, 0, 0, 0, lat + 1000, lon, 10.0) == DENIED  # BRAKE, no CHANGE_MODE bit
     assert await gcs.command_int(192, 6, -1, 1, 0, 0, lat + 1000, lon, 10.0) == ACCEPTED
     hb = await gcs.wait_type("HEARTBEAT", custom_mode=GUIDED)
     assert hb.base_mode == 217

@@ -25,8 +25,11 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
    A completed operation is watched until its last step time has passed, so every step counts.
 5. **Endings**: an operation whose ζ reaches its end is *completed* (the vehicle then lands, or
    RTLs; in AUTO the mission's own last item, LAND or RTL, does it, and LOITER is a mode change);
-   one that breaks (9) is *aborted* (LOITER or RTL, configurable: a mode change, so it leaves AUTO
-   too); a vehicle whose link is lost is *aborted* with that reason. A vehicle that fails its
+   one that breaks (9) is *aborted* and takes the abort action (:meth:`FleetExecutor.abort_vehicle`,
+   the one used wherever the executor aborts a flying vehicle: rule (9), Ctrl-C, the run's timeout);
+   by default HOLD: GUIDED with a position target at its current point, which ArduCopter holds with no
+   timeout (LOITER, the old default, lands a vehicle without a pilot: its throttle stick at minimum
+   makes LOITER descend); a vehicle whose link is lost is *aborted* with that reason. A vehicle that fails its
    preparation (no answer to a parameter read, a refused takeoff) is aborted alone, with its
    system id and the reason; the others fly. Each ending is reported
    through ``on_event`` as an :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
@@ -37,10 +40,15 @@ The mission is :func:`~utm_gcs.protocol.plan_mission.build_mission` of the traje
 against ``red``, for the vehicle's own WPNAV_SPEED and WPNAV_RADIUS (read after setting
 ``FlightOptions.wpnav_params``, if any): straight legs between cell centres at the turns, each
 leg's planned speed as a DO_CHANGE_SPEED item, LAND (or RTL) at the end. After the GUIDED
-preparation, DO_SET_MISSION_CURRENT makes waypoint 0 (the start cell, where the vehicle holds) the
-resume point; at ``t_i^0 − auto_start_lead_s`` of plan time the loop switches to AUTO, and the
-mission starts at once in the air (ardupilot-behaviour.md §3): the leg to waypoint 0 has length 0,
-so the vehicle leaves its start cell then. The lead (1 s) pays for the jerk-limited start: from
+preparation, DO_SET_MISSION_CURRENT makes the speed item just before waypoint 0 (the start cell, where
+the vehicle holds) the resume point (:attr:`~utm_gcs.protocol.plan_mission.PlannedMission.start_seq`);
+at ``t_i^0 − auto_start_lead_s`` of plan time the loop switches to AUTO, and the mission starts at
+once in the air (docs/ardupilot.md §3): entering AUTO puts WPNAV_SPEED back in force (ModeAuto::init),
+the current speed item runs first (AP_Mission::resume), then waypoint 0, whose leg is a few decimetres
+long, so the vehicle leaves its start cell at the planned speed. Made current at waypoint 0 instead,
+the first leg's S-curve started at WPNAV_SPEED before the speed item after waypoint 0 ran, and could
+not be slowed any more (SCurve::set_speed_max): on SITL the vehicle flew the first leg at 7 m/s
+instead of 2 and was 19-28 m ahead of plan at step 1-2 (issue 19). The lead (1 s) pays for the jerk-limited start: from
 the hover ArduCopter needs about ``2·sqrt(v/WPNAV_JERK)`` ≈ 3 s to reach 2 m/s, half of it lost.
 
 Open loop the vehicle falls behind: it slows into every corner and accelerates out with WPNAV_JERK
@@ -80,6 +88,7 @@ from mission.trajectory import Trajectory
 from utm_gcs.io.connection import IoError, IoTimeout
 from utm_gcs.io.session import Position, VehicleSession
 from utm_gcs.monitor import (
+    AbortVehicle,
     ChangeSpeed,
     EventKind,
     ExecutorEvent,
@@ -194,7 +203,7 @@ class FleetExecutor:
             d = float(np.linalg.norm(self._enu(p) - start))
             if d < 0.5 and math.hypot(p.vn_m_s, p.ve_m_s) < 0.3:
                 if self.missions[k] is not None:  # AUTO will begin at waypoint 0, the start cell
-                    await v.set_mission_current(self.missions[k].first_waypoint_seq)  # type: ignore[union-attr]
+                    await v.set_mission_current(self.missions[k].start_seq)  # type: ignore[union-attr]
                 return
             if loop.time() > end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
@@ -271,6 +280,10 @@ class FleetExecutor:
         for j, k in enumerate(ready):
             mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
         mon.anchor([f.session.position.time_boot_s for f in flights], loop.time())  # type: ignore[union-attr]
+        for j, f in enumerate(flights):  # every vehicle's position is known before the controller steps
+            p = f.session.position
+            assert p is not None  # _prepare_all keeps only vehicles with a position
+            mon.observe(j, p.time_boot_s, p.lat_deg, p.lon_deg, loop.time())
         wake = asyncio.Event()
         for f in flights:
             f.session.watch_positions(wake)
@@ -279,10 +292,9 @@ class FleetExecutor:
                 await self._loop(mon, flights, wake)
         except (asyncio.CancelledError, TimeoutError):
             # interrupted or out of time: the vehicles still flying take the abort action, not the last setpoint
-            action = self.options.abort_action.upper()
             flying = [f.session for f, r in zip(flights, mon.reports) if r.status in ("pending", "flying")]
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.gather(*(self._safe(v.set_mode(action, timeout=2.0)) for v in flying),
+                await asyncio.wait_for(asyncio.gather(*(self._safe(self.abort_vehicle(v, timeout=2.0)) for v in flying),
                                                       return_exceptions=True), 3.0)
             raise
         finally:
@@ -350,12 +362,31 @@ class FleetExecutor:
             with contextlib.suppress(IoError, ConnectionError):
                 v.send_position_target(out.lat_deg, out.lon_deg, out.alt_m, vn_m_s=out.vn_m_s, ve_m_s=out.ve_m_s,
                                        time_boot_ms=out.time_boot_ms)
+        elif isinstance(out, AbortVehicle):
+            self._spawn(self._safe(self.abort_vehicle(v)))
         elif isinstance(out, SetMode):
             self._spawn(self._safe(v.set_mode(out.mode)))
         elif isinstance(out, ChangeSpeed):
             mon, j = self.monitor, out.k
             assert mon is not None
             self._spawn(v.change_speed(out.speed_m_s), lambda exc: mon.speed_done(j, exc is None))
+
+    async def abort_vehicle(self, v: VehicleSession, *, timeout: float = 5.0) -> None:
+        """The abort action (``FlightOptions.abort_action``), wherever the executor aborts a flying vehicle.
+
+        HOLD (the default): GUIDED, then a position target at the vehicle's current point and altitude,
+        which ArduCopter holds with no timeout (docs/ardupilot.md §5), sent twice against a lost datagram;
+        the vehicle stays armed and hovering there for its operator. RTL, LAND, BRAKE, LOITER: that mode.
+        """
+        action = self.options.abort_action.upper()
+        if action != "HOLD":
+            await v.set_mode(action, timeout=timeout)
+            return
+        await v.set_mode("GUIDED", timeout=timeout)
+        p = v.position
+        if p is not None:
+            for _ in range(2):
+                v.send_position_target(p.lat_deg, p.lon_deg, p.relative_alt_m, use_velocity=False)
 
     @staticmethod
     async def _safe(coro: Any) -> None:

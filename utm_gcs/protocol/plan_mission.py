@@ -199,6 +199,18 @@ class PlannedMission:
         """Seq of waypoint 0 (the start cell): the plan clock starts when the vehicle leaves it."""
         return int(self.waypoint_seq[0])
 
+    @property
+    def start_seq(self) -> int:
+        """Seq to make current before AUTO starts: the DO_CHANGE_SPEED items just before waypoint 0 (leg
+        0's speed), else waypoint 0. Entering AUTO puts WPNAV_SPEED back in force (ModeAuto::init), and
+        AP_Mission::resume runs a current DO item before its NAV item, so the planned speed is set before
+        the first leg starts; made current at waypoint 0, the speed item after it comes too late (it runs
+        when waypoint 0 completes, once the S-curve of leg 0 has started at WPNAV_SPEED)."""
+        seq = self.first_waypoint_seq
+        while seq > 1 and self.items[seq - 2].command == MAV_CMD_DO_CHANGE_SPEED:
+            seq -= 1
+        return seq
+
     def wire_items(self) -> list[MissionItem]:
         """``[home, *items]``: the list to upload (MissionUploader's ``items``)."""
         return [self.home, *self.items]
