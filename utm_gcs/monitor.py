@@ -49,8 +49,8 @@ from mission.timecritical import ControllerParams, OpStatus, TimeCriticalControl
 from mission.trajectory import Trajectory, TrajectoryBundle
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav
 
-__all__ = ["AbortVehicle", "ChangeSpeed", "EventKind", "ExecutorEvent", "FleetMonitor", "FlightOptions", "FlightReport",
-           "MonitoredFlight", "SetMode", "Setpoint"]
+__all__ = ["ABORT_ACTIONS", "AbortVehicle", "ChangeSpeed", "EventKind", "ExecutorEvent", "FleetMonitor",
+           "FlightOptions", "FlightReport", "MonitoredFlight", "SetMode", "Setpoint"]
 
 _DO_CHANGE_SPEED = 178
 _MIN_AUTO_SPEED_M_S = 0.2  # ArduCopter applies no horizontal speed below 0.1 m/s in AUTO (§4); keep moving

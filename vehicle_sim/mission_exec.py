@@ -9,14 +9,16 @@ delay whose next NAV item is a WAYPOINT/SPLINE/LOITER in the same altitude frame
 (pass-through, blended corner), otherwise the vehicle stops there and the waypoint counts once the profile has
 finished and the vehicle is within WPNAV_RADIUS. param1 delay is whole seconds, counted from arrival. After the last
 item the mission is COMPLETE and the vehicle holds in AUTO (or disarms if landed).
-Entering AUTO re-initialises the waypoint controller (ModeAuto::init: wp_and_spline_init, desired
-speed overrides cleared): the speed is WPNAV_SPEED again, and the first leg starts from where the vehicle
-*is* (its stopping point), not from the previous mode's target. A lower speed reaching a leg whose
-S-curve has started (SCurve::set_speed_max) only takes effect if the rest of its cruise lasts more than
-12 jerk times (about 3.6 s with the default WPNAV_JERK and ATC_INPUT_TC); otherwise the leg flies out
-the profile it was planned with, and the new speed applies from the next leg. So a mission resumed at a
-waypoint flies the leg after it at WPNAV_SPEED unless a DO_CHANGE_SPEED runs *before* that waypoint
-starts (make the speed item current, AP_Mission::resume restarts the current DO item first).
+Entering AUTO re-initialises the waypoint controller (ModeAuto::init: wp_and_spline_init, desired speed
+overrides cleared): the speed is WPNAV_SPEED again, and the first leg starts from the vehicle's own
+position and velocity (ArduCopter: its stopping point), not from the previous mode's target. A lower
+speed reaching a leg whose S-curve has started is limited as SCurve::set_speed_max limits it
+(:func:`_lowered_limit`): the acceleration still ends at the speed it can no longer give up, and a slower
+speed after it needs the cruise to last more than 12 jerk times (about 3.6 s with the default WPNAV_JERK
+and ATC_INPUT_TC); otherwise the leg flies out its profile and the new speed applies from the next leg.
+So a mission resumed at a waypoint flies the leg after it at WPNAV_SPEED's profile unless a
+DO_CHANGE_SPEED runs *before* that waypoint starts (make the speed item current: AP_Mission::resume runs
+the current DO item first).
 SPLINE_WAYPOINT flies a cubic Hermite curve (tangents from the arrival direction and the next
 waypoint) as short blended legs; LOITER_TURNS flies to its location and stops (no circling).
 """
