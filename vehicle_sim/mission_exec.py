@@ -105,7 +105,7 @@ class AutoMixin:
         self._jump_counts: dict[int, int] = {}
         self.speed_override: dict[int, float] = {}
         self._pending_speed: dict[int, float] = {}
-        self._slow_after_accel: tuple[tuple[bytes, float], float] | None = None
+        self._slow_after_accel: dict[tuple[bytes, float], float] = {}  # leg -> limit once its acceleration ends
         self._paused = False
 
     @property
@@ -415,7 +415,7 @@ class AutoMixin:
         """Check the current NAV item for completion (called every autopilot step while armed in AUTO)."""
         if not self.mission_active or self._nav is None:
             return
-        if self._slow_after_accel is not None:
+        if self._slow_after_accel:
             self._speed_change_phase()
         f, i = self.fleet, self.index
         stage = self._nav_stage
@@ -571,27 +571,39 @@ class AutoMixin:
                 vmax, later = _lowered_limit(f.leg_len[i], f.s[i], f.v[i], f.a[i], f.vmax[i], vmax, f.amax[i],
                                              f.jerk[i], tc)
             f.vmax[i] = vmax
-            self._slow_after_accel = None if later is None else (self._leg_key(), later)
+            self._slow_after_accel = {k: v for k, v in self._slow_after_accel.items() if k != self._leg_key()}
+            if later is not None:
+                self._slow_after_accel[self._leg_key()] = later
         if f.has_next[i]:
             vmax2 = leg_limit(f.nxt_u[i], xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
+            later = None
             if f.blending[i] and (f.s2[i] > 0 or f.v2[i] > 0):
-                vmax2 = _lowered_limit(f.nxt_len[i], f.s2[i], f.v2[i], f.a2[i], f.vmax2[i], vmax2, f.amax2[i],
-                                       f.jerk[i], tc)[0]
+                vmax2, later = _lowered_limit(f.nxt_len[i], f.s2[i], f.v2[i], f.a2[i], f.vmax2[i], vmax2,
+                                              f.amax2[i], f.jerk[i], tc)
             f.vmax2[i] = vmax2
+            key = self._leg_key(after=True)  # what the next leg is called once it is the current one
+            self._slow_after_accel.pop(key, None)
+            if later is not None:
+                self._slow_after_accel[key] = later
 
-    def _leg_key(self: Vehicle) -> tuple[bytes, float]:
+    def _leg_key(self: Vehicle, *, after: bool = False) -> tuple[bytes, float]:
+        """The current leg (``after``: the next one, as it will be once promoted): its start and length."""
         f, i = self.fleet, self.index
+        if after:
+            return (f.leg_a[i] + f.leg_u[i] * f.leg_len[i]).tobytes(), float(f.nxt_len[i])
         return f.leg_a[i].tobytes(), float(f.leg_len[i])
 
     def _speed_change_phase(self: Vehicle) -> None:
         """A lower speed that waited for the end of the current leg's acceleration (SCurve's speed change)."""
         f, i = self.fleet, self.index
-        key, vmax = self._slow_after_accel  # type: ignore[misc]
-        if key != self._leg_key() or f.kind[i] != 1:
-            self._slow_after_accel = None  # the leg it was meant for is over
-        elif f.a[i] <= 1e-3 or f.v[i] >= f.vmax[i] - 0.01:  # the acceleration has ended
-            f.vmax[i] = min(f.vmax[i], vmax)
-            self._slow_after_accel = None
+        pending, now_key = self._slow_after_accel, self._leg_key()
+        vmax = pending.get(now_key)
+        if vmax is not None and f.kind[i] == 1 and (f.a[i] <= 1e-3 or f.v[i] >= f.vmax[i] - 0.01):
+            f.vmax[i] = min(f.vmax[i], vmax)  # the acceleration has ended
+            del pending[now_key]
+        nxt = self._leg_key(after=True) if f.has_next[i] else None
+        for key in [k for k in pending if k not in (now_key, nxt)]:
+            del pending[key]  # the leg it was meant for is over
 
     def wpnav_changed(self: Vehicle, name: str, now: float) -> None:
         """A live WPNAV_* change: SPEED applies when no override is active; SPEED_UP/DN always."""
