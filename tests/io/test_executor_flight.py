@@ -95,8 +95,8 @@ def _assert_all_flew_their_cells(reports, events, plans) -> None:
         assert rep.steps_total == plan.n_steps
         assert rep.conformance >= 0.99, (rep.op_id, rep.steps_in_cell, rep.steps_total)
         # AUTO: a lower speed cannot cut a started leg's acceleration short (SCurve::set_speed_max, modelled in
-        # vehicle-sim since issue 19), so the loop catches up more slowly: |ζ − t| 1.0-2.1 s in the fig1 bench
-        # at 8-24x (0.6-0.9 s before); the cells themselves are still kept (conformance above)
+        # vehicle-sim since issue 19), so the loop catches up more slowly: |ζ − t| 0.9-2.1 s in the fig1 bench
+        # at 8-24x (0.6-0.9 s before), 2.01 s here once beside a loaded machine; the cells are still kept
         assert rep.max_schedule_error_s < 2.5
     kinds = [(e.kind, e.op_id) for e in events]
     for plan in plans:
