@@ -22,6 +22,13 @@ def test_round_trip_is_mavlink2_with_source_ids() -> None:
     assert (msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), msg.base_mode) == ("HEARTBEAT", 7, 1, 81)
 
 
+def test_each_frame_carries_the_next_sequence_number_modulo_256() -> None:
+    # the receiver counts lost frames from gaps in seq (MAVProxy's and QGC's link-quality figures)
+    codec, reader = MavCodec(7, 1), MavCodec(255, 190)
+    seqs = [reader.decode(_heartbeat_bytes(codec))[0].get_seq() for _ in range(300)]
+    assert seqs == [k % 256 for k in range(300)]
+
+
 def test_several_frames_in_one_datagram() -> None:
     frame = _heartbeat_bytes(MavCodec(1, 1))
     assert len(MavCodec(255, 190).decode(frame * 3)) == 3

@@ -324,4 +324,4 @@ async def test_injected_hold_freezes_the_vehicle(fleet: SimRunner, gcs: GcsLink)
     stuck = gcs.of_type("GLOBAL_POSITION_INT")[-1]
     assert stuck.vx == 0 and stuck.vy == 0
     await gcs.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.vx > 100, timeout=5.0)
-    assert fleet.sim_time_s - t0 >= 5.0
+    assert fleet.sim_time_s - t0 >= 5.0 - 1e-9  # simulated seconds summed in float steps

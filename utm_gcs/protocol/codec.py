@@ -159,7 +159,9 @@ class MavCodec:
 
     def encode(self, msg: Any) -> bytes:
         """Pack ``msg`` as a MAVLink 2 frame with this endpoint's ids and the next sequence number."""
-        return bytes(msg.pack(self._mav))
+        frame = bytes(msg.pack(self._mav))
+        self._mav.seq = (self._mav.seq + 1) % 256  # pymavlink counts in MAVLink.send, which we do not call
+        return frame
 
     def _reset(self) -> None:
         # pymavlink keeps the unparsed tail here; see MAVLink.parse_char.
