@@ -243,3 +243,34 @@ def test_gcs_gives_up_with_timeout_when_nobody_answers() -> None:
 def test_every_result_has_a_typed_error(result: MissionResult) -> None:
     error = error_for_result(result, "upload")
     assert isinstance(error, MissionError) and error.result is result
+
+
+def test_a_duplicated_last_request_whose_error_overtakes_the_accepted_does_not_fail_the_upload() -> None:
+    """Issue 18: the vehicle's last MISSION_REQUEST arrives twice, the GCS sends the last item twice, the
+    vehicle answers ACCEPTED and then ERROR for the copy (ArduPilot MissionItemProtocol::handle_mission_item:
+    an item when not receiving is MAV_MISSION_ERROR), and the ACCEPTED is held back behind the ERROR."""
+    from memlink import Fault
+
+    server, _ = _server()
+    items = _mission(5)
+    up = MissionUploader(1, items)
+    up.start(0.0)
+    link = Link(up, server, faults=(Fault("vehicle", "MISSION_REQUEST", nth=len(items), action="duplicate"),
+                                    Fault("vehicle", "MISSION_ACK", nth=1, action="delay", delay_s=0.5)))
+    link.run()
+    acks = [k for k in link.log if k == ("vehicle", "MISSION_ACK")]
+    assert len(acks) == 2  # ACCEPTED (held) and ERROR: the stray copy really was answered
+    assert up.state is TransferState.DONE and up.error is None
+    assert server.items == items[1:]
+
+
+def test_an_error_for_an_upload_whose_last_item_went_once_still_fails() -> None:
+    """The rule above is narrow: an ERROR to a last item sent once is the vehicle's verdict."""
+    up = MissionUploader(1, _mission(3))
+    up.start(0.0)
+    for seq in range(3):
+        up.receive(mavlink.MAVLink_mission_request_int_message(255, 190, seq), 0.1 * seq)
+    ack = mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR))
+    ack._header = mavlink.MAVLink_header(ack.id, srcSystem=1, srcComponent=1)
+    up.receive(ack, 1.0)
+    assert up.state is TransferState.FAILED and isinstance(up.error, MissionError)

@@ -415,6 +415,7 @@ class MissionUploader(_GcsMachine):
         super().__init__(target_system, target_component, **options)
         self.items = tuple(items)
         self._highest_sent = -1
+        self._last_sends = 0  # times the last item went out (a duplicated MISSION_REQUEST sends it twice)
 
     def start(self, now: float) -> None:
         self.state = TransferState.SENDING
@@ -427,6 +428,7 @@ class MissionUploader(_GcsMachine):
             self._fail(error_for_result(MissionResult.INVALID_SEQUENCE, self.origin))
             return
         self._highest_sent = max(self._highest_sent, seq)
+        self._last_sends += seq == len(self.items) - 1
         self._send(self.items[seq].to_item_int(self.target_system, self.target_component, seq), now)
         # The vehicle drives an upload; only its silence is our timeout, so wait longer than its 8 s.
         # After the last item its MISSION_ACK comes at once: wait less, and let the caller re-upload
@@ -439,6 +441,15 @@ class MissionUploader(_GcsMachine):
     def all_sent(self) -> bool:
         """Every item went out: a timeout now means the final MISSION_ACK was lost (or never sent)."""
         return self._highest_sent == len(self.items) - 1
+
+    def _on_ack(self, msg: Any, now: float) -> None:
+        # The last item sent twice (a duplicated MISSION_REQUEST) is answered ACCEPTED and then ERROR for
+        # the copy that came when the vehicle was no longer receiving (ArduPilot MissionItemProtocol::
+        # handle_mission_item); the two ACKs may arrive in either order: the ERROR says nothing of the
+        # upload, so wait for the ACCEPTED (a timeout lets the caller upload afresh to learn the outcome).
+        if msg.type == MissionResult.ERROR and self._last_sends > 1:
+            return
+        super()._on_ack(msg, now)
 
     def _on_accepted(self, now: float) -> None:
         if self._highest_sent == len(self.items) - 1 or not self.items:
