@@ -248,7 +248,14 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         handler: Callable[..., int] | None = self._COMMANDS.get(command)  # type: ignore[assignment]
         if handler is None:
             return UNSUPPORTED
-        return handler(self, p, frame, is_int, msg, now)
+        try:
+            return handler(self, p, frame, is_int, msg, now)
+        except (ValueError, OverflowError):
+            # A NaN or infinite param where the command needs a number (int(nan) raises): ArduPilot
+            # answers every COMMAND_LONG/COMMAND_INT with the handler's MAV_RESULT (GCS_MAVLINK::
+            # handle_command_long / handle_command_int send the COMMAND_ACK unconditionally), so
+            # answer too, refusing what cannot be carried out.
+            return DENIED
 
     def _cmd_arm(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
         if p[0] == 1.0:
@@ -420,7 +427,9 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
 
     def prearm_failure(self) -> str | None:
         if not self.ekf_ready and MODE_RULES[self.mode].needs_position:
-            return "Need Position Estimate"
+            return "Need Position Estimate"  # mandatory: ARMING_CHECK=0 does not skip it
+        if int(self._p("ARMING_CHECK")) == 0:  # AP_Arming_Copter::run_pre_arm_checks: only mandatory_checks
+            return None
         if int(self._p("FS_GCS_ENABLE")) == 2:
             return "FS_GCS_ENABLE=2 removed, see FS_OPTIONS"
         if self.failsafe_gcs:

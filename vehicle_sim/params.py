@@ -58,7 +58,7 @@ def _specs() -> tuple[ParamSpec, ...]:
         s("PSC_JERK_XY", f, 5.0), s("PSC_JERK_Z", f, 5.0),
         s("AUTO_OPTIONS", i32, 0), s("MIS_RESTART", i8, 0), s("MIS_OPTIONS", i16, 0),
         s("MIS_TOTAL", i16, 0, read_only=True),
-        s("DISARM_DELAY", i8, 10),
+        s("DISARM_DELAY", i8, 10), s("ARMING_CHECK", i32, 1),
         s("FS_GCS_ENABLE", i8, 0), s("FS_GCS_TIMEOUT", f, 5.0), s("FS_OPTIONS", i32, 16), s("FS_THR_ENABLE", i8, 1),
         s("FS_THR_VALUE", i16, 975), s("FS_EKF_ACTION", i8, 1), s("FS_EKF_THRESH", f, 0.8), s("FS_CRASH_CHECK", i8, 1),
         s("BATT_MONITOR", i8, 4), s("BATT_CAPACITY", i32, 3300), s("BATT_LOW_VOLT", f, 10.5),

@@ -64,20 +64,27 @@ class Endpoint:
         return f"{self.protocol}:{self.host}:{self.port} ({who})"
 
 
+_PEER_TIMEOUT_S = 30.0  # wall seconds a UDP peer is served after its last datagram
+_MAX_PEERS = 256
+
+
 class _Udp(asyncio.DatagramProtocol):
     def __init__(self, runner: SimRunner, index: int | None) -> None:
         self.runner, self.index = runner, index
         self.codec = MavCodec(255, 0)
-        self.peers: dict[tuple[str, int], None] = {}
+        self.peers: dict[tuple[str, int], float] = {}  # address -> when last heard (loop time), oldest first
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        # Every peer heard within _PEER_TIMEOUT_S is served, as a router's UDP server endpoint keeps its
+        # clients: a burst of other senders must not evict a ground station that is quiet for a moment.
+        now = asyncio.get_running_loop().time()
         self.peers.pop(addr, None)
-        self.peers[addr] = None
-        while len(self.peers) > 4:
+        self.peers[addr] = now
+        while self.peers and (len(self.peers) > _MAX_PEERS or now - next(iter(self.peers.values())) > _PEER_TIMEOUT_S):
             self.peers.pop(next(iter(self.peers)))
         self.runner._incoming(self.index, self.codec.decode(data))
 

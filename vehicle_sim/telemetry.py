@@ -141,14 +141,24 @@ def _vfr_hud(v: Vehicle, now: float) -> Any:
 _SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 65536 | 0x200000 | 0x2000000 | 0x10000000
 
 
+_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
+
+
 def _sys_status(v: Vehicle, now: float) -> Any:
-    health = _SENSORS
+    # The geofence bits as GCS_MAVLINK::update_sensor_status_flags sets them from AC_Fence: present
+    # and enabled when FENCE_ENABLE is set, and *healthy* unless a present fence is breached
+    # (AC_Fence::sys_status_failed: "not failed if not present"), so no fence reads healthy.
+    fence = _GEOFENCE if int(v._p("FENCE_ENABLE")) == 1 else 0
+    present = _SENSORS | fence
+    health = _SENSORS | _GEOFENCE
+    if fence and getattr(v, "_fence_breaches", 0):
+        health &= ~_GEOFENCE
     if not v.ekf_ready:
         health &= ~(32 | 0x200000)
     if v.prearm_failure() is not None:
         health &= ~0x10000000
     return mavlink.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, health, 200, int(v.battery_voltage_v * 1000), int(v.battery_current_a * 100),
+        present, present, health, 200, int(v.battery_voltage_v * 1000), int(v.battery_current_a * 100),
         v.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 

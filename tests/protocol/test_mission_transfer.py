@@ -156,12 +156,29 @@ def _upload_one_bad(item: Item) -> MissionError | None:
         (Item(16, x=950_000_000, y=0, z=10.0), MissionInvalidParam, MissionResult.INVALID_PARAM5_X),
         (Item(16, x=0, y=1_900_000_000, z=10.0), MissionInvalidParam, MissionResult.INVALID_PARAM6_Y),
         (Item.at(16, 47.0, 8.0, math.nan), MissionInvalidParam, MissionResult.INVALID_PARAM7),
+        (Item(177, param1=math.nan, param2=1), MissionInvalidParam, MissionResult.INVALID_PARAM1),
+        # MissionItemProtocol_Waypoints::append_item: a DO_JUMP to item 0 or past the last item is ERROR
+        (Item(177, param1=0, param2=1), MissionError, MissionResult.ERROR),
+        (Item(177, param1=3, param2=1), MissionError, MissionResult.ERROR),  # the mission has items 0..2
     ],
 )
 def test_bad_items_end_the_upload_with_typed_errors(item: Item, error_type: type, result: MissionResult) -> None:
     error = _upload_one_bad(item)
-    assert isinstance(error, error_type) and isinstance(error, ValueError)
+    assert isinstance(error, error_type) and (isinstance(error, ValueError) or result is MissionResult.ERROR)
     assert error.result is result and error.origin == "upload"
+
+
+def test_nan_yaw_is_accepted_on_waypoint_land_and_takeoff_and_a_jump_backwards_is_stored() -> None:
+    """AP_Mission::sanity_check_params lets param4 (yaw) of NAV_WAYPOINT/LAND/TAKEOFF be NaN (a QGC .plan
+    writes null there) and MissionItemProtocol_Waypoints stores a DO_JUMP to an item that exists."""
+    server, _ = _server()
+    items = [HOME, Item(22, z=5.0, param4=math.nan), Item.at(16, 47.0, 8.0, 10.0, param4=math.nan),
+             Item(177, param1=2, param2=1), Item.at(21, 47.0, 8.0, 0.0, param4=math.nan)]
+    up = MissionUploader(1, items)
+    up.start(0.0)
+    Link(up, server).run()
+    assert up.state is TransferState.DONE, up.error
+    assert [it.command for it in server.items] == [22, 16, 177, 21] and math.isnan(server.items[1].param4)
 
 
 def test_no_space() -> None:

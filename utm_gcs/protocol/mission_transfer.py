@@ -48,6 +48,9 @@ _POSITIONAL = frozenset({16, 17, 18, 19, 20, 21, 22, 31, 82, 94, 179, 189, 195, 
 # Commands the vehicle stores; everything else gets MAV_MISSION_UNSUPPORTED.
 _SUPPORTED = _POSITIONAL | frozenset({92, 93, 112, 113, 114, 115, 176, 177, 178, 181, 183, 184, 203, 205, 206,
                                       211, 212, 218, 222, 223, 2000, 2001, 2003, 2004, 3000})
+# Params that may be NaN, by command (AP_Mission::sanity_check_params; 0-based: 3 is param4).
+_NAN_PARAMS_OK = {16: (3,), 21: (3,), 22: (3,)}
+_DO_JUMP = 177
 
 
 class TransferState(enum.Enum):
@@ -72,15 +75,24 @@ class MissionCleared:
     """Vehicle-role event: the mission was cleared (MISSION_CLEAR_ALL or a count of 0)."""
 
 
-def validate_item(item: MissionItem) -> MissionResult:
-    """The MISSION_ACK code ArduPilot gives this item on upload (ACCEPTED if it is stored)."""
+def validate_item(item: MissionItem, count: int | None = None) -> MissionResult:
+    """The MISSION_ACK code ArduPilot gives this item on upload (ACCEPTED if it is stored), in a
+    mission of ``count`` items (home included) when known.
+
+    As AP_Mission::sanity_check_params: a NaN param is refused (INVALID_PARAMn) except param4 (yaw)
+    of NAV_WAYPOINT, NAV_LAND and NAV_TAKEOFF (QGroundControl writes ``null`` there); an infinite
+    one always. As MissionItemProtocol_Waypoints::replace_item /
+    append_item: a DO_JUMP to item 0 or beyond the mission's last item is MAV_MISSION_ERROR."""
     if item.command in (0, 1):
         return MissionResult.INVALID
     if item.command not in _SUPPORTED:
         return MissionResult.UNSUPPORTED
+    nan_ok = _NAN_PARAMS_OK.get(item.command, ())
     for k, value in enumerate(item.params()):
-        if not math.isfinite(value):
+        if math.isinf(value) or (math.isnan(value) and k not in nan_ok):
             return MissionResult(MissionResult.INVALID_PARAM1 + k)
+    if item.command == _DO_JUMP and (int(item.param1) == 0 or (count is not None and int(item.param1) >= count)):
+        return MissionResult.ERROR
     if item.command in _POSITIONAL:
         if item.frame not in GLOBAL_FRAMES:
             return MissionResult.UNSUPPORTED_FRAME
@@ -271,7 +283,7 @@ class MissionServer(_Machine):
             self._reply(msg, MissionResult.DENIED)
             return
         item = MissionItem.from_message(msg)
-        result = MissionResult.ACCEPTED if self._next_seq == 0 else validate_item(item)
+        result = MissionResult.ACCEPTED if self._next_seq == 0 else validate_item(item, self._count)
         if result is not MissionResult.ACCEPTED:
             self._reply(msg, result)
             self._finish_upload()
