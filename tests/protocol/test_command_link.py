@@ -223,3 +223,30 @@ def test_a_slower_vehicle_never_slows_the_heartbeat_below_one_per_second_and_a_r
     vehicle.time_scale = 100.0
     link.run(6.0)
     assert monitor.time_scale == 20.0  # clipped at max_time_scale
+
+
+class _TakeoffOnce(CommandResponder):
+    """ArduCopter's TAKEOFF (Copter::do_user_takeoff): accepted when landed, FAILED once climbing."""
+
+    def receive(self, msg: Any, now: float) -> None:
+        if msg.get_type() == "COMMAND_LONG" and int(msg.command) == mavlink.MAV_CMD_NAV_TAKEOFF and self.executed:
+            self.results[mavlink.MAV_CMD_NAV_TAKEOFF] = FAILED  # "can't takeoff again"
+        super().receive(msg, now)
+
+
+def test_a_refused_retry_of_a_lost_acked_takeoff_is_ambiguous_not_a_plain_failure() -> None:
+    vehicle = _TakeoffOnce()
+    cmd = CommandSender(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30, retry_s=1.0, retries=3)
+    cmd.start(0.0)
+    link = Link(cmd, vehicle, faults=(Fault("vehicle", "COMMAND_ACK", 1),))  # the ACCEPTED is lost
+    link.run(10.0)
+    assert vehicle.executions(mavlink.MAV_CMD_NAV_TAKEOFF) == 2 and _sent(link) == 2
+    assert cmd.state is CommandState.ERROR and isinstance(cmd.error, CommandFailed)
+    assert cmd.error.attempts == 2 and cmd.error.ambiguous and "may have been executed" in str(cmd.error)
+
+
+def test_a_refusal_of_the_first_attempt_is_not_ambiguous() -> None:
+    vehicle = CommandResponder(results={ARM: FAILED})
+    cmd = _arm()
+    Link(cmd, vehicle).run(10.0)
+    assert isinstance(cmd.error, CommandFailed) and cmd.error.attempts == 1 and not cmd.error.ambiguous

@@ -58,6 +58,8 @@ COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4
                 "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
                 "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
 _MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+#: Vehicle seconds the session watches the vehicle to judge an ambiguous refusal (a refused retry).
+JUDGE_S = 3.0
 
 
 class VehicleLost(IoError, ConnectionError):
@@ -467,9 +469,20 @@ class VehicleSession:
                                     timeout=timeout)
 
     async def arm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
-        """Arm; a refusal names the vehicle's PreArm/Arm reasons."""
-        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
-                           explain=("PreArm", "Arm"))
+        """Arm; a refusal names the vehicle's PreArm/Arm reasons. A refusal of a retry (the first
+        copy's ack lost: AP_Arming::arm returns false when already armed) is judged by the HEARTBEAT."""
+        try:
+            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
+                               explain=("PreArm", "Arm"))
+        except CommandError as exc:
+            if not exc.ambiguous:
+                raise
+            with contextlib.suppress(IoTimeout):
+                if not self.armed:
+                    await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128,
+                                            timeout=JUDGE_S / self.router.monitor.time_scale)
+            if not self.armed:
+                raise
         if not self.armed:
             await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128, timeout=timeout)
 
@@ -491,11 +504,35 @@ class VehicleSession:
         await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout=timeout)
 
     async def takeoff(self, alt_m: float, *, wait: bool = True, timeout: float | None = 60.0) -> None:
-        """NAV_TAKEOFF to ``alt_m`` above home (GUIDED, armed); with ``wait`` until 95 % of it."""
-        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m, timeout=min(timeout or 5, 5))
+        """NAV_TAKEOFF to ``alt_m`` above home (GUIDED, armed); with ``wait`` until 95 % of it.
+
+        TAKEOFF is not safe to repeat: when the ack of the first copy is lost, the retry is refused
+        because the vehicle is already climbing (Copter::do_user_takeoff, "can't takeoff again" once
+        not landed). Such an ambiguous refusal is judged by what the vehicle does: armed and climbing
+        within :data:`JUDGE_S` vehicle seconds is a takeoff; otherwise the refusal stands."""
+        try:
+            await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m,
+                               timeout=min(timeout or 5, 5))
+        except CommandError as exc:
+            if not (exc.ambiguous and await self._climbing()):
+                raise
         if wait:
             await self.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
                                     and m.relative_alt >= 950 * alt_m, timeout=timeout)
+
+    async def _climbing(self) -> bool:
+        """Armed and climbing (0.3 m above home, or rising at 0.2 m/s) within JUDGE_S vehicle seconds."""
+        def up(m: Any) -> bool:
+            return m.get_type() == "GLOBAL_POSITION_INT" and (m.relative_alt > 300 or m.vz < -20)
+
+        if self.armed and self.position is not None and (self.position.relative_alt_m > 0.3
+                                                          or self.position.vd_m_s < -0.2):
+            return True
+        try:
+            await self.wait_message(up, timeout=JUDGE_S / self.router.monitor.time_scale)
+        except IoTimeout:
+            return False
+        return self.armed
 
     async def change_speed(self, speed_m_s: float, *, timeout: float | None = 3.0) -> None:
         """DO_CHANGE_SPEED (ground speed, m/s; throttle unchanged)."""

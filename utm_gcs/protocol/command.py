@@ -10,7 +10,12 @@ Rules of this file:
   MAVLink asks, so the vehicle can tell a retry from a new command), up to ``retries`` times;
   then :class:`CommandTimeout`. An IN_PROGRESS ack resets the wait without using a retry.
 * Every final result other than ACCEPTED becomes a typed :class:`CommandError` that names the
-  command and the result (``.command``, ``.result``).
+  command and the result (``.command``, ``.result``) and how many times it was sent (``.attempts``).
+* A refusal that answers a *retry* (``attempts > 1``) of a command that is not safe to repeat
+  (NAV_TAKEOFF, MISSION_START, ...) is ambiguous: the first copy may have been executed and its ack
+  lost, and the vehicle then refuses the copy (ArduCopter's takeoff: "can't takeoff again" when no
+  longer landed, Copter::do_user_takeoff). Such an error says so (``.ambiguous``); the caller judges
+  the outcome by the vehicle's state (altitude, mode), as MAVProxy's users do.
 """
 
 from __future__ import annotations
@@ -47,11 +52,20 @@ def command_name(command: int) -> str:
 class CommandError(ProtocolError):
     """A command was not accepted; ``result`` is the :class:`CommandResult` (None on timeout)."""
 
-    def __init__(self, command: int, result: CommandResult | None, message: str | None = None) -> None:
+    def __init__(self, command: int, result: CommandResult | None, message: str | None = None, *,
+                 attempts: int = 1) -> None:
         self.command = int(command)
         self.result = result
+        self.attempts = int(attempts)
         what = "no COMMAND_ACK" if result is None else f"COMMAND_ACK {result.name}"
-        super().__init__(message or f"{command_name(command)}: {what}")
+        super().__init__(message or f"{command_name(command)}: {what}"
+                         + (f" (to attempt {attempts}: the first may have been executed)"
+                            if attempts > 1 and result is not None else ""))
+
+    @property
+    def ambiguous(self) -> bool:
+        """A refusal of a retry: judge the outcome by the vehicle's state (module notes)."""
+        return self.result is not None and self.attempts > 1
 
 
 class CommandRejected(CommandError, RuntimeError):
@@ -165,7 +179,8 @@ class CommandSender:
         if result is CommandResult.ACCEPTED:
             self.state = CommandState.DONE
         else:
-            self._fail(_ERRORS.get(result, CommandFailed)(self.spec.command, result))  # type: ignore[arg-type]
+            self._fail(_ERRORS.get(result, CommandFailed)(self.spec.command, result,  # type: ignore[arg-type]
+                                                          attempts=self._sent))
 
     def handle_timeout(self, now: float) -> None:
         if self.state is not CommandState.WAITING or self._deadline is None or now < self._deadline:
@@ -173,7 +188,7 @@ class CommandSender:
         if self._sent > self.retries:
             self._fail(CommandTimeout(self.spec.command, None,
                                       f"{command_name(self.spec.command)}: no COMMAND_ACK after "
-                                      f"{self._sent} attempt(s) {self.retry_s:g} s apart"))
+                                      f"{self._sent} attempt(s) {self.retry_s:g} s apart", attempts=self._sent))
             return
         self._send(now)
 
