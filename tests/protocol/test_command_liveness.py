@@ -161,3 +161,25 @@ def test_link_monitor_sees_the_vehicle_come_and_go() -> None:
     lost = mon.pop_events()
     assert len(lost) == 1 and isinstance(lost[0], PeerLost) and lost[0].silent_s == pytest.approx(3.0, abs=0.06)
     assert not mon.is_alive(1)
+
+
+def _from(msg, system: int = 1):
+    msg._header = mavlink.MAVLink_header(msg.id, srcSystem=system, srcComponent=1)
+    return msg
+
+
+def test_any_message_of_a_known_peer_keeps_it_alive_but_a_stranger_needs_a_heartbeat() -> None:
+    """Issue 18: at 30 % loss three 1 Hz heartbeats in a row are lost every half minute, while the
+    10 Hz telemetry between them says the link works; only silence of everything loses a peer."""
+    mon = LinkMonitor(timeout_s=3.0, period_s=None)
+    pos = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
+    mon.receive(_from(pos, 2), 0.0)  # never sent a HEARTBEAT: not a peer
+    mon.receive(_from(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)), 0.0)
+    for k in range(1, 100):  # ten seconds of positions, no heartbeat
+        mon.receive(_from(pos), 0.1 * k)
+        mon.handle_timeout(0.1 * k)
+    assert mon.is_alive(1) and (2, 1) not in mon.peers
+    mon.handle_timeout(13.0)
+    assert not mon.is_alive(1)
+    mon.receive(_from(pos), 13.1)  # it speaks again: up again, announced once
+    assert mon.is_alive(1) and [type(e) for e in mon.pop_events()] == [PeerUp, PeerLost, PeerUp]

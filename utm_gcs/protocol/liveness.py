@@ -1,6 +1,6 @@
 """Link liveness from HEARTBEATs per (system, component), and the GCS's own heartbeat, sans-I/O.
 
-A peer is *alive* from its first HEARTBEAT until ``timeout_s`` pass without one. The monitor is
+A peer is *alive* from its first HEARTBEAT until ``timeout_s`` pass without any message from it. The monitor is
 stepped like every protocol object here: ``receive(msg, now)``, ``next_deadline()``,
 ``handle_timeout(now)``; it emits :class:`PeerUp` / :class:`PeerLost` events and, every
 ``period_s``, a GCS HEARTBEAT (type GCS, autopilot INVALID) in ``pop_outgoing()`` — ArduPilot's GCS
@@ -106,7 +106,8 @@ class LinkMonitor:
     Parameters
     ----------
     timeout_s : float
-        Silence after which a peer is lost (ArduPilot's own GCS failsafe default is 5 s).
+        Silence (no message at all, once it has sent a HEARTBEAT) after which a peer is lost
+        (ArduPilot's own GCS failsafe default is 5 s).
     period_s : float or None
         GCS heartbeat period in vehicle seconds; None sends none (a passive monitor).
     time_scale : float or None
@@ -148,9 +149,17 @@ class LinkMonitor:
         key = (msg.get_srcSystem(), msg.get_srcComponent())
         if self.fixed_time_scale is None and self.period_s is not None:
             self._rates.setdefault(key, _ClockRate()).sample(msg, now)
-        if msg.get_type() != "HEARTBEAT":
-            return
         info = self.peers.get(key)
+        if msg.get_type() != "HEARTBEAT":
+            # any message of a peer that has sent a HEARTBEAT shows its link alive (as MAVProxy's link
+            # status counts every packet): on a lossy radio the 10 Hz telemetry keeps a peer whose
+            # 1 Hz heartbeats happen to be lost three times in a row
+            if info is not None:
+                info.last_s = now
+                if not info.alive:
+                    info.alive = True
+                    self._events.append(PeerUp(key[0], key[1], now))
+            return
         fresh = info is None or not info.alive
         self.peers[key] = PeerInfo(now, int(msg.type), int(msg.autopilot), int(msg.base_mode), int(msg.custom_mode),
                                    int(msg.system_status))
