@@ -192,11 +192,13 @@ def _prepared_fleet() -> Simulation:
 
 
 def _fly_closed_loop(sim: Simulation, *, stall_at_s: float | None = None, stall_s: float = 0.0,
-                     paced: bool = True) -> FleetMonitor:
+                     paced: bool = True, spoof: tuple[float, int, float] | None = None) -> FleetMonitor:
     """The monitor flies the fleet: every 0.1 s of vehicle time it reads the positions the vehicles
     sent and sends back what it decided. From plan time ``stall_at_s`` the ground station stalls for
     ``stall_s`` of its own clock: a paced simulator waits for it; a free-running one (speed-up 1) flies
-    on blind and the ground station then sees only the newest position of each vehicle."""
+    on blind and the ground station then sees only the newest position of each vehicle. ``spoof``
+    (plan time, k, time_boot s): from that plan time on, one forged position of vehicle k with that
+    time_boot is observed (a spoofed GLOBAL_POSITION_INT) before the real ones."""
     mon = _monitor()
     newest: dict[int, tuple[float, float, float]] = {}
     now = 0.0  # the ground station's clock
@@ -227,6 +229,9 @@ def _fly_closed_loop(sim: Simulation, *, stall_at_s: float | None = None, stall_
             if not paced:
                 sim.advance_to(sim.time_s + stall_s)  # the vehicles fly on, nobody steers them
                 read()
+        if spoof is not None and t_plan is not None and t_plan >= spoof[0]:
+            mon.observe(spoof[1], spoof[2], *newest[spoof[1]][1:], now)
+            spoof = None
         for out in mon.tick(now, time_scale=1.0):
             if isinstance(out, Setpoint):
                 msg = GuidedSetpoint(round(out.lat_deg * 1e7), round(out.lon_deg * 1e7), out.alt_m, out.vn_m_s,
@@ -273,3 +278,50 @@ def test_a_blind_stall_ends_every_operation_by_completion_or_rule_9(stall_s: flo
         assert sum(r.steps_in_cell for r in mon.reports) >= 0.97 * sum(p.n_steps for p in PLANS)
     assert not math.isnan(mon.reports[0].speed_cmd_m_s)
     assert np.all(np.asarray(mon.ages_s) >= 0.0)
+
+
+def test_a_clock_jump_or_reboot_of_one_vehicle_aborts_only_its_operation_and_moves_no_other_clock() -> None:
+    for bad_boot, what in ((2.2e6, "jumped ahead"), (3.0, "went back")):
+        mon = _anchored()
+        starts = _start_positions()
+        for k, (lat, lon) in enumerate(starts):
+            mon.observe(k, 100.0, lat, lon, now_s=0.0)
+        mon.tick(0.0)
+        before = mon.plan_now_s
+        mon.observe(0, bad_boot, *starts[0], now_s=0.05)
+        for k in (1, 2, 3):
+            mon.observe(k, 100.1, *starts[k], now_s=0.1)
+        out = mon.tick(0.1)
+        events = [o for o in out if isinstance(o, ExecutorEvent)]
+        assert [(e.kind, e.op_id) for e in events] == [(EventKind.ABORTED, PLANS[0].op_id)]
+        assert events[0].reason == f"system 1: clock {what}" + (" (a reboot?)" if what == "went back" else "") + \
+            f" from time_boot 100.000 s to {bad_boot:.3f} s"
+        assert SetMode(0, "LOITER") in out  # it is reachable: it takes the abort action
+        assert mon.plan_now_s == pytest.approx(before + 0.1)  # the others' clock moved by their own 0.1 s only
+        assert [r.status for r in mon.reports[1:]] == ["pending"] * 3
+        mon.observe(0, 100.2, *starts[0], now_s=0.2)  # its later (true) positions change nothing
+        assert not [o for o in mon.tick(0.2) if isinstance(o, ExecutorEvent)]
+
+
+def test_a_long_gap_at_a_measured_speed_up_is_not_a_jump() -> None:
+    """10 s of ground-station silence at speed-up 8 advance a vehicle clock by 80 s: expected, no abort."""
+    mon = _anchored()
+    starts = _start_positions()
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 100.0, lat, lon, now_s=0.0)
+    mon.tick(0.0, time_scale=8.0)
+    for k, (lat, lon) in enumerate(starts):
+        mon.observe(k, 180.0, lat, lon, now_s=10.0)
+    assert not [o for o in mon.tick(10.0, time_scale=8.0) if isinstance(o, ExecutorEvent)
+                and "clock" in o.reason]
+
+
+@pytest.mark.slow
+def test_a_spoofed_position_from_the_future_aborts_one_operation_and_the_fleet_flies_on() -> None:
+    """Issue 18: a GLOBAL_POSITION_INT of sysid 1 with time_boot 2.2e6 s in the middle of fig1: the
+    operation of system 1 is aborted with the reason, the other three complete in their cells."""
+    mon = _fly_closed_loop(_prepared_fleet(), spoof=(60.0, 0, 2.2e6))
+    assert mon.reports[0].status == "aborted" and "system 1: clock jumped ahead" in mon.reports[0].reason
+    for rep, plan in zip(mon.reports[1:], PLANS[1:]):
+        assert rep.status == "completed", rep.reason
+        assert (rep.steps_in_cell, rep.steps_total) == (plan.n_steps, plan.n_steps)

@@ -84,6 +84,7 @@ class FlightOptions:
     position_tolerance_m: float = 1.5
     prepare_timeout_s: float = 120.0
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
+    clock_jump_s: float = 5.0  # vehicle seconds a time_boot may differ from its expected advance (jump/reboot)
 
     # AUTO only (see the executor's module notes, "AUTO")
     auto_start_lead_s: float = 1.0
@@ -114,6 +115,8 @@ class FlightOptions:
             raise ValueError(f"alt_m must be positive, got {self.alt_m}")
         if not self.position_timeout_s > 0:
             raise ValueError(f"position_timeout_s must be positive, got {self.position_timeout_s}")
+        if not (self.clock_jump_s > 0 and math.isfinite(self.clock_jump_s)):
+            raise ValueError(f"clock_jump_s must be a finite number > 0, got {self.clock_jump_s}")
 
 
 @dataclass
@@ -242,6 +245,9 @@ class FleetMonitor:
         self._silent = [False] * n
         self._last_heard = np.full(n, np.nan)
         self._lost: dict[int, str] = {}
+        self._clock_bad: dict[int, str] = {}  # k -> why its clock is no longer trusted (a jump, a reboot)
+        self._ref = np.full((n, 2), np.nan)  # per vehicle: (time_boot, arrival) of its newest good position
+        self._scale = 1.0  # vehicle seconds per ground-station second (the latest tick's)
         self._auto = [None if f.mission is None else
                       _AutoSpeed(f.nav or WaypointNav(),
                                  {seq: float(it.param2) for seq, it in enumerate(f.mission.wire_items())
@@ -250,12 +256,14 @@ class FleetMonitor:
         self._out: list[Output] = []
 
     # -- inputs ----------------------------------------------------------------------------------
-    def anchor(self, boot_s: Sequence[float], now_s: float) -> None:
+    def anchor(self, boot_s: Sequence[float], now_s: float, *, time_scale: float = 1.0) -> None:
         """Start the plan clock: at this instant vehicle ``k``'s clock reads ``boot_s[k]`` and the plan
-        clock ``min(t_i^0) − lead_s``."""
+        clock ``min(t_i^0) − lead_s``; ``time_scale`` is the vehicles' seconds per second of ``now_s``."""
         self._anchor_t = float(min(f.trajectory.start_s for f in self.flights)) - self.options.lead_s
         self._anchor_boot = np.asarray(boot_s, dtype=np.float64).reshape(len(self.flights))
         self._last_heard[:] = now_s
+        self._ref[:, 0], self._ref[:, 1] = self._anchor_boot, now_s
+        self._scale = float(time_scale)
 
     def plan_time(self, k: int, time_boot_s: float) -> float:
         """The plan clock reading of vehicle ``k``'s time ``time_boot_s``."""
@@ -264,9 +272,25 @@ class FleetMonitor:
         return self._anchor_t + (float(time_boot_s) - float(self._anchor_boot[k]))
 
     def observe(self, k: int, time_boot_s: float, lat_deg: float, lon_deg: float, now_s: float) -> None:
-        """The newest position of vehicle ``k`` (an older unread one is replaced)."""
+        """The newest position of vehicle ``k`` (an older unread one is replaced).
+
+        Each vehicle's clock is its own: a ``time_boot_s`` more than ``clock_jump_s`` behind its newest
+        (a reboot) or ahead of where that clock should be by now (its rate × the ground station's
+        elapsed time, with 50 % slack, plus ``clock_jump_s``: a jump or a spoof) is not used; that
+        vehicle's operation is aborted with the reason and nobody else's clock moves."""
+        if k in self._clock_bad:
+            return
+        ref_boot, ref_rx = self._ref[k]
+        ahead = time_boot_s - ref_boot
+        jump = self.options.clock_jump_s
+        if ahead < -jump or ahead > 1.5 * max(0.0, now_s - ref_rx) * self._scale + jump:
+            what = "went back (a reboot?)" if ahead < 0 else "jumped ahead"
+            self._clock_bad[k] = (f"system {self.flights[k].system_id}: clock {what} from time_boot "
+                                  f"{ref_boot:.3f} s to {time_boot_s:.3f} s")
+            return
         if not math.isnan(self._boot[k]) and time_boot_s < self._boot[k]:
             return  # reordered on the link: older than what we have
+        self._ref[k] = time_boot_s, now_s
         self._boot[k] = time_boot_s
         self._rx[k] = now_s
         self._last_heard[k] = now_s
@@ -316,7 +340,9 @@ class FleetMonitor:
         if self._anchor_boot is None:
             raise RuntimeError("anchor() the plan clock first")
         out = self._out = []
+        self._scale = float(time_scale)
         self._links(now_s)
+        self._clocks()
         t = self.plan_now_s
         period = 1.0 / self.options.rate_hz
         step = t is not None and (self._t_last is None or t - self._t_last >= period - 1e-9)
@@ -360,6 +386,21 @@ class FleetMonitor:
                 t = self.plan_now_s
                 self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
                                                self._anchor_t if t is None else t, rep.reason))
+
+    def _clocks(self) -> None:
+        """Abort the operation of a vehicle whose clock jumped (it is flying and reachable: it takes the
+        abort action); the others fly on."""
+        for k, reason in self._clock_bad.items():
+            if self._finished[k]:
+                continue
+            self._finished[k] = True
+            self._state.status[k] = OpStatus.ABORTED
+            rep = self.reports[k]
+            rep.status, rep.reason = "aborted", reason
+            t = self.plan_now_s
+            self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
+                                           self._anchor_t if t is None else t, reason))
+            self._out.append(SetMode(k, self.options.abort_action.upper()))
 
     def _check(self, k: int, t: float, enu: np.ndarray) -> None:
         if OpStatus(int(self._state.status[k])) == OpStatus.ABORTED or self._silent[k]:

@@ -270,7 +270,8 @@ class FleetExecutor:
             self.params, self.adjacency[np.ix_(ready, ready)], self.options)
         for j, k in enumerate(ready):
             mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
-        mon.anchor([f.session.position.time_boot_s for f in flights], loop.time())  # type: ignore[union-attr]
+        mon.anchor([f.session.position.time_boot_s for f in flights], loop.time(),  # type: ignore[union-attr]
+                   time_scale=flights[0].session.router.monitor.time_scale)
         wake = asyncio.Event()
         for f in flights:
             f.session.watch_positions(wake)
