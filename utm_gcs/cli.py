@@ -26,7 +26,11 @@ class ExitStatus(enum.IntEnum):
     refuses the credentials or cannot be reached, no ANSP answering, a replica that cannot follow
     the ANSP. ``USAGE`` (2): bad options. ``BAD_INPUT`` (3): an input file is missing, unreadable
     or invalid (scenario, password file). ``INFEASIBLE`` (4): some operation could not be
-    planned or was refused. ``INTERRUPTED`` (130): Ctrl-C.
+    planned or was refused. ``fly`` only: ``ABORTED`` (5): an operation was aborted (rule (9), a
+    preparation, a clock jump), every vehicle landed; ``LINK_LOST`` (6): an operation was aborted
+    on a link that faded, every vehicle landed (its own failsafe or ours); ``NOT_LANDED`` (7): a
+    vehicle was not seen landed and disarmed before ``fly`` exited (its link stayed silent: its
+    own GCS failsafe is what brings it down). ``INTERRUPTED`` (130): Ctrl-C.
     """
 
     SUCCESS = 0
@@ -34,6 +38,9 @@ class ExitStatus(enum.IntEnum):
     USAGE = 2
     BAD_INPUT = 3
     INFEASIBLE = 4
+    ABORTED = 5
+    LINK_LOST = 6
+    NOT_LANDED = 7
     INTERRUPTED = 130
 
 
@@ -356,7 +363,17 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     except OSError as exc:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.ERROR
-    return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
+    return fly_status(reports)
+
+
+def fly_status(reports: Sequence[dict]) -> ExitStatus:
+    """The exit status of a flight from its reports (the most serious ending wins)."""
+    if any(r.get("landed") is False for r in reports):
+        return ExitStatus.NOT_LANDED
+    ended = [r for r in reports if r["status"] != "completed"]
+    if any(r.get("link_fades") or r["reason"].startswith("link lost") for r in ended):
+        return ExitStatus.LINK_LOST
+    return ExitStatus.ABORTED if ended else ExitStatus.SUCCESS
 
 
 @_command

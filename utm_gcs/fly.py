@@ -135,7 +135,9 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
     for r in result:
         print(f"{r['id']}: {r['status']}, {r['steps_in_cell']}/{r['steps']} steps in cell "
               f"({100 * r['conformance']:.1f} %), max |ζ − t| {r['max_schedule_error_s']:.2f} s"
-              + (f", {r['speed_commands']} DO_CHANGE_SPEED" if r["speed_commands"] else ""), file=out)
+              + (f", {r['speed_commands']} DO_CHANGE_SPEED" if r["speed_commands"] else "")
+              + (f", {r['link_fades']} link fade(s)" if r["link_fades"] else "")
+              + ("" if r["landed"] else ", NOT seen landed and disarmed"), file=out)
     return result
 
 

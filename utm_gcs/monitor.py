@@ -85,6 +85,11 @@ class FlightOptions:
     prepare_timeout_s: float = 120.0
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
     clock_jump_s: float = 5.0  # vehicle seconds a time_boot may differ from its expected advance (jump/reboot)
+    # link fades (see the executor's module notes, "Links"): the vehicle's own GCS failsafe for the flight
+    # (FS_GCS_ENABLE: LAND 5, RTL 1; NONE leaves the user's value), restored afterwards
+    link_loss_action: str = "LAND"
+    land_timeout_s: float = 180.0  # vehicle seconds to wait after the flight for every vehicle to land and disarm
+    link_retry_s: float = 15.0  # wall seconds a silent vehicle is waited for after the flight
 
     # AUTO only (see the executor's module notes, "AUTO")
     auto_start_lead_s: float = 1.0
@@ -115,6 +120,11 @@ class FlightOptions:
             raise ValueError(f"alt_m must be positive, got {self.alt_m}")
         if not self.position_timeout_s > 0:
             raise ValueError(f"position_timeout_s must be positive, got {self.position_timeout_s}")
+        if self.link_loss_action.upper() not in ("LAND", "RTL", "NONE"):
+            raise ValueError(f"link_loss_action must be LAND, RTL or NONE, got {self.link_loss_action!r}")
+        for name in ("land_timeout_s", "link_retry_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not (self.clock_jump_s > 0 and math.isfinite(self.clock_jump_s)):
             raise ValueError(f"clock_jump_s must be a finite number > 0, got {self.clock_jump_s}")
 
@@ -134,6 +144,8 @@ class FlightReport:
     speed_commands: int = 0  # AUTO: DO_CHANGE_SPEED sent by the outer loop
     speed_rejected: int = 0  # ... of which refused or unanswered
     speed_cmd_m_s: float = math.nan  # the latest speed asked of the vehicle (GUIDED ‖ṗ‖, AUTO DO_CHANGE_SPEED)
+    landed: bool | None = None  # seen on the ground and disarmed after the flight (None: not known)
+    link_fades: int = 0  # times its link went silent (and was kept trying) during the flight
     track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
     zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
 
@@ -146,7 +158,8 @@ class FlightReport:
                 "steps": self.steps_total, "steps_in_cell": self.steps_in_cell, "conformance": self.conformance,
                 "max_schedule_error_s": self.max_schedule_error_s,
                 "min_cell_margin_m": self.min_cell_margin_m if self.steps_total else None,
-                "speed_commands": self.speed_commands, "speed_rejected": self.speed_rejected}
+                "speed_commands": self.speed_commands, "speed_rejected": self.speed_rejected,
+                "landed": self.landed, "link_fades": self.link_fades}
 
 
 @dataclass(frozen=True)
@@ -246,6 +259,7 @@ class FleetMonitor:
         self._last_heard = np.full(n, np.nan)
         self._lost: dict[int, str] = {}
         self._clock_bad: dict[int, str] = {}  # k -> why its clock is no longer trusted (a jump, a reboot)
+        self._mode_left: dict[int, str] = {}  # k -> why its vehicle is no longer in GUIDED/AUTO
         self._ref = np.full((n, 2), np.nan)  # per vehicle: (time_boot, arrival) of its newest good position
         self._scale = 1.0  # vehicle seconds per ground-station second (the latest tick's)
         self._auto = [None if f.mission is None else
@@ -299,6 +313,14 @@ class FleetMonitor:
     def lost(self, k: int, reason: str) -> None:
         """The link to vehicle ``k`` is gone (``reason`` names why); it is aborted at the next tick."""
         self._lost.setdefault(k, reason)
+
+    def mode(self, k: int, mode: str | None, why: str = "") -> None:
+        """The flight mode vehicle ``k``'s HEARTBEAT shows. A flight not yet ended whose vehicle left
+        GUIDED/AUTO (its own failsafe after a link fade, a pilot) is aborted at the next tick, without
+        a mode change of ours: the vehicle (or its pilot) is already acting. ``why``: its explanation."""
+        if mode is not None and mode not in ("GUIDED", "AUTO") and not self._finished[k]:
+            reason = f"system {self.flights[k].system_id} left GUIDED/AUTO for {mode}"
+            self._mode_left.setdefault(k, f"{reason} ({why})" if why else reason)
 
     def item_reached(self, k: int, seq: int) -> None:
         """AUTO: MISSION_ITEM_REACHED ``seq``: the mission's own speed item, if it is one, is in force."""
@@ -389,18 +411,20 @@ class FleetMonitor:
 
     def _clocks(self) -> None:
         """Abort the operation of a vehicle whose clock jumped (it is flying and reachable: it takes the
-        abort action); the others fly on."""
-        for k, reason in self._clock_bad.items():
-            if self._finished[k]:
-                continue
-            self._finished[k] = True
-            self._state.status[k] = OpStatus.ABORTED
-            rep = self.reports[k]
-            rep.status, rep.reason = "aborted", reason
-            t = self.plan_now_s
-            self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
-                                           self._anchor_t if t is None else t, reason))
-            self._out.append(SetMode(k, self.options.abort_action.upper()))
+        abort action) or that left GUIDED/AUTO on its own (no mode change of ours); the others fly on."""
+        for bad, act in ((self._clock_bad, True), (self._mode_left, False)):
+            for k, reason in bad.items():
+                if self._finished[k]:
+                    continue
+                self._finished[k] = True
+                self._state.status[k] = OpStatus.ABORTED
+                rep = self.reports[k]
+                rep.status, rep.reason = "aborted", reason
+                t = self.plan_now_s
+                self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
+                                               self._anchor_t if t is None else t, reason))
+                if act:
+                    self._out.append(SetMode(k, self.options.abort_action.upper()))
 
     def _check(self, k: int, t: float, enu: np.ndarray) -> None:
         if OpStatus(int(self._state.status[k])) == OpStatus.ABORTED or self._silent[k]:

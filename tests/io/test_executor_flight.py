@@ -113,7 +113,8 @@ def _assert_report_reads_the_monitored_cells(reports, plans, tmp_path):
 @pytest.mark.parametrize("mode", ["guided", "auto"])
 async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str, tmp_path) -> None:
     reports, events, plans, ex = await _fly(mode, wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
-    assert ex.flights[1].session.mode == "LOITER"  # the abort action took it out of AUTO/GUIDED
+    # the abort action (LOITER) took it out of AUTO/GUIDED while the others flew; at the end it was landed
+    assert [r.landed for r in reports] == [True] * 4 and not any(f.session.armed for f in ex.flights)
     stuck = reports[1]
     assert stuck.status == "aborted" and "abort rule (9)" in stuck.reason
     aborted = [e for e in events if e.kind is EventKind.ABORTED]
@@ -146,9 +147,10 @@ async def test_link_loss_mid_flight_becomes_an_abort_event(mode: str) -> None:
                 MavRouter(conn, link_timeout_s=1.0) as router, router.session(1) as v:
             flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
             ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
-                               FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=on_event, red=red)
+                               FlightOptions(mode=mode, alt_m=sc.alt_m, link_retry_s=1.0), on_event=on_event, red=red)
             (report,) = await ex.run(timeout=180)
     finally:
         await sim.__aexit__(None, None, None)
     assert report.status == "aborted" and report.reason.startswith("link lost")
+    assert report.landed is False and report.link_fades == 1  # never heard again: not known to be down
     assert [e.kind for e in events] == [EventKind.STARTED, EventKind.ABORTED]

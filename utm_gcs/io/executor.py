@@ -26,10 +26,34 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
 5. **Endings**: an operation whose ζ reaches its end is *completed* (the vehicle then lands, or
    RTLs; in AUTO the mission's own last item, LAND or RTL, does it, and LOITER is a mode change);
    one that breaks (9) is *aborted* (LOITER or RTL, configurable: a mode change, so it leaves AUTO
-   too); a vehicle whose link is lost is *aborted* with that reason. A vehicle that fails its
+   too); a vehicle whose link is lost is *aborted* with that reason (after a grace, see "Links");
+   one whose clock jumps or reboots is aborted alone (:meth:`FleetMonitor.observe`). A vehicle that fails its
    preparation (no answer to a parameter read, a refused takeoff) is aborted alone, with its
    system id and the reason; the others fly. Each ending is reported
    through ``on_event`` as an :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
+
+Links
+-----
+A ground station that flies a fleet must not leave it hovering when the radio fades:
+
+* For the flight each vehicle's own GCS failsafe is armed: FS_GCS_ENABLE = ``link_loss_action``
+  (LAND 5, default, or RTL 1; NONE leaves it), the user's value read first and restored once the
+  vehicle is down. The ground station's heartbeat goes at 4 Hz of vehicle time while flying, so
+  FS_GCS_TIMEOUT (5 s, heartbeats only) is not tripped by a lossy link, only by a dead one; a
+  dead link then ends in LAND or RTL on the vehicle itself, not in a hover.
+* A vehicle whose link goes silent is kept trying (the session recovers at its next message; the
+  GCS heartbeat never stops); its operation is aborted, "link lost", only after
+  ``position_timeout_s`` (5 s) without a position. A shorter fade changes nothing: the controller
+  judges the operation by rule (9) when its positions come back. ``report.link_fades`` counts them.
+* A vehicle that leaves GUIDED/AUTO by itself (its failsafe after a fade, a pilot) has its
+  operation aborted with the mode and the vehicle's failsafe text; no mode change of ours.
+* **Completed means landed.** Whatever ended the flight (its end, an error, a cancellation, the
+  timeout), every vehicle is then brought down in its own task: one armed and not already landing
+  (LAND, RTL, or AUTO on its mission's final LAND) is put in LAND, also one that arms late (an
+  ARM whose ack was still on the way), and each is waited for (``land_timeout_s`` of vehicle time;
+  a silent one for ``link_retry_s`` wall seconds) until seen disarmed: ``report.landed``. The
+  LOITER abort action therefore holds only while the fleet flies. ``utm-gcs fly``'s exit status
+  says which ending it was (docs/architecture.md, "Exit statuses of utm-gcs fly").
 
 AUTO
 ----
@@ -98,6 +122,9 @@ __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightRepor
 
 
 _BOOTING = (0, 1)  # MAV_STATE_UNINIT, MAV_STATE_BOOT
+_FS_GCS_ENABLE = {"LAND": 5, "RTL": 1}  # ArduCopter FS_GCS_ENABLE values (failsafe.cpp / events.cpp)
+_FLIGHT_HEARTBEAT_S = 0.25  # GCS heartbeat period (vehicle s) while flying: FS_GCS_TIMEOUT survives 30 % loss
+_SETTLE_S = 2.0  # vehicle seconds after the flight before a disarmed vehicle counts as down
 _IDLE_WAKE_S = 0.25  # the loop looks at the links at least this often (wall s) when no position comes
 
 
@@ -148,6 +175,7 @@ class FleetExecutor:
         self.monitor: FleetMonitor | None = None
         self._index: dict[str, int] = {}  # op id -> flight index
         self._tasks: set[asyncio.Task[Any]] = set()
+        self._fs_saved: dict[int, float] = {}  # flight index -> the user's FS_GCS_ENABLE, restored at the end
 
     @property
     def ages_s(self) -> list[float]:
@@ -180,6 +208,7 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         await v.request_streams(max(o.rate_hz, 10.0))
+        await self._arm_gcs_failsafe(k)
         for name, value in o.wpnav_params:
             await v.param_set(name, value)
         if o.mode == "auto":
@@ -199,6 +228,20 @@ class FleetExecutor:
             if loop.time() > end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s)")
+
+    async def _arm_gcs_failsafe(self, k: int) -> None:
+        """Arm the vehicle's own GCS failsafe for the flight: FS_GCS_ENABLE = ``link_loss_action``
+        (LAND 5, RTL 1), the user's value kept for :meth:`_end` to restore."""
+        action = self.options.link_loss_action.upper()
+        if action == "NONE":
+            return
+        v = self.flights[k].session
+        saved = await v.param_get("FS_GCS_ENABLE")
+        self._fs_saved[k] = saved
+        if saved != _FS_GCS_ENABLE[action]:
+            got = await v.param_set("FS_GCS_ENABLE", _FS_GCS_ENABLE[action])
+            if got != _FS_GCS_ENABLE[action]:
+                raise IoError(f"vehicle {v.system_id} kept FS_GCS_ENABLE {got:g} (asked {_FS_GCS_ENABLE[action]})")
 
     async def _arm_and_take_off(self, k: int) -> None:
         """Arm in GUIDED and take off, judged by what the vehicle does: a refused takeoff of a vehicle
@@ -257,10 +300,18 @@ class FleetExecutor:
 
     # -- 2.-5. fly -----------------------------------------------------------------------------
     async def run(self, *, timeout: float | None = None) -> list[FlightReport]:
-        """Prepare, fly and end every flight; returns their reports (also in ``self.reports``)."""
-        ready = await self._prepare_all()
-        if not ready:
-            return self.reports
+        """Prepare, fly and end every flight; returns their reports (also in ``self.reports``). Whatever
+        happens (an error, a cancellation, the timeout) every vehicle is brought down at the end
+        (:meth:`_end`)."""
+        try:
+            ready = await self._prepare_all()
+            if ready:
+                await self._fly(ready, timeout)
+        finally:
+            await self._end()
+        return self.reports
+
+    async def _fly(self, ready: list[int], timeout: float | None) -> None:
         loop = asyncio.get_running_loop()
         flights = [self.flights[k] for k in ready]
         self._index = {self.flights[k].op_id: k for k in ready}
@@ -273,6 +324,10 @@ class FleetExecutor:
         mon.anchor([f.session.position.time_boot_s for f in flights], loop.time(),  # type: ignore[union-attr]
                    time_scale=flights[0].session.router.monitor.time_scale)
         wake = asyncio.Event()
+        router = flights[0].session.router
+        beat = router.monitor.period_s
+        if beat is not None:  # the vehicles' GCS failsafe counts heartbeats: more of them on a lossy link
+            router.monitor.period_s = min(beat, _FLIGHT_HEARTBEAT_S)
         for f in flights:
             f.session.watch_positions(wake)
         try:
@@ -287,20 +342,18 @@ class FleetExecutor:
                                                       return_exceptions=True), 3.0)
             raise
         finally:
+            router.monitor.period_s = beat
             for f in flights:
                 f.session.unwatch_positions(wake)
             if self._tasks:
                 await asyncio.gather(*list(self._tasks), return_exceptions=True)
-        return self.reports
 
     async def _prepare_all(self) -> list[int]:
         """Prepare every vehicle at once; the indices of those ready to fly. One that fails is
         aborted alone, with its system id and the reason, and landed if it was armed."""
         results = await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))), return_exceptions=True)
         fatal = next((r for r in results if isinstance(r, BaseException) and not isinstance(r, Exception)), None)
-        if fatal is not None:  # cancelled or interrupted: never leave a vehicle armed (or hovering) behind
-            await asyncio.gather(*(self._safe(f.session.set_mode("LAND")) for f in self.flights if f.session.armed),
-                                 return_exceptions=True)
+        if fatal is not None:  # cancelled or interrupted: run() brings every vehicle down (_end)
             raise fatal
         ready = []
         for k, (f, r) in enumerate(zip(self.flights, results)):
@@ -311,14 +364,62 @@ class FleetExecutor:
             rep = self.reports[k]
             rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: {why}"
             self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
-            if f.session.armed:
-                await self._safe(f.session.set_mode("LAND"))
-        return ready
+        return ready  # the vehicles not ready are landed (if armed, or when they arm) by _end
+
+    async def _end(self) -> None:
+        """Bring every vehicle down, each in its own task, and wait (bounded) until it is seen on the
+        ground and disarmed; restore the user's FS_GCS_ENABLE. Shielded from a cancellation of run()."""
+        task = asyncio.ensure_future(asyncio.gather(*(self._land(k) for k in range(len(self.flights))),
+                                                    return_exceptions=True))
+        try:
+            await asyncio.shield(task)
+        except asyncio.CancelledError:
+            await task  # finish bringing them down, then let the cancellation through
+            raise
+
+    async def _land(self, k: int) -> None:
+        """One vehicle after the flight (see "Links" in the module notes): armed and not already coming
+        down (LAND, RTL, or AUTO running its mission's final LAND) → LAND; then until it is disarmed,
+        seen in a HEARTBEAT sent at least _SETTLE_S vehicle seconds after this began (a vehicle whose
+        arm was still on the way is caught too). At most ``land_timeout_s`` vehicle seconds, and
+        ``link_retry_s`` wall seconds of silence; ``report.landed`` says which."""
+        f, o, rep = self.flights[k], self.options, self.reports[k]
+        v = f.session
+        loop = asyncio.get_running_loop()
+        start = loop.time()
+        silent_since: float | None = None
+        boot0 = None if v.position is None else v.position.time_boot_s
+        while True:
+            now = loop.time()
+            scale = v.router.monitor.time_scale
+            if v.lost or v.heartbeat is None:
+                silent_since = now if silent_since is None else silent_since
+                if now - silent_since >= o.link_retry_s:
+                    rep.landed = False
+                    return
+            else:
+                silent_since = None
+                settled = (now - start) * scale >= _SETTLE_S and (
+                    boot0 is None or v.position is None or v.position.time_boot_s - boot0 >= _SETTLE_S)
+                if not v.armed and settled:
+                    rep.landed = True
+                    break
+                if v.armed and v.mode not in ("LAND", "RTL", "AUTO"):
+                    await self._safe(v.set_mode("LAND", timeout=3.0))
+            if (now - start) * scale > o.land_timeout_s:
+                rep.landed = False
+                return
+            with contextlib.suppress(IoError, ConnectionError):
+                await v.wait_message(lambda m: m.get_type() == "HEARTBEAT", timeout=0.5)
+        if k in self._fs_saved:  # on the ground and disarmed: give the user back their failsafe
+            await self._safe(v.param_set("FS_GCS_ENABLE", self._fs_saved[k], timeout=5.0))
 
     async def _loop(self, mon: FleetMonitor, flights: list[Flight], wake: asyncio.Event) -> None:
         loop = asyncio.get_running_loop()
         seen = [-1] * len(flights)
         reached = [0] * len(flights)
+        fading = [False] * len(flights)
+        beats: list[Any] = [None] * len(flights)
         while not mon.done:
             wake.clear()
             now = loop.time()
@@ -331,7 +432,15 @@ class FleetExecutor:
                 while reached[j] < len(v.items_reached):
                     mon.item_reached(j, v.items_reached[reached[j]])
                     reached[j] += 1
-                if v.lost:
+                if v.heartbeat is not beats[j]:
+                    beats[j] = v.heartbeat
+                    failsafe = v.last_text("GCS Failsafe", "Failsafe", "EKF Failsafe", "Battery Failsafe") or ""
+                    mon.mode(j, v.mode, failsafe)
+                if v.lost and not fading[j]:  # kept trying: the monitor aborts it after position_timeout_s
+                    fading[j] = True
+                    mon.reports[j].link_fades += 1
+                fading[j] = v.lost
+                if v.router.closed:
                     mon.lost(j, f"system {v.system_id}: {v.lost_reason}")
             scale = flights[0].session.router.monitor.time_scale
             for out in mon.tick(now, time_scale=scale):
