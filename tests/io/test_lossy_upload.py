@@ -9,7 +9,7 @@ import pytest
 
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.session import MavRouter
-from utm_gcs.protocol import MissionItem, MissionTimeout
+from utm_gcs.protocol import MavCodec, MissionItem, MissionTimeout
 from vehicle_sim import SimConfig, SimRunner, VehicleConfig
 
 pytestmark = pytest.mark.integration
@@ -111,3 +111,46 @@ async def test_a_lost_final_mission_ack_is_recovered_by_uploading_again() -> Non
     assert proxy.dropped["down"] == 2 and proxy.drop_down_msgid is None
     assert 2.0 < took < 10.0  # one wait for the ACK (2 × retry_s = 3 s), then a clean second upload
     assert [(b.command, b.x, b.y, b.z) for b in back[1:]] == [(a.command, a.x, a.y, a.z) for a in items[1:]]
+
+
+class _DropItems(LossyProxy):
+    """Drops the GCS's first ``n`` MISSION_ITEM_INT datagrams."""
+
+    def __init__(self, vehicle: tuple[str, int], n: int) -> None:
+        super().__init__(vehicle, drop=0.0)
+        self.left = n
+        self.codec = MavCodec(255, 190)
+        self.cancelled = 0  # MISSION_ACK OPERATION_CANCELLED the vehicle sent
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr == self.vehicle:
+            self.cancelled += sum(1 for m in self.codec.decode(data) if m.get_type() == "MISSION_ACK" and m.type == 15)
+        if addr != self.vehicle and self.left > 0 and 73 in _msgids(data):
+            self.left -= 1
+            self.dropped["up"] += 1
+            self.gcs = addr
+            return
+        super().datagram_received(data, addr)
+
+
+async def test_an_upload_the_vehicle_cancelled_is_uploaded_afresh() -> None:
+    """Eight seconds without the item it asked for and ArduPilot cancels the upload (OPERATION_CANCELLED,
+    MissionItemProtocol::update, upload_timeout_ms): the session starts the upload again."""
+    lat, lon, alt = -35.363261, 149.165230, 584.0
+    async with SimRunner(SimConfig(count=1, home=(lat, lon, alt), vehicle=VehicleConfig(boot_s=1.0)), speedup=10,
+                         udp=("127.0.0.1", 0), shared=True) as sim:
+        loop = asyncio.get_running_loop()
+        proxy = _DropItems(("127.0.0.1", sim.endpoints[0].port), n=12)  # > 8 s of re-requests at 1 s
+        transport, _ = await loop.create_datagram_endpoint(lambda: proxy, local_addr=("127.0.0.1", 0))
+        port = transport.get_extra_info("sockname")[1]
+        try:
+            async with MavlinkConnection(f"udpout:127.0.0.1:{port}") as conn, MavRouter(conn) as router, \
+                    router.session(1, heartbeat_timeout_s=10) as v:
+                items = [MissionItem.at(16, lat, lon, 0.0, frame=0), MissionItem.at(22, lat, lon, 20.0, frame=6),
+                         MissionItem(21, frame=6)]
+                await v.upload_mission(items, timeout=60)
+                back = await v.download_mission(timeout=30)
+        finally:
+            transport.close()
+    assert proxy.left == 0 and proxy.cancelled == 1  # the first upload really was cancelled by the vehicle
+    assert [(b.command, b.z) for b in back[1:]] == [(a.command, a.z) for a in items[1:]]

@@ -40,6 +40,7 @@ from utm_gcs.protocol import (
     CommandRejected,
     CommandSender,
     LinkMonitor,
+    MissionCancelled,
     MissionClearer,
     MissionDownloader,
     MissionItem,
@@ -581,7 +582,9 @@ class VehicleSession:
 
         An upload whose every item went out but whose final MISSION_ACK never came is repeated from
         the start, up to ``attempts`` times in all (an upload is idempotent, and ArduPilot answers a
-        repeated last item with ERROR, so a fresh upload is the only way to learn the outcome)."""
+        repeated last item with ERROR, so a fresh upload is the only way to learn the outcome); so is
+        one the vehicle cancelled (OPERATION_CANCELLED: eight seconds without the item it asked for,
+        which a 30 % lossy radio causes about once in six 40-item uploads)."""
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
         for attempt in range(1, attempts + 1):
@@ -589,6 +592,9 @@ class VehicleSession:
             try:
                 await self._run(machine, None if end is None else max(0.1, end - loop.time()), "mission upload")
                 return
+            except MissionCancelled:
+                if attempt == attempts or (end is not None and loop.time() >= end):
+                    raise
             except MissionTimeout:
                 if attempt == attempts or not machine.all_sent or (end is not None and loop.time() >= end):
                     raise
