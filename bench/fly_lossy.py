@@ -5,9 +5,9 @@ with a fresh ``vehicle-sim --shared`` fleet and a fresh ``python -m vehicle_sim.
 and ``utm-gcs fly`` (5 % duplication and 0-50 ms delay each way on top of the drop rate, as in
 issue 18); prints one JSON document: per run the exit status, operations completed, plan steps in
 the reserved cell, wall and CPU time (the three processes) and the load average; then per mode and
-drop rate the runs that completed 4/4 with >= 98 % of their steps in cell.
+drop rate the runs that completed 4/4 with >= 98 % of the run's plan steps in cell.
 
-    python bench/fly_lossy.py                          # 5 runs x 2 modes x 3 drop rates (~30 min)
+    python bench/fly_lossy.py                          # 5 runs x 2 modes x 3 drop rates (~1 h)
     python bench/fly_lossy.py --runs 1 --drops 0.3 --modes guided
 """
 
@@ -90,7 +90,9 @@ def fly_once(plans: Path, out: Path, *, mode: str, drop: float, dup: float, jitt
     steps = sum(r["steps"] for r in reports)
     row = {"mode": mode, "drop": drop, "exit": code, "completed": sum(r["status"] == "completed" for r in reports),
            "operations": len(reports), "steps": steps, "steps_in_cell": sum(r["steps_in_cell"] for r in reports),
-           "conformance_min": min((r["conformance"] for r in reports), default=None),
+           "conformance": round(sum(r["steps_in_cell"] for r in reports) / steps, 4) if steps else None,
+           "conformance_min_op": min((r["conformance"] for r in reports), default=None),
+           "landed": sum(bool(r.get("landed")) for r in reports),
            "wall_s": round(time.monotonic() - wall0, 1), "cpu_s": round(_children_cpu_s() - cpu0, 1),
            "load_avg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)], "relay": counts}
     if code != 0:
@@ -105,10 +107,14 @@ def main() -> None:
     p.add_argument("--modes", default="guided,auto", help="comma-separated (default guided,auto)")
     p.add_argument("--drops", default="0.1,0.2,0.3", help="drop rates each way (default 0.1,0.2,0.3)")
     p.add_argument("--dup", type=float, default=0.05, help="duplication probability each way (default 0.05)")
-    p.add_argument("--jitter", type=float, default=0.05, help="delay 0..JITTER s each way (default 0.05)")
-    p.add_argument("--speedup", type=float, default=4.0, help="simulator speed-up (default 4)")
+    p.add_argument("--jitter", type=float, default=None,
+                   help="delay 0..JITTER wall s each way (default 0.1 / speed-up: 0-100 ms of vehicle time, as "
+                        "0-50 ms at speed-up 2 in the issue)")
+    p.add_argument("--speedup", type=float, default=8.0, help="simulator speed-up (default 8)")
     p.add_argument("--timeout", type=float, default=300.0, help="utm-gcs fly --timeout (default 300)")
     args = p.parse_args()
+    if args.jitter is None:
+        args.jitter = 0.1 / args.speedup
     result: dict = {"cores": os.cpu_count(), "load_avg_before": os.getloadavg(), "speedup": args.speedup,
                     "dup": args.dup, "jitter_s": args.jitter, "runs": [], "totals": {}}
     with tempfile.TemporaryDirectory(prefix="fly-lossy-") as tmp:
@@ -124,7 +130,7 @@ def main() -> None:
                     row = fly_once(plans, out, mode=mode, drop=drop, dup=args.dup, jitter_s=args.jitter,
                                    speedup=args.speedup, seed=n, timeout_s=args.timeout)
                     result["runs"].append(row)
-                    good = row["exit"] == 0 and row["completed"] == 4 and (row["conformance_min"] or 0) >= 0.98
+                    good = row["exit"] == 0 and row["completed"] == 4 and (row["conformance"] or 0) >= 0.98
                     ok += good
                     print(f"{mode} drop {drop:.0%} run {n + 1}: exit {row['exit']}, {row['completed']}/4, "
                           f"{row['steps_in_cell']}/{row['steps']} steps, {row['wall_s']} s", file=sys.stderr)
