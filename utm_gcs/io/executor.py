@@ -294,7 +294,7 @@ class FleetExecutor:
         nav = WaypointNav.from_params(await v.waypoint_params())
         end = "rtl" if o.final_action.upper() == "RTL" else "land"
         mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
-        await v.upload_mission(mission.wire_items())
+        await v.upload_mission(mission.wire_items(), timeout=o.prepare_timeout_s, attempts=8)
         self.missions[k] = mission
         self._navs[k] = nav
 

@@ -584,7 +584,8 @@ class VehicleSession:
         the start, up to ``attempts`` times in all (an upload is idempotent, and ArduPilot answers a
         repeated last item with ERROR, so a fresh upload is the only way to learn the outcome); so is
         one the vehicle cancelled (OPERATION_CANCELLED: eight seconds without the item it asked for,
-        which a 30 % lossy radio causes about once in six 40-item uploads)."""
+        which a 30 % lossy radio causes about once in six 40-item uploads) or that went silent
+        midway (the vehicle's cancel lost too)."""
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
         for attempt in range(1, attempts + 1):
@@ -592,11 +593,8 @@ class VehicleSession:
             try:
                 await self._run(machine, None if end is None else max(0.1, end - loop.time()), "mission upload")
                 return
-            except MissionCancelled:
+            except (MissionCancelled, MissionTimeout):
                 if attempt == attempts or (end is not None and loop.time() >= end):
-                    raise
-            except MissionTimeout:
-                if attempt == attempts or not machine.all_sent or (end is not None and loop.time() >= end):
                     raise
 
     async def download_mission(self, *, timeout: float | None = 30.0) -> list[MissionItem]:
