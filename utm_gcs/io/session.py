@@ -59,8 +59,10 @@ COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4
                 "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
                 "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
 _MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
-#: Wall seconds between attempts of a command without its COMMAND_ACK (the deadline bounds the attempts).
+#: Vehicle seconds between attempts of a command without its COMMAND_ACK (the deadline bounds the
+#: attempts), and the least wall seconds between them.
 COMMAND_RETRY_S = 0.4
+_MIN_RETRY_S = 0.05
 #: Vehicle seconds the session watches the vehicle to judge an ambiguous refusal (a refused retry).
 JUDGE_S = 3.0
 
@@ -377,14 +379,16 @@ class VehicleSession:
 
     async def command(self, command: int, *params: float, use_int: bool = False, frame: int = 6,
                       timeout: float | None = 5.0, explain: Sequence[str] = ()) -> None:
-        """Send a command and wait for ACCEPTED, re-sending it every :data:`COMMAND_RETRY_S` until
-        ``timeout``; a refusal raises the typed CommandError, with the vehicle's latest STATUSTEXT
+        """Send a command and wait for ACCEPTED, re-sending it every :data:`COMMAND_RETRY_S` of vehicle
+        time until ``timeout`` (wall); a refusal raises the typed CommandError, with the vehicle's latest STATUSTEXT
         starting with one of ``explain`` appended to its message."""
         # re-sent every COMMAND_RETRY_S until the deadline: at 30 % loss each way an attempt is answered
         # only half the time, so a fixed three retries lose one command in fifteen
-        retries = 3 if timeout is None else max(3, math.ceil(timeout / COMMAND_RETRY_S) - 1)
+        # (in vehicle seconds: a speed-up 8 simulator must not wait 3 of its seconds for a lost DO_CHANGE_SPEED)
+        retry_s = max(_MIN_RETRY_S, COMMAND_RETRY_S / self.router.monitor.time_scale)
+        retries = 3 if timeout is None else max(3, math.ceil(timeout / retry_s) - 1)
         sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame,
-                               retry_s=COMMAND_RETRY_S, retries=retries)
+                               retry_s=retry_s, retries=retries)
         mark = len(self.statustexts)
         try:
             await self._run(sender, timeout, f"command {command}")
