@@ -38,9 +38,10 @@ A ground station that flies a fleet must not leave it hovering when the radio fa
 
 * For the flight each vehicle's own GCS failsafe is armed: FS_GCS_ENABLE = ``link_loss_action``
   (LAND 5, default, or RTL 1; NONE leaves it), the user's value read first and restored once the
-  vehicle is down. The ground station's heartbeat goes at 4 Hz of vehicle time while flying, so
-  FS_GCS_TIMEOUT (5 s, heartbeats only) is not tripped by a lossy link, only by a dead one; a
-  dead link then ends in LAND or RTL on the vehicle itself, not in a hover.
+  vehicle is down. The ground station's heartbeat goes at 4 Hz of vehicle time from the
+  preparation until every vehicle is down, so FS_GCS_TIMEOUT (5 s, heartbeats only) is not
+  tripped by a lossy link, only by a dead one; a dead link then ends in LAND or RTL on the
+  vehicle itself, not in a hover.
 * A vehicle whose link goes silent is kept trying (the session recovers at its next message; the
   GCS heartbeat never stops); its operation is aborted, "link lost", only after
   ``position_timeout_s`` (5 s) without a position. A shorter fade changes nothing: the controller
@@ -123,7 +124,7 @@ __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightRepor
 
 _BOOTING = (0, 1)  # MAV_STATE_UNINIT, MAV_STATE_BOOT
 _FS_GCS_ENABLE = {"LAND": 5, "RTL": 1}  # ArduCopter FS_GCS_ENABLE values (failsafe.cpp / events.cpp)
-_FLIGHT_HEARTBEAT_S = 0.25  # GCS heartbeat period (vehicle s) while flying: FS_GCS_TIMEOUT survives 30 % loss
+_FLIGHT_HEARTBEAT_S = 0.25  # GCS heartbeat period (vehicle s), preparation to landing: FS_GCS_TIMEOUT holds at 30 %
 _SETTLE_S = 2.0  # vehicle seconds after the flight before a disarmed vehicle counts as down
 _IDLE_WAKE_S = 0.25  # the loop looks at the links at least this often (wall s) when no position comes
 
@@ -305,12 +306,19 @@ class FleetExecutor:
         """Prepare, fly and end every flight; returns their reports (also in ``self.reports``). Whatever
         happens (an error, a cancellation, the timeout) every vehicle is brought down at the end
         (:meth:`_end`)."""
+        router = self.flights[0].session.router
+        beat = router.monitor.period_s
+        if beat is not None:  # the vehicles' GCS failsafe (armed in the preparation) counts heartbeats
+            router.monitor.period_s = min(beat, _FLIGHT_HEARTBEAT_S)
         try:
             ready = await self._prepare_all()
             if ready:
                 await self._fly(ready, timeout)
         finally:
-            await self._end()
+            try:
+                await self._end()
+            finally:
+                router.monitor.period_s = beat
         return self.reports
 
     async def _fly(self, ready: list[int], timeout: float | None) -> None:
@@ -326,10 +334,6 @@ class FleetExecutor:
         mon.anchor([f.session.position.time_boot_s for f in flights], loop.time(),  # type: ignore[union-attr]
                    time_scale=flights[0].session.router.monitor.time_scale)
         wake = asyncio.Event()
-        router = flights[0].session.router
-        beat = router.monitor.period_s
-        if beat is not None:  # the vehicles' GCS failsafe counts heartbeats: more of them on a lossy link
-            router.monitor.period_s = min(beat, _FLIGHT_HEARTBEAT_S)
         for f in flights:
             f.session.watch_positions(wake)
         try:
@@ -344,7 +348,6 @@ class FleetExecutor:
                                                       return_exceptions=True), 3.0)
             raise
         finally:
-            router.monitor.period_s = beat
             for f in flights:
                 f.session.unwatch_positions(wake)
             if self._tasks:
