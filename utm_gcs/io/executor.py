@@ -103,7 +103,7 @@ from mission.grid import Grid
 from mission.timecritical import ControllerParams
 from mission.trajectory import Trajectory
 from utm_gcs.io.connection import IoError, IoTimeout
-from utm_gcs.io.session import Position, VehicleSession
+from utm_gcs.io.session import JUDGE_S, Position, VehicleSession
 from utm_gcs.monitor import (
     ChangeSpeed,
     EventKind,
@@ -260,6 +260,11 @@ class FleetExecutor:
             try:
                 await v.takeoff(o.alt_m, wait=False)
             except CommandError:
+                # judge by a HEARTBEAT sent after the refusal: on a lossy link the last one may be
+                # seconds old and still say armed when the vehicle has auto-disarmed (DISARM_DELAY)
+                with contextlib.suppress(IoError):
+                    await v.wait_message(lambda m: m.get_type() == "HEARTBEAT",
+                                         timeout=JUDGE_S / v.router.monitor.time_scale)
                 climbing = v.armed and v.position is not None and v.position.relative_alt_m > 0.5
                 if not climbing and (v.armed or attempt == 3 or loop.time() >= end):
                     raise
