@@ -244,7 +244,8 @@ class FleetExecutor:
             if got == _FS_GCS_ENABLE[action]:
                 return
             got = await v.param_set("FS_GCS_ENABLE", _FS_GCS_ENABLE[action])
-        raise IoError(f"vehicle {v.system_id} kept FS_GCS_ENABLE {got:g} (asked {_FS_GCS_ENABLE[action]})")
+        if got != _FS_GCS_ENABLE[action]:
+            raise IoError(f"vehicle {v.system_id} kept FS_GCS_ENABLE {got:g} (asked {_FS_GCS_ENABLE[action]})")
 
     async def _arm_and_take_off(self, k: int) -> None:
         """Arm in GUIDED and take off, judged by what the vehicle does: a refused takeoff of a vehicle
