@@ -144,3 +144,21 @@ def test_fly_writes_its_logs_under_out_by_default() -> None:
 
     args = build_parser().parse_args(["fly", "plans.json", "--connect", "udpout:127.0.0.1:14550"])
     assert args.log == Path("out/flight.jsonl") and args.tlog == Path("out/flight.tlog")
+
+
+def test_fly_exit_status_says_which_ending_it_was() -> None:
+    """docs/architecture.md, "Exit statuses of utm-gcs fly": the most serious ending wins."""
+    from utm_gcs.cli import fly_status
+
+    def rep(status: str = "completed", reason: str = "", landed: bool | None = True, fades: int = 0) -> dict:
+        return {"status": status, "reason": reason, "landed": landed, "link_fades": fades}
+
+    assert fly_status([rep(), rep()]) is ExitStatus.SUCCESS
+    assert fly_status([rep(), rep("aborted", "operation 1: ... (abort rule (9))")]) is ExitStatus.ABORTED
+    assert fly_status([rep("aborted", "system 1: clock jumped ahead ..."), rep()]) is ExitStatus.ABORTED
+    assert fly_status([rep("aborted", "link lost: system 2: no position within 5 s", fades=1)]) is ExitStatus.LINK_LOST
+    assert fly_status([rep("aborted", "system 2 left GUIDED/AUTO for LAND (GCS Failsafe)", fades=1),
+                       rep()]) is ExitStatus.LINK_LOST
+    assert fly_status([rep(fades=2), rep()]) is ExitStatus.SUCCESS  # a fade that changed nothing
+    assert fly_status([rep("aborted", "link lost: ...", landed=False, fades=1), rep()]) is ExitStatus.NOT_LANDED
+    assert (ExitStatus.ABORTED, ExitStatus.LINK_LOST, ExitStatus.NOT_LANDED) == (5, 6, 7)
