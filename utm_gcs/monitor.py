@@ -52,7 +52,6 @@ __all__ = ["ChangeSpeed", "EventKind", "ExecutorEvent", "FleetMonitor", "FlightO
            "MonitoredFlight", "SetMode", "Setpoint"]
 
 _DO_CHANGE_SPEED = 178
-_CARRY_S = 1.0  # plan seconds a position is carried forward with its velocity, at most
 _MIN_AUTO_SPEED_M_S = 0.2  # ArduCopter applies no horizontal speed below 0.1 m/s in AUTO (§4); keep moving
 
 
@@ -253,8 +252,6 @@ class FleetMonitor:
         self._rx = np.full(n, np.nan)  # when it arrived (ground-station time)
         self._pending: list[tuple[int, float, float, float]] = []  # (k, plan t, lat, lon) not yet converted
         self._enu = np.full((n, 2), np.nan)
-        self._enu_t = np.full(n, np.nan)  # plan time of each newest position
-        self._vel = np.full((n, 2), np.nan)  # its velocity (east, north), when given
         self._t_last: float | None = None
         self._started = [False] * n
         self._finished = [False] * n
@@ -288,12 +285,8 @@ class FleetMonitor:
             raise RuntimeError("anchor() the plan clock first")
         return self._anchor_t + (float(time_boot_s) - float(self._anchor_boot[k]))
 
-    def observe(self, k: int, time_boot_s: float, lat_deg: float, lon_deg: float, now_s: float,
-                vel_en_m_s: tuple[float, float] | None = None) -> None:
-        """The newest position of vehicle ``k`` (an older unread one is replaced); ``vel_en_m_s`` its
-        velocity (east, north), with which the controller carries a position that is older than the
-        newest plan time forward to it (at most ``_CARRY_S``: on a lossy link the positions of one
-        vehicle arrive later than another's, and an old one reads as a vehicle falling behind).
+    def observe(self, k: int, time_boot_s: float, lat_deg: float, lon_deg: float, now_s: float) -> None:
+        """The newest position of vehicle ``k`` (an older unread one is replaced).
 
         Each vehicle's clock is its own: a ``time_boot_s`` more than ``clock_jump_s`` behind its newest
         (a reboot) or ahead of where that clock should be by now (its rate × the ground station's
@@ -316,7 +309,6 @@ class FleetMonitor:
         self._rx[k] = now_s
         self._last_heard[k] = now_s
         self._pending.append((k, self.plan_time(k, time_boot_s), float(lat_deg), float(lon_deg)))
-        self._vel[k] = (np.nan, np.nan) if vel_en_m_s is None else vel_en_m_s
 
     def lost(self, k: int, reason: str) -> None:
         """The link to vehicle ``k`` is gone (``reason`` names why); it is aborted at the next tick."""
@@ -395,14 +387,7 @@ class FleetMonitor:
         enu = self.grid.geodetic_to_enu(lla)[:, :2]
         for (k, t, _, _), e in zip(rows, enu):
             self._enu[k] = e
-            self._enu_t[k] = t
             self._check(k, t, e)
-
-    def _carried(self, t: float) -> np.ndarray:
-        """The newest positions carried forward to plan time ``t`` with their velocities (module notes)."""
-        lag = np.clip(t - self._enu_t, 0.0, _CARRY_S)
-        vel = np.where(np.isfinite(self._vel), self._vel, 0.0)
-        return self._enu + vel * np.where(np.isfinite(lag), lag, 0.0)[:, None]
 
     def _links(self, now_s: float) -> None:
         timeout = self.options.position_timeout_s
@@ -453,8 +438,7 @@ class FleetMonitor:
     def _step(self, t: float, dt: float, now_s: float, time_scale: float) -> None:
         n = len(self.flights)
         o = self.options
-        here = self._carried(t)
-        self._state, cmd = self.controller.step(self._state, t_s=t, dt_s=dt, positions_m=here)
+        self._state, cmd = self.controller.step(self._state, t_s=t, dt_s=dt, positions_m=self._enu)
         for a in cmd.aborts:
             k = a.op
             self._finished[k] = True  # the abort action below takes the vehicle out of AUTO too
@@ -475,7 +459,7 @@ class FleetMonitor:
                 rep.status = "flying"
                 self._out.append(ExecutorEvent(EventKind.STARTED, self.flights[i].op_id, t))
             if status in (OpStatus.ACTIVE, OpStatus.PENDING):
-                if self._auto_command(i, cmd, t, here[i]):
+                if self._auto_command(i, cmd, t):
                     guided.append(i)
                 rep.zeta.append((t, float(cmd.zeta_s[i])))
                 self.ages_s.append(max(0.0, (now_s - float(self._rx[i])) * time_scale))
@@ -498,7 +482,7 @@ class FleetMonitor:
                                           int(round(float(self._boot[i]) * 1e3))))
                 self.reports[i].speed_cmd_m_s = math.hypot(ve, vn)
 
-    def _auto_command(self, i: int, cmd: Any, t: float, here: np.ndarray) -> bool:
+    def _auto_command(self, i: int, cmd: Any, t: float) -> bool:
         """AUTO: GUIDED hold at the start until ``auto_start_lead_s`` before t_i^0, then AUTO and the
         speed loop. True when vehicle ``i`` takes a GUIDED setpoint this step."""
         a = self._auto[i]
@@ -510,10 +494,10 @@ class FleetMonitor:
         if not a.switched:
             return True
         if OpStatus(int(cmd.status[i])) == OpStatus.ACTIVE:
-            self._command_speed(i, a, cmd, t, here)
+            self._command_speed(i, a, cmd, t)
         return False
 
-    def _command_speed(self, i: int, a: _AutoSpeed, cmd: Any, t: float, here: np.ndarray) -> None:
+    def _command_speed(self, i: int, a: _AutoSpeed, cmd: Any, t: float) -> None:
         """AUTO: DO_CHANGE_SPEED ζ̇·‖p'(ζ + look-ahead)‖ + k·(along-track gap), past a deadband, rate-limited."""
         o = self.options
         traj = self.flights[i].trajectory
@@ -523,8 +507,8 @@ class FleetMonitor:
         # the gap to the virtual target p(ζ) along the path, positive when the vehicle is behind it
         tangent = traj.velocity([zeta])[0]
         norm = float(np.linalg.norm(tangent))
-        if norm > 1e-6 and np.all(np.isfinite(here)):
-            want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - here)) / norm
+        if norm > 1e-6 and np.all(np.isfinite(self._enu[i])):
+            want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - self._enu[i])) / norm
         want = min(max(want, _MIN_AUTO_SPEED_M_S), a.nav.speed_m_s)
         if a.busy or t - a.last_sent_t < o.speed_min_interval_s:
             return
