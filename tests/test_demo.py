@@ -173,8 +173,9 @@ def test_demo_on_an_mqtt_broker(tmp_path: Path) -> None:
     assert summary["stats"]["ansp_seq"] == 4  # two accepted, two released, through the broker
 
 
-def test_ctrl_c_exits_130_with_the_report_written_and_the_vehicles_held(tmp_path: Path) -> None:
-    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it, mid-flight."""
+def test_ctrl_c_exits_130_with_the_report_written_and_the_vehicles_landed(tmp_path: Path) -> None:
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it, mid-flight: the flying vehicles
+    take the abort action, then every vehicle is landed before the demo exits (issue 18: nothing armed)."""
     root = Path(__file__).resolve().parent.parent
     proc = subprocess.Popen([sys.executable, "-m", "utm_gcs", "demo", "--scenario", "fig1", "--vehicles", "2",
                              "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -208,7 +209,7 @@ def test_ctrl_c_exits_130_with_the_report_written_and_the_vehicles_held(tmp_path
         if m.command == 176:
             modes.append(int(m.param2))
     log.close()
-    assert modes[-1] == 5  # LOITER, the abort action, was the last mode asked of it
+    assert 5 in modes and modes[-1] == 9  # LOITER, the abort action, then LAND, the last mode asked of it
 
 
 def test_the_speed_up_is_said_and_an_explicit_one_that_is_not_held_warns_once() -> None:
