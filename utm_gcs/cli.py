@@ -27,7 +27,11 @@ class ExitStatus(enum.IntEnum):
     refuses the credentials or cannot be reached, no ANSP answering, a replica that cannot follow
     the ANSP. ``USAGE`` (2): bad options. ``BAD_INPUT`` (3): an input file is missing, unreadable
     or invalid (scenario, password file). ``INFEASIBLE`` (4): some operation could not be
-    planned or was refused. ``INTERRUPTED`` (130): Ctrl-C.
+    planned or was refused. ``fly`` only: ``ABORTED`` (5): an operation was aborted (rule (9), a
+    preparation, a clock jump), every vehicle landed; ``LINK_LOST`` (6): an operation was aborted
+    on a link that faded, every vehicle landed (its own failsafe or ours); ``NOT_LANDED`` (7): a
+    vehicle was not seen landed and disarmed before ``fly`` exited (its link stayed silent: its
+    own GCS failsafe is what brings it down). ``INTERRUPTED`` (130): Ctrl-C.
     """
 
     SUCCESS = 0
@@ -35,6 +39,9 @@ class ExitStatus(enum.IntEnum):
     USAGE = 2
     BAD_INPUT = 3
     INFEASIBLE = 4
+    ABORTED = 5
+    LINK_LOST = 6
+    NOT_LANDED = 7
     INTERRUPTED = 130
 
 
@@ -375,7 +382,7 @@ def _fly(args: argparse.Namespace, env: Environment) -> ExitStatus:
     for url in [args.connect, *args.forward]:
         parse_connection(url)  # bad input (exit 3) before anything is read or opened
     reports = run_fly(args, env.stdout, env.stderr, live=env.stderr_isatty)
-    return ExitStatus.SUCCESS if all(r["status"] == "completed" for r in reports) else ExitStatus.ERROR
+    return fly_status(reports)
 
 
 @_command
@@ -415,6 +422,16 @@ def _replay(args: argparse.Namespace, env: Environment) -> ExitStatus:
         print(f"utm-gcs: {exc}", file=env.stderr)
         return ExitStatus.ERROR
     return ExitStatus.SUCCESS
+
+
+def fly_status(reports: Sequence[dict]) -> ExitStatus:
+    """The exit status of a flight from its reports (the most serious ending wins)."""
+    if any(r.get("landed") is False for r in reports):
+        return ExitStatus.NOT_LANDED
+    ended = [r for r in reports if r["status"] != "completed"]
+    if any(r.get("link_fades") or r["reason"].startswith("link lost") for r in ended):
+        return ExitStatus.LINK_LOST
+    return ExitStatus.ABORTED if ended else ExitStatus.SUCCESS
 
 
 @_command

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 
 import numpy as np
 import pytest
@@ -116,7 +117,8 @@ def _assert_report_reads_the_monitored_cells(reports, plans, tmp_path):
 @pytest.mark.parametrize("mode", ["guided", "auto"])
 async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str, tmp_path) -> None:
     reports, events, plans, ex = await _fly(mode, wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
-    assert ex.flights[1].session.mode == "GUIDED"  # the abort action HOLD took it out of AUTO (or kept GUIDED)
+    # the abort action (LOITER) took it out of AUTO/GUIDED while the others flew; at the end it was landed
+    assert [r.landed for r in reports] == [True] * 4 and not any(f.session.armed for f in ex.flights)
     stuck = reports[1]
     assert stuck.status == "aborted" and "abort rule (9)" in stuck.reason
     aborted = [e for e in events if e.kind is EventKind.ABORTED]
@@ -149,18 +151,20 @@ async def test_link_loss_mid_flight_becomes_an_abort_event(mode: str) -> None:
                 MavRouter(conn, link_timeout_s=1.0) as router, router.session(1) as v:
             flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
             ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
-                               FlightOptions(mode=mode, alt_m=sc.alt_m), on_event=on_event, red=red)
+                               FlightOptions(mode=mode, alt_m=sc.alt_m, link_retry_s=1.0), on_event=on_event, red=red)
             (report,) = await ex.run(timeout=180)
     finally:
         await sim.__aexit__(None, None, None)
     assert report.status == "aborted" and report.reason.startswith("link lost")
+    assert report.landed is False and report.link_fades == 1  # never heard again: not known to be down
     assert [e.kind for e in events] == [EventKind.STARTED, EventKind.ABORTED]
 
 
-async def test_an_interrupted_flight_holds_its_vehicles_where_they_are_in_guided() -> None:
-    """Issue 19 item 2: the abort action (here on cancellation, as on Ctrl-C or the run's timeout) holds
-    the vehicle in GUIDED at its current point. The old one, LOITER, lands a vehicle without a pilot
-    (throttle stick at minimum: ArduCopter's LOITER sinks at 2.5 m/s), wherever it aborted."""
+async def test_the_abort_action_holds_the_vehicle_where_it_is_in_guided() -> None:
+    """Issue 19 item 2: the abort action (used on rule (9), Ctrl-C and the run's timeout) holds the vehicle
+    in GUIDED at its current point. The old one, LOITER, lands a vehicle without a pilot (throttle stick at
+    minimum: ArduCopter's LOITER sinks at 2.5 m/s), wherever it aborted. (At the end of a run every
+    vehicle is then landed: test_a_stuck_vehicle_is_aborted_and_reported.)"""
     sc, plans, trajs, vehicle, red = _fig1()
     g = sc.grid
     config = SimConfig(count=1, home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), vehicle=VehicleConfig(boot_s=1.0))
@@ -170,10 +174,16 @@ async def test_an_interrupted_flight_holds_its_vehicles_where_they_are_in_guided
         flight = Flight(plans[0].op_id, plans[0].cells, trajs[0], v)
         ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
                            FlightOptions(mode="guided", alt_m=sc.alt_m))
-        task = asyncio.get_running_loop().create_task(ex.run(timeout=180))
-        ex.on_event = lambda e: e.kind is EventKind.STARTED and task.cancel()
-        with pytest.raises(asyncio.CancelledError):
-            await task
+        await v.request_streams(10)
+        await v.set_mode("GUIDED")
+        await v.arm_when_ready(timeout=60)
+        await v.takeoff(sc.alt_m, timeout=60)
+        lat, lon = v.position.lat_deg + 40 / 111_132.0, v.position.lon_deg  # type: ignore[union-attr]
+        v.send_position_target(lat, lon, sc.alt_m, use_velocity=False)  # flying north when it aborts
+        async for p in v.positions(timeout=10.0):
+            if math.hypot(p.vn_m_s, p.ve_m_s) > 1.5:
+                break
+        await ex.abort_vehicle(v)
         p0 = v.position
         assert p0 is not None and p0.relative_alt_m > sc.alt_m - 1.0
         lowest, t_end = p0.relative_alt_m, p0.time_boot_s + 15.0  # LOITER would sink 30 m in 12 s and land
@@ -183,4 +193,4 @@ async def test_an_interrupted_flight_holds_its_vehicles_where_they_are_in_guided
                 break
         assert lowest > sc.alt_m - 1.0 and v.mode == "GUIDED" and v.armed
         now, then = g.geodetic_to_enu(np.array([[p.lat_deg, p.lon_deg, 0.0], [p0.lat_deg, p0.lon_deg, 0.0]]))[:, :2]
-        assert np.hypot(*(now - then)) < 3.0  # held near where it was interrupted (it was flying at ~2 m/s)
+        assert np.hypot(*(now - then)) < 6.0  # held near where it aborted (braking from ~2-5 m/s)

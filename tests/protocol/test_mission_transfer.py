@@ -156,12 +156,29 @@ def _upload_one_bad(item: Item) -> MissionTransferError | None:
         (Item(16, x=950_000_000, y=0, z=10.0), MissionInvalidParam, MissionResult.INVALID_PARAM5_X),
         (Item(16, x=0, y=1_900_000_000, z=10.0), MissionInvalidParam, MissionResult.INVALID_PARAM6_Y),
         (Item.at(16, 47.0, 8.0, math.nan), MissionInvalidParam, MissionResult.INVALID_PARAM7),
+        (Item(177, param1=math.nan, param2=1), MissionInvalidParam, MissionResult.INVALID_PARAM1),
+        # MissionItemProtocol_Waypoints::append_item: a DO_JUMP to item 0 or past the last item is ERROR
+        (Item(177, param1=0, param2=1), MissionTransferError, MissionResult.ERROR),
+        (Item(177, param1=3, param2=1), MissionTransferError, MissionResult.ERROR),  # the mission has items 0..2
     ],
 )
 def test_bad_items_end_the_upload_with_typed_errors(item: Item, error_type: type, result: MissionResult) -> None:
     error = _upload_one_bad(item)
-    assert isinstance(error, error_type) and isinstance(error, ValueError)
+    assert isinstance(error, error_type) and (isinstance(error, ValueError) or result is MissionResult.ERROR)
     assert error.result is result and error.origin == "upload"
+
+
+def test_nan_yaw_is_accepted_on_waypoint_land_and_takeoff_and_a_jump_backwards_is_stored() -> None:
+    """AP_Mission::sanity_check_params lets param4 (yaw) of NAV_WAYPOINT/LAND/TAKEOFF be NaN (a QGC .plan
+    writes null there) and MissionItemProtocol_Waypoints stores a DO_JUMP to an item that exists."""
+    server, _ = _server()
+    items = [HOME, Item(22, z=5.0, param4=math.nan), Item.at(16, 47.0, 8.0, 10.0, param4=math.nan),
+             Item(177, param1=2, param2=1), Item.at(21, 47.0, 8.0, 0.0, param4=math.nan)]
+    up = MissionUploader(1, items)
+    up.start(0.0)
+    Link(up, server).run()
+    assert up.state is TransferState.DONE, up.error
+    assert [it.command for it in server.items] == [22, 16, 177, 21] and math.isnan(server.items[1].param4)
 
 
 def test_no_space() -> None:
@@ -243,3 +260,34 @@ def test_gcs_gives_up_with_timeout_when_nobody_answers() -> None:
 def test_every_result_has_a_typed_error(result: MissionResult) -> None:
     error = error_for_result(result, "upload")
     assert isinstance(error, MissionTransferError) and error.result is result
+
+
+def test_a_duplicated_last_request_whose_error_overtakes_the_accepted_does_not_fail_the_upload() -> None:
+    """Issue 18: the vehicle's last MISSION_REQUEST arrives twice, the GCS sends the last item twice, the
+    vehicle answers ACCEPTED and then ERROR for the copy (ArduPilot MissionItemProtocol::handle_mission_item:
+    an item when not receiving is MAV_MISSION_ERROR), and the ACCEPTED is held back behind the ERROR."""
+    from memlink import Fault
+
+    server, _ = _server()
+    items = _mission(5)
+    up = MissionUploader(1, items)
+    up.start(0.0)
+    link = Link(up, server, faults=(Fault("vehicle", "MISSION_REQUEST", nth=len(items), action="duplicate"),
+                                    Fault("vehicle", "MISSION_ACK", nth=1, action="delay", delay_s=0.5)))
+    link.run()
+    acks = [k for k in link.log if k == ("vehicle", "MISSION_ACK")]
+    assert len(acks) == 2  # ACCEPTED (held) and ERROR: the stray copy really was answered
+    assert up.state is TransferState.DONE and up.error is None
+    assert server.items == items[1:]
+
+
+def test_an_error_for_an_upload_whose_last_item_went_once_still_fails() -> None:
+    """The rule above is narrow: an ERROR to a last item sent once is the vehicle's verdict."""
+    up = MissionUploader(1, _mission(3))
+    up.start(0.0)
+    for seq in range(3):
+        up.receive(mavlink.MAVLink_mission_request_int_message(255, 190, seq), 0.1 * seq)
+    ack = mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR))
+    ack._header = mavlink.MAVLink_header(ack.id, srcSystem=1, srcComponent=1)
+    up.receive(ack, 1.0)
+    assert up.state is TransferState.FAILED and isinstance(up.error, MissionTransferError)

@@ -29,10 +29,35 @@ trajectory on one vehicle) through their :class:`~utm_gcs.io.session.VehicleSess
    the one used wherever the executor aborts a flying vehicle: rule (9), Ctrl-C, the run's timeout);
    by default HOLD: GUIDED with a position target at its current point, which ArduCopter holds with no
    timeout (LOITER, the old default, lands a vehicle without a pilot: its throttle stick at minimum
-   makes LOITER descend); a vehicle whose link is lost is *aborted* with that reason. A vehicle that fails its
-   preparation (no answer to a parameter read, a refused takeoff) is aborted alone, with its
+   makes LOITER descend); a vehicle whose link is lost is *aborted* with that reason (after a grace,
+   see "Links"); one whose clock jumps or reboots is aborted alone (:meth:`FleetMonitor.observe`).
+   A vehicle that fails its preparation (no answer to a parameter read, a refused takeoff) is aborted alone, with its
    system id and the reason; the others fly. Each ending is reported
    through ``on_event`` as an :class:`ExecutorEvent`, for the ANSP (Algorithm 1 releases the reservation).
+
+Links
+-----
+A ground station that flies a fleet must not leave it hovering when the radio fades:
+
+* For the flight each vehicle's own GCS failsafe is armed: FS_GCS_ENABLE = ``link_loss_action``
+  (LAND 5, default, or RTL 1; NONE leaves it), the user's value read first and restored once the
+  vehicle is down. The ground station's heartbeat goes at 4 Hz of vehicle time from the
+  preparation until every vehicle is down, so FS_GCS_TIMEOUT (5 s, heartbeats only) is not
+  tripped by a lossy link, only by a dead one; a dead link then ends in LAND or RTL on the
+  vehicle itself, not in a hover.
+* A vehicle whose link goes silent is kept trying (the session recovers at its next message; the
+  GCS heartbeat never stops); its operation is aborted, "link lost", only after
+  ``position_timeout_s`` (5 s) without a position. A shorter fade changes nothing: the controller
+  judges the operation by rule (9) when its positions come back. ``report.link_fades`` counts them.
+* A vehicle that leaves GUIDED/AUTO by itself (its failsafe after a fade, a pilot) has its
+  operation aborted with the mode and the vehicle's failsafe text; no mode change of ours.
+* **Completed means landed.** Whatever ended the flight (its end, an error, a cancellation, the
+  timeout), every vehicle is then brought down in its own task: one armed and not already landing
+  (LAND, RTL, or AUTO on its mission's final LAND) is put in LAND, also one that arms late (an
+  ARM whose ack was still on the way), and each is waited for (``land_timeout_s`` of vehicle time;
+  a silent one for ``link_retry_s`` wall seconds) until seen disarmed: ``report.landed``. The
+  abort action (a HOLD) therefore holds only while the fleet flies. ``utm-gcs fly``'s exit status
+  says which ending it was (docs/architecture.md, "Exit statuses of utm-gcs fly").
 
 AUTO
 ----
@@ -86,7 +111,7 @@ from mission.grid import Grid
 from mission.timecritical import ControllerParams
 from mission.trajectory import Trajectory
 from utm_gcs.io.connection import IoError, IoTimeout
-from utm_gcs.io.session import Position, VehicleSession
+from utm_gcs.io.session import JUDGE_S, Position, VehicleSession
 from utm_gcs.monitor import (
     AbortVehicle,
     ChangeSpeed,
@@ -108,6 +133,9 @@ __all__ = ["ExecutorEvent", "EventKind", "Flight", "FlightOptions", "FlightRepor
 
 
 _BOOTING = (0, 1)  # MAV_STATE_UNINIT, MAV_STATE_BOOT
+_FS_GCS_ENABLE = {"LAND": 5, "RTL": 1}  # ArduCopter FS_GCS_ENABLE values (failsafe.cpp / events.cpp)
+_FLIGHT_HEARTBEAT_S = 0.25  # GCS heartbeat period (vehicle s), preparation to landing: FS_GCS_TIMEOUT holds at 30 %
+_SETTLE_S = 2.0  # vehicle seconds after the flight before a disarmed vehicle counts as down
 _IDLE_WAKE_S = 0.25  # the loop looks at the links at least this often (wall s) when no position comes
 
 
@@ -159,6 +187,7 @@ class FleetExecutor:
         self.monitor: FleetMonitor | None = None
         self._index: dict[str, int] = {}  # op id -> flight index
         self._tasks: set[asyncio.Task[Any]] = set()
+        self._fs_saved: dict[int, float] = {}  # flight index -> the user's FS_GCS_ENABLE, restored at the end
 
     @property
     def ages_s(self) -> list[float]:
@@ -191,6 +220,7 @@ class FleetExecutor:
         f, o = self.flights[k], self.options
         v = f.session
         await v.request_streams(max(o.rate_hz, 10.0))
+        await self._arm_gcs_failsafe(k)
         for name, value in o.wpnav_params:
             await v.param_set_translated(name, value)  # either naming, for the vehicle's
         if o.mode == "auto":
@@ -211,6 +241,23 @@ class FleetExecutor:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s of vehicle time)")
 
+    async def _arm_gcs_failsafe(self, k: int) -> None:
+        """Arm the vehicle's own GCS failsafe for the flight: FS_GCS_ENABLE = ``link_loss_action``
+        (LAND 5, RTL 1), the user's value kept for :meth:`_end` to restore."""
+        action = self.options.link_loss_action.upper()
+        if action == "NONE":
+            return
+        v = self.flights[k].session
+        saved = await v.param_get("FS_GCS_ENABLE")
+        self._fs_saved[k] = saved
+        got = saved
+        for _ in range(3):  # a PARAM_VALUE of the read, duplicated or late on the link, may answer the set
+            if got == _FS_GCS_ENABLE[action]:
+                return
+            got = await v.param_set("FS_GCS_ENABLE", _FS_GCS_ENABLE[action])
+        if got != _FS_GCS_ENABLE[action]:
+            raise IoError(f"vehicle {v.system_id} kept FS_GCS_ENABLE {got:g} (asked {_FS_GCS_ENABLE[action]})")
+
     async def _arm_and_take_off(self, k: int) -> None:
         """Arm in GUIDED and take off, judged by what the vehicle does: a refused takeoff of a vehicle
         that disarmed meanwhile (ArduCopter's auto-disarm of a vehicle left on the ground, which a
@@ -225,6 +272,11 @@ class FleetExecutor:
             try:
                 await v.takeoff(o.alt_m, wait=False)
             except CommandError:
+                # judge by a HEARTBEAT sent after the refusal: on a lossy link the last one may be
+                # seconds old and still say armed when the vehicle has auto-disarmed (DISARM_DELAY)
+                with contextlib.suppress(IoError):
+                    await v.wait_message(lambda m: m.get_type() == "HEARTBEAT",
+                                         timeout=JUDGE_S / v.router.monitor.time_scale)
                 climbing = v.armed and v.position is not None and v.position.relative_alt_m > 0.5
                 if not climbing and (v.armed or attempt == 3 or loop.time() >= end):
                     raise
@@ -265,16 +317,31 @@ class FleetExecutor:
         nav = (await v.vehicle_params() if fresh else f.vehicle).nav  # type: ignore[union-attr]
         end = "rtl" if o.final_action.upper() == "RTL" else "land"
         mission = build_mission(f.trajectory, self.red, alt_m=o.alt_m, nav=nav, end=end)
-        await v.upload_mission(mission.wire_items())
+        await v.upload_mission(mission.wire_items(), timeout=o.prepare_timeout_s, attempts=8)
         self.missions[k] = mission
         self._navs[k] = nav
 
     # -- 2.-5. fly -----------------------------------------------------------------------------
     async def run(self, *, timeout: float | None = None) -> list[FlightReport]:
-        """Prepare, fly and end every flight; returns their reports (also in ``self.reports``)."""
-        ready = await self._prepare_all()
-        if not ready:
-            return self.reports
+        """Prepare, fly and end every flight; returns their reports (also in ``self.reports``). Whatever
+        happens (an error, a cancellation, the timeout) every vehicle is brought down at the end
+        (:meth:`_end`)."""
+        router = self.flights[0].session.router
+        beat = router.monitor.period_s
+        if beat is not None:  # the vehicles' GCS failsafe (armed in the preparation) counts heartbeats
+            router.monitor.period_s = min(beat, _FLIGHT_HEARTBEAT_S)
+        try:
+            ready = await self._prepare_all()
+            if ready:
+                await self._fly(ready, timeout)
+        finally:
+            try:
+                await self._end()
+            finally:
+                router.monitor.period_s = beat
+        return self.reports
+
+    async def _fly(self, ready: list[int], timeout: float | None) -> None:
         loop = asyncio.get_running_loop()
         flights = [self.flights[k] for k in ready]
         self._index = {self.flights[k].op_id: k for k in ready}
@@ -284,7 +351,8 @@ class FleetExecutor:
             self.params.select(ready), self.adjacency[np.ix_(ready, ready)], self.options)
         for j, k in enumerate(ready):
             mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
-        mon.anchor([f.session.position.time_boot_s for f in flights], loop.time())  # type: ignore[union-attr]
+        mon.anchor([f.session.position.time_boot_s for f in flights], loop.time(),  # type: ignore[union-attr]
+                   time_scale=flights[0].session.router.monitor.time_scale)
         for j, f in enumerate(flights):  # every vehicle's position is known before the controller steps
             p = f.session.position
             assert p is not None  # _prepare_all keeps only vehicles with a position
@@ -307,16 +375,13 @@ class FleetExecutor:
                 f.session.unwatch_positions(wake)
             if self._tasks:
                 await asyncio.gather(*list(self._tasks), return_exceptions=True)
-        return self.reports
 
     async def _prepare_all(self) -> list[int]:
         """Prepare every vehicle at once; the indices of those ready to fly. One that fails is
         aborted alone, with its system id and the reason, and landed if it was armed."""
         results = await asyncio.gather(*(self._prepare(k) for k in range(len(self.flights))), return_exceptions=True)
         fatal = next((r for r in results if isinstance(r, BaseException) and not isinstance(r, Exception)), None)
-        if fatal is not None:  # cancelled or interrupted: never leave a vehicle armed (or hovering) behind
-            await asyncio.gather(*(self._safe(f.session.set_mode("LAND")) for f in self.flights if f.session.armed),
-                                 return_exceptions=True)
+        if fatal is not None:  # cancelled or interrupted: run() brings every vehicle down (_end)
             raise fatal
         ready = []
         for k, (f, r) in enumerate(zip(self.flights, results)):
@@ -327,14 +392,62 @@ class FleetExecutor:
             rep = self.reports[k]
             rep.status, rep.reason = "aborted", f"vehicle {f.session.system_id} not ready: {why}"
             self._emit(EventKind.ABORTED, k, float(f.trajectory.start_s), rep.reason)
-            if f.session.armed:
-                await self._safe(f.session.set_mode("LAND"))
-        return ready
+        return ready  # the vehicles not ready are landed (if armed, or when they arm) by _end
+
+    async def _end(self) -> None:
+        """Bring every vehicle down, each in its own task, and wait (bounded) until it is seen on the
+        ground and disarmed; restore the user's FS_GCS_ENABLE. Shielded from a cancellation of run()."""
+        task = asyncio.ensure_future(asyncio.gather(*(self._land(k) for k in range(len(self.flights))),
+                                                    return_exceptions=True))
+        try:
+            await asyncio.shield(task)
+        except asyncio.CancelledError:
+            await task  # finish bringing them down, then let the cancellation through
+            raise
+
+    async def _land(self, k: int) -> None:
+        """One vehicle after the flight (see "Links" in the module notes): armed and not already coming
+        down (LAND, RTL, or AUTO running its mission's final LAND) → LAND; then until it is disarmed,
+        seen in a HEARTBEAT sent at least _SETTLE_S vehicle seconds after this began (a vehicle whose
+        arm was still on the way is caught too). At most ``land_timeout_s`` vehicle seconds, and
+        ``link_retry_s`` wall seconds of silence; ``report.landed`` says which."""
+        f, o, rep = self.flights[k], self.options, self.reports[k]
+        v = f.session
+        loop = asyncio.get_running_loop()
+        start = loop.time()
+        silent_since: float | None = None
+        boot0 = None if v.position is None else v.position.time_boot_s
+        while True:
+            now = loop.time()
+            scale = v.router.monitor.time_scale
+            if v.lost or v.heartbeat is None:
+                silent_since = now if silent_since is None else silent_since
+                if now - silent_since >= o.link_retry_s:
+                    rep.landed = False
+                    return
+            else:
+                silent_since = None
+                settled = (now - start) * scale >= _SETTLE_S and (
+                    boot0 is None or v.position is None or v.position.time_boot_s - boot0 >= _SETTLE_S)
+                if not v.armed and settled:
+                    rep.landed = True
+                    break
+                if v.armed and v.mode not in ("LAND", "RTL", "AUTO"):
+                    await self._safe(v.set_mode("LAND", timeout=3.0))
+            if (now - start) * scale > o.land_timeout_s:
+                rep.landed = False
+                return
+            with contextlib.suppress(IoError, ConnectionError):
+                await v.wait_message(lambda m: m.get_type() == "HEARTBEAT", timeout=0.5)
+        if k in self._fs_saved:  # on the ground and disarmed: give the user back their failsafe
+            await self._safe(v.param_set("FS_GCS_ENABLE", self._fs_saved[k], timeout=5.0))
 
     async def _loop(self, mon: FleetMonitor, flights: list[Flight], wake: asyncio.Event) -> None:
         loop = asyncio.get_running_loop()
         seen = [-1] * len(flights)
         reached = [0] * len(flights)
+        fading = [False] * len(flights)
+        beats: list[Any] = [None] * len(flights)
         while not mon.done:
             wake.clear()
             now = loop.time()
@@ -347,7 +460,15 @@ class FleetExecutor:
                 while reached[j] < len(v.items_reached):
                     mon.item_reached(j, v.items_reached[reached[j]])
                     reached[j] += 1
-                if v.lost:
+                if v.heartbeat is not beats[j]:
+                    beats[j] = v.heartbeat
+                    failsafe = v.last_text("GCS Failsafe", "Failsafe", "EKF Failsafe", "Battery Failsafe") or ""
+                    mon.mode(j, v.mode, failsafe)
+                if v.lost and not fading[j]:  # kept trying: the monitor aborts it after position_timeout_s
+                    fading[j] = True
+                    mon.reports[j].link_fades += 1
+                fading[j] = v.lost
+                if v.router.closed:
                     mon.lost(j, f"system {v.system_id}: {v.lost_reason}")
             scale = flights[0].session.router.monitor.time_scale
             for out in mon.tick(now, time_scale=scale):

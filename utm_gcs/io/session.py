@@ -43,6 +43,7 @@ from utm_gcs.protocol import (
     CommandRejected,
     CommandSender,
     LinkMonitor,
+    MissionCancelled,
     MissionClearer,
     MissionDownloader,
     MissionItem,
@@ -64,6 +65,14 @@ __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSessi
 def _deadline(timeout: float | None) -> dict[str, float]:
     """A parameter exchange's own deadline: the caller's timeout (none: ask until answered)."""
     return {"deadline_s": math.inf if timeout is None else timeout}
+
+
+#: Vehicle seconds between attempts of a command without its COMMAND_ACK (the deadline bounds the
+#: attempts), and the least wall seconds between them.
+COMMAND_RETRY_S = 0.4
+_MIN_RETRY_S = 0.05
+#: Vehicle seconds the session watches the vehicle to judge an ambiguous refusal (a refused retry).
+JUDGE_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -371,9 +380,16 @@ class VehicleSession:
 
     async def command(self, command: int, *params: float, use_int: bool = False, frame: int = 6,
                       timeout: float | None = 5.0, explain: Sequence[str] = ()) -> None:
-        """Send a command and wait for ACCEPTED; a refusal raises the typed CommandError, with the
-        vehicle's latest STATUSTEXT starting with one of ``explain`` appended to its message."""
-        sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame)
+        """Send a command and wait for ACCEPTED, re-sending it every :data:`COMMAND_RETRY_S` of vehicle
+        time until ``timeout`` (wall); a refusal raises the typed CommandError, with the vehicle's latest STATUSTEXT
+        starting with one of ``explain`` appended to its message."""
+        # re-sent every COMMAND_RETRY_S until the deadline: at 30 % loss each way an attempt is answered
+        # only half the time, so a fixed three retries lose one command in fifteen
+        # (in vehicle seconds: a speed-up 8 simulator must not wait 3 of its seconds for a lost DO_CHANGE_SPEED)
+        retry_s = max(_MIN_RETRY_S, COMMAND_RETRY_S / self.router.monitor.time_scale)
+        retries = 3 if timeout is None else max(3, math.ceil(timeout / retry_s) - 1)
+        sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame,
+                               retry_s=retry_s, retries=retries)
         mark = len(self.statustexts)
         try:
             await self._run(sender, timeout, f"command {command}")
@@ -481,9 +497,20 @@ class VehicleSession:
                                     timeout=timeout)
 
     async def arm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
-        """Arm; a refusal names the vehicle's PreArm/Arm reasons."""
-        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
-                           explain=("PreArm", "Arm"))
+        """Arm; a refusal names the vehicle's PreArm/Arm reasons. A refusal of a retry (the first
+        copy's ack lost: AP_Arming::arm returns false when already armed) is judged by the HEARTBEAT."""
+        try:
+            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
+                               explain=("PreArm", "Arm"))
+        except CommandError as exc:
+            if not exc.ambiguous:
+                raise
+            with contextlib.suppress(IoTimeout):
+                if not self.armed:
+                    await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128,
+                                            timeout=JUDGE_S / self.router.monitor.time_scale)
+            if not self.armed:
+                raise
         if not self.armed:
             await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128, timeout=timeout)
 
@@ -505,11 +532,35 @@ class VehicleSession:
         await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout=timeout)
 
     async def takeoff(self, alt_m: float, *, wait: bool = True, timeout: float | None = 60.0) -> None:
-        """NAV_TAKEOFF to ``alt_m`` above home (GUIDED, armed); with ``wait`` until 95 % of it."""
-        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m, timeout=min(timeout or 5, 5))
+        """NAV_TAKEOFF to ``alt_m`` above home (GUIDED, armed); with ``wait`` until 95 % of it.
+
+        TAKEOFF is not safe to repeat: when the ack of the first copy is lost, the retry is refused
+        because the vehicle is already climbing (Copter::do_user_takeoff, "can't takeoff again" once
+        not landed). Such an ambiguous refusal is judged by what the vehicle does: armed and climbing
+        within :data:`JUDGE_S` vehicle seconds is a takeoff; otherwise the refusal stands."""
+        try:
+            await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m,
+                               timeout=min(timeout or 5, 5))
+        except CommandError as exc:
+            if not (exc.ambiguous and await self._climbing()):
+                raise
         if wait:
             await self.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
                                     and m.relative_alt >= 950 * alt_m, timeout=timeout)
+
+    async def _climbing(self) -> bool:
+        """Armed and climbing (0.3 m above home, or rising at 0.2 m/s) within JUDGE_S vehicle seconds."""
+        def up(m: Any) -> bool:
+            return m.get_type() == "GLOBAL_POSITION_INT" and (m.relative_alt > 300 or m.vz < -20)
+
+        if self.armed and self.position is not None and (self.position.relative_alt_m > 0.3
+                                                          or self.position.vd_m_s < -0.2):
+            return True
+        try:
+            await self.wait_message(up, timeout=JUDGE_S / self.router.monitor.time_scale)
+        except IoTimeout:
+            return False
+        return self.armed
 
     async def change_speed(self, speed_m_s: float, *, timeout: float | None = 3.0) -> None:
         """DO_CHANGE_SPEED (ground speed, m/s; throttle unchanged)."""
@@ -551,7 +602,10 @@ class VehicleSession:
 
         An upload whose every item went out but whose final MISSION_ACK never came is repeated from
         the start, up to ``attempts`` times in all (an upload is idempotent, and ArduPilot answers a
-        repeated last item with ERROR, so a fresh upload is the only way to learn the outcome)."""
+        repeated last item with ERROR, so a fresh upload is the only way to learn the outcome); so is
+        one the vehicle cancelled (OPERATION_CANCELLED: eight seconds without the item it asked for,
+        which a 30 % lossy radio causes about once in six 40-item uploads) or that went silent
+        midway (the vehicle's cancel lost too)."""
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
         for attempt in range(1, attempts + 1):
@@ -559,8 +613,8 @@ class VehicleSession:
             try:
                 await self._run(machine, None if end is None else max(0.1, end - loop.time()), "mission upload")
                 return
-            except MissionTimeout:
-                if attempt == attempts or not machine.all_sent or (end is not None and loop.time() >= end):
+            except (MissionCancelled, MissionTimeout):
+                if attempt == attempts or (end is not None and loop.time() >= end):
                     raise
 
     async def download_mission(self, *, timeout: float | None = 30.0) -> list[MissionItem]:

@@ -10,7 +10,12 @@ Rules of this file:
   MAVLink asks, so the vehicle can tell a retry from a new command), up to ``retries`` times;
   then :class:`CommandTimeout`. An IN_PROGRESS ack resets the wait without using a retry.
 * Every final result other than ACCEPTED becomes a typed :class:`CommandError` that names the
-  command and the result (``.command``, ``.result``).
+  command and the result (``.command``, ``.result``) and how many times it was sent (``.attempts``).
+* A refusal that answers a *retry* (``attempts > 1``) of a command that is not safe to repeat
+  (NAV_TAKEOFF, MISSION_START, ...) is ambiguous: the first copy may have been executed and its ack
+  lost, and the vehicle then refuses the copy (ArduCopter's takeoff: "can't takeoff again" when no
+  longer landed, Copter::do_user_takeoff). Such an error says so (``.ambiguous``); the caller judges
+  the outcome by the vehicle's state (altitude, mode), as MAVProxy's users do.
 """
 
 from __future__ import annotations
@@ -119,7 +124,8 @@ class CommandSender:
         if result is CommandResult.ACCEPTED:
             self.state = CommandState.DONE
         else:
-            self._fail(_ERRORS.get(result, CommandFailed)(self.spec.command, result))  # type: ignore[arg-type]
+            self._fail(_ERRORS.get(result, CommandFailed)(self.spec.command, result,  # type: ignore[arg-type]
+                                                          attempts=self._sent))
 
     def handle_timeout(self, now: float) -> None:
         if self.state is not CommandState.WAITING or self._deadline is None or now < self._deadline:
@@ -127,7 +133,7 @@ class CommandSender:
         if self._sent > self.retries:
             self._fail(CommandTimeout(self.spec.command, None,
                                       f"{command_name(self.spec.command)}: no COMMAND_ACK after "
-                                      f"{self._sent} attempt(s) {self.retry_s:g} s apart"))
+                                      f"{self._sent} attempt(s) {self.retry_s:g} s apart", attempts=self._sent))
             return
         self._send(now)
 

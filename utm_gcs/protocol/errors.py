@@ -163,13 +163,26 @@ class MissionCapacityError(MissionBuildError, OverflowError):
 
 
 class CommandError(ProtocolError):
-    """A command was not accepted; ``result`` is the :class:`CommandResult` (None on timeout)."""
+    """A command was not accepted; ``result`` is the :class:`CommandResult` (None on timeout).
 
-    def __init__(self, command: int, result: CommandResult | None, message: str | None = None) -> None:
+    ``attempts`` is how many times it was sent; a refusal of a retry is :attr:`ambiguous`: the first
+    copy may have been executed (a TAKEOFF answered "can't takeoff again"), so the vehicle's state
+    must decide (:mod:`utm_gcs.protocol.command`'s notes)."""
+
+    def __init__(self, command: int, result: CommandResult | None, message: str | None = None, *,
+                 attempts: int = 1) -> None:
         self.command = int(command)
         self.result = result
+        self.attempts = int(attempts)
         what = "no COMMAND_ACK" if result is None else f"COMMAND_ACK {result.name}"
-        super().__init__(message or f"{command_name(command)}: {what}")
+        super().__init__(message or f"{command_name(command)}: {what}"
+                         + (f" (to attempt {attempts}: the first may have been executed)"
+                            if attempts > 1 and result is not None else ""))
+
+    @property
+    def ambiguous(self) -> bool:
+        """A refusal of a retry: judge the outcome by the vehicle's state (module notes)."""
+        return self.result is not None and self.attempts > 1
 
 
 class CommandRejected(CommandError, RuntimeError):
