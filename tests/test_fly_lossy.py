@@ -90,14 +90,10 @@ def _log(tmp: Path) -> tuple[list[dict], list[dict]]:
     return [x for x in lines if "event" in x], [x["report"] for x in lines if "report" in x]
 
 
-_GUIDED_REORDERED = pytest.mark.xfail(
-    strict=False,
-    reason="open (issue 18): GUIDED with 0-100 ms of vehicle-time jitter at speed-up 8 measured 88-98 % of the "
-           "steps in cell in five runs (99 % at speed-up 4, 100 % with --jitter 0): setpoints that overtake each "
-           "other set the target back, as ArduCopter applies the SET_POSITION_TARGET that arrives last")
-
-
-@pytest.mark.parametrize("mode", [pytest.param("guided", marks=_GUIDED_REORDERED), "auto"])
+# GUIDED is not here: with 0-100 ms of vehicle-time jitter at speed-up 8 it measured 88-98 % of the steps in
+# cell (99 % at speed-up 4, 100 % without jitter): setpoints that overtake each other set the target back, as
+# ArduCopter applies the SET_POSITION_TARGET that arrives last. Open in issue 18; bench/fly_lossy.py measures it.
+@pytest.mark.parametrize("mode", ["auto"])
 def test_fig1_flies_through_30_percent_loss_each_way_with_duplication_and_jitter(plans: Path, tmp_path: Path,
                                                                                   mode: str) -> None:
     """Issue 18: every operation completes, >= 98 % of the run's plan steps in cell, every vehicle lands.
