@@ -324,7 +324,7 @@ def test_a_clock_jump_or_reboot_of_one_vehicle_aborts_only_its_operation_and_mov
         assert [(e.kind, e.op_id) for e in events] == [(EventKind.ABORTED, PLANS[0].op_id)]
         assert events[0].reason == f"system 1: clock {what}" + (" (a reboot?)" if what == "went back" else "") + \
             f" from time_boot 100.000 s to {bad_boot:.3f} s"
-        assert SetMode(0, "LOITER") in out  # it is reachable: it takes the abort action
+        assert AbortVehicle(0) in out  # it is reachable: it takes the abort action
         assert mon.plan_now_s == pytest.approx(before + 0.1)  # the others' clock moved by their own 0.1 s only
         assert [r.status for r in mon.reports[1:]] == ["pending"] * 3
         mon.observe(0, 100.2, *starts[0], now_s=0.2)  # its later (true) positions change nothing
