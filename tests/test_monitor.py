@@ -265,8 +265,8 @@ def _fly_closed_loop(sim: Simulation, *, stall_at_s: float | None = None, stall_
                 msg = GuidedSetpoint(round(out.lat_deg * 1e7), round(out.lon_deg * 1e7), out.alt_m, out.vn_m_s,
                                      out.ve_m_s, 0).to_message(out.k + 1, time_boot_ms=out.time_boot_ms)
                 _send(sim, msg, out.k)
-            elif isinstance(out, SetMode):
-                mode = {"LAND": 9, "LOITER": 5, "RTL": 6}[out.mode]
+            elif isinstance(out, (SetMode, AbortVehicle)):  # the abort action here: LOITER (a pilot at mid-stick)
+                mode = {"LAND": 9, "LOITER": 5, "RTL": 6}[out.mode if isinstance(out, SetMode) else "LOITER"]
                 _send(sim, mavlink.MAVLink_command_long_message(out.k + 1, 1, 176, 0, 1, mode, 0, 0, 0, 0, 0), out.k)
             assert not isinstance(out, ChangeSpeed)
         sim.advance_to(sim.time_s + 0.1)

@@ -442,7 +442,7 @@ class FleetMonitor:
                 self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
                                                self._anchor_t if t is None else t, reason))
                 if act:
-                    self._out.append(SetMode(k, self.options.abort_action.upper()))
+                    self._out.append(AbortVehicle(k))
 
     def _check(self, k: int, t: float, enu: np.ndarray) -> None:
         if OpStatus(int(self._state.status[k])) == OpStatus.ABORTED or self._silent[k]:

@@ -175,6 +175,9 @@ async def test_the_abort_action_holds_the_vehicle_where_it_is_in_guided() -> Non
         ex = FleetExecutor(g, [flight], ControllerParams.for_vehicle(vehicle), [[False]],
                            FlightOptions(mode="guided", alt_m=sc.alt_m))
         await v.request_streams(10)
+        async for p in v.positions(timeout=10.0):  # its EKF has an origin: booted, the mode set now holds
+            if (p.lat_deg, p.lon_deg) != (0.0, 0.0):
+                break
         await v.set_mode("GUIDED")
         await v.arm_when_ready(timeout=60)
         await v.takeoff(sc.alt_m, timeout=60)

@@ -44,6 +44,9 @@ async def test_a_takeoff_whose_ack_is_lost_is_judged_by_the_climb_not_by_the_ref
             async with MavlinkConnection(f"udpout:127.0.0.1:{port}") as conn, MavRouter(conn) as router, \
                     router.session(1, heartbeat_timeout_s=10) as v:
                 await v.request_streams(10.0)
+                async for p in v.positions(timeout=10.0):  # booted (its EKF has an origin): a mode set now holds
+                    if (p.lat_deg, p.lon_deg) != (0.0, 0.0):
+                        break
                 await v.set_mode("GUIDED")
                 await v.arm_when_ready(timeout=30)
                 proxy.drop_down_msgid = 77  # the next COMMAND_ACK: the takeoff's
