@@ -155,6 +155,7 @@ class FlightReport:
     speed_cmd_m_s: float = math.nan  # the latest speed asked of the vehicle (GUIDED ‖ṗ‖, AUTO DO_CHANGE_SPEED)
     landed: bool | None = None  # seen on the ground and disarmed after the flight (None: not known)
     link_fades: int = 0  # times its link went silent (and was kept trying) during the flight
+    command_failures: list[str] = field(default_factory=list)  # abort action, LAND, ... that failed, and why
     track: list[tuple[float, float, float]] = field(default_factory=list)  # (plan t, east m, north m)
     zeta: list[tuple[float, float]] = field(default_factory=list)  # (plan t, ζ)
 
@@ -168,7 +169,7 @@ class FlightReport:
                 "max_schedule_error_s": self.max_schedule_error_s,
                 "min_cell_margin_m": self.min_cell_margin_m if self.steps_total else None,
                 "speed_commands": self.speed_commands, "speed_rejected": self.speed_rejected,
-                "landed": self.landed, "link_fades": self.link_fades}
+                "landed": self.landed, "link_fades": self.link_fades, "command_failures": self.command_failures}
 
 
 @dataclass(frozen=True)

@@ -365,10 +365,11 @@ class FleetExecutor:
                 await self._loop(mon, flights, wake)
         except (asyncio.CancelledError, TimeoutError):
             # interrupted or out of time: the vehicles still flying take the abort action, not the last setpoint
-            flying = [f.session for f, r in zip(flights, mon.reports) if r.status in ("pending", "flying")]
+            flying = [k for k, r in zip(ready, mon.reports) if r.status in ("pending", "flying")]
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.gather(*(self._safe(self.abort_vehicle(v, timeout=2.0)) for v in flying),
-                                                      return_exceptions=True), 3.0)
+                await asyncio.wait_for(asyncio.gather(*(self._safe(
+                    self.abort_vehicle(self.flights[k].session, timeout=2.0), k, "abort action") for k in flying),
+                    return_exceptions=True), 3.0)
             raise
         finally:
             for f in flights:
@@ -433,14 +434,15 @@ class FleetExecutor:
                     rep.landed = True
                     break
                 if v.armed and v.mode not in ("LAND", "RTL", "AUTO"):
-                    await self._safe(v.set_mode("LAND", timeout=3.0))
+                    await self._safe(v.set_mode("LAND", timeout=3.0), k, "LAND")
             if (now - start) * scale > o.land_timeout_s:
                 rep.landed = False
                 return
             with contextlib.suppress(IoError, ConnectionError):
                 await v.wait_message(lambda m: m.get_type() == "HEARTBEAT", timeout=0.5)
         if k in self._fs_saved:  # on the ground and disarmed: give the user back their failsafe
-            await self._safe(v.param_set("FS_GCS_ENABLE", self._fs_saved[k], timeout=5.0))
+            await self._safe(v.param_set("FS_GCS_ENABLE", self._fs_saved[k], timeout=5.0), k,
+                             "restoring FS_GCS_ENABLE")
 
     async def _loop(self, mon: FleetMonitor, flights: list[Flight], wake: asyncio.Event) -> None:
         loop = asyncio.get_running_loop()
@@ -489,9 +491,9 @@ class FleetExecutor:
                 v.send_position_target(out.lat_deg, out.lon_deg, out.alt_m, vn_m_s=out.vn_m_s, ve_m_s=out.ve_m_s,
                                        time_boot_ms=out.time_boot_ms)
         elif isinstance(out, AbortVehicle):
-            self._spawn(self._safe(self.abort_vehicle(v)))
+            self._spawn(self._safe(self.abort_vehicle(v), self._index[flights[out.k].op_id], "abort action"))
         elif isinstance(out, SetMode):
-            self._spawn(self._safe(v.set_mode(out.mode)))
+            self._spawn(self._safe(v.set_mode(out.mode), self._index[flights[out.k].op_id], out.mode))
         elif isinstance(out, ChangeSpeed):
             mon, j = self.monitor, out.k
             assert mon is not None
@@ -514,7 +516,10 @@ class FleetExecutor:
             for _ in range(2):
                 v.send_position_target(p.lat_deg, p.lon_deg, p.relative_alt_m, use_velocity=False)
 
-    @staticmethod
-    async def _safe(coro: Any) -> None:
-        with contextlib.suppress(IoError, ConnectionError, TimeoutError, RuntimeError, PermissionError, CommandError):
+    async def _safe(self, coro: Any, k: int, what: str) -> None:
+        """Await a command to vehicle ``k`` whose failure must not stop the others; a failure is kept in
+        its report (``command_failures``), not hidden."""
+        try:
             await coro
+        except (IoError, ConnectionError, TimeoutError, RuntimeError, PermissionError, CommandError) as exc:
+            self.reports[k].command_failures.append(f"{what}: {exc}")
