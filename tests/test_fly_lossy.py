@@ -150,4 +150,5 @@ def test_a_10_s_blackhole_mid_flight_ends_in_landed_vehicles_and_says_so(plans: 
     while (m := tlog.recv_match(type="PARAM_VALUE")) is not None:
         if m.param_id == "FS_GCS_ENABLE":
             values.setdefault(m.get_srcSystem(), []).append(m.param_value)
+    tlog.close()
     assert {s: (5.0 in v, v[-1]) for s, v in values.items()} == {1: (True, 0.0), 2: (True, 0.0)}

@@ -90,7 +90,7 @@ class FlightOptions:
     lead_s: float = 2.0
     abort_action: str = "HOLD"  # see ABORT_ACTIONS
     final_action: str = "LAND"
-    position_tolerance_m: float = 1.5
+    position_tolerance_m: float = 1.0  # how near its start cell's centre a vehicle hovers before its flight starts
     prepare_timeout_s: float = 120.0  # vehicle seconds for each preparation step (boot, arm, take-off, start cell)
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
     clock_jump_s: float = 5.0  # vehicle seconds a time_boot may differ from its expected advance (jump/reboot)

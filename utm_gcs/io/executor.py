@@ -233,7 +233,9 @@ class FleetExecutor:
         async for p in v.positions(timeout=5.0):
             v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
             d = float(np.linalg.norm(self._enu(p) - start))
-            if d < 0.5 and math.hypot(p.vn_m_s, p.ve_m_s) < 0.3:
+            # in gusts (and at 30 % loss, on a late setpoint) a hover wanders a few decimetres: 0.5 m
+            # with < 0.3 m/s was not met once in 120 vehicle seconds by one vehicle 0.6 m away
+            if d < o.position_tolerance_m and math.hypot(p.vn_m_s, p.ve_m_s) < 0.3:
                 if self.missions[k] is not None:  # AUTO will begin at waypoint 0, the start cell
                     await v.set_mission_current(self.missions[k].start_seq)  # type: ignore[union-attr]
                 return
