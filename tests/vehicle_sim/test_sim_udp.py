@@ -137,10 +137,12 @@ async def test_parameters(fleet: SimRunner, gcs: GcsLink) -> None:
     assert (unknown.error, unknown.param_index) == (mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST, -1)
     by_index = await gcs.wait_type("PARAM_ERROR", after=sent, param_index=9999)
     assert (by_index.param_id, by_index.error) == ("", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+    sent = time.monotonic()
     gcs.send(mavlink.MAVLink_param_request_list_message(1, 1))
     await gcs.text("ArduCopter V4")
-    first = await gcs.wait_type("PARAM_VALUE", param_index=0)
-    await gcs.wait_type("PARAM_VALUE", param_index=first.param_count - 1)
+    # counted from the request: on a busy machine the first values arrive while the text is awaited
+    first = await gcs.wait_type("PARAM_VALUE", after=sent, param_index=0)
+    await gcs.wait_type("PARAM_VALUE", after=sent, param_index=first.param_count - 1)
     names = {m.param_id for m in gcs.of_type("PARAM_VALUE")}
     assert {"WPNAV_SPEED", "GUID_TIMEOUT", "FS_GCS_ENABLE", "SYSID_MYGCS", "SR0_POSITION", "DISARM_DELAY"} <= names
     assert "NO_SUCH_PARAM" not in names
