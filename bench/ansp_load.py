@@ -196,17 +196,9 @@ def server_cpu_s(pg) -> float:
     return total
 
 
-def new_database(pg, name: str) -> str:
-    import psycopg
-
-    with psycopg.connect(pg.url, autocommit=True) as db:
-        db.execute(f"CREATE DATABASE {name}")
-    return pg.url.rsplit("/", 1)[0] + f"/{name}"
-
-
 async def run_level(broker: LocalMosquitto, sc, n_clients: int, args, folder: Path, pg=None) -> dict:
     airspace = f"load{n_clients}"
-    store = new_database(pg, f"{airspace}_{time.monotonic_ns()}") if pg else str(folder / f"store-{n_clients}")
+    store = pg.create_database(f"{airspace}_{time.monotonic_ns()}") if pg else str(folder / f"store-{n_clients}")
     topics = Topics(airspace)
     pw = folder / "pw"
     pw.write_text(PASSWORD + "\n")

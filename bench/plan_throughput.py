@@ -160,21 +160,28 @@ def _berlin(size: int, n_steps: int):
     return zones, cm, c
 
 
-def _operations(zones, n: int, last_start: int) -> list:
+def street_operations(zones, n: int, last_start: int, reach: int | None = None) -> list:
+    """``n`` operations (seed 0) between random cells of the main street network (the largest
+    4-connected free region of ``zones``), starting before step ``last_start``; with ``reach``, each
+    goal is at most that many cells (Chebyshev, and at least a third of it) from its start."""
     from scipy.ndimage import label
 
     from mission.airspace import Zone
     from mission.planners import Operation
 
     rng = np.random.default_rng(0)
-    # operations start and end in the main street network (its largest 4-connected free region)
     labels, _ = label(zones != Zone.RED)
     main_region = np.argmax(np.bincount(labels.ravel())[1:]) + 1
     free = np.argwhere(labels == main_region)
     ops = []
     for k in range(n):
         a, b = free[rng.choice(len(free), 2, replace=False)]
-        ops.append(Operation(f"b{k}", int(rng.integers(0, last_start)), tuple(a), tuple(b)))
+        if reach is not None:
+            d = np.abs(free - a).max(axis=1)
+            near = free[(d <= reach) & (d >= reach // 3)]
+            b = near[rng.integers(len(near))]
+        ops.append(Operation(f"b{k}", int(rng.integers(0, last_start)), (int(a[0]), int(a[1])),
+                             (int(b[0]), int(b[1]))))
     return ops
 
 
@@ -196,7 +203,7 @@ def big_grid(planner: str, n: int, size: int, n_ref: int) -> dict:
 
     zones, cm, setup = _berlin(size, 2000)
     setup_peak = _peak_mb()
-    ops = _operations(zones, n, 1800)
+    ops = street_operations(zones, n, 1800)
     pp = PlannerParams(l=2.0, horizon=190)
     out = {"planner": planner, "grid": list(cm.airspace.grid.shape), "n": n, "load_before": _load(),
            "setup_cpu_s": setup.cpu, "setup_wall_s": setup.wall, "setup_peak_rss_mb": setup_peak}
@@ -236,7 +243,7 @@ def greedy_failures(n: int) -> dict:
     from mission.planners import Plan, plan_sequence
 
     zones, cm, setup = _berlin(256, 500)
-    ops = _operations(zones, n, 300)
+    ops = street_operations(zones, n, 300)
     pp = PlannerParams(l=2.0, horizon=190)
     rss = [_rss_mb()]
     kept: list = []

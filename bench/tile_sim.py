@@ -52,6 +52,7 @@ from mission.scenario import Scenario, load_scenario, parse_scenario  # noqa: E4
 from mission.zonemaps import zones_from_movingai  # noqa: E402
 from utm_gcs.ansp import Ansp  # noqa: E402
 from utm_gcs.ansp.messages import OperationAccepted  # noqa: E402
+from plan_throughput import street_operations  # noqa: E402  (bench/ is the script's folder)
 
 ROOT = Path(__file__).resolve().parent.parent
 BERLIN = ROOT / "mission" / "data" / "mapf" / "Berlin_1_256.map"
@@ -68,24 +69,9 @@ def berlin(size: int = 128, n_steps: int = 400) -> Scenario:
 
 
 def berlin_operations(sc: Scenario, n: int, last_start: int = 150, reach: int | None = None) -> list[Operation]:
-    """``n`` operations between random cells of the main street network; with ``reach``, each goal
-    is at most that many cells (Chebyshev) from its start (local trips)."""
-    from scipy.ndimage import label
-
-    rng = np.random.default_rng(0)
-    zones = sc.zones if sc.zones.ndim == 2 else sc.zones[0]
-    labels, _ = label(zones != Zone.RED)
-    main = np.argmax(np.bincount(labels.ravel())[1:]) + 1
-    free = np.argwhere(labels == main)
-    ops = []
-    for k in range(n):
-        a, b = free[rng.choice(len(free), 2, replace=False)]
-        if reach is not None:
-            near = free[(np.abs(free - a).max(axis=1) <= reach) & (np.abs(free - a).max(axis=1) >= reach // 3)]
-            b = near[rng.integers(len(near))]
-        ops.append(Operation(f"b{k}", int(rng.integers(0, last_start)), (int(a[0]), int(a[1])),
-                             (int(b[0]), int(b[1]))))
-    return ops
+    """``n`` operations between random cells of the main street network (plan_throughput's workload);
+    with ``reach``, each goal is at most that many cells (Chebyshev) from its start (local trips)."""
+    return street_operations(sc.zones if sc.zones.ndim == 2 else sc.zones[0], n, last_start, reach)
 
 
 def plan_all(sc: Scenario, ops: list[Operation]) -> list[Plan]:

@@ -44,20 +44,10 @@ def postgres():
     yield from _local_postgres()
 
 
-def new_database(server) -> str:
-    """The URL of a new empty database on ``server``."""
-    import psycopg
-
-    name = f"t{next(_databases)}"
-    with psycopg.connect(server.url, autocommit=True) as db:
-        db.execute(f"CREATE DATABASE {name}")
-    return server.url.rsplit("/", 1)[0] + f"/{name}"
-
-
 @pytest.fixture
 def pg_url(postgres) -> str:
     """A fresh database of its own for one test."""
-    return new_database(postgres)
+    return postgres.create_database(f"t{next(_databases)}")
 
 
 @pytest.fixture

@@ -577,16 +577,16 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
     offset = args.plan_clock_offset_s
     plan_clock = None if offset is None else (lambda: time.time() - offset)
-    services: list = []  # the ANSP's service (a new one when a standby takes over), for --web
+    service: list = [None]  # the ANSP's newest service (a new one when a standby takes over), for --web
 
     async def serve() -> int:
         async with contextlib.AsyncExitStack() as stack:
             if args.web is not None:
-                await stack.enter_async_context(_ansp_page(args, env, sc, services, plan_clock))
+                await stack.enter_async_context(_ansp_page(args, env, sc, service, plan_clock))
             return await serve_ansp(sc, connect, airspace=args.airspace, store_dir=str(args.store), config=config,
                                     user=args.username or settings.username or "ansp", out=env.stdout,
                                     snapshot_every=args.snapshot_every, store_retry_s=args.store_retry_s,
-                                    plan_clock=plan_clock, on_service=services.append)
+                                    plan_clock=plan_clock, on_service=lambda s: service.__setitem__(0, s))
 
     seq = asyncio.run(serve())
     print(f"ansp stopped at seq={seq}", file=env.stdout)
@@ -594,13 +594,13 @@ def _ansp(args: argparse.Namespace, env: Environment) -> ExitStatus:
 
 
 @contextlib.asynccontextmanager
-async def _ansp_page(args: argparse.Namespace, env: Environment, sc: Any, services: list,
+async def _ansp_page(args: argparse.Namespace, env: Environment, sc: Any, service: list,
                      plan_clock: Callable[[], float] | None) -> AsyncIterator[Any]:
     """ansp --web: the page of the ANSP's airspace (its reservations and κ), the URL said once."""
     from utm_gcs.web.server import WebServer, parse_address
     from utm_gcs.web.state import AnspSource
 
-    source = AnspSource(sc, lambda: services[-1].ansp.ledger if services else None, plan_clock)
+    source = AnspSource(sc, lambda: service[0].ansp.ledger if service[0] is not None else None, plan_clock)
     async with WebServer(source, parse_address(args.web), tiles=args.tiles) as web:
         print(f"web: {web.url} (the airspace of {args.airspace}; read-only)", file=env.stdout, flush=True)
         yield web

@@ -37,11 +37,12 @@ async def test_ansp_page_shows_the_reservations_and_their_congestion(tmp_path: P
     broker = InProcessBroker(acl=acl_allows)
     connect = lambda user: (lambda: broker.client(user))  # noqa: E731
     stop = asyncio.Event()
-    services: list = []
-    web = WebServer(AnspSource(sc, lambda: services[-1].ansp.ledger if services else None), ("127.0.0.1", 0))
+    service: list = [None]  # the newest
+    web = WebServer(AnspSource(sc, lambda: service[0].ansp.ledger if service[0] is not None else None),
+                    ("127.0.0.1", 0))
     servers = [await web.__aenter__()]  # before the ANSP has a ledger: the page shows an empty airspace
     ansp = asyncio.create_task(serve_ansp(sc, connect, airspace="t", store_dir=str(tmp_path), config=AnspConfig(),
-                                          stop=stop.wait, on_service=services.append))
+                                          stop=stop.wait, on_service=lambda s: service.__setitem__(0, s)))
     try:
         url = servers[0].url
         async with aiohttp.ClientSession() as http, http.ws_connect(f"{url}ws") as ws:

@@ -124,13 +124,14 @@ class Ansp:
         The log so far (from the store), replayed in order to rebuild the state.
     snapshot : bytes or None
         A snapshot to start from before ``events`` (events up to its seq are skipped).
-    archive : callable ``(since, limit) -> list of Event``, optional
-        Where sync requests older than the in-memory tail are answered from (the event store).
+    archive : callable ``(since, limit) -> list of Event or None``, optional
+        Where sync requests older than the in-memory tail are answered from (the event store);
+        None when it cannot be read now (the sync is then answered "snapshot-needed").
     """
 
     def __init__(self, scenario: Scenario, config: AnspConfig | None = None, *,
                  events: Iterable[Event] = (), snapshot: bytes | None = None,
-                 archive: Callable[[int, int], list[Event]] | None = None) -> None:
+                 archive: Callable[[int, int], list[Event] | None] | None = None) -> None:
         self.config = config or AnspConfig()
         self._archive = archive
         self.scenario = scenario

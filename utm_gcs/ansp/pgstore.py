@@ -36,6 +36,7 @@ CockroachDB also runs: INSERT/SELECT/UPDATE/DELETE with ``ON CONFLICT``, ``SELEC
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 import secrets
@@ -149,46 +150,39 @@ class PgEventStore:
                 except (psycopg.errors.UniqueViolation, psycopg.errors.DuplicateTable):
                     continue
             with db.transaction():
-                for key, value in (("airspace", airspace), ("fingerprint", fingerprint),
-                                   ("incarnation", secrets.token_hex(8))):
+                stored = {}
+                for key, value in (("fingerprint", fingerprint), ("incarnation", secrets.token_hex(8))):
                     db.execute("INSERT INTO ansp_meta (airspace, key, value) VALUES (%s, %s, %s) "
                                "ON CONFLICT (airspace, key) DO NOTHING", (airspace, key, value))
-                    stored = db.execute("SELECT value FROM ansp_meta WHERE airspace = %s AND key = %s",
-                                        (airspace, key)).fetchone()[0]
-                    if key == "fingerprint" and stored != value:
-                        raise StoreError(f"{self.path} holds fingerprint {stored!r}, not {value!r}")
-                self.incarnation = stored
+                    stored[key] = db.execute("SELECT value FROM ansp_meta WHERE airspace = %s AND key = %s",
+                                             (airspace, key)).fetchone()[0]
+                if stored["fingerprint"] != fingerprint:
+                    raise StoreError(f"{self.path} holds fingerprint {stored['fingerprint']!r}, not {fingerprint!r}")
+                self.incarnation = stored["incarnation"]
                 db.execute("INSERT INTO ansp_lease (airspace, holder, term, expires) VALUES (%s, '', 0, now()) "
                            "ON CONFLICT (airspace) DO NOTHING", (airspace,))
 
     # -- connections ------------------------------------------------------------------------------
-    class _Using:
-        def __init__(self, store: PgEventStore, conn: _Conn, what: str) -> None:
-            self.store, self.c, self.what = store, conn, what
-
-        def __enter__(self) -> psycopg.Connection:
-            self.c.lock.acquire()
+    @contextlib.contextmanager
+    def _use(self, c: _Conn, what: str) -> Iterator[psycopg.Connection]:
+        """``c``'s connection, held alone; psycopg's errors become the store's (a lost connection,
+        closed for the next use to open afresh: :class:`StoreUnavailable`)."""
+        with c.lock:
             try:
-                return self.c.get()
+                db = c.get()
             except psycopg.Error as exc:
-                self.c.lock.release()
-                raise StoreUnavailable(f"cannot {self.what} {self.store.path}: the database is unreachable: "
+                raise StoreUnavailable(f"cannot {what} {self.path}: the database is unreachable: "
                                        f"{_first_line(exc)}") from exc
-
-        def __exit__(self, kind, exc, tb) -> None:
             try:
-                if isinstance(exc, psycopg.OperationalError) or (exc is not None and self.c.conn is not None
-                                                                  and self.c.conn.broken):
-                    self.c.close()
-                    raise StoreUnavailable(f"cannot {self.what} {self.store.path}: the database connection was "
+                yield db
+            except Exception as exc:
+                if isinstance(exc, psycopg.OperationalError) or (c.conn is not None and c.conn.broken):
+                    c.close()
+                    raise StoreUnavailable(f"cannot {what} {self.path}: the database connection was "
                                            f"lost: {_first_line(exc)}") from exc
                 if isinstance(exc, psycopg.Error):
-                    raise StoreError(f"cannot {self.what} {self.store.path}: {_first_line(exc)}") from exc
-            finally:
-                self.c.lock.release()
-
-    def _use(self, conn: _Conn, what: str) -> PgEventStore._Using:
-        return PgEventStore._Using(self, conn, what)
+                    raise StoreError(f"cannot {what} {self.path}: {_first_line(exc)}") from exc
+                raise
 
     def __enter__(self) -> PgEventStore:
         return self

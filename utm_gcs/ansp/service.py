@@ -85,8 +85,6 @@ class AnspService:
     def follow(self, limit: int = 2000) -> int:
         """Apply the events other processes appended to the shared store since our seq, at most
         ``limit`` of them (a standby following the leader); returns how many."""
-        if self._broken:
-            raise StoreError("an earlier write failed: the in-memory state is ahead of the disk; restart")
         n = 0
         for ev in self.store.events(after=self.seq, limit=limit):
             self.ansp.apply(ev)

@@ -148,19 +148,14 @@ def check_rows(rows: list, after: int, where: str) -> Iterator[Event]:
         yield ev
 
 
-def is_database_url(spec: str) -> bool:
-    """Whether a ``--store`` value names a PostgreSQL database rather than a folder."""
-    return str(spec).startswith(("postgresql://", "postgres://"))
-
-
-def open_store(spec: str | Path, airspace: str, fingerprint: str, **options):
+def open_store(spec: str | Path, airspace: str, fingerprint: str):
     """The event store ``spec`` names for ``airspace`` and its ``fingerprint``: a ``postgresql://``
-    URL (:class:`~utm_gcs.ansp.pgstore.PgEventStore`, shared by several ANSP processes, which takes
-    the keyword ``options``) or a folder (:class:`EventStore`, sqlite)."""
-    if is_database_url(str(spec)):
+    URL (:class:`~utm_gcs.ansp.pgstore.PgEventStore`, shared by several ANSP processes) or a folder
+    (:class:`EventStore`, sqlite)."""
+    if str(spec).startswith(("postgresql://", "postgres://")):
         try:
             from utm_gcs.ansp.pgstore import PgEventStore
         except ImportError as exc:
             raise StoreError(f"a postgresql:// store needs psycopg: pip install 'utm-gcs[postgres]' ({exc})") from None
-        return PgEventStore(str(spec), airspace, fingerprint, **options)
+        return PgEventStore(str(spec), airspace, fingerprint)
     return EventStore(spec, airspace, fingerprint)

@@ -5,8 +5,8 @@ Three stages run at once, joined by lists in memory:
 1. *decide*: each request read from ``requests/+`` is decided at once, in arrival order, against
    the in-memory ledger (:meth:`AnspService.decide`; the decision order and the stale rule are
    those of :class:`~utm_gcs.ansp.machine.Ansp`). Reading never waits for the disk or the broker.
-2. *commit*: everything decided since the last commit is made durable in one sqlite transaction
-   (one fsync for the batch), in a worker thread while stage 1 goes on deciding.
+2. *commit*: everything decided since the last commit is made durable in one store transaction
+   (one fsync for the batch, sqlite or PostgreSQL), in a worker thread while stage 1 goes on deciding.
 3. *publish*: only then do its events (to ``/events``, in seq order), replies (``/replies/<op>``)
    and any due snapshot (retained) enter the outbox. The publisher sends the whole outbox at
    once and waits for the PUBACKs together (QoS 1); an entry leaves the outbox only when
@@ -16,11 +16,12 @@ Three stages run at once, joined by lists in memory:
 So no reply leaves before its events are on disk, and a dead broker is noticed by the reader at
 once, whatever is in flight. A store failure stops :meth:`AnspRunner.run` with
 :class:`~utm_gcs.ansp.errors.StoreError` at once (the memory is then ahead of the disk: a
-supervisor restarts the ANSP from what is on disk); so does a broker that refuses the ANSP's
-credentials (:class:`~utm_gcs.io.errors.BusRefused`). After every (re)connect the retained
-snapshot is refreshed, which tells replicas the latest seq so they can resync. Retained
-requests (left on a request topic by a client) are ignored: they would be re-run at every
-reconnect.
+supervisor restarts the ANSP from what is on disk), except a database out of reach
+(:class:`~utm_gcs.ansp.errors.StoreUnavailable`), whose commit is retried for ``store_retry_s``;
+so does a broker that refuses the ANSP's credentials (:class:`~utm_gcs.io.errors.BusRefused`).
+After every (re)connect the retained snapshot is refreshed, which tells replicas the latest seq
+so they can resync. Retained requests (left on a request topic by a client) are ignored: they
+would be re-run at every reconnect.
 """
 
 from __future__ import annotations

@@ -71,6 +71,14 @@ class LocalPostgres:
     def url(self) -> str:
         return f"postgresql://{self.superuser}@127.0.0.1:{self.port}/postgres"
 
+    def create_database(self, name: str) -> str:
+        """Create the empty database ``name`` on this server; its URL."""
+        import psycopg
+
+        with psycopg.connect(self.url, autocommit=True) as db:
+            db.execute(f"CREATE DATABASE {name}")
+        return self.url.rsplit("/", 1)[0] + f"/{name}"
+
     def _demote(self):
         if self._user is None:
             return None
@@ -132,10 +140,6 @@ class LocalPostgres:
                     break
                 time.sleep(0.02)
         self.stop()
-
-    def restart(self) -> None:
-        self.stop()
-        self.start()
 
     def __enter__(self) -> LocalPostgres:
         self.start()

@@ -31,7 +31,7 @@ from utm_gcs.io.mqtt import MqttSettings, MqttTransport
 from utm_gcs.io.operator import OperatorClient
 from utm_gcs.io.topics import Topics, acl_allows
 
-__all__ = ["serve_ansp", "run_operators", "OperatorsResult", "failure_reason", "LeaseTimes", "LeaseLost"]
+__all__ = ["serve_ansp", "run_operators", "OperatorsResult", "failure_reason", "LeaseTimes"]
 
 log = logging.getLogger("utm_gcs.ansp")
 
@@ -79,10 +79,6 @@ class LeaseTimes:
                              f"poll > 0 ({self.poll_s:g} s)")
 
 
-class LeaseLost(AnspError):
-    """Another ANSP took the lease over (a renewal found it no longer ours)."""
-
-
 async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, store_dir: str, config: AnspConfig,
                      user: str = "ansp", out: TextIO | None = None, snapshot_every: int = 200,
                      stop: Callable[[], Any] | None = None, plan_clock: Callable[[], float] | None = None,
@@ -123,7 +119,7 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                     await asyncio.wait({stopper, waiting}, return_when=asyncio.FIRST_COMPLETED)
                     if not waiting.done():
                         await cancel_and_wait(waiting)
-                        raise _Stopped()
+                        break  # stopped while a standby: nothing to resign
                     waiting.result()
                     keeper = _LeaseKeeper(store, lease)
                     tasks = [asyncio.create_task(runner.run(), name="ansp-runner"),
@@ -138,13 +134,11 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                     term = f" term={store.term}" if store.shared else ""
                     print(f"ansp ready airspace={airspace} seq={service.seq}{term}", file=out, flush=True)
                 await _first(tasks, stopper)
-            except (Fenced, LeaseLost) as exc:
+            except Fenced as exc:  # fenced on append, or a renewal found the lease taken over
                 log.warning("ANSP deposed (%s): back to standby", exc)
                 if out is not None:
                     print(f"ansp deposed airspace={airspace} term={store.term}: {exc}", file=out, flush=True)
                 continue
-            except _Stopped:
-                pass
             finally:
                 if not stopper.done():
                     stopper.cancel()
@@ -153,7 +147,7 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                     with contextlib.suppress(asyncio.CancelledError, Exception):  # its error was raised by _first
                         await task
                 if keeper is not None:
-                    keeper.stop()
+                    await keeper.stop()
             if store.shared and store.term is not None:
                 with contextlib.suppress(StoreError):
                     await asyncio.to_thread(store.resign)  # a clean stop: the standby need not wait
@@ -164,10 +158,6 @@ async def serve_ansp(scenario: Scenario, connect: Connect, *, airspace: str, sto
                               "connections": runner.connections, "store_outages": runner.store_outages}),
                   file=out, flush=True)
         return service.seq
-
-
-class _Stopped(Exception):
-    """Stopped (a signal, or ``stop()``) while still a standby."""
 
 
 async def _standby(store, service: AnspService, lease: LeaseTimes, airspace: str, out: TextIO | None) -> None:
@@ -197,7 +187,7 @@ async def _standby(store, service: AnspService, lease: LeaseTimes, airspace: str
 
 class _LeaseKeeper:
     """Renews the lease every ``renew_s`` in a thread of its own; :meth:`lost` raises
-    :class:`LeaseLost` once another ANSP took it over.
+    :class:`~utm_gcs.ansp.errors.Fenced` once another ANSP took it over.
 
     A database that cannot be reached deposes nobody: the commit stage's bounded retry stops the
     ANSP if it stays away, and should another ANSP take the lease meanwhile, the fence refuses
@@ -226,14 +216,16 @@ class _LeaseKeeper:
 
     def _fail(self, why: str) -> None:
         if not self.failed.done():
-            self.failed.set_exception(LeaseLost(why))
+            self.failed.set_exception(Fenced(why))
 
     async def lost(self) -> None:
         await self.failed
 
-    def stop(self) -> None:
+    async def stop(self) -> None:
+        """Stop renewing; the wait for a renewal in flight (an unreachable server: its connect
+        timeout) is off the event loop."""
         self._stop.set()
-        self._thread.join(5)
+        await asyncio.to_thread(self._thread.join, 5)
 
 
 async def _first(tasks: list[asyncio.Task], aw, timeout: float | None = None, what: str = "") -> None:
