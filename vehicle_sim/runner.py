@@ -74,10 +74,11 @@ _MAX_PEERS = 256
 
 
 class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, runner: SimRunner, index: int | None) -> None:
+    def __init__(self, runner: SimRunner, index: int | None, fixed: tuple[str, int] | None = None) -> None:
         self.runner, self.index = runner, index
         self.codec = MavCodec(255, 0)
-        self.peers: dict[tuple[str, int], float] = {}  # address -> when last heard (loop time), oldest first
+        self.fixed = fixed  # udpout: the address always sent to, whoever else is heard
+        self.peers: dict[tuple[str, int], float] = {}  # learned: address -> when last heard (loop time), oldest first
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -87,8 +88,9 @@ class _Udp(asyncio.DatagramProtocol):
         # Every peer heard within _PEER_TIMEOUT_S is served, as a router's UDP server endpoint keeps its
         # clients: a burst of other senders must not evict a ground station that is quiet for a moment.
         now = asyncio.get_running_loop().time()
-        self.peers.pop(addr, None)
-        self.peers[addr] = now
+        if addr != self.fixed:
+            self.peers.pop(addr, None)
+            self.peers[addr] = now
         while self.peers and (len(self.peers) > _MAX_PEERS or now - next(iter(self.peers.values())) > _PEER_TIMEOUT_S):
             self.peers.pop(next(iter(self.peers)))
         self.runner._incoming(self.index, self.codec.decode(data))
@@ -99,6 +101,8 @@ class _Udp(asyncio.DatagramProtocol):
     def send(self, data: bytes) -> None:
         if self.transport is None or self.transport.is_closing():
             return
+        if self.fixed is not None:
+            self.transport.sendto(data, self.fixed)
         for peer in self.peers:
             self.transport.sendto(data, peer)
 
@@ -190,10 +194,9 @@ class SimRunner:
             if self._udp_spec is not None:
                 host, base = self._udp_spec
                 port = base + PORT_STRIDE * k if base else 0
-                proto = _Udp(self, index)
-                if self.udp_out and base:
+                proto = _Udp(self, index, (host, port) if self.udp_out and base else None)
+                if proto.fixed is not None:
                     await loop.create_datagram_endpoint(lambda p=proto: p, local_addr=(host, 0))
-                    proto.peers[(host, port)] = None
                 else:
                     await loop.create_datagram_endpoint(lambda p=proto: p, local_addr=(host, port))
                     assert proto.transport is not None
@@ -218,10 +221,9 @@ class SimRunner:
     async def _open_forward(self, kind: str, host: str, port: int) -> None:
         loop = asyncio.get_running_loop()
         if kind in ("udpout", "udpin", "udp"):
-            proto = _Udp(self, None)
-            if kind == "udpout":
+            proto = _Udp(self, None, (host, port) if kind == "udpout" else None)
+            if proto.fixed is not None:
                 await loop.create_datagram_endpoint(lambda: proto, local_addr=(host, 0))
-                proto.peers[(host, port)] = None
             else:
                 await loop.create_datagram_endpoint(lambda: proto, local_addr=(host, port))
                 assert proto.transport is not None
@@ -259,6 +261,9 @@ class SimRunner:
         for server in self._servers:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(server.wait_closed(), 1.0)
+        for task in self._forward_tasks:  # a tcp: forward's reader, ended by its writer's close above
+            task.cancel()
+        await asyncio.gather(*self._forward_tasks, return_exceptions=True)
 
     def _incoming(self, index: int | None, messages: list[Any]) -> None:
         # delivered at the current simulated time (the clock advances in _run, not per datagram)

@@ -81,20 +81,32 @@ async def test_shared_endpoint_carries_the_whole_fleet() -> None:
             await gcs.close()
 
 
-async def test_udp_out_sends_to_a_listening_gcs() -> None:
+async def test_udp_out_sends_to_a_listening_gcs_and_serves_a_second_sender_too() -> None:
     loop = asyncio.get_running_loop()
-    received: asyncio.Queue[bytes] = asyncio.Queue()
+    received: asyncio.Queue[tuple[bytes, object]] = asyncio.Queue()
 
     class Listener(asyncio.DatagramProtocol):
         def datagram_received(self, data: bytes, addr: object) -> None:
-            received.put_nowait(data)
+            received.put_nowait((data, addr))
 
     transport, _ = await loop.create_datagram_endpoint(Listener, local_addr=("127.0.0.1", 0))
     port = transport.get_extra_info("sockname")[1]
     try:
         async with SimRunner(SimConfig(count=1), speedup=20, udp=("127.0.0.1", port), udp_out=True) as runner:
             assert runner.endpoints[0].protocol == "udpout"
-            data = await asyncio.wait_for(received.get(), 3.0)
+            data, sim_addr = await asyncio.wait_for(received.get(), 3.0)
             assert [m.get_type() for m in MavCodec(255, 190).decode(data)][0] in ("HEARTBEAT", "STATUSTEXT")
+            # another ground station talks to the simulator's socket: it is answered, and the fixed
+            # target keeps getting everything (a learned peer is kept beside it, never instead of it)
+            other = await GcsLink.open(*sim_addr)
+            try:
+                other.send(mavlink.MAVLink_param_request_read_message(1, 1, b"WPNAV_SPEED", -1))
+                pv = await other.wait_type("PARAM_VALUE", timeout=5.0)
+                assert pv.param_id == "WPNAV_SPEED"
+                while not received.empty():
+                    received.get_nowait()
+                await asyncio.wait_for(received.get(), 3.0)
+            finally:
+                await other.close()
     finally:
         transport.close()
