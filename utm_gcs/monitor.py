@@ -420,30 +420,28 @@ class FleetMonitor:
                 continue
             self._silent[k] = True
             if not self._finished[k]:
-                self._finished[k] = True
-                self._state.status[k] = OpStatus.ABORTED
-                rep = self.reports[k]
-                rep.status, rep.reason = "aborted", f"link lost: {reason}"
-                t = self.plan_now_s
-                self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
-                                               self._anchor_t if t is None else t, rep.reason))
+                self._abort(k, f"link lost: {reason}", act=False)
 
     def _clocks(self) -> None:
         """Abort the operation of a vehicle whose clock jumped (it is flying and reachable: it takes the
         abort action) or that left GUIDED/AUTO on its own (no mode change of ours); the others fly on."""
         for bad, act in ((self._clock_bad, True), (self._mode_left, False)):
             for k, reason in bad.items():
-                if self._finished[k]:
-                    continue
-                self._finished[k] = True
-                self._state.status[k] = OpStatus.ABORTED
-                rep = self.reports[k]
-                rep.status, rep.reason = "aborted", reason
-                t = self.plan_now_s
-                self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id,
-                                               self._anchor_t if t is None else t, reason))
-                if act:
-                    self._out.append(AbortVehicle(k))
+                if not self._finished[k]:
+                    self._abort(k, reason, act=act)
+
+    def _abort(self, k: int, reason: str, *, act: bool, t_s: float | None = None) -> None:
+        """End operation ``k`` as aborted for ``reason`` at plan time ``t_s`` (default now), reported as
+        an event; with ``act`` the vehicle takes the abort action (:class:`AbortVehicle`)."""
+        self._finished[k] = True
+        self._state.status[k] = OpStatus.ABORTED
+        rep = self.reports[k]
+        rep.status, rep.reason = "aborted", reason
+        if t_s is None:
+            t_s = self._anchor_t if self.plan_now_s is None else self.plan_now_s
+        self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id, t_s, reason))
+        if act:
+            self._out.append(AbortVehicle(k))
 
     def _check(self, k: int, t: float, enu: np.ndarray) -> None:
         if OpStatus(int(self._state.status[k])) == OpStatus.ABORTED or self._silent[k]:
@@ -458,15 +456,11 @@ class FleetMonitor:
         n = len(self.flights)
         o = self.options
         self._state, cmd = self.controller.step(self._state, t_s=t, control_dt_s=dt, positions_m=self._enu)
-        for a in cmd.aborts:
-            k = a.op
-            self._finished[k] = True  # the abort action below takes the vehicle out of AUTO too
-            rep = self.reports[k]
-            rep.status, rep.reason = "aborted", a.reason
+        for a in cmd.aborts:  # the controller set their status; the abort action takes them out of AUTO too
+            rep = self.reports[a.op]
             rep.max_schedule_error_s = max(rep.max_schedule_error_s, abs(a.zeta_s - a.t_s))
             rep.zeta.append((a.t_s, a.zeta_s))  # where it happened, for the schedule figure
-            self._out.append(ExecutorEvent(EventKind.ABORTED, self.flights[k].op_id, t, a.reason))
-            self._out.append(AbortVehicle(k))
+            self._abort(a.op, a.reason, act=True, t_s=t)
         guided: list[int] = []
         for i in range(n):
             if self._finished[i]:

@@ -117,8 +117,9 @@ def _assert_report_reads_the_monitored_cells(reports, plans, tmp_path):
 @pytest.mark.parametrize("mode", ["guided", "auto"])
 async def test_a_stuck_vehicle_is_aborted_and_reported(mode: str, tmp_path) -> None:
     reports, events, plans, ex = await _fly(mode, wind=0.0, noise=0.0, hold=(2, 60.0), theta_s=8.0)
-    # the abort action (LOITER) took it out of AUTO/GUIDED while the others flew; at the end it was landed
+    # the abort action (HOLD) took it out of AUTO/GUIDED while the others flew; at the end it was landed
     assert [r.landed for r in reports] == [True] * 4 and not any(f.session.armed for f in ex.flights)
+    assert not any(r.command_failures for r in reports)  # the abort action and every LAND were accepted
     stuck = reports[1]
     assert stuck.status == "aborted" and "abort rule (9)" in stuck.reason
     aborted = [e for e in events if e.kind is EventKind.ABORTED]

@@ -16,14 +16,22 @@ pytestmark = pytest.mark.integration
 
 
 class AckWatch(LossyProxy):
-    """The proxy, also noting every COMMAND_ACK (command, result) it lets through to the GCS."""
+    """The proxy, also noting every COMMAND_ACK (command, result) it lets through to the GCS; with
+    ``drop_ack_of`` set, the first COMMAND_ACK of that command is lost (not any other command's: a
+    retried ARM's second ack may come late on a busy machine)."""
 
     def __init__(self, *args, **kw) -> None:
         super().__init__(*args, **kw)
         self.codec = MavCodec(255, 190)
         self.acks: list[tuple[int, int]] = []
+        self.drop_ack_of: int | None = None
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr == self.vehicle and self.drop_ack_of is not None and any(
+                m.get_type() == "COMMAND_ACK" and m.command == self.drop_ack_of for m in self.codec.decode(data)):
+            self.drop_ack_of = None
+            self.dropped["down"] += 1
+            return
         before = self.passed["down"]
         super().datagram_received(data, addr)
         if addr == self.vehicle and self.passed["down"] > before:
@@ -49,10 +57,10 @@ async def test_a_takeoff_whose_ack_is_lost_is_judged_by_the_climb_not_by_the_ref
                         break
                 await v.set_mode("GUIDED")
                 await v.arm_when_ready(timeout=30)
-                proxy.drop_down_msgid = 77  # the next COMMAND_ACK: the takeoff's
+                proxy.drop_ack_of = 22  # the takeoff's COMMAND_ACK
                 await v.takeoff(10.0, wait=True, timeout=60)
                 assert v.position is not None and v.position.relative_alt_m >= 9.5 and v.armed
         finally:
             transport.close()
-    assert proxy.dropped["down"] == 1 and proxy.drop_down_msgid is None
+    assert proxy.dropped["down"] == 1 and proxy.drop_ack_of is None
     assert (22, 4) in proxy.acks  # the retry really was refused with FAILED, and arrived

@@ -278,7 +278,7 @@ class FleetExecutor:
                 # seconds old and still say armed when the vehicle has auto-disarmed (DISARM_DELAY)
                 with contextlib.suppress(IoError):
                     await v.wait_message(lambda m: m.get_type() == "HEARTBEAT",
-                                         timeout=JUDGE_S / v.router.monitor.time_scale)
+                                         timeout=v.wall_s(JUDGE_S))
                 climbing = v.armed and v.position is not None and v.position.relative_alt_m > 0.5
                 if not climbing and (v.armed or attempt == 3 or loop.time() >= end):
                     raise
@@ -328,10 +328,12 @@ class FleetExecutor:
         """Prepare, fly and end every flight; returns their reports (also in ``self.reports``). Whatever
         happens (an error, a cancellation, the timeout) every vehicle is brought down at the end
         (:meth:`_end`)."""
-        router = self.flights[0].session.router
-        beat = router.monitor.period_s
-        if beat is not None:  # the vehicles' GCS failsafe (armed in the preparation) counts heartbeats
-            router.monitor.period_s = min(beat, _FLIGHT_HEARTBEAT_S)
+        # the vehicles' GCS failsafe (armed in the preparation) counts heartbeats: on every link (the
+        # built-in fleet of the demo has one per vehicle), the flight's faster beat
+        beats = {id(r): (r, r.monitor.period_s) for r in (f.session.router for f in self.flights)}
+        for r, beat in beats.values():
+            if beat is not None:
+                r.monitor.period_s = min(beat, _FLIGHT_HEARTBEAT_S)
         try:
             ready = await self._prepare_all()
             if ready:
@@ -340,7 +342,8 @@ class FleetExecutor:
             try:
                 await self._end()
             finally:
-                router.monitor.period_s = beat
+                for r, beat in beats.values():
+                    r.monitor.period_s = beat
         return self.reports
 
     async def _fly(self, ready: list[int], timeout: float | None) -> None:
@@ -355,10 +358,6 @@ class FleetExecutor:
             mon.reports[j] = self.reports[k]  # one report object per flight, shared with the caller
         mon.anchor([f.session.position.time_boot_s for f in flights], loop.time(),  # type: ignore[union-attr]
                    time_scale=flights[0].session.router.monitor.time_scale)
-        for j, f in enumerate(flights):  # every vehicle's position is known before the controller steps
-            p = f.session.position
-            assert p is not None  # _prepare_all keeps only vehicles with a position
-            mon.observe(j, p.time_boot_s, p.lat_deg, p.lon_deg, loop.time())
         wake = asyncio.Event()
         for f in flights:
             f.session.watch_positions(wake)
@@ -466,10 +465,10 @@ class FleetExecutor:
                     reached[j] += 1
                 if v.heartbeat is not beats[j]:
                     beats[j] = v.heartbeat
-                    failsafe = v.last_text("GCS Failsafe", "Failsafe", "EKF Failsafe", "Battery Failsafe") or ""
+                    failsafe = ("" if v.mode in ("GUIDED", "AUTO") else
+                                v.last_text("GCS Failsafe", "Failsafe", "EKF Failsafe", "Battery Failsafe") or "")
                     mon.mode(j, v.mode, failsafe)
                 if v.lost and not fading[j]:  # kept trying: the monitor aborts it after position_timeout_s
-                    fading[j] = True
                     mon.reports[j].link_fades += 1
                 fading[j] = v.lost
                 if v.router.closed:

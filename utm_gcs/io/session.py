@@ -19,7 +19,7 @@ clock: the session feeds them every message and wakes the awaiting coroutine, wh
 :class:`~utm_gcs.io.connection.IoTimeout`; telemetry iterators raise :class:`VehicleLost` when
 the vehicle falls silent or the link closes, instead of hanging. Errors of the vehicle (a refused
 arm, a rejected mission) are the typed protocol errors (:class:`~utm_gcs.protocol.CommandError`,
-:class:`~utm_gcs.protocol.MissionError`) with the vehicle's own explanation (its last
+:class:`~utm_gcs.protocol.MissionTransferError`) with the vehicle's own explanation (its last
 ``PreArm:``/``Mode change`` STATUSTEXT) appended.
 """
 
@@ -62,9 +62,10 @@ from utm_gcs.protocol.vehicle_params import (NAMINGS, ParamExchange, VehiclePara
 
 __all__ = ["COPTER_MODES", "MavRouter", "Position", "VehicleLost", "VehicleSession", "NoHeartbeat"]
 
-def _deadline(timeout: float | None) -> dict[str, float]:
+
+def _deadline_s(timeout: float | None) -> float:
     """A parameter exchange's own deadline: the caller's timeout (none: ask until answered)."""
-    return {"deadline_s": math.inf if timeout is None else timeout}
+    return math.inf if timeout is None else timeout
 
 
 #: Vehicle seconds between attempts of a command without its COMMAND_ACK (the deadline bounds the
@@ -386,7 +387,7 @@ class VehicleSession:
         # re-sent every COMMAND_RETRY_S until the deadline: at 30 % loss each way an attempt is answered
         # only half the time, so a fixed three retries lose one command in fifteen
         # (in vehicle seconds: a speed-up 8 simulator must not wait 3 of its seconds for a lost DO_CHANGE_SPEED)
-        retry_s = max(_MIN_RETRY_S, COMMAND_RETRY_S / self.router.monitor.time_scale)
+        retry_s = max(_MIN_RETRY_S, self.wall_s(COMMAND_RETRY_S))
         retries = 3 if timeout is None else max(3, math.ceil(timeout / retry_s) - 1)
         sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame,
                                retry_s=retry_s, retries=retries)
@@ -424,7 +425,7 @@ class VehicleSession:
         at once, the first PARAM_VALUE wins, a name answered with PARAM_ERROR is not asked again; if
         every one is, :class:`ParamUnknown`. The naming is told by the answers, never by a timeout."""
         ex = await self._params(ParamExchange(self.system_id, self.component_id, [tuple(names)], required=True,
-                                              **_deadline(timeout)), timeout)
+                                              deadline_s=_deadline_s(timeout)), timeout)
         name, value = next(iter(ex.values.items()))
         return name, value
 
@@ -432,7 +433,7 @@ class VehicleSession:
         """Set a parameter (named as the vehicle names it) and return the value the vehicle reports back.
         A PARAM_ERROR answer (unknown name, value out of range, read-only) raises at once."""
         ex = await self._params(ParamExchange(self.system_id, self.component_id, [(name,)], set_value=value,
-                                              **_deadline(timeout)), timeout)
+                                              deadline_s=_deadline_s(timeout)), timeout)
         return ex.values[name]
 
     async def param_set_translated(self, name: str, value: float, *,
@@ -470,8 +471,8 @@ class VehicleSession:
         answers with PARAM_ERROR takes ArduPilot's default. ``timeout`` bounds the whole read."""
         namings = [self.naming] if self.naming else list(NAMINGS)
         groups = [tuple(limit_names(n)[k] for n in namings) for k in range(4)]
-        ex = await self._params(ParamExchange(self.system_id, self.component_id, groups, **_deadline(timeout)),
-                                timeout)
+        ex = await self._params(ParamExchange(self.system_id, self.component_id, groups,
+                                              deadline_s=_deadline_s(timeout)), timeout)
         if groups[0] in ex.unknown:
             raise ParamUnknown(f"system {self.system_id}: the vehicle has no parameter {' or '.join(groups[0])}",
                                names=groups[0])
@@ -508,7 +509,7 @@ class VehicleSession:
             with contextlib.suppress(IoTimeout):
                 if not self.armed:
                     await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128,
-                                            timeout=JUDGE_S / self.router.monitor.time_scale)
+                                            timeout=self.wall_s(JUDGE_S))
             if not self.armed:
                 raise
         if not self.armed:
@@ -557,7 +558,7 @@ class VehicleSession:
                                                           or self.position.vd_m_s < -0.2):
             return True
         try:
-            await self.wait_message(up, timeout=JUDGE_S / self.router.monitor.time_scale)
+            await self.wait_message(up, timeout=self.wall_s(JUDGE_S))
         except IoTimeout:
             return False
         return self.armed

@@ -205,7 +205,6 @@ class CommandTimeout(CommandError, TimeoutError):
     """No acknowledgement after every retry."""
 
 
-
 def error_for_result(result: MissionResult, origin: str) -> MissionTransferError:
     """Return the typed error for a non-ACCEPTED MISSION_ACK result."""
     if MissionResult.INVALID_PARAM1 <= result <= MissionResult.INVALID_PARAM7:
