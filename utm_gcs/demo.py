@@ -44,7 +44,8 @@ from mission.timecritical import ControllerParams, neighbour_matrix
 from utm_gcs.ansp.errors import AnspError
 from utm_gcs.ansp.machine import AnspConfig
 from utm_gcs.demo_data import DemoOp, DemoRun
-from utm_gcs.fly import check_near_grid, flight_for, operation_entry, plans_document, read_vehicle, scenario_ref
+from utm_gcs.fly import (check_near_grid, flight_for, forward_links, operation_entry, plans_document, read_vehicle,
+                         scenario_ref, serve_web)
 from utm_gcs.io.bus import InProcessBroker
 from utm_gcs.io.connection import IoError, MavlinkConnection
 from utm_gcs.io.errors import BusError
@@ -291,7 +292,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     with FleetView(progress, err, live=live) as view:
         async with contextlib.AsyncExitStack() as stack:
             if o.web is not None:
-                await _serve_web(stack, view, sc, progress, o.web, o.tiles)
+                await serve_web(stack, view.say, sc, progress, o.web, o.tiles)
             # 1. the fleet (it boots while we plan)
             if o.connect:
                 urls = list(o.connect)
@@ -311,7 +312,7 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
                 conn = await stack.enter_async_context(MavlinkConnection(url, tlog=tlog, signing_key=o.signing_key))
                 routers.append(await stack.enter_async_context(MavRouter(conn)))
             if o.forward:
-                await _forward(stack, view, [r.connection for r in routers], o.forward)
+                await forward_links(stack, view.say, [r.connection for r in routers], o.forward)
             # 2. the ANSP and the operators
             view.phase("ANSP up; operators planning on the RFTT cost map")
             stop = asyncio.Event()
@@ -436,29 +437,6 @@ async def run_demo(o: DemoOptions, *, err: TextIO = sys.stderr, live: bool | Non
     if ansp_failure:
         raise AnspError(f"the ANSP stopped with an error: {ansp_failure[0]}; the report is in {out / 'report.html'}")
     return run
-
-
-async def _serve_web(stack: contextlib.AsyncExitStack, view: FleetView, sc: Scenario, progress: FleetProgress,
-                     address: str, tiles: str | None) -> None:
-    """--web: the live page, served from this process while it runs (the URL said once)."""
-    from utm_gcs.web import LiveSource
-    from utm_gcs.web.server import WebServer, parse_address
-
-    try:
-        host_port = parse_address(address)
-    except ValueError as exc:
-        raise MissionError(str(exc)) from None
-    web = await stack.enter_async_context(WebServer(LiveSource(sc, progress), host_port, tiles=tiles))
-    view.say(f"web: {web.url} (live map; read-only)")
-
-
-async def _forward(stack: contextlib.AsyncExitStack, view: FleetView, links: Sequence[MavlinkConnection],
-                   urls: Sequence[str]) -> None:
-    """--forward: every vehicle link's MAVLink to ``urls`` too, and what they send back to the vehicles."""
-    from utm_gcs.io.forward import MavForward
-
-    fwd = await stack.enter_async_context(MavForward(links, urls))
-    view.say(f"forwarding the fleet's MAVLink to {', '.join(str(s) for s in fwd.specs)}")
 
 
 def _say_speedup(view: FleetView, o: DemoOptions, stats: dict[str, Any], routers: Sequence[MavRouter]) -> None:

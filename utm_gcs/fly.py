@@ -18,7 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -37,8 +37,8 @@ from utm_gcs.io.session import MavRouter, VehicleSession
 from utm_gcs.live import FleetProgress, FleetView, event_line
 from utm_gcs.protocol.vehicle_params import VehicleParams
 
-__all__ = ["check_near_grid", "flight_for", "fly_plans", "operation_entry", "plans_document", "read_plans",
-           "read_vehicle", "scenario_ref"]
+__all__ = ["check_near_grid", "flight_for", "fly_plans", "forward_links", "operation_entry", "plans_document",
+           "read_plans", "read_vehicle", "scenario_ref", "serve_web"]
 
 
 def scenario_ref(arg: str, sc: Scenario) -> str:
@@ -170,18 +170,14 @@ async def fly_plans(plans_path: Path, connect: str, *, op_ids: Sequence[str] = (
             view.emit(event_line(e), out)
 
         async with contextlib.AsyncExitStack() as stack:
-            if web is not None:
-                from utm_gcs.web import LiveSource
-                from utm_gcs.web.server import WebServer, parse_address
+            def say(text: str) -> None:
+                view.emit(text, out)
 
-                page = await stack.enter_async_context(WebServer(LiveSource(sc, progress), parse_address(web),
-                                                                 tiles=tiles))
-                view.emit(f"web: {page.url} (live map; read-only)", out)
+            if web is not None:
+                await serve_web(stack, say, sc, progress, web, tiles)
             conn = await stack.enter_async_context(MavlinkConnection(connect, tlog=tlog_path, signing_key=signing_key))
             if forward:
-                from utm_gcs.io.forward import MavForward
-
-                await stack.enter_async_context(MavForward([conn], forward))
+                await forward_links(stack, say, [conn], forward)
             router = await stack.enter_async_context(MavRouter(conn))
             sessions = await stack.enter_async_context(router.sessions(ids, heartbeat_timeout_s=15.0))
             for s in sessions:
@@ -212,3 +208,28 @@ def run_fly(args: Any, out: TextIO, err: TextIO | None = None, *, live: bool = F
                                  log_path=args.log, tlog_path=args.tlog, out=out, timeout_s=args.timeout,
                                  mode=args.mode, err=err, live=live, signing_key=args.signing_key, web=args.web,
                                  tiles=args.tiles, forward=args.forward))
+
+
+async def serve_web(stack: contextlib.AsyncExitStack, say: Callable[[str], None], sc: Scenario,
+                    progress: FleetProgress, address: str, tiles: str | None) -> None:
+    """--web of ``demo`` and ``fly``: the live page of ``progress``, served from this process while
+    ``stack`` is open; its URL said once through ``say``."""
+    from utm_gcs.web import LiveSource
+    from utm_gcs.web.server import WebServer, parse_address
+
+    try:
+        host_port = parse_address(address)
+    except ValueError as exc:
+        raise MissionError(str(exc)) from None
+    web = await stack.enter_async_context(WebServer(LiveSource(sc, progress), host_port, tiles=tiles))
+    say(f"web: {web.url} (live map; read-only)")
+
+
+async def forward_links(stack: contextlib.AsyncExitStack, say: Callable[[str], None],
+                        links: Sequence[MavlinkConnection], urls: Sequence[str]) -> None:
+    """--forward of ``demo`` and ``fly``: every vehicle link's MAVLink to ``urls`` too, and what they
+    send back to the vehicles, while ``stack`` is open; said once through ``say``."""
+    from utm_gcs.io.forward import MavForward
+
+    fwd = await stack.enter_async_context(MavForward(links, urls))
+    say(f"forwarding the fleet's MAVLink to {', '.join(str(s) for s in fwd.specs)}")

@@ -17,6 +17,7 @@ import hashlib
 import os
 import socket
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -51,10 +52,9 @@ def _watch_and_command(port: int, sysids: set[int], target: int, mode: str) -> d
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254, source_component=190)
     seen: dict[str, Any] = {"heartbeat": set(), "position": {}, "mode_seen": False, "asked": set()}
     try:
-        deadline = GUARD_S
-        while deadline > 0:
+        end = time.monotonic() + GUARD_S  # a hang guard: streaming vehicles are never silent for a second
+        while time.monotonic() < end:
             m = gcs.recv_match(blocking=True, timeout=1.0)
-            deadline -= 1.0 if m is None else 0.0
             if m is None:
                 continue
             src = m.get_srcSystem()

@@ -53,15 +53,19 @@ async def test_ansp_page_shows_the_reservations_and_their_congestion(tmp_path: P
                 ops = sc.operations[:2]
                 for o in ops:
                     await op.plan(o.start, o.goal, o.t0, op_id=o.op_id, timeout=GUARD_S)
-                frame = await _next(ws, lambda m: len(m.get("plans", [])) == 2)
+                events: list = []
+
+                def seen(m: dict) -> dict:  # every frame's events, not only the ones the test stops at
+                    events.extend(m.get("events", []))
+                    return m
+
+                frame = await _next(ws, lambda m: len(seen(m).get("plans", [])) == 2)
                 assert {p["id"] for p in frame["plans"]} == {o.op_id for o in ops}
-                events = [e for e in frame["events"]]
                 await op.release(ops[0].op_id, "completed", timeout=GUARD_S)
-                rel = await _next(ws, lambda m: any(e["kind"] == "released" for e in m["events"]))
-                events += rel["events"]
+                rel = await _next(ws, lambda m: any(e["kind"] == "released" for e in seen(m)["events"]))
                 assert [(e["kind"], e["op"]) for e in events if e["kind"] == "released"] == [("released", ops[0].op_id)]
-                assert {e["op"] for e in events if e["kind"] == "accepted"} <= {o.op_id for o in ops}
-                remaining = rel["plans"] if "plans" in rel else frame["plans"]
+                assert sorted(e["op"] for e in events if e["kind"] == "accepted") == sorted(o.op_id for o in ops)
+                remaining = rel["plans"]  # a release changes the seq: the frame carries the plans
                 assert [p["id"] for p in remaining] == [ops[1].op_id]
                 step = remaining[0]["steps"][len(remaining[0]["steps"]) // 2]
                 async with http.get(f"{url}api/kappa?step={step}&demand=planned") as r:
@@ -70,12 +74,13 @@ async def test_ansp_page_shows_the_reservations_and_their_congestion(tmp_path: P
                 assert all(0 < c[2] <= 1 for c in k["cells"])
                 async with http.get(f"{url}api/kappa?step=99999") as r:
                     assert r.status == 400 and "step must be in" in (await r.json())["error"]
-            # frames come at most 5 a second: count them over a number of the server's own ticks
+            # frames come at most 5 a second: ten sent after t0 span at least nine of the server's periods,
+            # whatever the phase of t0 (a loaded machine only makes them slower)
             n0 = servers[0].frames
             loop = asyncio.get_running_loop()
             t0 = loop.time()
             await _next(ws, lambda m: servers[0].frames >= n0 + 10)
-            assert (servers[0].frames - n0) / (loop.time() - t0) <= 5.0 * 1.05
+            assert loop.time() - t0 >= 9 / 5.0 * 0.95
     finally:
         stop.set()
         await ansp

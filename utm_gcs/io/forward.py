@@ -42,11 +42,10 @@ class MavForward:
         self.links = list(links)
         self.specs = [parse_connection(u) if isinstance(u, str) else u for u in urls]
         self.peers: list[MavlinkConnection] = []
-        self.to_peers = 0     # frames copied to the endpoints (per endpoint)
+        self.to_peers = 0     # frames copied to the endpoints (each copy to each endpoint counted)
         self.from_peers = 0   # frames from the endpoints delivered to a vehicle link
         self._signers: dict[tuple[int, int], dict[tuple[int, int], MavCodec]] = {}
         self._signing: dict[tuple[int, int], LinkSigning] = {}
-        self._taps: list[tuple[MavlinkConnection, Any]] = []
 
     async def __aenter__(self) -> MavForward:
         async with contextlib.AsyncExitStack() as stack:
@@ -57,13 +56,11 @@ class MavForward:
             self._stack = stack.pop_all()
         for link in self.links:
             link.add_tap(self._from_vehicle)
-            self._taps.append((link, self._from_vehicle))
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        for link, tap in self._taps:
-            link.remove_tap(tap)
-        self._taps.clear()
+        for link in self.links:
+            link.remove_tap(self._from_vehicle)
         await self._stack.aclose()
 
     def _from_vehicle(self, msg: Any) -> None:
@@ -75,10 +72,10 @@ class MavForward:
 
     def _from_peer(self, n: int, msg: Any) -> None:
         target = getattr(msg, "target_system", 0) or 0
-        links = [link for link in self.links if target in link.systems] if target else []
-        for link in links or self.links:
+        links = [(k, link) for k, link in enumerate(self.links) if target in link.systems] if target else []
+        for k, link in links or list(enumerate(self.links)):
             with contextlib.suppress(OSError):
-                link.send_bytes(self._frame_for(n, self.links.index(link), link, msg), target or None)
+                link.send_bytes(self._frame_for(n, k, link, msg), target or None)
                 self.from_peers += 1
 
     def _frame_for(self, n: int, k: int, link: MavlinkConnection, msg: Any) -> bytes:

@@ -1,6 +1,6 @@
 """The live web page of a flight and the replay of a finished one (``--web``, ``utm-gcs replay``).
 
-:mod:`utm_gcs.web.state` builds what the page shows (no I/O); :mod:`utm_gcs.web.server` serves it
+:mod:`utm_gcs.web.state` builds what the page shows (no network I/O); :mod:`utm_gcs.web.server` serves it
 with aiohttp (imported only when a page is served). The JavaScript and CSS are in ``static/``,
 Leaflet vendored from the npm registry with its licence: the page needs no internet.
 """

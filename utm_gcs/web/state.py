@@ -1,4 +1,4 @@
-"""What the live page shows, as JSON-ready dicts, with no I/O of its own (the server in
+"""What the live page shows, as JSON-ready dicts, with no network I/O of its own (the server in
 :mod:`utm_gcs.web.server` sends them).
 
 Two sources give the same shapes, so one page draws both:
@@ -20,6 +20,7 @@ flight clock and planned ahead of it.
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from dataclasses import dataclass, field
@@ -47,7 +48,6 @@ def _r(x: float, nd: int = 7) -> float:
 class _OpView:
     """One operation as the page sees it: the rows of its track and ζ already sent."""
 
-    op_id: str
     sent_track: int = 0          # rows of the report's track looked at so far
     sent_zeta: int = 0
     last_t: float = -math.inf    # plan time of the last track point sent
@@ -73,8 +73,8 @@ class _Base:
     def plans(self) -> dict[str, np.ndarray]:
         raise NotImplementedError
 
-    def tracks_enu(self) -> dict[str, np.ndarray]:
-        """(n, 3) rows (plan t, east, north) per flown operation."""
+    def tracks_enu(self) -> dict[str, Any]:
+        """Rows (plan t, east, north) in time order per flown operation (an (n, 3) array or a list)."""
         raise NotImplementedError
 
     def now_s(self) -> float | None:
@@ -134,19 +134,26 @@ class _Base:
             if cell is None:
                 # the rule's sample (the first at or after the step's time) and what follows it: the
                 # same answer as the whole track, without reading it all on every request
-                at = int(np.searchsorted(tr[:, 0], self.grid.step_time_s(step) - STEP_TOLERANCE_S, side="left"))
-                found = flown_cells(tr[at:at + 1], self.grid, [step]).tolist()
+                at = bisect.bisect_left(tr, self.grid.step_time_s(step) - STEP_TOLERANCE_S, key=lambda row: row[0])
+                found = flown_cells(np.asarray(tr[at:at + 1], dtype=np.float64).reshape(-1, 3), self.grid,
+                                    [step]).tolist()
                 if not found:
                     continue  # not flown yet (or outside the grid)
                 cell = self._flown[(op_id, step)] = (found[0][1], found[0][2])  # a track only grows: final
             d[cell] += 1
         return d
 
+    def _latlon(self, rows: Any) -> list[list[float]]:
+        """(t, east, north) rows as [t, lat, lon], in one conversion."""
+        if not len(rows):
+            return []
+        arr = np.asarray(rows, dtype=np.float64)
+        lla = self.grid.enu_to_geodetic(np.column_stack([arr[:, 1:3], np.zeros(len(arr))]))
+        return np.column_stack([np.round(arr[:, 0], 2), np.round(lla[:, :2], 7)]).tolist()
+
 
 class LiveSource(_Base):
     """A flight in progress, read from the :class:`~utm_gcs.live.FleetProgress` of ``demo`` or ``fly``."""
-
-    mode = "live"
 
     def __init__(self, scenario: Scenario, progress: Any) -> None:
         super().__init__(scenario, None)
@@ -154,7 +161,6 @@ class LiveSource(_Base):
         self._ops: dict[str, _OpView] = {}
         self._events_sent = 0
         self._plans_sent = 0
-        self._arrays: dict[str, tuple[np.ndarray, int]] = {}  # op -> (buffer, rows used)
 
     def airspace(self) -> Airspace | None:
         return self.p.airspace
@@ -165,21 +171,9 @@ class LiveSource(_Base):
     def _reports(self) -> list[Any]:
         return list(self.p.executor.reports) if self.p.executor is not None else []
 
-    def tracks_enu(self) -> dict[str, np.ndarray]:
-        """Each report's track as an array, converted only where it grew since the last call (a κ
-        request while following the flight must not cost the loop the whole track each time)."""
-        out = {}
-        for r in self._reports():
-            buf, n = self._arrays.get(r.op_id, (np.zeros((0, 3)), 0))
-            m = len(r.track)
-            if m > n:
-                if m > len(buf):  # grow by doubling: appending stays linear over the flight
-                    buf = np.concatenate([buf[:n], np.zeros((max(m - n, n, 64), 3))])
-                buf[n:m] = np.asarray(r.track[n:m], dtype=np.float64).reshape(-1, 3)
-                self._arrays[r.op_id] = (buf, m)
-                n = m
-            out[r.op_id] = buf[:n]
-        return out
+    def tracks_enu(self) -> dict[str, Any]:
+        """Each report's own track list (read, not copied: a κ request reads one row of it)."""
+        return {r.op_id: r.track for r in self._reports()}
 
     def now_s(self) -> float | None:
         return self.p.plan_time()
@@ -187,7 +181,7 @@ class LiveSource(_Base):
     def _new_rows(self, r: Any) -> tuple[list[tuple[float, float, float]], list[list[float]]]:
         """The track rows and ζ − t samples of report ``r`` not sent yet, thinned to one per
         TRACK_MIN_DT_S of plan time (the newest track row always: it is where the vehicle is)."""
-        v = self._ops.setdefault(r.op_id, _OpView(r.op_id))
+        v = self._ops.setdefault(r.op_id, _OpView())
         rows = r.track[v.sent_track:]
         v.sent_track += len(rows)
         keep = []
@@ -204,14 +198,6 @@ class LiveSource(_Base):
                 zeta.append([_r(t, 2), _r(z - t, 2)])
                 v.zeta.append(zeta[-1])
         return keep, zeta
-
-    def _latlon(self, rows: list[tuple[float, float, float]]) -> list[list[float]]:
-        """(t, east, north) rows as [t, lat, lon], in one conversion."""
-        if not rows:
-            return []
-        arr = np.asarray(rows, dtype=np.float64)
-        lla = self.grid.enu_to_geodetic(np.column_stack([arr[:, 1:3], np.zeros(len(arr))]))
-        return np.column_stack([np.round(arr[:, 0], 2), np.round(lla[:, :2], 7)]).tolist()
 
     def _vehicle(self, r: Any) -> dict[str, Any]:
         lag = r.zeta[-1][1] - r.zeta[-1][0] if r.zeta else None
@@ -279,8 +265,6 @@ class AnspSource(_Base):
     ``ledger()`` gives the ANSP's current ledger (None before it has one; a standby that takes
     the lease rebuilds its service, so the page asks each time)."""
 
-    mode = "live"
-
     def __init__(self, scenario: Scenario, ledger: Any, plan_clock: Any = None) -> None:
         super().__init__(scenario, None)
         self._ledger = ledger
@@ -307,32 +291,32 @@ class AnspSource(_Base):
     def now_s(self) -> float | None:
         return None if self.plan_clock is None else float(self.plan_clock())
 
-    def _totals(self) -> dict[str, Any]:
+    def _totals(self, led: Any) -> dict[str, Any]:
         t = self.now_s()
-        return {"phase": f"ANSP at seq {self.ledger.seq}", "total": len(self.ledger.ops) + len(self.ledger.released),
-                "planned": len(self.ledger.ops), "rejected": 0, "airborne": 0, "completed": 0,
-                "aborted": 0, "released": len(self.ledger.released), "t_s": None if t is None else _r(t, 2),
+        return {"phase": f"ANSP at seq {led.seq}", "total": len(led.ops) + len(led.released),
+                "planned": len(led.ops), "rejected": 0, "airborne": 0, "completed": 0,
+                "aborted": 0, "released": len(led.released), "t_s": None if t is None else _r(t, 2),
                 "max_kappa": None}
 
     def frame(self) -> dict[str, Any]:
         new: list[dict[str, Any]] = []
         led = self.ledger
-        for op in led.ops.keys() - self._known:
-            new.append({"kind": "accepted", "op": op, "t_s": None, "reason": f"seq {led.ops[op].seq}"})
-        for op in set(led.released) - self._released:
-            new.append({"kind": "released", "op": op, "t_s": None, "reason": f"seq {led.released[op]}"})
-        self._known |= led.ops.keys()
-        self._released |= set(led.released)
-        self._events.extend(new)
-        msg: dict[str, Any] = {"type": "frame", "totals": self._totals(), "vehicles": [], "tracks": {}, "zeta": {},
-                               "events": new}
-        if led.seq != self._plans_sent:
+        msg: dict[str, Any] = {"type": "frame", "totals": self._totals(led), "vehicles": [], "tracks": {},
+                               "zeta": {}, "events": new}
+        if led.seq != self._plans_sent:  # nothing is accepted or released without a new seq
             self._plans_sent = led.seq
+            for op in led.ops.keys() - self._known:
+                new.append({"kind": "accepted", "op": op, "t_s": None, "reason": f"seq {led.ops[op].seq}"})
+            for op in led.released.keys() - self._released:
+                new.append({"kind": "released", "op": op, "t_s": None, "reason": f"seq {led.released[op]}"})
+            self._known |= led.ops.keys()
+            self._released |= led.released.keys()
+            self._events.extend(new)
             msg["plans"] = self.plan_lines()
         return msg
 
     def full(self) -> dict[str, Any]:
-        return {"type": "full", "totals": self._totals(), "vehicles": [], "tracks": {}, "zeta": {},
+        return {"type": "full", "totals": self._totals(self.ledger), "vehicles": [], "tracks": {}, "zeta": {},
                 "events": list(self._events), "plans": self.plan_lines()}
 
 
@@ -391,13 +375,11 @@ class ReplaySource(_Base):
         return self._end_s
 
     def full(self) -> dict[str, Any]:
-        g = self.grid
         tracks, zeta, vehicles = {}, {}, []
         for o in self.doc["operations"]:
             tr = self._tracks[o["id"]]
             if len(tr):
-                lla = g.enu_to_geodetic(np.column_stack([tr[:, 1:3], np.zeros(len(tr))]))
-                tracks[o["id"]] = [[_r(t, 2), _r(la), _r(lo)] for t, la, lo in zip(tr[:, 0], lla[:, 0], lla[:, 1])]
+                tracks[o["id"]] = self._latlon(tr)
             zeta[o["id"]] = [[_r(t, 2), _r(z - t, 2)] for t, z in o["zeta"]]
             vehicles.append({"id": o["id"], "sysid": o["system_id"], "state": o["status"], "zeta_t": None,
                              "steps_in_cell": o["steps_in_cell"], "steps": o["steps"], "reason": o["reason"],

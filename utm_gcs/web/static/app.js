@@ -154,6 +154,7 @@ function onLive(m) {
   for (const v of m.vehicles || []) {
     const o = op(v.id);
     o.vehicle = v;
+    if (o.track.length === o.shown) continue;  // no new point: its line and marker stand as drawn
     o.line.setLatLngs(o.track.map(p => [p[1], p[2]]));
     o.shown = o.track.length;
     placeMarker(o, o.track[o.track.length - 1], v.heading);
@@ -180,9 +181,11 @@ function renderAt(t) {
     const o = utm.ops[id], tr = o.track;
     let n = 0;
     while (n < tr.length && tr[n][0] <= t + 1e-6) n++;
-    o.shown = n;
-    o.line.setLatLngs(tr.slice(0, n).map(p => [p[1], p[2]]));
-    if (n) placeMarker(o, tr[n - 1], headingOf(tr, n));
+    if (n !== o.shown) {  // redraw only what the time moved
+      o.shown = n;
+      o.line.setLatLngs(tr.slice(0, n).map(p => [p[1], p[2]]));
+      if (n) placeMarker(o, tr[n - 1], headingOf(tr, n));
+    }
     let z = null;
     for (const s of o.zeta) { if (s[0] <= t + 1e-6) z = s[1]; else break; }
     const v = o.vehicle || { id, sysid: "", steps: 0 };
