@@ -2,10 +2,10 @@
 
 For every mode (GUIDED, AUTO) and drop rate (10/20/30 % by default) runs ``--runs`` flights, each
 with a fresh ``vehicle-sim --shared`` fleet and a fresh ``python -m vehicle_sim.relay`` between it
-and ``utm-gcs fly`` (5 % duplication and 0-50 ms delay each way on top of the drop rate, as in
-issue 18); prints one JSON document: per run the exit status, operations completed, plan steps in
-the reserved cell, wall and CPU time (the three processes) and the load average; then per mode and
-drop rate the runs that completed 4/4 with >= 98 % of the run's plan steps in cell.
+and ``utm-gcs fly`` (5 % duplication and a delay of 0..0.1 / speed-up wall seconds, 0-100 ms of
+vehicle time, each way on top of the drop rate); prints one JSON document: per run the exit status,
+operations completed, plan steps in the reserved cell, wall and CPU time (the three processes) and
+the load average; then per mode and drop rate the runs that completed 4/4 with >= 98 % of the run's plan steps in cell.
 
     python bench/fly_lossy.py                          # 5 runs x 2 modes x 3 drop rates (~1 h)
     python bench/fly_lossy.py --runs 1 --drops 0.3 --modes guided

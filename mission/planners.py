@@ -194,7 +194,8 @@ class _Moves:
         self.pp = pp
         self.offsets, self.swept = moves(pp.l)
         self.r = int(np.abs(self.offsets).max())
-        self.offset_index = {(int(dx), int(dy)): o for o, (dx, dy) in enumerate(self.offsets.tolist())}
+        self.offset_list = [(int(dx), int(dy)) for dx, dy in self.offsets.tolist()]  # the same, as Python ints
+        self.offset_index = {d: o for o, d in enumerate(self.offset_list)}
         self._zones: NDArray[np.uint8] | None = None
         self._static: NDArray[np.bool_] | None = None
         self._penalty: NDArray[np.float64] | None = None
@@ -347,7 +348,7 @@ class _Moves:
         hit = self._arrivals.get(key) if self._static is not None else None
         if hit is None:
             ok = self.at(k)[:, cell[0], cell[1]].tolist()
-            hit = [(dx, dy) for n, (dx, dy) in enumerate(self.offsets.tolist()) if ok[n]]
+            hit = [d for d, allowed in zip(self.offset_list, ok) if allowed]
             if self._static is not None:
                 self._arrivals[key] = hit
         return hit

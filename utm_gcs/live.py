@@ -37,7 +37,7 @@ class FleetProgress:
     events: list[dict[str, Any]] = field(default_factory=list)  # the event log (the web page's and replay's)
 
     def log(self, kind: str, op_id: str, t_s: float | None = None, reason: str = "") -> None:
-        """One event of the log: planned, rejected, stale, started, completed, aborted, released."""
+        """One event of the log: accepted, rejected, stale, started, completed, aborted, released."""
         self.events.append({"kind": kind, "op": op_id, "t_s": t_s, "reason": reason})
 
     def counts(self) -> dict[str, int]:

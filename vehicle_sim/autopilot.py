@@ -97,6 +97,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self._rc_override: tuple[int, float] | None = None  # (throttle us, when)
         self.failsafe_gcs = False
         self.failsafe_battery = False
+        self._fence_breaches = 0  # the fence bits breached at the last check (failsafe._fence_check)
         self.hold_until_s = 0.0
         self.battery_consumed_mah = 0.0
         self.battery_voltage_v = 12.6
@@ -645,8 +646,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         (libraries/GCS_MAVLink/GCS_Param.cpp): the name as asked, the index as asked."""
         index = int(msg.param_index)
         name = self.params.by_index(index) if index >= 0 else _param_name(msg.param_id)
-        out = None if name is None else self._param_value(name, self.params.index_of(name) if name in self.params
-                                                          else index)
+        out = self._param_value(name, self.params.index_of(name)) if name is not None and name in self.params else None
         if out is None:
             out = self._param_error(msg, "" if index >= 0 else _param_name(msg.param_id), index,
                                     mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
@@ -813,18 +813,19 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         us = self.rc_throttle_us
         if self._rc_override is not None:
             value, when = self._rc_override
-            if now - when <= self._p("RC_OVERRIDE_TIME") or self._p("RC_OVERRIDE_TIME") < 0:
+            keep_s = self._p("RC_OVERRIDE_TIME")
+            if now - when <= keep_s or keep_s < 0:
                 us = value
             else:
                 self._rc_override = None
         lo, hi = self._p("RC3_MIN"), self._p("RC3_MAX")
-        return float(np.clip((us - lo) / max(hi - lo, 1.0) * 1000.0, 0.0, 1000.0))
+        return min(max((us - lo) / max(hi - lo, 1.0) * 1000.0, 0.0), 1000.0)  # every physics step: no numpy
 
     def pilot_climb_rate_m_s(self, now: float) -> float:
         """Copter::get_pilot_desired_climb_rate: 0 inside THR_DZ about mid-stick, down to -PILOT_SPEED_DN
         (0 means PILOT_SPEED_UP) at the bottom, up to PILOT_SPEED_UP at the top."""
         thr = self.throttle_control(now)
-        dz = float(np.clip(self._p("THR_DZ"), 0, 400))
+        dz = min(max(float(self._p("THR_DZ")), 0.0), 400.0)
         bottom, top = 500.0 - dz, 500.0 + dz
         up = self._p("PILOT_SPEED_UP") / 100.0
         dn = (abs(self._p("PILOT_SPEED_DN")) or self._p("PILOT_SPEED_UP")) / 100.0
@@ -842,7 +843,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             return
         if self.land_complete:
             return
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        acc = self.speeds()[3]
         self.fleet.set_velocity(self.index, np.array([0.0, 0.0, self.pilot_climb_rate_m_s(now)]), amax_xy=acc,
                                 amax_z=self._p("PILOT_ACCEL_Z") / 100.0, jerk=self._p("PSC_JERK_XY"))
 

@@ -14,7 +14,7 @@ import sys
 from typing import TextIO
 
 from vehicle_sim.autopilot import VehicleConfig
-from vehicle_sim.runner import SimRunner
+from vehicle_sim.runner import FORWARD_KINDS, SimRunner
 from vehicle_sim.sim import SimConfig
 
 __all__ = ["ExitStatus", "build_parser", "main", "run"]
@@ -27,21 +27,19 @@ class ExitStatus(enum.IntEnum):
     INTERRUPTED = 130
 
 
-def _host_port(text: str) -> tuple[str, int]:
+def host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (an empty host is 127.0.0.1) for argparse; the port in 0..65535."""
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
     return host or "127.0.0.1", int(port)
 
 
-_FORWARD_KINDS = ("udpout", "udpin", "udp", "tcp", "tcpin")
-
-
 def _forward_url(text: str) -> tuple[str, str, int]:
     kind, _, rest = text.partition(":")
-    if kind not in _FORWARD_KINDS:
-        raise argparse.ArgumentTypeError(f"expected {'|'.join(_FORWARD_KINDS)}:HOST:PORT, got {text!r}")
-    host, port = _host_port(rest)
+    if kind not in FORWARD_KINDS:
+        raise argparse.ArgumentTypeError(f"expected {'|'.join(FORWARD_KINDS)}:HOST:PORT, got {text!r}")
+    host, port = host_port(rest)
     return kind, host, port
 
 
@@ -60,10 +58,10 @@ def _floats(n: int):  # type: ignore[no-untyped-def]
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vehicle-sim", description="Simulated ArduCopter fleet speaking MAVLink 2.")
     p.add_argument("--count", type=int, default=1, help="number of vehicles (system ids 1..N)")
-    p.add_argument("--udp", type=_host_port, default=None,
+    p.add_argument("--udp", type=host_port, default=None,
                    help="UDP HOST:PORT; vehicle i listens on PORT+10*i (PORT 0: free ports)")
     p.add_argument("--udp-out", action="store_true", help="also send to HOST:PORT+10*i from the start")
-    p.add_argument("--tcp", type=_host_port, default=None, help="TCP HOST:PORT; vehicle i on PORT+10*i")
+    p.add_argument("--tcp", type=host_port, default=None, help="TCP HOST:PORT; vehicle i on PORT+10*i")
     p.add_argument("--shared", action="store_true", help="one endpoint (the base port) for the whole fleet")
     p.add_argument("--forward", type=_forward_url, action="append", default=[], metavar="URL",
                    help="also carry the whole fleet on this link, as MAVProxy's --out: udpout:HOST:PORT sends to a "

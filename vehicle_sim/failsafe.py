@@ -159,7 +159,7 @@ class FailsafeMixin:
         alt_over = self.rel_alt_m - self._p("FENCE_ALT_MAX")
         radius_over = float(np.hypot(*(pos[:2] - self.home_enu[:2]))) - self._p("FENCE_RADIUS")
         breaches = (1 if types & 1 and alt_over > 0 else 0) | (2 if types & 2 and radius_over > 0 else 0)
-        previous = getattr(self, "_fence_breaches", 0)
+        previous = self._fence_breaches
         self._fence_breaches = breaches
         if previous and not breaches:
             if not self.land_complete:

@@ -146,8 +146,8 @@ class AutoMixin:
         if not self.armed:
             return
         if not self.land_complete:  # wp_and_spline_init: the controller restarts from the vehicle itself
-            f.tpos[i], f.tvel[i], f.tacc[i] = f.pos[i].copy(), f.vel[i].copy(), 0.0
-        if self.land_complete:
+            f.tpos[i], f.tvel[i], f.tacc[i] = f.pos[i], f.vel[i], 0.0
+        else:
             self.auto_armed = bool(int(self._p("AUTO_OPTIONS")) & 2)
             if not self.auto_armed:
                 return  # armed on the ground: waits for MISSION_START (or pilot throttle)
@@ -571,9 +571,10 @@ class AutoMixin:
                 vmax, later = _lowered_limit(f.leg_len[i], f.s[i], f.v[i], f.a[i], f.vmax[i], vmax, f.amax[i],
                                              f.jerk[i], tc)
             f.vmax[i] = vmax
-            self._slow_after_accel = {k: v for k, v in self._slow_after_accel.items() if k != self._leg_key()}
+            key = self._leg_key()
+            self._slow_after_accel.pop(key, None)
             if later is not None:
-                self._slow_after_accel[self._leg_key()] = later
+                self._slow_after_accel[key] = later
         if f.has_next[i]:
             vmax2 = leg_limit(f.nxt_u[i], xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
             later = None

@@ -23,11 +23,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vehicle_sim.cli import host_port
+
 __all__ = ["LossyRelay", "main"]
 
 
 class LossyRelay(asyncio.DatagramProtocol):
-    """Relay between the first peer that is not ``vehicle`` (the ground station) and ``vehicle``."""
+    """Relay between ``vehicle`` and the ground station: the latest peer heard that is not ``vehicle``."""
 
     def __init__(self, vehicle: tuple[str, int], *, drop: float = 0.0, dup: float = 0.0, jitter_s: float = 0.0,
                  seed: int | None = None) -> None:
@@ -85,14 +87,6 @@ class LossyRelay(asyncio.DatagramProtocol):
             self.transport.sendto(data, target)
 
 
-def _hostport(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    try:
-        return host or "127.0.0.1", int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}") from None
-
-
 async def _serve(args: argparse.Namespace) -> int:
     loop = asyncio.get_running_loop()
     relay = LossyRelay(args.to, drop=args.drop, dup=args.dup, jitter_s=args.jitter, seed=args.seed)
@@ -114,8 +108,8 @@ async def _serve(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m vehicle_sim.relay", description=__doc__.split("\n\n")[0])
-    p.add_argument("--to", type=_hostport, required=True, help="the vehicles' UDP endpoint, HOST:PORT")
-    p.add_argument("--listen", type=_hostport, default=("127.0.0.1", 0), help="where the GCS connects (HOST:PORT)")
+    p.add_argument("--to", type=host_port, required=True, help="the vehicles' UDP endpoint, HOST:PORT")
+    p.add_argument("--listen", type=host_port, default=("127.0.0.1", 0), help="where the GCS connects (HOST:PORT)")
     p.add_argument("--drop", type=float, default=0.0, help="probability a datagram is dropped, each way")
     p.add_argument("--dup", type=float, default=0.0, help="probability a passed datagram is sent twice")
     p.add_argument("--jitter", type=float, default=0.0, help="each copy is delayed by uniform 0..JITTER s")

@@ -50,7 +50,7 @@ from typing import Any
 from utm_gcs.protocol import MavCodec
 from vehicle_sim.sim import SimConfig, Simulation
 
-__all__ = ["Endpoint", "SimRunner"]
+__all__ = ["FORWARD_KINDS", "Endpoint", "SimRunner"]
 
 PORT_STRIDE = 10
 
@@ -68,6 +68,9 @@ class Endpoint:
         who = "all" if self.sysid is None else f"sysid {self.sysid}"
         return f"{self.protocol}:{self.host}:{self.port} ({who})"
 
+
+#: the connection kinds a --forward takes (pymavlink's and MAVProxy's names)
+FORWARD_KINDS = ("udpout", "udpin", "udp", "tcp", "tcpin")
 
 _PEER_TIMEOUT_S = 30.0  # wall seconds a UDP peer is served after its last datagram
 _MAX_PEERS = 256
@@ -242,7 +245,7 @@ class SimRunner:
             self._tcp.append(link)
             self._forward.append(link)
         else:
-            raise ValueError(f"cannot forward to {kind}: udpout, udpin, udp, tcp or tcpin")
+            raise ValueError(f"cannot forward to {kind}: one of {', '.join(FORWARD_KINDS)}")
         self.forwards.append(f"{kind}:{host}:{port}")
 
     async def __aexit__(self, *exc: object) -> None:

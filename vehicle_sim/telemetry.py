@@ -194,7 +194,7 @@ def _vfr_hud(v: Vehicle, now: float) -> Any:
 _SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 65536 | 0x200000 | 0x2000000 | 0x10000000
 
 
-_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
+_GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 def _sys_status(v: Vehicle, now: float) -> Any:
@@ -204,7 +204,7 @@ def _sys_status(v: Vehicle, now: float) -> Any:
     fence = _GEOFENCE if int(v._p("FENCE_ENABLE")) == 1 else 0
     present = _SENSORS | fence
     health = _SENSORS | _GEOFENCE
-    if fence and getattr(v, "_fence_breaches", 0):
+    if fence and v._fence_breaches:
         health &= ~_GEOFENCE
     if not v.ekf_ready:
         health &= ~(32 | 0x200000)

@@ -139,6 +139,7 @@ def test_arming_check_zero_skips_the_optional_checks_but_not_the_mandatory_ones(
     assert _ack(sim, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0 and sim.vehicles[0].armed
 
 
+@pytest.mark.integration
 async def test_the_udp_endpoint_keeps_a_quiet_gcs_while_50_other_ports_send() -> None:
     """Not an ArduPilot rule: ArduPilot's own UDP server port answers only its latest sender (as pymavlink's
     udpin does). vehicle-sim's shared endpoint serves a fleet the way a router's UDP server endpoint

@@ -405,7 +405,7 @@ def test_auto_resumed_at_a_waypoint_flies_the_next_leg_at_wpnav_speed_unless_a_s
     started at WPNAV_SPEED, and SCurve::set_speed_max cannot pull a short leg's peak back (SITL: 7 m/s
     instead of 2). Made current at the speed item, AP_Mission::resume runs it before waypoint 0 starts
     (``set_current_cmd(_do_cmd.index)``). ``offset_m``: how far from waypoint 0 the vehicle hovers
-    (within the executor's 0.5 m)."""
+    (within the executor's FlightOptions.position_tolerance_m, 1 m)."""
     peaks = {}
     for current in (3, 2):  # waypoint 0; the speed item before it
         sim = _flying()
