@@ -136,7 +136,8 @@ def test_demo_flies_external_vehicles_given_by_connect(tmp_path: Path) -> None:
     status, out, err = asyncio.run(run())
     assert status is ExitStatus.SUCCESS, out + err
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert [r["status"] for r in summary["operations"]] == ["completed", "completed"]
+    assert [r["status"] for r in summary["operations"]] == ["completed", "completed"], [
+        (r["status"], r.get("reason")) for r in summary["operations"]]
     assert summary["settings"]["connect"] and (tmp_path / "tlogs" / "link1.tlog").stat().st_size > 10_000
 
 

@@ -13,7 +13,7 @@ import pytest
 from memlink import Fault, Group, Link
 from vehicle_roles import CommandResponder, HeartbeatSource
 
-from utm_gcs.protocol import mavlink
+from utm_gcs.protocol import MavCodec, mavlink
 from utm_gcs.protocol.command import CommandFailed, CommandResult, CommandSender, CommandState, CommandTimeout
 from utm_gcs.protocol.liveness import LinkMonitor, PeerLost, PeerUp
 
@@ -224,6 +224,37 @@ def test_a_slower_vehicle_never_slows_the_heartbeat_below_one_per_second_and_a_r
     link.run(6.0)
     assert monitor.time_scale == 20.0  # clipped at max_time_scale
 
+
+
+def test_a_caller_sleeping_to_the_deadline_is_told_when_the_measured_clock_brings_the_next_heartbeat_closer() -> None:
+    """The router sleeps until ``next_deadline()``. Asked before the vehicle's clock was measured,
+    that deadline is a whole second of ``now`` away: 25 vehicle seconds for a simulator at speed-up
+    25, past FS_GCS_TIMEOUT (5 s), so a vehicle armed meanwhile fell into its GCS failsafe (seen on
+    an idle machine with ``demo --connect``). ``rescheduled`` tells the caller to ask again."""
+    monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
+    monitor.start(0.0)
+    vehicle = HeartbeatSource(time_scale=25.0, stream_s=0.01)
+    tx, rx = MavCodec(1, 1), MavCodec(255, 190)
+    now, planned, heard = 0.0, monitor.next_deadline(), [0.0]
+    monitor.pop_outgoing()
+    while now < 1.0:
+        now = round(now + 0.002, 9)
+        if vehicle.next_deadline() <= now:
+            vehicle.handle_timeout(now)
+        for msg in vehicle.pop_outgoing():
+            for got in rx.decode(tx.encode(msg)):
+                monitor.receive(got, now)
+        if monitor.rescheduled:  # as the router's ticker: woken, it plans its sleep again
+            monitor.rescheduled = False
+            planned = monitor.next_deadline()
+        if planned is not None and now >= planned:
+            monitor.handle_timeout(now)
+            planned = monitor.next_deadline()
+        heard += [now for m in monitor.pop_outgoing() if m.get_type() == "HEARTBEAT"]
+    vehicle_gaps = [25.0 * g for g in _gaps(heard, after_s=0.0)]
+    # three of its 1 Hz heartbeats (2 vehicle seconds) measure the clock; from then on one per vehicle second
+    assert len(vehicle_gaps) >= 20 and max(vehicle_gaps) <= 2.0 + 0.1, vehicle_gaps[:5]
+    assert max(vehicle_gaps[3:]) <= 1.25 + 0.1
 
 class _TakeoffOnce(CommandResponder):
     """ArduCopter's TAKEOFF (Copter::do_user_takeoff): accepted when landed, FAILED once climbing."""

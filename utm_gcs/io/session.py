@@ -115,6 +115,7 @@ class MavRouter:
         self.monitor = LinkMonitor(timeout_s=link_timeout_s, period_s=heartbeat_period_s, time_scale=time_scale)
         self._sessions: dict[int, VehicleSession] = {}
         self._heard: asyncio.Event | None = None
+        self._reschedule = asyncio.Event()  # the ticker's sleep is too long: the next heartbeat came closer
         self._tasks: list[asyncio.Task[None]] = []
         self.closed = False
 
@@ -187,6 +188,9 @@ class MavRouter:
         """Every message, synchronously in the callback that read it (the connection's sink)."""
         now = asyncio.get_running_loop().time()
         self.monitor.receive(msg, now)
+        if self.monitor.rescheduled:
+            self.monitor.rescheduled = False
+            self._reschedule.set()
         if msg.get_type() == "HEARTBEAT" and self._heard is not None:
             self._heard.set()
         session = self._sessions.get(msg.get_srcSystem())
@@ -203,7 +207,12 @@ class MavRouter:
         loop = asyncio.get_running_loop()
         while True:
             deadline = self.monitor.next_deadline()
-            await asyncio.sleep(0.2 if deadline is None else min(max(deadline - loop.time(), 0.0), 0.2))
+            self._reschedule.clear()
+            # woken early when the next heartbeat came closer: a sleep planned on the unmeasured clock
+            # (1 s per vehicle second) would leave a simulator at speed-up 25 without one for 5 of its seconds
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(0.2 if deadline is None else min(max(deadline - loop.time(), 0.0), 0.2)):
+                    await self._reschedule.wait()
             self.monitor.handle_timeout(loop.time())
             self._flush_monitor()
 
@@ -500,6 +509,7 @@ class VehicleSession:
     async def arm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
         """Arm; a refusal names the vehicle's PreArm/Arm reasons. A refusal of a retry (the first
         copy's ack lost: AP_Arming::arm returns false when already armed) is judged by the HEARTBEAT."""
+        mark = len(self.statustexts)
         try:
             await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
                                explain=("PreArm", "Arm"))
@@ -513,7 +523,12 @@ class VehicleSession:
             if not self.armed:
                 raise
         if not self.armed:
-            await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128, timeout=timeout)
+            try:
+                await self.wait_message(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & 128, timeout=timeout)
+            except IoTimeout:
+                said = "; ".join(t for _, t in list(self.statustexts)[mark:][-3:])  # "GCS Failsafe - Disarming"
+                raise IoTimeout(f"system {self.system_id}: ARM accepted, but no HEARTBEAT said armed within "
+                                f"{timeout:g} s" + (f" ({said})" if said else "")) from None
 
     async def arm_when_ready(self, *, timeout: float = 120.0, retry_s: float = 0.5) -> None:
         """Arm, retrying while the vehicle refuses (EKF still converging, PreArm checks); the

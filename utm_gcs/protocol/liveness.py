@@ -48,6 +48,7 @@ class PeerLost:
 _RATE_WINDOW_S = 2.0  # clock-rate samples older than this (in ``now``) are forgotten
 _RATE_MIN_SPAN_S = 0.25  # shortest span of ``now`` a time_boot_ms rate is computed over
 _HEARTBEATS_FOR_RATE = 3  # heartbeat arrivals needed before their rate counts
+_RESCHEDULE_CHECK_S = 0.01  # how often (in ``now``) receive() looks whether the next heartbeat came closer
 
 
 @dataclass
@@ -132,6 +133,11 @@ class LinkMonitor:
         self._events: list[PeerUp | PeerLost] = []
         self._out: list[Any] = []
         self._beat_at: float | None = None  # when the last heartbeat was due
+        self._planned: float | None = None  # the deadline next_deadline() last gave
+        self._checked_s = -1e300
+        # set by receive() when the next heartbeat is now due well before the deadline the caller was
+        # given (the clock rate just measured, a shorter period_s): the caller asks next_deadline() again
+        self.rescheduled = False
 
     @property
     def time_scale(self) -> float:
@@ -149,6 +155,12 @@ class LinkMonitor:
         key = (msg.get_srcSystem(), msg.get_srcComponent())
         if self.fixed_time_scale is None and self.period_s is not None:
             self._rates.setdefault(key, _ClockRate()).sample(msg, now)
+        if self._planned is not None and now - self._checked_s >= _RESCHEDULE_CHECK_S:
+            self._checked_s = now
+            beat = self._next_beat()
+            # a quarter interval late is harmless; the measured rate wanders a little with every sample
+            if beat is not None and beat < self._planned - 0.25 * self._interval():
+                self.rescheduled = True
         info = self.peers.get(key)
         if msg.get_type() != "HEARTBEAT":
             # any message of a peer that has sent a HEARTBEAT shows its link alive (as MAVProxy's link
@@ -174,7 +186,8 @@ class LinkMonitor:
         times = [p.last_s + self.timeout_s for p in self.peers.values() if p.alive]
         if (beat := self._next_beat()) is not None:
             times.append(beat)
-        return min(times) if times else None
+        self._planned = min(times) if times else None
+        return self._planned
 
     def handle_timeout(self, now: float) -> None:
         for (sysid, compid), p in self.peers.items():
