@@ -320,8 +320,7 @@ async def test_injected_hold_freezes_the_vehicle(fleet: SimRunner, gcs: GcsLink)
     assert await gcs.command(MAV_CMD_SIM_HOLD, 5.0) == ACCEPTED
     t0 = fleet.sim_time_s
     p0 = fleet.sim.fleet.pos[0].copy()
-    await asyncio.sleep(3.0 / fleet.speedup)
-    assert fleet.sim_time_s - t0 >= 2.5
+    await _sim_seconds(fleet, 3.0)  # counted in simulated time: a busy machine slows the simulator
     assert np.allclose(fleet.sim.fleet.pos[0], p0)
     stuck = gcs.of_type("GLOBAL_POSITION_INT")[-1]
     assert stuck.vx == 0 and stuck.vy == 0
