@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from utm_gcs.protocol import MissionCleared, MissionItem, MissionServer, MissionStored, mavlink
+from utm_gcs.protocol.mission_transfer import TransferState
 from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
 from vehicle_sim.geo import Geo
 from vehicle_sim.failsafe import FailsafeMixin
@@ -25,7 +26,7 @@ from vehicle_sim.guided import GuidedMixin, GuidedState
 from vehicle_sim.mission_exec import AutoMixin
 from vehicle_sim.modes import MODE_RULES, PILOT_CLIMB_MODES, Mode
 from vehicle_sim.params import ParamStore
-from vehicle_sim.telemetry import STREAM_GROUPS, Streams, build_message
+from vehicle_sim.telemetry import STREAM_GROUPS, FleetPositions, Streams, build_message
 
 __all__ = ["MAV_CMD_SIM_HOLD", "Vehicle", "VehicleConfig"]
 
@@ -33,6 +34,7 @@ MAV_CMD_SIM_HOLD = 31010  # MAV_CMD_USER_1: param1 = seconds to hold the vehicle
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6
 _FORCE_ARM, _FORCE_DISARM = 2989, 21196
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +48,52 @@ class VehicleConfig:
     unix_epoch_s: float = 1_767_225_600.0  # UTC time at boot, for SYSTEM_TIME
 
 
+class Speeds(NamedTuple):
+    """The position controllers' limits from WPNAV_* / WP_* (classic centimetres, 2026 metres)."""
+
+    xy_m_s: float
+    up_m_s: float
+    dn_m_s: float
+    acc_xy_m_s2: float
+    acc_z_m_s2: float
+    jerk_m_s3: float
+    radius_m: float
+
+
+def _decode_speeds(p: ParamStore) -> Speeds:
+    acc = p["WPNAV_ACCEL"] / 100.0 if p["WPNAV_ACCEL"] > 0 else 2.5
+    jerk = p["WPNAV_JERK"] if p["WPNAV_JERK"] > 0 else acc
+    return Speeds(max(p["WPNAV_SPEED"], 10.0) / 100.0, p["WPNAV_SPEED_UP"] / 100.0,
+                  abs(p["WPNAV_SPEED_DN"]) / 100.0, acc, p["WPNAV_ACCEL_Z"] / 100.0, jerk,
+                  max(p["WPNAV_RADIUS"], 5.0) / 100.0)
+
+
+class StepParams(NamedTuple):
+    """What the failsafes and GUIDED read on every physics step (20 Hz per vehicle)."""
+
+    guid_timeout_s: float
+    psc_jerk_xy: float
+    fs_gcs_enable: int
+    fs_gcs_timeout_s: float
+    fs_options: int
+    batt_capacity_mah: float
+    batt_low_volt: float
+    batt_low_mah: float
+    batt_low_timer_s: float
+    fence_enable: int
+    fence_type: int
+    fence_alt_max_m: float
+    fence_radius_m: float
+    fence_action: int
+
+
+def _decode_step_params(p: ParamStore) -> StepParams:
+    return StepParams(p["GUID_TIMEOUT"], p["PSC_JERK_XY"], int(p["FS_GCS_ENABLE"]), p["FS_GCS_TIMEOUT"],
+                      int(p["FS_OPTIONS"]), p["BATT_CAPACITY"], p["BATT_LOW_VOLT"], p["BATT_LOW_MAH"],
+                      p["BATT_LOW_TIMER"], int(p["FENCE_ENABLE"]), int(p["FENCE_TYPE"]), p["FENCE_ALT_MAX"],
+                      p["FENCE_RADIUS"], int(p["FENCE_ACTION"]))
+
+
 class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     """One simulated ArduCopter (system id ``index + 1``)."""
 
@@ -57,7 +105,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self.geo = geo
         self.config = config or VehicleConfig()
         self.params = ParamStore(self.config.naming)
-        self._speeds: tuple[int, tuple[float, ...]] | None = None  # (params.version, speeds())
+        self._decoded: dict[Callable[[ParamStore], Any], tuple[int, Any]] = {}  # from_params: (version, value)
         self.params.set_internal("SYSID_THISMAV", self.sysid)
         self.unix_epoch_s = self.config.unix_epoch_s
         self.outbox: list[Any] = []
@@ -66,7 +114,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         fleet.tpos[index] = spawn_enu
         fleet.set_ground(index)
         self.origin_enu = np.asarray(spawn_enu, dtype=float).copy()
-        self.lla = geo.to_lla(self.origin_enu)
+        self.positions: FleetPositions | None = None  # the Simulation's, shared by its vehicles
         self.home_enu = self.origin_enu.copy()
         self.home_lla: NDArray[np.float64] | None = None
         self.ekf_ready = False
@@ -85,6 +133,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self._armed_at_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._low_since_s: float | None = None
+        self._batt_last_s: float | None = None
         self._rtl_stage = ""
         self._rtl_until_s = 0.0
         self._land_after_s = 0.0
@@ -114,31 +163,39 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         return self.params[name]
 
     @property
+    def lla(self) -> NDArray[np.float64]:
+        """Latitude, longitude (degrees) and altitude AMSL (m) now."""
+        if self.positions is not None:
+            return self.positions.lla()[self.index]
+        return self.geo.to_lla(self.fleet.pos[self.index])
+
+    @property
     def rel_alt_m(self) -> float:
         return float(self.fleet.pos[self.index, 2] - self.home_enu[2])
 
     @property
     def battery_remaining_pct(self) -> int:
-        cap = max(self._p("BATT_CAPACITY"), 1.0)
+        cap = max(self.step_params().batt_capacity_mah, 1.0)
         return int(max(0.0, min(100.0, 100.0 * (1.0 - self.battery_consumed_mah / cap))))
 
     def _home_item(self) -> MissionItem:
         lat, lon, alt = (self.home_lla if self.home_lla is not None else (0.0, 0.0, 0.0))
         return MissionItem.at(16, float(lat), float(lon), float(alt), frame=0)
 
-    def speeds(self) -> tuple[float, float, float, float, float, float, float]:
-        """(speed_xy, up, dn m/s; accel_xy, accel_z m/s²; jerk m/s³; radius m) from WPNAV_*
-        (cached until a parameter changes: GUIDED asks on every physics step)."""
-        cached = self._speeds
-        if cached is not None and cached[0] == self.params.version:
-            return cached[1]
-        p = self._p
-        acc = p("WPNAV_ACCEL") / 100.0 if p("WPNAV_ACCEL") > 0 else 2.5
-        jerk = p("WPNAV_JERK") if p("WPNAV_JERK") > 0 else acc
-        out = (max(p("WPNAV_SPEED"), 10.0) / 100.0, p("WPNAV_SPEED_UP") / 100.0, abs(p("WPNAV_SPEED_DN")) / 100.0,
-               acc, p("WPNAV_ACCEL_Z") / 100.0, jerk, max(p("WPNAV_RADIUS"), 5.0) / 100.0)
-        self._speeds = (self.params.version, out)
-        return out
+    def speeds(self) -> Speeds:
+        """WPNAV_* (either naming) in SI units, decoded again only after a parameter changed."""
+        return self.from_params(_decode_speeds)
+
+    def step_params(self) -> StepParams:
+        """The parameters read on every physics step, decoded again only after a parameter changed."""
+        return self.from_params(_decode_step_params)
+
+    def from_params(self, decode: Callable[[ParamStore], _T]) -> _T:
+        """``decode(self.params)``, cached on ``ParamStore.version`` (one cache entry per decoder)."""
+        hit = self._decoded.get(decode)
+        if hit is None or hit[0] != self.params.version:
+            hit = self._decoded[decode] = (self.params.version, decode(self.params))
+        return hit[1]  # type: ignore[no-any-return]
 
     def _apply_params(self) -> None:
         self.fleet.angle_max_rad[self.index] = math.radians(self._p("ANGLE_MAX") / 100.0)
@@ -728,11 +785,13 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             if reason is not None:
                 self.text(SEV_CRITICAL, f"PreArm: {reason}")
             self._next_prearm_text_s = now + 30.0
-        self._failsafe_gcs(now)
-        self._battery(now)
-        self._fence_check(now)
-        self.mission.handle_timeout(now)
-        self._drain_mission(now)
+        sp = self.step_params()
+        self._failsafe_gcs(now, sp)
+        self._battery(now, sp)
+        self._fence_check(now, sp)
+        if self.mission.state is TransferState.RECEIVING:  # idle, it has nothing to time out or send
+            self.mission.handle_timeout(now)
+            self._drain_mission(now)
         if self._param_queue:
             batch, self._param_queue = self._param_queue[:40], self._param_queue[40:]
             for k in batch:

@@ -159,6 +159,9 @@ class Fleet:
         self.pos, self.vel, self.acc = z3(), z3(), z3()
         self.tpos, self.tvel, self.tacc = z3(), z3(), z3()
         self.kind = np.zeros(n, dtype=np.int8)
+        # bumped by every guidance command of a row below: a caller that re-sends the same velocity goal
+        # every step (GUIDED) skips it while the row's guidance is still the one it set
+        self.commanded = [0] * n
         self.yaw_rad = z1()
         self.angle_max_rad = np.full(n, np.radians(30.0))
         # current leg
@@ -190,6 +193,7 @@ class Fleet:
     # ---------------------------------------------------------------- commands (one vehicle)
 
     def set_ground(self, i: int) -> None:
+        self.commanded[i] += 1
         self.kind[i] = _GROUND
         self.has_next[i] = self.blending[i] = False
         self.vel[i] = self.tvel[i] = self.tacc[i] = self.acc[i] = 0.0
@@ -207,6 +211,7 @@ class Fleet:
         length = float(np.linalg.norm(delta))
         u = delta / length if length > 1e-9 else np.zeros(3)
         v_along = max(float(self.tvel[i] @ u), 0.0) if length > 1e-9 else 0.0
+        self.commanded[i] += 1
         self.kind[i] = _PATH
         self.leg_a[i], self.leg_u[i], self.leg_len[i] = start, u, length
         self.s[i], self.v[i], self.a[i] = 0.0, min(v_along, vmax), 0.0
@@ -218,6 +223,7 @@ class Fleet:
         self.pass_mark[i] = np.inf
 
     def set_next_leg(self, i: int, dest: NDArray[np.float64], *, vmax: float, amax: float, radius_m: float) -> None:
+        self.commanded[i] += 1
         """Attach the leg after the current one (from its end to ``dest``), to be blended at the corner."""
         start = self.leg_a[i] + self.leg_u[i] * self.leg_len[i]
         delta = np.asarray(dest, dtype=float) - start
@@ -251,6 +257,7 @@ class Fleet:
 
     def set_velocity(self, i: int, vgoal: NDArray[np.float64], *, amax_xy: float, amax_z: float, jerk: float) -> None:
         """Shape the target towards velocity ``vgoal`` (ENU m/s) from its current state."""
+        self.commanded[i] += 1
         kind = int(self.kind[i])
         if kind != _VEL:
             if kind == _GROUND:

@@ -16,7 +16,7 @@ import numpy as np
 from vehicle_sim.modes import Mode
 
 if TYPE_CHECKING:
-    from vehicle_sim.autopilot import Vehicle
+    from vehicle_sim.autopilot import StepParams, Vehicle
 
 __all__ = ["FailsafeMixin", "fence_names"]
 
@@ -71,12 +71,12 @@ class FailsafeMixin:
         if self.set_mode(Mode.LAND, now):
             self._land_after_s = now + 4.0  # LAND_WITH_DELAY_MS
 
-    def _failsafe_gcs(self: Vehicle, now: float) -> None:
+    def _failsafe_gcs(self: Vehicle, now: float, sp: StepParams) -> None:
         """failsafe_gcs_check / failsafe_gcs_on_event: only HEARTBEATs from SYSID_MYGCS count."""
-        enabled = int(self._p("FS_GCS_ENABLE"))
+        enabled = sp.fs_gcs_enable
         if self._gcs_last_s is None or enabled == 0:
             return
-        lost = now - self._gcs_last_s > self._p("FS_GCS_TIMEOUT")
+        lost = now - self._gcs_last_s > sp.fs_gcs_timeout_s
         if not lost:
             if self.failsafe_gcs:
                 self.failsafe_gcs = False
@@ -85,7 +85,7 @@ class FailsafeMixin:
         if self.failsafe_gcs:
             return
         self.failsafe_gcs = True
-        options = int(self._p("FS_OPTIONS"))
+        options = sp.fs_options
         action: str | None = self._GCS_ACTIONS.get(enabled, "RTL")
         if not self.armed:
             action = None
@@ -112,25 +112,24 @@ class FailsafeMixin:
             return  # already landing: carry on
         self._do_failsafe_action(action, now)
 
-    def _battery(self: Vehicle, now: float) -> None:
-        dt = now - getattr(self, "_batt_last_s", now)
+    def _battery(self: Vehicle, now: float, sp: StepParams) -> None:
+        dt = 0.0 if self._batt_last_s is None else now - self._batt_last_s
         self._batt_last_s = now
         flying = self.armed and not self.land_complete
         self.battery_current_a = 15.0 if flying else (1.5 if self.armed else 0.5)
         self.battery_consumed_mah += self.battery_current_a * dt / 3.6
-        frac = min(self.battery_consumed_mah / max(self._p("BATT_CAPACITY"), 1.0), 1.2)
+        frac = min(self.battery_consumed_mah / max(sp.batt_capacity_mah, 1.0), 1.2)
         self.battery_voltage_v = 12.6 - 2.4 * frac - 0.01 * self.battery_current_a
-        low_v = self._p("BATT_LOW_VOLT")
+        low_v = sp.batt_low_volt
         low = (low_v > 0 and self.battery_voltage_v < low_v) or (
-            0 < self._p("BATT_LOW_MAH")
-            and self.battery_consumed_mah > self._p("BATT_CAPACITY") - self._p("BATT_LOW_MAH")
+            0 < sp.batt_low_mah and self.battery_consumed_mah > sp.batt_capacity_mah - sp.batt_low_mah
         )
         if not low:
             self._low_since_s = None
             return
         if self._low_since_s is None:
             self._low_since_s = now
-        if self.failsafe_battery or now - self._low_since_s < self._p("BATT_LOW_TIMER"):
+        if self.failsafe_battery or now - self._low_since_s < sp.batt_low_timer_s:
             return
         self.failsafe_battery = True
         self.text(SEV_CRITICAL, f"Battery 1 is low {self.battery_voltage_v:.2f}V used "
@@ -142,22 +141,22 @@ class FailsafeMixin:
             self.disarm(now)
             self._announce_failsafe("Battery", "Disarming")
             return
-        if self._landing() and int(self._p("FS_OPTIONS")) & 8 and action is not None:
+        if self._landing() and sp.fs_options & 8 and action is not None:
             self._announce_failsafe("Battery", "Continuing Landing")
             return
         self._announce_failsafe("Battery")
         self._do_failsafe_action(action, now)
 
 
-    def _fence_check(self: Vehicle, now: float) -> None:
+    def _fence_check(self: Vehicle, now: float, sp: StepParams) -> None:
         """Copter::fence_check with the max-altitude (bit 0) and circle (bit 1) fences."""
-        if int(self._p("FENCE_ENABLE")) != 1:
+        if sp.fence_enable != 1:
             self._fence_breaches = 0
             return
-        types = int(self._p("FENCE_TYPE"))
+        types = sp.fence_type
         pos = self.fleet.pos[self.index]
-        alt_over = self.rel_alt_m - self._p("FENCE_ALT_MAX")
-        radius_over = float(np.hypot(*(pos[:2] - self.home_enu[:2]))) - self._p("FENCE_RADIUS")
+        alt_over = self.rel_alt_m - sp.fence_alt_max_m
+        radius_over = float(np.hypot(*(pos[:2] - self.home_enu[:2]))) - sp.fence_radius_m
         breaches = (1 if types & 1 and alt_over > 0 else 0) | (2 if types & 2 and radius_over > 0 else 0)
         previous = self._fence_breaches
         self._fence_breaches = breaches
@@ -170,7 +169,7 @@ class FailsafeMixin:
             return
         if not self.land_complete:
             self.text(SEV_NOTICE, f"{fence_names(new)} breached")
-        action = int(self._p("FENCE_ACTION"))
+        action = sp.fence_action
         if action == 0:
             return
         if self._should_disarm_on_failsafe() and not new & 1:

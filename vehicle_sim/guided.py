@@ -37,6 +37,8 @@ class GuidedState:
     speed_up: float | None = None
     speed_dn: float | None = None
     takeoff_alt_enu: float = 0.0
+    applied_to: NDArray[np.float64] | None = None  # the vel_enu _guided_apply_velocity last gave the fleet
+    applied: tuple[Any, ...] = ()  # ... under these limits and fleet command count (_velaccel_key)
 
 
 
@@ -91,8 +93,11 @@ class GuidedMixin:
 
     def _guided_apply_velocity(self: Vehicle, now: float) -> None:
         g = self.guided
-        spd, up, dn, acc, acc_z = self._guided_limits()
         f, i = self.fleet, self.index
+        # velaccel: the same goal every step until a new target, speed or parameter, or another command
+        if g.submode == "velaccel" and g.applied_to is g.vel_enu and g.applied == self._velaccel_key():
+            return
+        spd, up, dn, acc, acc_z = self._guided_limits()
         if g.submode == "accel":
             goal = f.tvel[i] + (g.acc_enu if g.acc_enu is not None else 0.0) * 0.5
         else:
@@ -104,7 +109,13 @@ class GuidedMixin:
                 h = math.hypot(goal[0], goal[1])
                 if h > g.speed_xy:
                     goal[:2] *= g.speed_xy / h
-        f.set_velocity(i, goal, amax_xy=acc, amax_z=acc_z, jerk=self._p("PSC_JERK_XY"))
+        f.set_velocity(i, goal, amax_xy=acc, amax_z=acc_z, jerk=self.step_params().psc_jerk_xy)
+        if g.submode == "velaccel":
+            g.applied_to, g.applied = g.vel_enu, self._velaccel_key()
+
+    def _velaccel_key(self: Vehicle) -> tuple[Any, ...]:
+        g = self.guided
+        return g.speed_xy, g.speed_up, g.speed_dn, self.params.version, self.fleet.commanded[self.index]
 
     def _guided_run(self: Vehicle, now: float) -> None:
         g = self.guided
@@ -113,7 +124,7 @@ class GuidedMixin:
                 g.submode = "none"
             return
         if g.submode in ("velaccel", "posvel", "accel"):
-            timeout = self._p("GUID_TIMEOUT")
+            timeout = self.step_params().guid_timeout_s
             if now - g.last_target_s > timeout:
                 if g.submode == "posvel" and g.pos_enu is not None and g.vel_enu is not None:
                     carried = g.pos_enu + g.vel_enu * timeout

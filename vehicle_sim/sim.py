@@ -21,6 +21,7 @@ from utm_gcs.protocol import MavCodec
 from vehicle_sim.autopilot import Vehicle, VehicleConfig
 from vehicle_sim.dynamics import Fleet
 from vehicle_sim.geo import Geo
+from vehicle_sim.telemetry import FleetPositions
 
 __all__ = ["SimConfig", "Simulation"]
 
@@ -81,6 +82,9 @@ class Simulation:
             spawn = np.array([(i % 10) * config.spacing_m, (i // 10) * config.spacing_m, 0.0])
             self.vehicles.append(Vehicle(i, self.fleet, self.geo, spawn, config.vehicle))
             self._codecs.append(MavCodec(i + 1, 1))
+        self._positions = FleetPositions(self.vehicles, self.geo)
+        for v in self.vehicles:
+            v.positions = self._positions
         # time_boot_ms of the position messages each vehicle sent lately: a setpoint that echoes one
         # of them was computed by a ground station from that very position (SimRunner's pacing)
         self.sent_position_ms: list[deque[int]] = [deque(maxlen=64) for _ in range(config.count)]
@@ -109,11 +113,15 @@ class Simulation:
         while self.time_s + dt <= t_s + 1e-9 and (max_steps is None or taken < max_steps):
             self.fleet.step(dt)
             self.time_s = round(self.time_s + dt, 9)
-            lla = self.geo.to_lla(self.fleet.pos)
+            self._positions.moved()
             for v in self.vehicles:
-                v.lla = lla[v.index]
                 v.update(self.time_s)
+            # every vehicle's update first (it may move its own row: a landing zeroes its velocity),
+            # then the messages, whose position fields are computed for the fleet at once
+            self._positions.open(self.time_s)
+            for v in self.vehicles:
                 v.periodic(self.time_s)
+            self._positions.close()
             taken += 1
         self.steps += taken
         return taken

@@ -10,16 +10,18 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from utm_gcs.protocol import mavlink
 
 if TYPE_CHECKING:
     from vehicle_sim.autopilot import Vehicle
 
-__all__ = ["STREAM_GROUPS", "PackedMessage", "Streams", "build_message"]
+__all__ = ["STREAM_GROUPS", "PackedMessage", "FleetPositions", "Streams", "build_message", "position_fields"]
 
 # MAV_DATA_STREAM id -> (SRn suffix, message ids)
 STREAM_GROUPS: dict[int, tuple[str, tuple[int, ...]]] = {
@@ -109,6 +111,10 @@ class PackedMessage:
         except KeyError:
             raise AttributeError(name) from None
 
+    @property
+    def time_boot_ms(self) -> int:  # both packed messages have it first; read per datagram (__getattr__ is slow)
+        return self.fields[0]  # type: ignore[no-any-return]
+
     def message(self) -> Any:
         """The pymavlink message object with these fields."""
         return self.cls(*self.fields)
@@ -127,6 +133,7 @@ class PackedMessage:
 _PACKED = (mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_local_position_ned_message)
 _CRC_EXTRA = {cls.id: bytes((cls.crc_extra,)) for cls in _PACKED}
 _FIELD_INDEX = {cls: {name: k for k, name in enumerate(cls.fieldnames)} for cls in _PACKED}
+assert all(cls.fieldnames[0] == "time_boot_ms" for cls in _PACKED)  # PackedMessage.time_boot_ms
 
 
 def build_message(v: Vehicle, msg_id: int, now: float) -> Any | None:
@@ -139,34 +146,89 @@ def _boot_ms(now: float) -> int:
     return int(now * 1000.0) & 0xFFFFFFFF
 
 
-# The builders read the fleet's rows as Python floats first (``tolist``): arithmetic, round() and
-# packing on numpy scalars cost several times more, and run 10-20 times a vehicle-second.
+def position_fields(vs: Sequence[Vehicle], lla: NDArray[np.float64],
+                    now: float) -> tuple[list[list[int]], list[list[float]]]:
+    """GLOBAL_POSITION_INT's and LOCAL_POSITION_NED's fields (all but time_boot_ms) of the vehicles
+    ``vs`` of one fleet, whose geodetic positions are the rows of ``lla``: computed for all of them
+    at once, as rounding and reading numpy rows one vehicle at a time cost several times the packing.
+    numpy's rint rounds half to even as Python's round() does and astype(int64) truncates as int()
+    does: the fields are the ones the per-vehicle formulas give (tests/vehicle_sim/test_telemetry_frames.py)."""
+    f = vs[0].fleet
+    idx = [v.index for v in vs]
+    ekf = np.array([v.ekf_ready for v in vs])[:, None]
+    pos, vel = f.pos[idx], f.vel[idx]
+    home_z = np.array([v.home_enu.item(2) for v in vs])
+    origin = np.array([v.origin_enu.tolist() for v in vs])
+    # ArduPilot sends 0, 0 until the EKF has an origin
+    geo = np.where(ekf, np.rint(lla * (1e7, 1e7, 1000.0)), 0.0)
+    rel_alt = np.rint((pos[:, 2] - home_z) * 1000)  # Vehicle.rel_alt_m
+    speed = np.clip(np.rint(vel[:, (1, 0)] * 100), -32768, 32767)  # north, east
+    down = np.clip(np.rint(-vel[:, 2] * 100), -32768, 32767)
+    hdg = (np.degrees(f.yaw_rad[idx]) * 100).astype(np.int64) % 36000
+    gpi = np.column_stack((geo, rel_alt, speed, down, hdg)).astype(np.int64).tolist()
+    lpn = np.column_stack((pos[:, 1] - origin[:, 1], pos[:, 0] - origin[:, 0], origin[:, 2] - pos[:, 2],
+                           vel[:, 1], vel[:, 0], -vel[:, 2])).tolist()
+    return gpi, lpn
+
+
+class FleetPositions:
+    """What a Simulation's vehicles report of their positions, computed for the whole fleet at once.
+
+    ``lla()``: every vehicle's latitude, longitude and altitude, from the fleet's ENU rows once per
+    physics step, when first asked (only the position messages need it, at 10 Hz of the 20 Hz
+    physics). ``rows(v, now)``: :func:`position_fields` of every vehicle while the periodic messages
+    of one step are built: the Simulation opens it after the step and every vehicle's update (an
+    update may move its row: a landing zeroes the velocity) and closes it after the last vehicle's
+    messages; closed, it gives None and a message is computed for its vehicle alone.
+    """
+
+    def __init__(self, vehicles: Sequence[Vehicle], geo: Any) -> None:
+        self.vehicles = vehicles
+        self.geo = geo
+        self._lla: NDArray[np.float64] | None = None
+        self._at: float | None = None
+        self._rows: tuple[list[list[int]], list[list[float]]] | None = None
+
+    def moved(self) -> None:
+        """The fleet stepped: positions are stale."""
+        self._lla = None
+
+    def lla(self) -> NDArray[np.float64]:
+        if self._lla is None:
+            self._lla = self.geo.to_lla(self.vehicles[0].fleet.pos)
+        return self._lla
+
+    def open(self, now: float) -> None:
+        self._at, self._rows = now, None
+
+    def close(self) -> None:
+        self._at, self._rows = None, None
+
+    def rows(self, v: Vehicle, now: float) -> tuple[list[int], list[float]] | None:
+        """``v``'s fields, or None while closed (or asked at another time)."""
+        if self._at != now:
+            return None
+        if self._rows is None:
+            self._rows = position_fields(self.vehicles, self.lla(), now)
+        return self._rows[0][v.index], self._rows[1][v.index]
+
+
+def _position_rows(v: Vehicle, now: float) -> tuple[list[int], list[float]]:
+    c = v.positions
+    if c is not None and (rows := c.rows(v, now)) is not None:
+        return rows
+    gpi, lpn = position_fields([v], v.lla[None, :], now)
+    return gpi[0], lpn[0]
+
 
 def _global_position_int(v: Vehicle, now: float) -> Any:
-    f, i = v.fleet, v.index
-    # ArduPilot sends 0, 0 until the EKF has an origin
-    lat, lon, alt = v.lla.tolist() if v.ekf_ready else (0.0, 0.0, 0.0)
-    ve, vn, vu = f.vel[i].tolist()
-    hdg = int(math.degrees(f.yaw_rad.item(i)) * 100) % 36000
-    rel_alt = f.pos.item(i, 2) - v.home_enu.item(2)  # Vehicle.rel_alt_m, in floats
-    return PackedMessage(mavlink.MAVLink_global_position_int_message,  # round() of a float is an int
-                         _boot_ms(now), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                         round(rel_alt * 1000), _i16(vn * 100), _i16(ve * 100), _i16(-vu * 100), hdg)
-
-
-def _i16(x: float) -> int:
-    return max(-32768, min(32767, round(x)))
+    return PackedMessage(mavlink.MAVLink_global_position_int_message, _boot_ms(now), *_position_rows(v, now)[0])
 
 
 def _local_position_ned(v: Vehicle, now: float) -> Any | None:
     if not v.ekf_ready:
         return None
-    f, i = v.fleet, v.index
-    pe, pn, pu = f.pos[i].tolist()
-    oe, on, ou = v.origin_enu.tolist()
-    ve, vn, vu = f.vel[i].tolist()
-    return PackedMessage(mavlink.MAVLink_local_position_ned_message, _boot_ms(now), pn - on, pe - oe, ou - pu, vn, ve,
-                         -vu)
+    return PackedMessage(mavlink.MAVLink_local_position_ned_message, _boot_ms(now), *_position_rows(v, now)[1])
 
 
 def _attitude(v: Vehicle, now: float) -> Any:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 
 from utm_gcs.protocol import LinkSigning, MavCodec, mavlink
 from vehicle_sim import SimConfig, Simulation, VehicleConfig
-from vehicle_sim.telemetry import PackedMessage
+from vehicle_sim.telemetry import PackedMessage, position_fields
 
 GPI = mavlink.MAVLink_global_position_int_message
 LPN = mavlink.MAVLink_local_position_ned_message
@@ -78,3 +79,47 @@ def test_simulator_position_datagrams_decode_to_the_fleet_state() -> None:
         oe, on, _ = v.origin_enu.tolist()
         assert lpn.x == pytest.approx(pn - on, abs=1e-4) and lpn.y == pytest.approx(pe - oe, abs=1e-4)
     assert sim.errors == 0
+
+
+def _one_by_one(v, now: float) -> tuple[list[int], list[float]]:
+    """The position fields as the simulator computed them vehicle by vehicle, in Python scalars."""
+    f, i = v.fleet, v.index
+    lat, lon, alt = v.lla.tolist() if v.ekf_ready else (0.0, 0.0, 0.0)
+    ve, vn, vu = f.vel[i].tolist()
+    pe, pn, pu = f.pos[i].tolist()
+    oe, on, ou = v.origin_enu.tolist()
+
+    def i16(x: float) -> int:
+        return max(-32768, min(32767, round(x)))
+
+    gpi = [round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round((pu - v.home_enu.item(2)) * 1000),
+           i16(vn * 100), i16(ve * 100), i16(-vu * 100), int(math.degrees(f.yaw_rad.item(i)) * 100) % 36000]
+    return gpi, [pn - on, pe - oe, ou - pu, vn, ve, -vu]
+
+
+def test_fleet_position_fields_equal_the_vehicle_by_vehicle_formulas() -> None:
+    """position_fields computes both position messages for the whole fleet with numpy: every field
+    equals the scalar formula (round half to even, truncation of the heading, int16 clipping), for
+    booted and booting vehicles, headings either side of zero, and speeds past the int16 range."""
+    sim = Simulation(SimConfig(count=40, seed=3, vehicle=VehicleConfig(boot_s=1.0)))
+    rng = np.random.default_rng(11)
+    sim.advance_to(1.5)
+    f = sim.fleet
+    checked = 0
+    for trial in range(30):
+        f.pos[:] = rng.normal(0, 400, f.pos.shape)
+        f.vel[:] = rng.normal(0, 30 if trial % 3 else 400, f.vel.shape)  # some past 327.67 m/s
+        f.vel[rng.random(f.n) < 0.2] = rng.integers(-3, 4, (1, 3)) * 0.005  # exact halves of a cm/s
+        f.yaw_rad[:] = rng.uniform(-2 * math.pi, 2 * math.pi, f.n)
+        for v in sim.vehicles:
+            v.ekf_ready = bool(rng.random() < 0.8)
+        sim.vehicles[0].positions.moved()  # as after a physics step
+        lla = sim.geo.to_lla(f.pos)
+        gpi, lpn = position_fields(sim.vehicles, lla, 12.34)
+        for v in sim.vehicles:
+            assert v.lla.tolist() == lla[v.index].tolist()
+            want_gpi, want_lpn = _one_by_one(v, 12.34)
+            assert gpi[v.index] == want_gpi and all(type(x) is int for x in gpi[v.index])
+            assert lpn[v.index] == want_lpn
+            checked += 1
+    assert checked == 1200
