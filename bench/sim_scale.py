@@ -25,6 +25,7 @@ import json
 import math
 import os
 import socket
+import subprocess
 import sys
 import time
 
@@ -73,14 +74,35 @@ def _flying(sim: Simulation) -> int:
     return int(sum(v.armed and f.pos[v.index, 2] > 1.0 and speed[v.index] > _SPEED_M_S / 2 for v in sim.vehicles))
 
 
+# The receiving end runs in a process of its own: what it costs to read the datagrams is the ground
+# station's CPU, not the simulator's (it is reported apart, as sink_cpu_s).
+_SINK = """
+import resource, socket
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+s.settimeout(60.0)
+n, t0 = 0, cpu()
+try:
+    while s.recv(65536):  # until the empty datagram that ends the run
+        n += 1
+except TimeoutError:
+    pass
+print(n, cpu() - t0, flush=True)
+"""
+
+
 def measure(n: int, sim_seconds: float) -> dict[str, float]:
     sim = _fleet(n)
     gcs = MavCodec(255, 190)
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setblocking(False)
+    sink = subprocess.Popen([sys.executable, "-c", _SINK], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True)
+    assert sink.stdout is not None
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    addr = sink.getsockname()
+    addr = ("127.0.0.1", int(sink.stdout.readline()))
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     start = sim.time_s
     frames = 0
@@ -95,20 +117,18 @@ def measure(n: int, sim_seconds: float) -> dict[str, float]:
         for _, data in sim.pop_datagrams():
             out.sendto(data, addr)
             frames += 1
-        try:
-            while True:
-                sink.recv(65536)
-        except BlockingIOError:
-            pass
     wall = time.perf_counter() - t_wall
     cpu = time.process_time() - t_cpu
-    sink.close()
+    out.sendto(b"", addr)
     out.close()
+    received, sink_cpu = sink.stdout.readline().split()
+    sink.wait()
     flying.append(_flying(sim))
     return {"vehicles": n, "sim_s": sim_seconds, "cpu_s": round(cpu, 3), "wall_s": round(wall, 3),
             "speedup_wall": round(sim_seconds / wall, 2), "speedup_cpu": round(sim_seconds / cpu, 2),
             "cpu_ms_per_vehicle_per_sim_s": round(1000.0 * cpu / sim_seconds / n, 3), "target_cpu_ms": 0.5,
             "flying_least": min(flying[1:]), "flying_last": flying[-1], "datagrams": frames,
+            "datagrams_received": int(received), "sink_cpu_s": round(float(sink_cpu), 3),
             "guided_speed_m_s": _SPEED_M_S, "errors": sim.errors, "load": [round(x, 2) for x in os.getloadavg()]}
 
 
