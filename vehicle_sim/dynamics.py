@@ -284,8 +284,8 @@ class Fleet:
 
     def step(self, dt: float) -> None:
         """Advance every vehicle by ``dt`` seconds of simulated time."""
-        moving = ~self.stuck
-        if not moving.all():
+        any_stuck = bool(self.stuck.any())
+        if any_stuck:
             saved = [x.copy() for x in self._state_arrays()]
         self.promoted[:] = False
         self._tacc_prev = self.tacc.copy()
@@ -298,14 +298,15 @@ class Fleet:
         if vel.any():
             self._step_vel(vel, dt)
         ground = self.kind == _GROUND
-        self.tpos[ground] = self.pos[ground]
-        self.tvel[ground] = 0.0
-        self.tacc[ground] = 0.0
-        err_p[ground] = 0.0
-        err_v[ground] = 0.0
+        if ground.any():  # (a masked write costs microseconds even when it selects nothing)
+            self.tpos[ground] = self.pos[ground]
+            self.tvel[ground] = 0.0
+            self.tacc[ground] = 0.0
+            err_p[ground] = 0.0
+            err_v[ground] = 0.0
         self._step_body(ground, err_p, err_v, dt)
         self._step_yaw(dt)
-        if not moving.all():
+        if any_stuck:
             for arr, old in zip(self._state_arrays(), saved):
                 arr[self.stuck] = old[self.stuck]
             self.vel[self.stuck] = 0.0
@@ -406,7 +407,8 @@ class Fleet:
         # feed-forward with the target's mean acceleration over the step (the target integrates with
         # the trapezoid rule), so an undisturbed body follows its target exactly
         cmd = 0.5 * (self._tacc_prev + self.tacc) + _KP * err_p + _KD * err_v
-        if self.wind_active:  # the integrator only has a steady disturbance to remove when there is one
+        wind = self.wind_active
+        if wind:  # the integrator only has a steady disturbance to remove when there is one
             cmd += _KI * self.integ
         h = np.linalg.norm(cmd[:, :2], axis=1)
         lim = G_M_S2 * np.tan(self.angle_max_rad)
@@ -415,12 +417,13 @@ class Fleet:
         if self.gust_m_s > 0.0:
             k = dt / _GUST_TAU_S
             self.gust += -self.gust * k + self.rng.normal(0.0, self.gust_m_s * np.sqrt(2.0 * k), self.gust.shape)
-        disturb = _DRAG_PER_S * (self.wind_m_s + self.gust - self.vel)
-        disturb[:, 2] *= 0.3
-        if self.noise_m_s2 > 0.0:
-            disturb += self.rng.normal(0.0, self.noise_m_s2, disturb.shape)
-        airborne = ~ground
-        acc = np.where(airborne[:, None], cmd + np.where(self.wind_active, disturb, 0.0), 0.0)
+        if wind:
+            disturb = _DRAG_PER_S * (self.wind_m_s + self.gust - self.vel)
+            disturb[:, 2] *= 0.3
+            if self.noise_m_s2 > 0.0:
+                disturb += self.rng.normal(0.0, self.noise_m_s2, disturb.shape)
+            cmd += disturb
+        acc = np.where(ground[:, None], 0.0, cmd)
         new_vel = self.vel + acc * dt
         self.pos += 0.5 * (self.vel + new_vel) * dt
         self.vel = new_vel
