@@ -17,7 +17,8 @@ from typing import Any, NamedTuple, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from utm_gcs.protocol import MissionCleared, MissionItem, MissionServer, MissionStored, mavlink
+from utm_gcs.protocol import (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, CommandResult, MissionCleared, MissionItem,
+                              MissionServer, MissionStored, mavlink)
 from utm_gcs.protocol.mission_transfer import TransferState
 from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
 from vehicle_sim.geo import Geo
@@ -31,9 +32,9 @@ from vehicle_sim.telemetry import STREAM_GROUPS, FleetPositions, Streams, build_
 __all__ = ["MAV_CMD_SIM_HOLD", "Vehicle", "VehicleConfig"]
 
 MAV_CMD_SIM_HOLD = 31010  # MAV_CMD_USER_1: param1 = seconds to hold the vehicle stuck (0 releases)
-ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+ACCEPTED, DENIED, UNSUPPORTED, FAILED = (CommandResult.ACCEPTED, CommandResult.DENIED, CommandResult.UNSUPPORTED,
+                                        CommandResult.FAILED)
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6
-_FORCE_ARM, _FORCE_DISARM = 2989, 21196
 _T = TypeVar("_T")
 
 
@@ -323,11 +324,11 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
 
     def _cmd_arm(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
         if p[0] == 1.0:
-            return self.arm(now, force=int(p[1]) in (_FORCE_ARM, _FORCE_DISARM))
+            return self.arm(now, force=int(p[1]) in (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC))
         if p[0] == 0.0:
             if not self.armed:
                 return ACCEPTED
-            if not self.land_complete and int(p[1]) != _FORCE_DISARM:
+            if not self.land_complete and int(p[1]) != FORCE_DISARM_MAGIC:
                 return FAILED
             self.disarm(now)
             return ACCEPTED
@@ -473,10 +474,18 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         return ACCEPTED
 
     _COMMANDS: dict[int, Callable[..., int]] = {
-        400: _cmd_arm, 176: _cmd_set_mode, 22: _cmd_takeoff, 20: _cmd_rtl, 21: _cmd_land, 17: _cmd_loiter,
-        300: _cmd_mission_start, 178: _cmd_change_speed, 192: _cmd_reposition, 224: _cmd_set_mission_current,
-        193: _cmd_pause_continue, 511: _cmd_set_message_interval, 510: _cmd_get_message_interval,
-        512: _cmd_request_message, 520: _cmd_capabilities, 410: _cmd_get_home, 179: _cmd_set_home,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm, mavlink.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
+        mavlink.MAV_CMD_NAV_TAKEOFF: _cmd_takeoff, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _cmd_rtl,
+        mavlink.MAV_CMD_NAV_LAND: _cmd_land, mavlink.MAV_CMD_NAV_LOITER_UNLIM: _cmd_loiter,
+        mavlink.MAV_CMD_MISSION_START: _cmd_mission_start, mavlink.MAV_CMD_DO_CHANGE_SPEED: _cmd_change_speed,
+        mavlink.MAV_CMD_DO_REPOSITION: _cmd_reposition,
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _cmd_set_mission_current,
+        mavlink.MAV_CMD_DO_PAUSE_CONTINUE: _cmd_pause_continue,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
+        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_message_interval,
+        mavlink.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
+        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_capabilities,
+        mavlink.MAV_CMD_GET_HOME_POSITION: _cmd_get_home, mavlink.MAV_CMD_DO_SET_HOME: _cmd_set_home,
         MAV_CMD_SIM_HOLD: _cmd_sim_hold,
     }
 

@@ -7,39 +7,14 @@ controller runs (HEARTBEAT's GUIDED_ENABLED bit). Numbers are ArduCopter/mode.h.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
+
+from utm_gcs.protocol.names import CopterMode
 
 __all__ = ["MODE_RULES", "PILOT_CLIMB_MODES", "Mode", "ModeRule"]
 
 
-class Mode(enum.IntEnum):
-    STABILIZE = 0
-    ACRO = 1
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    CIRCLE = 7
-    LAND = 9
-    DRIFT = 11
-    SPORT = 13
-    FLIP = 14
-    AUTOTUNE = 15
-    POSHOLD = 16
-    BRAKE = 17
-    THROW = 18
-    AVOID_ADSB = 19
-    GUIDED_NOGPS = 20
-    SMART_RTL = 21
-    FLOWHOLD = 22
-    FOLLOW = 23
-    ZIGZAG = 24
-    SYSTEMID = 25
-    AUTOROTATE = 26
-    AUTO_RTL = 27
-    TURTLE = 28
+Mode = CopterMode  # the numbers the ground station uses (utm_gcs.protocol.names)
 
 
 @dataclass(frozen=True, slots=True)

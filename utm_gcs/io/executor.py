@@ -285,8 +285,7 @@ class FleetExecutor:
                 if not climbing:
                     continue  # disarmed between the arm and the takeoff: once more
             left = max(1.0, end - loop.time())
-            await v.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt >= 950 * o.alt_m,
-                                 timeout=left)
+            await v.wait_position(lambda p: p.relative_alt_m >= 0.95 * o.alt_m, timeout=left)
             return
 
     async def _arm_in_guided(self, k: int) -> None:

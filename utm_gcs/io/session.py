@@ -29,7 +29,7 @@ import asyncio
 import contextlib
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,6 +37,8 @@ from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.errors import IoError, IoTimeout, LinkClosed, NoHeartbeat, VehicleLost
 from utm_gcs.protocol import (
     COPTER_MODES,
+    FORCE_ARM_MAGIC,
+    FORCE_DISARM_MAGIC,
     CommandDenied,
     CommandError,
     CommandFailed,
@@ -361,6 +363,12 @@ class VehicleSession:
         finally:
             self._message_waiters.remove(entry)
 
+    async def wait_position(self, predicate: Callable[[Position], bool], *, timeout: float | None = 5.0) -> Position:
+        """The next GLOBAL_POSITION_INT, decoded, for which ``predicate`` is true."""
+        msg = await self.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
+                                      and predicate(Position.from_message(m)), timeout=timeout)
+        return Position.from_message(msg)
+
     async def _run(self, machine: Any, timeout: float | None, what: str) -> Any:
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
@@ -511,8 +519,8 @@ class VehicleSession:
         copy's ack lost: AP_Arming::arm returns false when already armed) is judged by the HEARTBEAT."""
         mark = len(self.statustexts)
         try:
-            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989 if force else 0, timeout=timeout,
-                               explain=("PreArm", "Arm"))
+            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_ARM_MAGIC if force else 0,
+                               timeout=timeout, explain=("PreArm", "Arm"))
         except CommandError as exc:
             if not exc.ambiguous:
                 raise
@@ -545,7 +553,7 @@ class VehicleSession:
                 await asyncio.sleep(retry_s)
 
     async def disarm(self, *, force: bool = False, timeout: float | None = 5.0) -> None:
-        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout=timeout)
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC if force else 0, timeout=timeout)
 
     async def takeoff(self, alt_m: float, *, wait: bool = True, timeout: float | None = 60.0) -> None:
         """NAV_TAKEOFF to ``alt_m`` above home (GUIDED, armed); with ``wait`` until 95 % of it.
@@ -561,19 +569,17 @@ class VehicleSession:
             if not (exc.ambiguous and await self._climbing()):
                 raise
         if wait:
-            await self.wait_message(lambda m: m.get_type() == "GLOBAL_POSITION_INT"
-                                    and m.relative_alt >= 950 * alt_m, timeout=timeout)
+            await self.wait_position(lambda p: p.relative_alt_m >= 0.95 * alt_m, timeout=timeout)
 
     async def _climbing(self) -> bool:
         """Armed and climbing (0.3 m above home, or rising at 0.2 m/s) within JUDGE_S vehicle seconds."""
-        def up(m: Any) -> bool:
-            return m.get_type() == "GLOBAL_POSITION_INT" and (m.relative_alt > 300 or m.vz < -20)
+        def up(p: Position) -> bool:
+            return p.relative_alt_m > 0.3 or p.vd_m_s < -0.2
 
-        if self.armed and self.position is not None and (self.position.relative_alt_m > 0.3
-                                                          or self.position.vd_m_s < -0.2):
+        if self.armed and self.position is not None and up(self.position):
             return True
         try:
-            await self.wait_message(up, timeout=self.wall_s(JUDGE_S))
+            await self.wait_position(up, timeout=self.wall_s(JUDGE_S))
         except IoTimeout:
             return False
         return self.armed

@@ -10,7 +10,8 @@ import enum
 
 from utm_gcs.protocol.codec import mavlink
 
-__all__ = ["COPTER_MODES", "CommandResult", "MissionResult", "command_name", "mode_name"]
+__all__ = ["COPTER_MODES", "FORCE_ARM_MAGIC", "FORCE_DISARM_MAGIC", "CommandResult", "CopterMode", "MissionResult",
+           "command_name", "mode_name"]
 
 
 class MissionResult(enum.IntEnum):
@@ -52,12 +53,44 @@ def command_name(command: int) -> str:
     return entry.name if entry is not None else f"MAV_CMD {command}"
 
 
-#: ArduCopter custom_mode numbers (ArduCopter/mode.h).
-COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-                "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
-                "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22,
-                "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
+class CopterMode(enum.IntEnum):
+    """ArduCopter's flight modes, as HEARTBEAT's custom_mode and DO_SET_MODE number them (ArduCopter/mode.h)."""
+
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    CIRCLE = 7
+    LAND = 9
+    DRIFT = 11
+    SPORT = 13
+    FLIP = 14
+    AUTOTUNE = 15
+    POSHOLD = 16
+    BRAKE = 17
+    THROW = 18
+    AVOID_ADSB = 19
+    GUIDED_NOGPS = 20
+    SMART_RTL = 21
+    FLOWHOLD = 22
+    FOLLOW = 23
+    ZIGZAG = 24
+    SYSTEMID = 25
+    AUTOROTATE = 26
+    AUTO_RTL = 27
+    TURTLE = 28
+
+
+#: name -> custom_mode number, for the command line and the session (``COPTER_MODES["GUIDED"]`` is 4)
+COPTER_MODES = {m.name: int(m) for m in CopterMode}
 _MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that skips the checks (AP_Arming: arming, or disarming in flight)
+FORCE_ARM_MAGIC = 2989
+FORCE_DISARM_MAGIC = 21196
 
 
 def mode_name(custom_mode: int) -> str:
