@@ -4,7 +4,8 @@ Each vehicle is armed, airborne and flying GUIDED velocity targets the whole tim
 every simulated second (its heading turning 30 degrees a second), well inside GUID_TIMEOUT (3 s),
 after which ArduCopter stops and hovers. Each streams POSITION (GLOBAL_POSITION_INT +
 LOCAL_POSITION_NED) at 10 Hz of simulated time plus HEARTBEAT at 1 Hz, and every datagram is
-really sent over loopback UDP to a sink socket after every physics step (as SimRunner flushes).
+really sent over loopback UDP after every physics step (as SimRunner flushes) to a sink in a process
+of its own (its CPU, the reading of the datagrams, is printed apart: it is the ground station's).
 The clock is free-running (as fast as possible), so the ratio simulated/wall seconds is the
 largest speed-up the machine sustains for that fleet size. Printed per fleet: CPU and wall time,
 CPU milliseconds per vehicle per simulated second (target <= 0.5), how many vehicles were
