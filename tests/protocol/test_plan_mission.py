@@ -182,8 +182,10 @@ def test_refuses_a_plan_faster_than_the_waypoint_speed(fig1) -> None:
     with pytest.raises(PlanSpeedError, match=r"leg 0 \(plan steps 0->1, cells \(2, 3\)->\(4, 3\)\) needs 4 m/s") as err:
         build_mission(trajs[0], red, alt_m=sc.alt_m, nav=VehicleParams.decode({"WPNAV_SPEED": 350.0}).nav)
     assert err.value.leg == 0 and err.value.limit_m_s == 3.5 and isinstance(err.value, ValueError)
-    with pytest.raises(PlanSpeedError, match="3.9 m/s"):
+    assert "(WPNAV_SPEED 350 cm/s)" in str(err.value) and "WP_SPD" not in str(err.value)
+    with pytest.raises(PlanSpeedError, match="3.9 m/s") as err:  # a 2026 vehicle is told in its own names
         build_mission(trajs[0], red, alt_m=sc.alt_m, nav=VehicleParams.decode({"WP_SPD": 3.9}).nav)
+    assert "(WP_SPD 3.9 m/s)" in str(err.value) and "WPNAV" not in str(err.value)
     build_mission(trajs[0], red, alt_m=sc.alt_m, nav=VehicleParams.decode({"WP_SPD": 4.0}).nav)
 
 

@@ -60,7 +60,7 @@ PosVelAccel sub-mode), velocity in NED (north = ENU y, east = ENU x, down = −u
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -106,12 +106,17 @@ class WaypointNav:
     radius_m : float
         Waypoint radius (WPNAV_RADIUS / 100, or WP_RADIUS_M): the bound on corner cutting.
 
+    speed_said : str or None
+        The speed parameter as the vehicle names it, in its units ("WP_SPD 5 m/s"), for messages;
+        None when not read from a vehicle.
+
     A vehicle's own come from its parameters through the one decoder,
     :attr:`utm_gcs.protocol.vehicle_params.VehicleParams.nav`.
     """
 
     speed_m_s: float = 10.0
     radius_m: float = 2.0
+    speed_said: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("speed_m_s", "radius_m"):
@@ -396,7 +401,7 @@ def build_mission(
         raise PlanSpeedError(
             f"leg {k} (plan steps {step[0]:.3g}->{step[1]:.3g}, cells {tuple(cells[0])}->{tuple(cells[1])}) needs "
             f"{speeds[k]:.3g} m/s, above the vehicle's waypoint speed {nav.speed_m_s:.3g} m/s "
-            f"(WPNAV_SPEED {nav.speed_m_s * 100:.0f} cm/s / WP_SPD); raise it or replan slower",
+            f"({nav.speed_said or f'WPNAV_SPEED {nav.speed_m_s * 100:.0f} cm/s or WP_SPD'}); raise it or replan slower",
             leg=k, speed_m_s=float(speeds[k]), limit_m_s=nav.speed_m_s)
     # A corner cut near red or the grid's edge could enter it: stop there instead (a delay of 1 s is
     # the only way to make ArduCopter stop at a waypoint; a stop does not cut the corner).

@@ -161,7 +161,7 @@ class VehicleParams:
     @property
     def nav(self) -> WaypointNav:
         """The waypoint speed and radius an AUTO mission is built for."""
-        return WaypointNav(self.limits.speed_m_s, self.limits.radius_m)
+        return WaypointNav(self.limits.speed_m_s, self.limits.radius_m, speed_said=self.describe(("speed_m_s",)))
 
     def name(self, classic: str) -> str:
         """A parameter's name in this vehicle's naming (``"WPNAV_SPEED"`` is ``"WP_SPD"`` on 2026)."""
