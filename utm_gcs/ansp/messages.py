@@ -26,19 +26,19 @@ import json
 import re
 from dataclasses import dataclass
 from typing import Any, ClassVar
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from numpy.typing import NDArray
 
-from utm_gcs.ansp.errors import SchemaError
+from utm_gcs.ansp.errors import SchemaError, StoreError
 
 __all__ = [
     "MAX_MESSAGE_BYTES", "MAX_PLAN_CELLS", "RELEASE_REASONS", "ZoneBox",
     "ZonesUpdated", "OperationAccepted", "OperationReleased",
     "PlanRequest", "ReleaseRequest", "SyncRequest", "ZonesRequest",
     "Accepted", "Rejected", "Released", "Marked", "ErrorReply", "EventBatch",
-    "encode", "decode_event", "decode_request", "decode_reply", "cells_from_wire",
+    "encode", "decode_event", "decode_request", "decode_reply", "cells_from_wire", "check_rows",
 ]
 
 #: Largest control message accepted, bytes (a 2,000-cell plan is about 16 kB).
@@ -502,3 +502,17 @@ decode_request: Callable[[bytes | str | dict], Request] = _decoder(PlanRequest, 
                                                                    ZonesRequest)
 decode_reply: Callable[[bytes | str | dict], Reply] = _decoder(Accepted, Rejected, Released, Marked, ErrorReply,
                                                                EventBatch)
+
+
+def check_rows(rows: list, after: int, where: str) -> Iterator[Event]:
+    """Decode ``(seq, body)`` rows that must be the events ``after + 1, after + 2, …`` of ``where``."""
+    expected = after + 1
+    for seq, body in rows:
+        try:
+            ev = decode_event(bytes(body))
+        except SchemaError as exc:
+            raise StoreError(f"event {seq} in {where} is unreadable: {exc}") from exc
+        if ev.seq != seq or seq != expected:
+            raise StoreError(f"{where}: event log has a hole or mismatch at seq {seq}")
+        expected += 1
+        yield ev

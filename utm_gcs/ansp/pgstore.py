@@ -46,8 +46,7 @@ from collections.abc import Iterator
 import psycopg
 
 from utm_gcs.ansp.errors import Fenced, StoreError, StoreUnavailable
-from utm_gcs.ansp.messages import Event, encode
-from utm_gcs.ansp.store import check_rows
+from utm_gcs.ansp.messages import Event, check_rows, encode
 
 __all__ = ["PgEventStore", "Fenced", "StoreUnavailable", "holder_id"]
 

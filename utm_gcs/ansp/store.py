@@ -20,10 +20,10 @@ import sqlite3
 from pathlib import Path
 from collections.abc import Iterator
 
-from utm_gcs.ansp.errors import SchemaError, StoreError
-from utm_gcs.ansp.messages import Event, decode_event, encode
+from utm_gcs.ansp.errors import StoreError
+from utm_gcs.ansp.messages import Event, check_rows, encode
 
-__all__ = ["EventStore", "open_store", "check_rows"]
+__all__ = ["EventStore", "open_store"]
 
 
 class EventStore:
@@ -132,20 +132,6 @@ class EventStore:
         except sqlite3.Error as exc:
             raise StoreError(f"cannot read the snapshot of {self.path}: {exc}") from exc
         return None if row is None else (int(row[0]), bytes(row[1]))
-
-
-def check_rows(rows: list, after: int, where: str) -> Iterator[Event]:
-    """Decode ``(seq, body)`` rows that must be the events ``after + 1, after + 2, …`` of ``where``."""
-    expected = after + 1
-    for seq, body in rows:
-        try:
-            ev = decode_event(bytes(body))
-        except SchemaError as exc:
-            raise StoreError(f"event {seq} in {where} is unreadable: {exc}") from exc
-        if ev.seq != seq or seq != expected:
-            raise StoreError(f"{where}: event log has a hole or mismatch at seq {seq}")
-        expected += 1
-        yield ev
 
 
 def open_store(spec: str | Path, airspace: str, fingerprint: str):
