@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import math
+import socket
 
 import pytest
 
 from utm_gcs.io.connection import IoTimeout, MavlinkConnection
 from utm_gcs.io.session import MavRouter, NoHeartbeat, VehicleLost
-from utm_gcs.protocol import CommandDenied, CommandFailed, MissionInvalidParam, MissionItem, mavlink
+from utm_gcs.protocol import CommandDenied, CommandFailed, MavCodec, MissionInvalidParam, MissionItem, mavlink
 from vehicle_sim import SimConfig, SimRunner, VehicleConfig
 
 pytestmark = pytest.mark.integration
@@ -118,3 +119,56 @@ async def test_one_router_many_vehicles() -> None:
         async with router.session(1) as a, router.session(3) as c:
             await asyncio.gather(a.param_set("WPNAV_SPEED", 600), c.param_set("WPNAV_SPEED", 700))
             assert await a.param_get("WPNAV_SPEED") == 600.0 and await c.param_get("WPNAV_SPEED") == 700.0
+
+
+async def test_a_judgement_in_vehicle_seconds_waits_for_a_vehicle_whose_clock_slowed_down() -> None:
+    """A simulator paced down by a busy machine after the router measured its rate: wall_s converts
+    at the old rate (3 vehicle seconds = 0.3 s of wall time at 10x), so a takeoff judged by it gave
+    up before the vehicle had run its 3 seconds (seen in the lossy AUTO flight beside two CPU hogs).
+    position_within counts the vehicle's own time_boot_ms. The vehicle is a plain UDP socket here: its
+    clock runs at 10x, then at 1x; 2 of its seconds after the slow-down it is 0.5 m up."""
+    loop = asyncio.get_running_loop()
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.setblocking(False)
+    codec = MavCodec(1, 1)
+    clock = {"rate": 10.0, "boot_s": 100.0, "at": 0.0, "up_at_s": math.inf}
+
+    def boot_s() -> float:
+        return clock["boot_s"] + (loop.time() - clock["at"]) * clock["rate"]
+
+    def set_rate(rate: float) -> None:
+        clock["boot_s"], clock["at"], clock["rate"] = boot_s(), loop.time(), rate
+
+    async def fly(gcs: tuple) -> None:
+        next_beat = 0.0
+        while True:
+            now = boot_s()
+            if now >= next_beat:
+                vehicle.sendto(codec.encode(mavlink.MAVLink_heartbeat_message(2, 3, 209, 4, 4, 3)), gcs)
+                next_beat = now + 1.0
+            alt_mm = 500 if now >= clock["up_at_s"] else 0
+            vehicle.sendto(codec.encode(mavlink.MAVLink_global_position_int_message(
+                int(now * 1000), -353632610, 1491652300, 584000 + alt_mm, alt_mm, 0, 0, 0, 0)), gcs)
+            await asyncio.sleep(0.01)
+
+    set_rate(10.0)
+    async with MavlinkConnection(f"udpout:127.0.0.1:{vehicle.getsockname()[1]}") as conn, MavRouter(conn) as router:
+        gcs = (await loop.sock_recvfrom(vehicle, 4096))[1]  # the GCS heartbeat: where the ground station is
+        task = loop.create_task(fly(gcs))
+        try:
+            async with router.session(1) as v:
+                while router.monitor.time_scale < 8.0:  # measured from time_boot_ms
+                    await v.wait_position(lambda p: True, timeout=5.0)
+                old_wall_s = v.wall_s(3.0)
+                set_rate(1.0)
+                clock["up_at_s"] = boot_s() + 2.0
+                t0 = loop.time()
+                p = await v.position_within(lambda p: p.relative_alt_m > 0.3, 3.0)
+                assert p is not None and p.relative_alt_m == 0.5
+                assert old_wall_s < 0.4 and loop.time() - t0 > 1.5  # 2 s of the slowed clock, not 0.3 s
+                clock["up_at_s"] = math.inf  # down again: 3 of its seconds pass without it
+                assert await v.position_within(lambda p: p.relative_alt_m > 0.3, 1.0) is None
+        finally:
+            task.cancel()
+            vehicle.close()

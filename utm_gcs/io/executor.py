@@ -229,8 +229,13 @@ class FleetExecutor:
         start = f.trajectory.position([f.trajectory.start_s])[0]
         lat, lon = self._latlon(start)
         loop = asyncio.get_running_loop()
-        end = loop.time() + v.wall_s(o.prepare_timeout_s)
+        # on the vehicle's own clock: a simulator slowed by a busy machine after its rate was measured
+        # keeps its seconds (wall_s would convert at the old rate); bounded as if at real time
+        end_boot_s: float | None = None
+        wall_end = loop.time() + o.prepare_timeout_s
         async for p in v.positions(timeout=5.0):
+            if end_boot_s is None:
+                end_boot_s = p.time_boot_s + o.prepare_timeout_s
             v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
             d = float(np.linalg.norm(self._enu(p) - start))
             # in gusts (and at 30 % loss, on a late setpoint) a hover wanders a few decimetres: 0.5 m
@@ -239,7 +244,7 @@ class FleetExecutor:
                 if self.missions[k] is not None:  # AUTO will begin at waypoint 0, the start cell
                     await v.set_mission_current(self.missions[k].start_seq)  # type: ignore[union-attr]
                 return
-            if loop.time() > end:
+            if p.time_boot_s > end_boot_s or loop.time() > wall_end:
                 raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not reach its start cell "
                                 f"({d:.1f} m away after {o.prepare_timeout_s:g} s of vehicle time)")
 
@@ -284,8 +289,9 @@ class FleetExecutor:
                     raise
                 if not climbing:
                     continue  # disarmed between the arm and the takeoff: once more
-            left = max(1.0, end - loop.time())
-            await v.wait_position(lambda p: p.relative_alt_m >= 0.95 * o.alt_m, timeout=left)
+            if await v.position_within(lambda p: p.relative_alt_m >= 0.95 * o.alt_m, o.prepare_timeout_s) is None:
+                raise IoTimeout(f"{f.op_id}: vehicle {v.system_id} did not climb to {0.95 * o.alt_m:g} m within "
+                                f"{o.prepare_timeout_s:g} s of vehicle time")
             return
 
     async def _arm_in_guided(self, k: int) -> None:

@@ -369,6 +369,27 @@ class VehicleSession:
                                       and predicate(Position.from_message(m)), timeout=timeout)
         return Position.from_message(msg)
 
+    async def position_within(self, predicate: Callable[[Position], bool], vehicle_s: float) -> Position | None:
+        """The first GLOBAL_POSITION_INT for which ``predicate`` is true within ``vehicle_s`` seconds of
+        the vehicle's own clock (``time_boot_ms``, counted from its latest position), or None.
+
+        Judged on the vehicle's clock, not through :meth:`wall_s`: a simulator that a busy machine
+        slows down after its rate was measured still gets its seconds. Bounded in wall time as if the
+        vehicle ran at real time (never slower), and by silence (:class:`VehicleLost`)."""
+        start = None if self.position is None else self.position.time_boot_s
+
+        def done(p: Position) -> bool:
+            nonlocal start
+            if start is None or p.time_boot_s < start:  # the first position, or a reboot
+                start = p.time_boot_s
+            return predicate(p) or p.time_boot_s - start >= vehicle_s
+
+        try:
+            p = await self.wait_position(done, timeout=max(vehicle_s, 5.0))
+        except IoTimeout:
+            return None
+        return p if predicate(p) else None
+
     async def _run(self, machine: Any, timeout: float | None, what: str) -> Any:
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
@@ -578,11 +599,7 @@ class VehicleSession:
 
         if self.armed and self.position is not None and up(self.position):
             return True
-        try:
-            await self.wait_position(up, timeout=self.wall_s(JUDGE_S))
-        except IoTimeout:
-            return False
-        return self.armed
+        return await self.position_within(up, JUDGE_S) is not None and self.armed
 
     async def change_speed(self, speed_m_s: float, *, timeout: float | None = 3.0) -> None:
         """DO_CHANGE_SPEED (ground speed, m/s; throttle unchanged)."""
