@@ -93,10 +93,9 @@ def _log(tmp: Path) -> tuple[list[dict], list[dict]]:
 # GUIDED is not here: with 0-100 ms of vehicle-time jitter at speed-up 8 it measured 88-98 % of the steps in
 # cell (99 % at speed-up 4, 100 % without jitter): setpoints that overtake each other set the target back, as
 # ArduCopter applies the SET_POSITION_TARGET that arrives last. Open in issue 18; bench/fly_lossy.py measures it.
-# AUTO passed alone and on a quiet machine, but failed 2 of 3 suite runs beside two CPU hogs (a vehicle that
-# did not reach its start cell within the preparation: 0.6 m, then 17.9 m away): open in issue 18, so it is
-# run on request (UTM_GCS_LOSSY=1 python -m pytest tests/test_fly_lossy.py) and by bench/fly_lossy.py.
-@pytest.mark.skipif(not os.environ.get("UTM_GCS_LOSSY"), reason="fails beside CPU hogs (issue 18); UTM_GCS_LOSSY=1")
+# AUTO failed 2 of 3 suite runs beside two CPU hogs while the preparation converted its 120 vehicle-s
+# budget to wall time at the rate measured before the takeoff (the paced simulator then slowed to 2.3x);
+# judged on the vehicle's clock since, it passed 3 of 3 runs beside two hogs (99, 100, 100 of 100 steps).
 @pytest.mark.parametrize("mode", ["auto"])
 def test_fig1_flies_through_30_percent_loss_each_way_with_duplication_and_jitter(plans: Path, tmp_path: Path,
                                                                                   mode: str) -> None:
