@@ -99,7 +99,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     """One simulated ArduCopter (system id ``index + 1``)."""
 
     def __init__(self, index: int, fleet: Fleet, geo: Geo, spawn_enu: NDArray[np.float64],
-                 config: VehicleConfig | None = None) -> None:
+                 config: VehicleConfig | None = None, *, positions: FleetPositions) -> None:
         self.index = index
         self.sysid = index + 1
         self.fleet = fleet
@@ -115,7 +115,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         fleet.tpos[index] = spawn_enu
         fleet.set_ground(index)
         self.origin_enu = np.asarray(spawn_enu, dtype=float).copy()
-        self.positions: FleetPositions | None = None  # the Simulation's, shared by its vehicles
+        self.positions = positions  # the Simulation's, shared by its vehicles
         self.home_enu = self.origin_enu.copy()
         self.home_lla: NDArray[np.float64] | None = None
         self.ekf_ready = False
@@ -166,9 +166,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     @property
     def lla(self) -> NDArray[np.float64]:
         """Latitude, longitude (degrees) and altitude AMSL (m) now."""
-        if self.positions is not None:
-            return self.positions.lla()[self.index]
-        return self.geo.to_lla(self.fleet.pos[self.index])
+        return self.positions.lla()[self.index]
 
     @property
     def rel_alt_m(self) -> float:
@@ -602,7 +600,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
 
     def _hold(self, now: float) -> None:
         spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
-        self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=acc, amax_z=acc_z, jerk=self._p("PSC_JERK_XY"))
+        self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=acc, amax_z=acc_z, jerk=self.step_params().psc_jerk_xy)
 
     # ------------------------------------------------------------------ takeoff / land / RTL
 
@@ -913,7 +911,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             return
         acc = self.speeds()[3]
         self.fleet.set_velocity(self.index, np.array([0.0, 0.0, self.pilot_climb_rate_m_s(now)]), amax_xy=acc,
-                                amax_z=self._p("PILOT_ACCEL_Z") / 100.0, jerk=self._p("PSC_JERK_XY"))
+                                amax_z=self._p("PILOT_ACCEL_Z") / 100.0, jerk=self.step_params().psc_jerk_xy)
 
     def _on_set_mode(self, msg: Any, now: float) -> None:
         if int(msg.base_mode) & 1:

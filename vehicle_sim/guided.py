@@ -67,7 +67,7 @@ class GuidedMixin:
         n = float(np.linalg.norm(u))
         u = u / n if n > 1e-9 else np.zeros(3)
         self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, spd, up, dn), amax=leg_limit(u, acc, acc_z, acc_z),
-                             jerk=self._p("PSC_JERK_XY"), brake_accel=acc)
+                             jerk=self.step_params().psc_jerk_xy, brake_accel=acc)
         self.guided.pos_enu = np.asarray(dest, dtype=float)
 
     def _guided_stop(self: Vehicle, now: float) -> None:

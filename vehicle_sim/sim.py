@@ -77,14 +77,12 @@ class Simulation:
                            gust_m_s=config.gust_m_s, noise_m_s2=config.noise_m_s2)
         self.geo = Geo(*config.home)
         self.vehicles: list[Vehicle] = []
+        self._positions = FleetPositions(self.fleet, self.geo, self.vehicles)
         self._codecs: list[MavCodec] = []
         for i in range(config.count):
             spawn = np.array([(i % 10) * config.spacing_m, (i // 10) * config.spacing_m, 0.0])
-            self.vehicles.append(Vehicle(i, self.fleet, self.geo, spawn, config.vehicle))
+            self.vehicles.append(Vehicle(i, self.fleet, self.geo, spawn, config.vehicle, positions=self._positions))
             self._codecs.append(MavCodec(i + 1, 1))
-        self._positions = FleetPositions(self.vehicles, self.geo)
-        for v in self.vehicles:
-            v.positions = self._positions
         # time_boot_ms of the position messages each vehicle sent lately: a setpoint that echoes one
         # of them was computed by a ground station from that very position (SimRunner's pacing)
         self.sent_position_ms: list[deque[int]] = [deque(maxlen=64) for _ in range(config.count)]

@@ -20,6 +20,8 @@ from utm_gcs.protocol import mavlink
 
 if TYPE_CHECKING:
     from vehicle_sim.autopilot import Vehicle
+    from vehicle_sim.dynamics import Fleet
+    from vehicle_sim.geo import Geo
 
 __all__ = ["STREAM_GROUPS", "PackedMessage", "FleetPositions", "Streams", "build_message", "position_fields"]
 
@@ -146,8 +148,7 @@ def _boot_ms(now: float) -> int:
     return int(now * 1000.0) & 0xFFFFFFFF
 
 
-def position_fields(vs: Sequence[Vehicle], lla: NDArray[np.float64],
-                    now: float) -> tuple[list[list[int]], list[list[float]]]:
+def position_fields(vs: Sequence[Vehicle], lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
     """GLOBAL_POSITION_INT's and LOCAL_POSITION_NED's fields (all but time_boot_ms) of the vehicles
     ``vs`` of one fleet, whose geodetic positions are the rows of ``lla``: computed for all of them
     at once, as rounding and reading numpy rows one vehicle at a time cost several times the packing.
@@ -180,11 +181,13 @@ class FleetPositions:
     of one step are built: the Simulation opens it after the step and every vehicle's update (an
     update may move its row: a landing zeroes the velocity) and closes it after the last vehicle's
     messages; closed, it gives None and a message is computed for its vehicle alone.
+    ``vehicles`` is the Simulation's list, filled after this is made (each vehicle is given it).
     """
 
-    def __init__(self, vehicles: Sequence[Vehicle], geo: Any) -> None:
-        self.vehicles = vehicles
+    def __init__(self, fleet: Fleet, geo: Geo, vehicles: Sequence[Vehicle]) -> None:
+        self.fleet = fleet
         self.geo = geo
+        self.vehicles = vehicles
         self._lla: NDArray[np.float64] | None = None
         self._at: float | None = None
         self._rows: tuple[list[list[int]], list[list[float]]] | None = None
@@ -195,7 +198,7 @@ class FleetPositions:
 
     def lla(self) -> NDArray[np.float64]:
         if self._lla is None:
-            self._lla = self.geo.to_lla(self.vehicles[0].fleet.pos)
+            self._lla = self.geo.to_lla(self.fleet.pos)
         return self._lla
 
     def open(self, now: float) -> None:
@@ -209,15 +212,15 @@ class FleetPositions:
         if self._at != now:
             return None
         if self._rows is None:
-            self._rows = position_fields(self.vehicles, self.lla(), now)
+            self._rows = position_fields(self.vehicles, self.lla())
         return self._rows[0][v.index], self._rows[1][v.index]
 
 
 def _position_rows(v: Vehicle, now: float) -> tuple[list[int], list[float]]:
-    c = v.positions
-    if c is not None and (rows := c.rows(v, now)) is not None:
+    rows = v.positions.rows(v, now)
+    if rows is not None:
         return rows
-    gpi, lpn = position_fields([v], v.lla[None, :], now)
+    gpi, lpn = position_fields([v], v.lla[None, :])
     return gpi[0], lpn[0]
 
 

@@ -115,7 +115,7 @@ def test_fleet_position_fields_equal_the_vehicle_by_vehicle_formulas() -> None:
             v.ekf_ready = bool(rng.random() < 0.8)
         sim.vehicles[0].positions.moved()  # as after a physics step
         lla = sim.geo.to_lla(f.pos)
-        gpi, lpn = position_fields(sim.vehicles, lla, 12.34)
+        gpi, lpn = position_fields(sim.vehicles, lla)
         for v in sim.vehicles:
             assert v.lla.tolist() == lla[v.index].tolist()
             want_gpi, want_lpn = _one_by_one(v, 12.34)
