@@ -230,7 +230,7 @@ def test_a_caller_sleeping_to_the_deadline_is_told_when_the_measured_clock_bring
     """The router sleeps until ``next_deadline()``. Asked before the vehicle's clock was measured,
     that deadline is a whole second of ``now`` away: 25 vehicle seconds for a simulator at speed-up
     25, past FS_GCS_TIMEOUT (5 s), so a vehicle armed meanwhile fell into its GCS failsafe (seen on
-    an idle machine with ``demo --connect``). ``rescheduled`` tells the caller to ask again."""
+    an idle machine with ``demo --connect``). ``pop_rescheduled()`` tells the caller to ask again."""
     monitor = LinkMonitor(timeout_s=3.0, period_s=1.0)
     monitor.start(0.0)
     vehicle = HeartbeatSource(time_scale=25.0, stream_s=0.01)
@@ -244,8 +244,7 @@ def test_a_caller_sleeping_to_the_deadline_is_told_when_the_measured_clock_bring
         for msg in vehicle.pop_outgoing():
             for got in rx.decode(tx.encode(msg)):
                 monitor.receive(got, now)
-        if monitor.rescheduled:  # as the router's ticker: woken, it plans its sleep again
-            monitor.rescheduled = False
+        if monitor.pop_rescheduled():  # as the router's ticker: woken, it plans its sleep again
             planned = monitor.next_deadline()
         if planned is not None and now >= planned:
             monitor.handle_timeout(now)

@@ -190,8 +190,7 @@ class MavRouter:
         """Every message, synchronously in the callback that read it (the connection's sink)."""
         now = asyncio.get_running_loop().time()
         self.monitor.receive(msg, now)
-        if self.monitor.rescheduled:
-            self.monitor.rescheduled = False
+        if self.monitor.pop_rescheduled():
             self._reschedule.set()
         if msg.get_type() == "HEARTBEAT" and self._heard is not None:
             self._heard.set()

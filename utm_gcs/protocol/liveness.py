@@ -17,6 +17,7 @@ A fixed ``time_scale`` switches the measurement off.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -134,10 +135,8 @@ class LinkMonitor:
         self._out: list[Any] = []
         self._beat_at: float | None = None  # when the last heartbeat was due
         self._planned: float | None = None  # the deadline next_deadline() last gave
-        self._checked_s = -1e300
-        # set by receive() when the next heartbeat is now due well before the deadline the caller was
-        # given (the clock rate just measured, a shorter period_s): the caller asks next_deadline() again
-        self.rescheduled = False
+        self._checked_s = -math.inf
+        self._rescheduled = False  # see pop_rescheduled
 
     @property
     def time_scale(self) -> float:
@@ -160,7 +159,7 @@ class LinkMonitor:
             beat = self._next_beat()
             # a quarter interval late is harmless; the measured rate wanders a little with every sample
             if beat is not None and beat < self._planned - 0.25 * self._interval():
-                self.rescheduled = True
+                self._rescheduled = True
         info = self.peers.get(key)
         if msg.get_type() != "HEARTBEAT":
             # any message of a peer that has sent a HEARTBEAT shows its link alive (as MAVProxy's link
@@ -200,6 +199,13 @@ class LinkMonitor:
 
     def pop_events(self) -> list[PeerUp | PeerLost]:
         out, self._events = self._events, []
+        return out
+
+    def pop_rescheduled(self) -> bool:
+        """True once after receive() found the next heartbeat due well before the deadline
+        next_deadline() last gave (the clock rate just measured, a shorter period_s): a caller
+        sleeping until that deadline asks again."""
+        out, self._rescheduled = self._rescheduled, False
         return out
 
     def pop_outgoing(self) -> list[Any]:
