@@ -167,7 +167,8 @@ async def test_a_judgement_in_vehicle_seconds_waits_for_a_vehicle_whose_clock_sl
                 p = await v.position_within(lambda p: p.relative_alt_m > 0.3, 3.0)
                 assert p is not None and p.relative_alt_m == 0.5
                 assert old_wall_s < 0.4 and loop.time() - t0 > 1.5  # 2 s of the slowed clock, not 0.3 s
-                clock["up_at_s"] = math.inf  # down again: 3 of its seconds pass without it
+                clock["up_at_s"] = math.inf  # down again: a second of its clock passes without it
+                await v.wait_position(lambda p: p.relative_alt_m == 0.0)  # past what was already on the way
                 assert await v.position_within(lambda p: p.relative_alt_m > 0.3, 1.0) is None
         finally:
             task.cancel()
