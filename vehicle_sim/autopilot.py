@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,11 +22,11 @@ from utm_gcs.protocol import (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, CommandResult
 from utm_gcs.protocol.mission_transfer import TransferState
 from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
 from vehicle_sim.geo import Geo
-from vehicle_sim.failsafe import FailsafeMixin
-from vehicle_sim.guided import GuidedMixin, GuidedState
-from vehicle_sim.mission_exec import AutoMixin
+from vehicle_sim.failsafe import Failsafes
+from vehicle_sim.guided import Guided
+from vehicle_sim.mission_exec import AutoMission
 from vehicle_sim.modes import MODE_RULES, PILOT_CLIMB_MODES, Mode
-from vehicle_sim.params import ParamStore
+from vehicle_sim.params import ParamStore, Speeds, StepParams, decode_speeds, decode_step_params
 from vehicle_sim.telemetry import STREAM_GROUPS, FleetPositions, Streams, build_message
 
 __all__ = ["MAV_CMD_SIM_HOLD", "Vehicle", "VehicleConfig"]
@@ -49,54 +49,14 @@ class VehicleConfig:
     unix_epoch_s: float = 1_767_225_600.0  # UTC time at boot, for SYSTEM_TIME
 
 
-class Speeds(NamedTuple):
-    """The position controllers' limits from WPNAV_* / WP_* (classic centimetres, 2026 metres)."""
+class Vehicle:
+    """One simulated ArduCopter (system id ``index + 1``).
 
-    xy_m_s: float
-    up_m_s: float
-    dn_m_s: float
-    acc_xy_m_s2: float
-    acc_z_m_s2: float
-    jerk_m_s3: float
-    radius_m: float
-
-
-def _decode_speeds(p: ParamStore) -> Speeds:
-    acc = p["WPNAV_ACCEL"] / 100.0 if p["WPNAV_ACCEL"] > 0 else 2.5
-    jerk = p["WPNAV_JERK"] if p["WPNAV_JERK"] > 0 else acc
-    return Speeds(max(p["WPNAV_SPEED"], 10.0) / 100.0, p["WPNAV_SPEED_UP"] / 100.0,
-                  abs(p["WPNAV_SPEED_DN"]) / 100.0, acc, p["WPNAV_ACCEL_Z"] / 100.0, jerk,
-                  max(p["WPNAV_RADIUS"], 5.0) / 100.0)
-
-
-class StepParams(NamedTuple):
-    """What the failsafes and GUIDED read on every physics step (20 Hz per vehicle)."""
-
-    guid_timeout_s: float
-    psc_jerk_xy: float
-    fs_gcs_enable: int
-    fs_gcs_timeout_s: float
-    fs_options: int
-    batt_capacity_mah: float
-    batt_low_volt: float
-    batt_low_mah: float
-    batt_low_timer_s: float
-    fence_enable: int
-    fence_type: int
-    fence_alt_max_m: float
-    fence_radius_m: float
-    fence_action: int
-
-
-def _decode_step_params(p: ParamStore) -> StepParams:
-    return StepParams(p["GUID_TIMEOUT"], p["PSC_JERK_XY"], int(p["FS_GCS_ENABLE"]), p["FS_GCS_TIMEOUT"],
-                      int(p["FS_OPTIONS"]), p["BATT_CAPACITY"], p["BATT_LOW_VOLT"], p["BATT_LOW_MAH"],
-                      p["BATT_LOW_TIMER"], int(p["FENCE_ENABLE"]), int(p["FENCE_TYPE"]), p["FENCE_ALT_MAX"],
-                      p["FENCE_RADIUS"], int(p["FENCE_ACTION"]))
-
-
-class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
-    """One simulated ArduCopter (system id ``index + 1``)."""
+    It owns its GUIDED (:class:`~vehicle_sim.guided.Guided`) and AUTO
+    (:class:`~vehicle_sim.mission_exec.AutoMission`) modes and its failsafes
+    (:class:`~vehicle_sim.failsafe.Failsafes`); each reads the vehicle through its own narrow
+    protocol (``GuidedHost``, ``AutoHost``, ``FailsafeHost``) and none of them knows this class.
+    Takeoff, landing, RTL, the pilot modes, arming, commands and parameters are here."""
 
     def __init__(self, index: int, fleet: Fleet, geo: Geo, spawn_enu: NDArray[np.float64],
                  config: VehicleConfig | None = None, *, positions: FleetPositions) -> None:
@@ -126,42 +86,58 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self.streams = Streams()
         self.mission = MissionServer(self.sysid, 1, home=self._home_item(), capacity=self.config.capacity,
                                      statustext=self.text)
-        self.guided = GuidedState()
-        self._init_auto()
+        self.guided = Guided(self)
+        self.auto = AutoMission(self)
+        self.failsafes = Failsafes(self)
         self._next_heartbeat_s = 0.0
         self._next_timesync_s = 10.0
         self._next_prearm_text_s = 0.0
         self._armed_at_s = 0.0
         self._landed_since_s: float | None = 0.0
-        self._low_since_s: float | None = None
-        self._batt_last_s: float | None = None
         self._rtl_stage = ""
+        self.rtl_speed = 0.0  # RTL's horizontal speed: RTL_SPEED (or WPNAV_SPEED) when it starts, DO_CHANGE_SPEED
         self._rtl_until_s = 0.0
         self._land_after_s = 0.0
         self._land_target_alt = 0.0
         self._param_queue: list[int] = []
-        self._gcs_last_s: float | None = None
         # RC input as on SITL without a transmitter: present, throttle (RC3) at 1000 us, below RC3_MIN, so
         # the stick reads its minimum; RC_CHANNELS_OVERRIDE from the GCS replaces it for RC_OVERRIDE_TIME
         self.rc_throttle_us = 1000
         self._rc_override: tuple[int, float] | None = None  # (throttle us, when)
-        self.failsafe_gcs = False
-        self.failsafe_battery = False
-        self._fence_breaches = 0  # the fence bits breached at the last check (failsafe._fence_check)
         self.hold_until_s = 0.0
-        self.battery_consumed_mah = 0.0
-        self.battery_voltage_v = 12.6
-        self.battery_current_a = 0.5
         self._booted_texts = False
         self._apply_params()
+        self._handlers: dict[str, Callable[[Any, float], None]] = {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "SET_POSITION_TARGET_LOCAL_NED": self.guided.on_position_target_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self.guided.on_position_target_global,
+            "TIMESYNC": self._on_timesync,
+            "MISSION_SET_CURRENT": self.auto.on_mission_set_current,
+            "AUTOPILOT_VERSION_REQUEST": self._on_autopilot_version_request,
+        }
 
     # ------------------------------------------------------------------ helpers
 
     def text(self, severity: int, text: str) -> None:
         self.outbox.append(mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
 
-    def _p(self, name: str) -> float:
+    def param(self, name: str) -> float:
         return self.params[name]
+
+    @property
+    def position_enu(self) -> NDArray[np.float64]:
+        return self.fleet.pos[self.index]
+
+    def target_to_enu(self, lat_e7: int, lon_e7: int, alt_m: float, frame: int) -> NDArray[np.float64] | None:
+        """ENU position of a global target in a MAV_FRAME (§5), or None if the frame or values are invalid."""
+        return self.geo.target_to_enu(lat_e7, lon_e7, alt_m, frame, home_up_m=self.home_enu[2],
+                                      here_enu=self.fleet.pos[self.index])
 
     @property
     def lla(self) -> NDArray[np.float64]:
@@ -174,8 +150,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
 
     @property
     def battery_remaining_pct(self) -> int:
-        cap = max(self.step_params().batt_capacity_mah, 1.0)
-        return int(max(0.0, min(100.0, 100.0 * (1.0 - self.battery_consumed_mah / cap))))
+        return self.failsafes.battery.remaining_pct(self.step_params().batt_capacity_mah)
 
     def _home_item(self) -> MissionItem:
         lat, lon, alt = (self.home_lla if self.home_lla is not None else (0.0, 0.0, 0.0))
@@ -183,11 +158,11 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
 
     def speeds(self) -> Speeds:
         """WPNAV_* (either naming) in SI units, decoded again only after a parameter changed."""
-        return self.from_params(_decode_speeds)
+        return self.from_params(decode_speeds)
 
     def step_params(self) -> StepParams:
         """The parameters read on every physics step, decoded again only after a parameter changed."""
-        return self.from_params(_decode_step_params)
+        return self.from_params(decode_step_params)
 
     def from_params(self, decode: Callable[[ParamStore], _T]) -> _T:
         """``decode(self.params)``, cached on ``ParamStore.version`` (one cache entry per decoder)."""
@@ -197,7 +172,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         return hit[1]  # type: ignore[no-any-return]
 
     def _apply_params(self) -> None:
-        self.fleet.angle_max_rad[self.index] = math.radians(self._p("ANGLE_MAX") / 100.0)
+        self.fleet.angle_max_rad[self.index] = math.radians(self.param("ANGLE_MAX") / 100.0)
 
     def attitude_rad(self) -> tuple[float, float, float]:
         acc = self.fleet.acc[self.index]
@@ -236,7 +211,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             if rule.position_controlled and not self.land_complete:
                 base |= 8
         # precedence (§1): CRITICAL on any failsafe, STANDBY while landed, BOOT before init, ACTIVE
-        if self.failsafe_gcs or self.failsafe_battery:
+        if self.failsafes.active:
             status = 5
         elif not self._booted_texts:
             status = 1
@@ -252,8 +227,8 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         """Handle one decoded message addressed to anyone (routing is checked here)."""
         kind = msg.get_type()
         if kind == "HEARTBEAT" or kind in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"):
-            if msg.get_srcSystem() == int(self._p("SYSID_MYGCS")):
-                self._gcs_last_s = now
+            if msg.get_srcSystem() == int(self.param("SYSID_MYGCS")):
+                self.failsafes.heard_gcs(now)
                 if kind == "RC_CHANNELS_OVERRIDE" and msg.target_system in (0, self.sysid):
                     self._on_rc_override(int(msg.chan3_raw), now)
             return
@@ -261,37 +236,22 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         tc = getattr(msg, "target_component", 0)
         if ts not in (0, self.sysid) or tc not in (0, 1):
             return
-        handler = self._HANDLERS.get(kind)
+        handler = self._handlers.get(kind)
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(msg.current) in (2, 3) and msg.mission_type == 0:
-            self._guided_fly_to(msg, now)  # "fly to here": handled before the mission protocol
+            self.guided.fly_to(msg, now)  # "fly to here": handled before the mission protocol
         elif kind.startswith("MISSION_"):
-            self.mission.clear_locked = self.armed and self.mode is Mode.AUTO and self.mission_active
+            self.mission.clear_locked = self.armed and self.mode is Mode.AUTO and self.auto.active
             self.mission.receive(msg, now)
             self._drain_mission(now)
         if handler is not None:
-            getattr(self, handler)(msg, now)
-
-    _HANDLERS: dict[str, str] = {
-        "COMMAND_LONG": "_on_command_long",
-        "COMMAND_INT": "_on_command_int",
-        "SET_MODE": "_on_set_mode",
-        "PARAM_REQUEST_LIST": "_on_param_request_list",
-        "PARAM_REQUEST_READ": "_on_param_request_read",
-        "PARAM_SET": "_on_param_set",
-        "REQUEST_DATA_STREAM": "_on_request_data_stream",
-        "SET_POSITION_TARGET_LOCAL_NED": "_on_position_target_local",
-        "SET_POSITION_TARGET_GLOBAL_INT": "_on_position_target_global",
-        "TIMESYNC": "_on_timesync",
-        "MISSION_SET_CURRENT": "_on_mission_set_current",
-        "AUTOPILOT_VERSION_REQUEST": "_on_autopilot_version_request",
-    }
+            handler(msg, now)
 
     def _drain_mission(self, now: float) -> None:
         self.outbox.extend(self.mission.pop_outgoing())
         for event in self.mission.pop_events():
             if isinstance(event, (MissionStored, MissionCleared)):
                 self.params.set_internal("MIS_TOTAL", len(self.mission.items))
-                self._mission_changed(now)
+                self.auto.mission_changed(now)
 
     # ------------------------------------------------------------------ commands
 
@@ -345,8 +305,8 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         if (not self.armed or not self.land_complete or not allowed or not math.isfinite(alt_enu)
                 or alt_enu <= self.fleet.pos[self.index, 2]):
             return FAILED
-        self._start_takeoff(alt_enu, now)
-        self.guided = GuidedState(submode="takeoff", takeoff_alt_enu=alt_enu)
+        self.start_takeoff(alt_enu, now)
+        self.guided.reset("takeoff", alt_enu)
         self.auto_armed = True
         return ACCEPTED
 
@@ -365,8 +325,8 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         if self.mode is not Mode.AUTO and not self.set_mode(Mode.AUTO, now):
             return FAILED
         self.auto_armed = True
-        if not self.mission_active and self.armed:
-            self.start_or_resume_mission(now)
+        if not self.auto.active and self.armed:
+            self.auto.start_or_resume(now)
         return ACCEPTED
 
     def _cmd_change_speed(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
@@ -375,7 +335,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         kind = int(p[0])
         if p[1] <= 0 or kind > 3 or not math.isfinite(p[1]):
             return DENIED
-        self.change_speed(kind, float(p[1]), now, from_mission=False)
+        self.change_speed(kind, float(p[1]), now)
         return ACCEPTED
 
     def _cmd_reposition(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
@@ -386,19 +346,19 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
                 return DENIED
             if not self.set_mode(Mode.GUIDED, now):
                 return FAILED
-        dest = self._global_to_enu(int(p[4]), int(p[5]), float(p[6]), frame)
+        dest = self.target_to_enu(int(p[4]), int(p[5]), float(p[6]), frame)
         if dest is None:
             return FAILED
-        self._guided_pos(dest, now)
+        self.guided.go_to(dest, now)
         return ACCEPTED
 
     def _cmd_set_mission_current(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
-        return ACCEPTED if self.set_current(int(p[0]), now, resume=int(p[1]) == 1) else DENIED
+        return ACCEPTED if self.auto.set_current(int(p[0]), now, resume=int(p[1]) == 1) else DENIED
 
     def _cmd_pause_continue(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
         if self.mode not in (Mode.AUTO, Mode.GUIDED):
             return FAILED
-        return ACCEPTED if self.pause_continue(int(p[0]) == 1, now) else FAILED
+        return ACCEPTED if self.auto.pause_continue(int(p[0]) == 1, now) else FAILED
 
     def _cmd_set_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
@@ -499,11 +459,11 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     def prearm_failure(self) -> str | None:
         if not self.ekf_ready and MODE_RULES[self.mode].needs_position:
             return "Need Position Estimate"  # mandatory: ARMING_CHECK=0 does not skip it
-        if int(self._p("ARMING_CHECK")) == 0:  # AP_Arming_Copter::run_pre_arm_checks: only mandatory_checks
+        if int(self.param("ARMING_CHECK")) == 0:  # AP_Arming_Copter::run_pre_arm_checks: only mandatory_checks
             return None
-        if int(self._p("FS_GCS_ENABLE")) == 2:
+        if int(self.param("FS_GCS_ENABLE")) == 2:
             return "FS_GCS_ENABLE=2 removed, see FS_OPTIONS"
-        if self.failsafe_gcs:
+        if self.failsafes.gcs_active:
             return "GCS failsafe on"
         return None
 
@@ -518,20 +478,20 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             if reason is not None:
                 self.text(SEV_CRITICAL, f"PreArm: {reason}")
                 return FAILED
-            armable = MODE_RULES[self.mode].armable or (self.mode is Mode.AUTO and int(self._p("AUTO_OPTIONS")) & 1)
+            armable = MODE_RULES[self.mode].armable or (self.mode is Mode.AUTO and int(self.param("AUTO_OPTIONS")) & 1)
             if not armable:
                 self.text(SEV_CRITICAL, f"Arm: {self.mode.name} mode not armable")
                 return FAILED
         self.armed = True
         # "auto-armed" needs pilot throttle, a takeoff command or MISSION_START (AUTO_OPTIONS bit 1 in AUTO)
-        self.auto_armed = self.mode is Mode.AUTO and bool(int(self._p("AUTO_OPTIONS")) & 2)
+        self.auto_armed = self.mode is Mode.AUTO and bool(int(self.param("AUTO_OPTIONS")) & 2)
         self._armed_at_s = now
         self._landed_since_s = now
         self.land_complete = True
-        self.battery_current_a = 1.5
+        self.failsafes.battery.set_load(armed=True, flying=False)
         self._set_home(self.fleet.pos[self.index].copy(), now)
         if self.mode is Mode.AUTO and self.auto_armed:
-            self.start_or_resume_mission(now)
+            self.auto.start_or_resume(now)
         return ACCEPTED
 
     def disarm(self, now: float) -> None:
@@ -541,7 +501,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self.auto_armed = False
         self.fleet.set_ground(self.index)
         self.land_complete = True
-        self.battery_current_a = 0.5
+        self.failsafes.battery.set_load(armed=False, flying=False)
         self.text(SEV_INFO, "Disarming motors")
 
     def _set_home(self, enu: NDArray[np.float64], now: float) -> None:
@@ -568,7 +528,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         elif rule.needs_position and not self.ekf_ready and self.armed:  # disarmed: any mode (ignore_checks)
             reason = "requires position"
         elif mode is Mode.AUTO:
-            reason = self._auto_init_failure()
+            reason = self.auto.init_failure()
         if reason is not None:
             self.text(SEV_WARNING, f"Mode change to {mode.name} failed: {reason}")
             return False
@@ -581,24 +541,24 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
     def _enter_mode(self, mode: Mode, previous: Mode, now: float) -> None:
         f, i = self.fleet, self.index
         if previous is Mode.AUTO:
-            self._exit_auto()
+            self.auto.exit()
         self._rtl_stage = ""
-        self.guided = GuidedState()
+        self.guided.reset()
         flying = self.armed and not self.land_complete
         if mode is Mode.AUTO:
-            self._enter_auto(now)
+            self.auto.enter(now)
         elif mode is Mode.RTL:
             if flying:
-                self._rtl_begin(now)
+                self.rtl_begin(now)
         elif mode is Mode.LAND:
             if flying:
-                self._land_begin(now, delay_s=0.0)
+                self.land_begin(now, delay_s=0.0)
         elif flying:
-            self._hold(now)  # GUIDED, LOITER, BRAKE, STABILIZE, ALT_HOLD, POSHOLD: stop and hold
+            self.hold(now)  # GUIDED, LOITER, BRAKE, STABILIZE, ALT_HOLD, POSHOLD: stop and hold
         elif f.kind[i] != Guidance.GROUND and not self.armed:
             f.set_ground(i)
 
-    def _hold(self, now: float) -> None:
+    def hold(self, now: float) -> None:
         spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
         self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=acc, amax_z=acc_z, jerk=self.step_params().psc_jerk_xy)
 
@@ -613,34 +573,51 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         self.land_complete = False
         self._landed_since_s = None
 
-    def _start_takeoff(self, alt_enu: float, now: float) -> None:
+    def start_takeoff(self, alt_enu: float, now: float) -> None:
         spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
         if self.land_complete:
             self._leave_ground()
         dest = self.fleet.pos[self.index].copy()
         dest[2] = alt_enu
-        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self._p("PSC_JERK_Z"), brake_accel=acc)
+        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self.param("PSC_JERK_Z"), brake_accel=acc)
 
-    def _takeoff_done(self) -> bool:
+    def takeoff_done(self) -> bool:
         return self.fleet.leg_finished(self.index) or (
             self.fleet.leg_remaining_m(self.index) < 0.1 and self.fleet.kind[self.index] == Guidance.PATH)
 
-    def _land_begin(self, now: float, delay_s: float) -> None:
+    def land_begin(self, now: float, delay_s: float) -> None:
         self._land_after_s = now + delay_s
-        self._hold(now)
+        self.hold(now)
 
-    def _land_run(self, now: float) -> None:
+    def land_run(self, now: float) -> None:
         if now < self._land_after_s or self.land_complete:
             return
         spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
-        high = self._p("LAND_SPEED_HIGH") / 100.0 or dn
-        speed = high if self.rel_alt_m > self._p("LAND_ALT_LOW") / 100.0 else max(self._p("LAND_SPEED"), 30) / 100.0
+        high = self.param("LAND_SPEED_HIGH") / 100.0 or dn
+        low = max(self.param("LAND_SPEED"), 30) / 100.0
+        speed = high if self.rel_alt_m > self.param("LAND_ALT_LOW") / 100.0 else low
         self.fleet.set_velocity(self.index, np.array([0.0, 0.0, -speed]), amax_xy=acc, amax_z=acc_z, jerk=5.0)
 
-    def _rtl_begin(self, now: float) -> None:
-        climb_to = max(self._p("RTL_ALT") / 100.0, self.rel_alt_m + self._p("RTL_CLIMB_MIN") / 100.0)
+    def pause_landing(self, until_s: float) -> None:
+        """LAND waits until ``until_s`` before it descends (a failsafe's LAND_WITH_DELAY_MS)."""
+        self._land_after_s = until_s
+
+    def change_speed(self, kind: int, speed_m_s: float, now: float) -> None:
+        """DO_CHANGE_SPEED, as a command or a mission item: kind 0/1 horizontal, 2 climb, 3 descent (§4)."""
+        axis = 0 if kind in (0, 1) else kind
+        if self.mode is Mode.GUIDED:
+            self.guided.change_speed(axis, speed_m_s, now)
+        elif self.mode is Mode.RTL or (self.mode is Mode.AUTO and self.auto.nav_stage == "rtl"):
+            if axis == 0 and speed_m_s >= 0.1:
+                self.rtl_speed = speed_m_s
+                self.auto.retarget_current_leg(axis)
+        else:
+            self.auto.override_speed(axis, speed_m_s)
+
+    def rtl_begin(self, now: float) -> None:
+        climb_to = max(self.param("RTL_ALT") / 100.0, self.rel_alt_m + self.param("RTL_CLIMB_MIN") / 100.0)
         self._rtl_alt_enu = self.home_enu[2] + climb_to
-        self._rtl_speed = (self._p("RTL_SPEED") or self._p("WPNAV_SPEED")) / 100.0
+        self.rtl_speed = (self.param("RTL_SPEED") or self.param("WPNAV_SPEED")) / 100.0
         spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
         if self.fleet.pos[self.index, 2] < self._rtl_alt_enu - 0.5:
             self._rtl_stage = "climb"
@@ -659,18 +636,18 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         u = dest - self.fleet.tpos[self.index]
         n = float(np.linalg.norm(u))
         u = u / n if n > 1e-9 else u
-        self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, self._rtl_speed, up, dn),
+        self.fleet.start_leg(self.index, dest, vmax=leg_limit(u, self.rtl_speed, up, dn),
                              amax=leg_limit(u, acc, acc_z, acc_z), jerk=jerk, brake_accel=acc)
 
-    def _rtl_run(self, now: float) -> None:
+    def rtl_run(self, now: float) -> None:
         f, i = self.fleet, self.index
         if self._rtl_stage == "climb" and f.leg_finished(i):
             self._rtl_return(now)
         elif self._rtl_stage == "return" and f.leg_finished(i):
             self._rtl_stage = "loiter"
-            self._rtl_until_s = now + self._p("RTL_LOIT_TIME") / 1000.0
+            self._rtl_until_s = now + self.param("RTL_LOIT_TIME") / 1000.0
         elif self._rtl_stage == "loiter" and now >= self._rtl_until_s:
-            final = self._p("RTL_ALT_FINAL") / 100.0
+            final = self.param("RTL_ALT_FINAL") / 100.0
             if final > 0:
                 self._rtl_stage = "final"
                 spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
@@ -679,12 +656,12 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
                 f.start_leg(i, dest, vmax=dn, amax=acc_z, jerk=jerk, brake_accel=acc)
             else:
                 self._rtl_stage = "land"
-                self._land_begin(now, 0.0)
+                self.land_begin(now, 0.0)
         elif self._rtl_stage == "land":
-            self._land_run(now)
+            self.land_run(now)
 
-    def _landing(self) -> bool:
-        return self.mode is Mode.LAND or self._rtl_stage == "land" or self.auto_landing()
+    def landing(self) -> bool:
+        return self.mode is Mode.LAND or self._rtl_stage == "land" or self.auto.landing()
 
     # ------------------------------------------------------------------ parameters
 
@@ -746,9 +723,9 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
             if name.startswith("SR0_"):
                 group = next((g for g, (n, _) in STREAM_GROUPS.items() if name == f"SR0_{n}"), None)
                 if group is not None:
-                    self.streams.set_group_rate(group, self._p(name), now)
+                    self.streams.set_group_rate(group, self.param(name), now)
             elif name.startswith("WPNAV_"):
-                self.wpnav_changed(name, now)
+                self.auto.wpnav_changed(name, now)
         self.params.changed.clear()
         self._apply_params()
 
@@ -778,13 +755,13 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         if self.armed:
             self._check_landing(now)
             if self.mode is Mode.GUIDED:
-                self._guided_run(now)
+                self.guided.run(now)
             elif self.mode is Mode.AUTO:
-                self.auto_run(now)
+                self.auto.run(now)
             elif self.mode is Mode.RTL:
-                self._rtl_run(now)
+                self.rtl_run(now)
             elif self.mode is Mode.LAND:
-                self._land_run(now)
+                self.land_run(now)
             elif self.mode in PILOT_CLIMB_MODES:
                 self._pilot_run(now)
         elif now >= self._next_prearm_text_s and self._booted_texts:
@@ -793,9 +770,7 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
                 self.text(SEV_CRITICAL, f"PreArm: {reason}")
             self._next_prearm_text_s = now + 30.0
         sp = self.step_params()
-        self._failsafe_gcs(now, sp)
-        self._battery(now, sp)
-        self._fence_check(now, sp)
+        self.failsafes.check(now, sp)
         if self.mission.state is TransferState.RECEIVING:  # idle, it has nothing to time out or send
             self.mission.handle_timeout(now)
             self._drain_mission(now)
@@ -850,18 +825,18 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         f, i = self.fleet, self.index
         on_ground = f.pos[i, 2] <= 0.02 and abs(f.vel[i, 2]) < 0.3
         if self.land_complete:
-            if (now - (self._landed_since_s or now) >= self._p("DISARM_DELAY") > 0
+            if (now - (self._landed_since_s or now) >= self.param("DISARM_DELAY") > 0
                     and f.kind[i] == Guidance.GROUND):
                 self.text(SEV_INFO, "Auto disarm")
                 self.disarm(now)
             return
-        if on_ground and (f.kind[i] == Guidance.VEL and f.vgoal[i, 2] < 0 or self._landing()):
+        if on_ground and (f.kind[i] == Guidance.VEL and f.vgoal[i, 2] < 0 or self.landing()):
             if self._landed_since_s is None:
                 self._landed_since_s = now
             elif now - self._landed_since_s >= 1.0:
                 self.land_complete = True
                 f.set_ground(i)
-                if self._landing():
+                if self.landing():
                     self.disarm(now)
                 self._landed_since_s = now
         else:
@@ -879,22 +854,22 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
         us = self.rc_throttle_us
         if self._rc_override is not None:
             value, when = self._rc_override
-            keep_s = self._p("RC_OVERRIDE_TIME")
+            keep_s = self.param("RC_OVERRIDE_TIME")
             if now - when <= keep_s or keep_s < 0:
                 us = value
             else:
                 self._rc_override = None
-        lo, hi = self._p("RC3_MIN"), self._p("RC3_MAX")
+        lo, hi = self.param("RC3_MIN"), self.param("RC3_MAX")
         return min(max((us - lo) / max(hi - lo, 1.0) * 1000.0, 0.0), 1000.0)  # every physics step: no numpy
 
     def pilot_climb_rate_m_s(self, now: float) -> float:
         """Copter::get_pilot_desired_climb_rate: 0 inside THR_DZ about mid-stick, down to -PILOT_SPEED_DN
         (0 means PILOT_SPEED_UP) at the bottom, up to PILOT_SPEED_UP at the top."""
         thr = self.throttle_control(now)
-        dz = min(max(float(self._p("THR_DZ")), 0.0), 400.0)
+        dz = min(max(float(self.param("THR_DZ")), 0.0), 400.0)
         bottom, top = 500.0 - dz, 500.0 + dz
-        up = self._p("PILOT_SPEED_UP") / 100.0
-        dn = (abs(self._p("PILOT_SPEED_DN")) or self._p("PILOT_SPEED_UP")) / 100.0
+        up = self.param("PILOT_SPEED_UP") / 100.0
+        dn = (abs(self.param("PILOT_SPEED_DN")) or self.param("PILOT_SPEED_UP")) / 100.0
         if thr < bottom:
             return dn * (thr - bottom) / bottom
         if thr > top:
@@ -903,15 +878,13 @@ class Vehicle(AutoMixin, GuidedMixin, FailsafeMixin):
 
     def _pilot_run(self, now: float) -> None:
         """ALT_HOLD, LOITER, POSHOLD: hold the horizontal position, climb or sink as the throttle says."""
-        if self.guided.submode == "takeoff":  # a takeoff command in these modes climbs first
-            if self._takeoff_done():
-                self.guided.submode = "none"
+        if self.guided.takeoff_running():  # a takeoff command in these modes climbs first
             return
         if self.land_complete:
             return
         acc = self.speeds()[3]
         self.fleet.set_velocity(self.index, np.array([0.0, 0.0, self.pilot_climb_rate_m_s(now)]), amax_xy=acc,
-                                amax_z=self._p("PILOT_ACCEL_Z") / 100.0, jerk=self.step_params().psc_jerk_xy)
+                                amax_z=self.param("PILOT_ACCEL_Z") / 100.0, jerk=self.step_params().psc_jerk_xy)
 
     def _on_set_mode(self, msg: Any, now: float) -> None:
         if int(msg.base_mode) & 1:

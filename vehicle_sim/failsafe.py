@@ -9,16 +9,15 @@ LOITER, POSHOLD) are honoured; SmartRTL and DO_LAND_START are not simulated and 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vehicle_sim.modes import Mode
+from vehicle_sim.params import StepParams
 
-if TYPE_CHECKING:
-    from vehicle_sim.autopilot import StepParams, Vehicle
-
-__all__ = ["FailsafeMixin", "fence_names"]
+__all__ = ["Battery", "FailsafeHost", "Failsafes", "fence_names"]
 
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE = 2, 4, 5
 _FENCE_NAMES = ("Max Alt", "Circle", "Polygon", "Min Alt")
@@ -35,9 +34,58 @@ def fence_names(breaches: int) -> str:
     return text + (" fences" if len(names) > 1 else " fence")
 
 
-class FailsafeMixin:
-    """The failsafe part of :class:`~vehicle_sim.autopilot.Vehicle`."""
+class FailsafeHost(Protocol):
+    """What the failsafes read of their vehicle and the actions they take on it."""
 
+    mode: Mode
+    armed: bool
+    land_complete: bool
+    auto_armed: bool
+    home_enu: NDArray[np.float64]
+
+    @property
+    def position_enu(self) -> NDArray[np.float64]: ...
+
+    @property
+    def rel_alt_m(self) -> float: ...
+
+    def text(self, severity: int, text: str) -> None: ...
+
+    def set_mode(self, number: int, now: float) -> bool: ...
+
+    def disarm(self, now: float) -> None: ...
+
+    def landing(self) -> bool: ...
+
+    def pause_landing(self, until_s: float) -> None: ...
+
+
+class Battery:
+    """A 3S pack drained by the current the vehicle draws: 15 A flying, 1.5 A armed, 0.5 A idle."""
+
+    def __init__(self) -> None:
+        self.consumed_mah = 0.0
+        self.voltage_v = 12.6
+        self.current_a = 0.5
+        self._last_s: float | None = None
+
+    def set_load(self, *, armed: bool, flying: bool) -> None:
+        self.current_a = 15.0 if flying else (1.5 if armed else 0.5)
+
+    def drain(self, now: float, capacity_mah: float, *, armed: bool, flying: bool) -> None:
+        dt = 0.0 if self._last_s is None else now - self._last_s
+        self._last_s = now
+        self.set_load(armed=armed, flying=flying)
+        self.consumed_mah += self.current_a * dt / 3.6
+        frac = min(self.consumed_mah / max(capacity_mah, 1.0), 1.2)
+        self.voltage_v = 12.6 - 2.4 * frac - 0.01 * self.current_a
+
+    def remaining_pct(self, capacity_mah: float) -> int:
+        return int(max(0.0, min(100.0, 100.0 * (1.0 - self.consumed_mah / max(capacity_mah, 1.0)))))
+
+
+class Failsafes:
+    """The GCS, battery and fence failsafes of one vehicle, checked every autopilot step by :meth:`check`."""
 
     # FailsafeAction per FS_GCS_ENABLE and per BATT_FS_*_ACT value [ArduCopter/events.cpp]
     _GCS_ACTIONS = {1: "RTL", 2: "RTL", 3: "SMARTRTL", 4: "SMARTRTL_LAND", 5: "LAND", 6: "AUTO_DO_LAND_START",
@@ -46,140 +94,159 @@ class FailsafeMixin:
                      6: "AUTO_DO_LAND_START", 7: "BRAKE_LAND"}
     _PILOT_MODES = frozenset({Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD})
 
-    def _announce_failsafe(self: Vehicle, kind: str, action: str | None = None) -> None:
-        self.text(SEV_WARNING, f"{kind} Failsafe - {action}" if action else f"{kind} Failsafe")
+    def __init__(self, host: FailsafeHost) -> None:
+        self._host = host
+        self.gcs_active = False
+        self.battery_active = False
+        self.battery = Battery()
+        self.fence_breaches = 0  # the fence bits breached at the last check
+        self._gcs_last_s: float | None = None
+        self._low_since_s: float | None = None
 
-    def _should_disarm_on_failsafe(self: Vehicle) -> bool:
-        if self.mode is Mode.AUTO:
-            return not self.auto_armed and self.land_complete
-        return self.land_complete
+    @property
+    def active(self) -> bool:
+        return self.gcs_active or self.battery_active
 
-    def _do_failsafe_action(self: Vehicle, action: str | None, now: float) -> None:
+    def heard_gcs(self, now: float) -> None:
+        """A HEARTBEAT (or RC override) from SYSID_MYGCS arrived."""
+        self._gcs_last_s = now
+
+    def check(self, now: float, sp: StepParams) -> None:
+        self._gcs(now, sp)
+        self._battery(now, sp)
+        self._fence(now, sp)
+
+    def _announce(self, kind: str, action: str | None = None) -> None:
+        self._host.text(SEV_WARNING, f"{kind} Failsafe - {action}" if action else f"{kind} Failsafe")
+
+    def _should_disarm(self) -> bool:
+        h = self._host
+        if h.mode is Mode.AUTO:
+            return not h.auto_armed and h.land_complete
+        return h.land_complete
+
+    def _do_action(self, action: str | None, now: float) -> None:
         """do_failsafe_action: SmartRTL and DO_LAND_START are not simulated and fall back to RTL/LAND."""
+        h = self._host
         if action in ("RTL", "SMARTRTL", "AUTO_DO_LAND_START"):
-            if not self.set_mode(Mode.RTL, now):
+            if not h.set_mode(Mode.RTL, now):
                 self._land_with_pause(now)
         elif action in ("LAND", "SMARTRTL_LAND"):
             self._land_with_pause(now)
         elif action == "BRAKE_LAND":
-            if not self.set_mode(Mode.BRAKE, now):
+            if not h.set_mode(Mode.BRAKE, now):
                 self._land_with_pause(now)
         elif action == "TERMINATE":
-            self.disarm(now)
+            h.disarm(now)
 
-    def _land_with_pause(self: Vehicle, now: float) -> None:
-        if self.set_mode(Mode.LAND, now):
-            self._land_after_s = now + 4.0  # LAND_WITH_DELAY_MS
+    def _land_with_pause(self, now: float) -> None:
+        if self._host.set_mode(Mode.LAND, now):
+            self._host.pause_landing(now + 4.0)  # LAND_WITH_DELAY_MS
 
-    def _failsafe_gcs(self: Vehicle, now: float, sp: StepParams) -> None:
+    def _gcs(self, now: float, sp: StepParams) -> None:
         """failsafe_gcs_check / failsafe_gcs_on_event: only HEARTBEATs from SYSID_MYGCS count."""
+        h = self._host
         enabled = sp.fs_gcs_enable
         if self._gcs_last_s is None or enabled == 0:
             return
         lost = now - self._gcs_last_s > sp.fs_gcs_timeout_s
         if not lost:
-            if self.failsafe_gcs:
-                self.failsafe_gcs = False
-                self.text(SEV_WARNING, "GCS Failsafe Cleared")
+            if self.gcs_active:
+                self.gcs_active = False
+                h.text(SEV_WARNING, "GCS Failsafe Cleared")
             return
-        if self.failsafe_gcs:
+        if self.gcs_active:
             return
-        self.failsafe_gcs = True
+        self.gcs_active = True
         options = sp.fs_options
         action: str | None = self._GCS_ACTIONS.get(enabled, "RTL")
-        if not self.armed:
+        if not h.armed:
             action = None
-            self._announce_failsafe("GCS")
-        elif self._should_disarm_on_failsafe():
-            self.disarm(now)
+            self._announce("GCS")
+        elif self._should_disarm():
+            h.disarm(now)
             action = None
-            self._announce_failsafe("GCS", "Disarming")
-        elif self._landing() and self.failsafe_battery:
+            self._announce("GCS", "Disarming")
+        elif h.landing() and self.battery_active:
             action = "LAND"
-            self._announce_failsafe("GCS + Battery", "Continuing Landing")
-        elif self._landing() and options & 8:
+            self._announce("GCS + Battery", "Continuing Landing")
+        elif h.landing() and options & 8:
             action = "LAND"
-            self._announce_failsafe("GCS", "Continuing Landing")
-        elif self.mode is Mode.AUTO and options & 2:
+            self._announce("GCS", "Continuing Landing")
+        elif h.mode is Mode.AUTO and options & 2:
             action = None
-            self._announce_failsafe("GCS", "Continuing Auto Mode")
-        elif options & 16 and self.mode in self._PILOT_MODES:
+            self._announce("GCS", "Continuing Auto Mode")
+        elif options & 16 and h.mode in self._PILOT_MODES:
             action = None
-            self._announce_failsafe("GCS", "Continuing Pilot Control")
+            self._announce("GCS", "Continuing Pilot Control")
         else:
-            self._announce_failsafe("GCS")
-        if action == "LAND" and self._landing():
+            self._announce("GCS")
+        if action == "LAND" and h.landing():
             return  # already landing: carry on
-        self._do_failsafe_action(action, now)
+        self._do_action(action, now)
 
-    def _battery(self: Vehicle, now: float, sp: StepParams) -> None:
-        dt = 0.0 if self._batt_last_s is None else now - self._batt_last_s
-        self._batt_last_s = now
-        flying = self.armed and not self.land_complete
-        self.battery_current_a = 15.0 if flying else (1.5 if self.armed else 0.5)
-        self.battery_consumed_mah += self.battery_current_a * dt / 3.6
-        frac = min(self.battery_consumed_mah / max(sp.batt_capacity_mah, 1.0), 1.2)
-        self.battery_voltage_v = 12.6 - 2.4 * frac - 0.01 * self.battery_current_a
+    def _battery(self, now: float, sp: StepParams) -> None:
+        h, b = self._host, self.battery
+        b.drain(now, sp.batt_capacity_mah, armed=h.armed, flying=h.armed and not h.land_complete)
         low_v = sp.batt_low_volt
-        low = (low_v > 0 and self.battery_voltage_v < low_v) or (
-            0 < sp.batt_low_mah and self.battery_consumed_mah > sp.batt_capacity_mah - sp.batt_low_mah
+        low = (low_v > 0 and b.voltage_v < low_v) or (
+            0 < sp.batt_low_mah and b.consumed_mah > sp.batt_capacity_mah - sp.batt_low_mah
         )
         if not low:
             self._low_since_s = None
             return
         if self._low_since_s is None:
             self._low_since_s = now
-        if self.failsafe_battery or now - self._low_since_s < sp.batt_low_timer_s:
+        if self.battery_active or now - self._low_since_s < sp.batt_low_timer_s:
             return
-        self.failsafe_battery = True
-        self.text(SEV_CRITICAL, f"Battery 1 is low {self.battery_voltage_v:.2f}V used "
-                                f"{self.battery_consumed_mah:.0f} mAh")
-        action = self._BATT_ACTIONS.get(int(self._p("BATT_FS_LOW_ACT")))
-        if not self.armed:
+        self.battery_active = True
+        h.text(SEV_CRITICAL, f"Battery 1 is low {b.voltage_v:.2f}V used {b.consumed_mah:.0f} mAh")
+        action = self._BATT_ACTIONS.get(sp.batt_fs_low_act)
+        if not h.armed:
             return
-        if self._should_disarm_on_failsafe():
-            self.disarm(now)
-            self._announce_failsafe("Battery", "Disarming")
+        if self._should_disarm():
+            h.disarm(now)
+            self._announce("Battery", "Disarming")
             return
-        if self._landing() and sp.fs_options & 8 and action is not None:
-            self._announce_failsafe("Battery", "Continuing Landing")
+        if h.landing() and sp.fs_options & 8 and action is not None:
+            self._announce("Battery", "Continuing Landing")
             return
-        self._announce_failsafe("Battery")
-        self._do_failsafe_action(action, now)
+        self._announce("Battery")
+        self._do_action(action, now)
 
-
-    def _fence_check(self: Vehicle, now: float, sp: StepParams) -> None:
+    def _fence(self, now: float, sp: StepParams) -> None:
         """Copter::fence_check with the max-altitude (bit 0) and circle (bit 1) fences."""
+        h = self._host
         if sp.fence_enable != 1:
-            self._fence_breaches = 0
+            self.fence_breaches = 0
             return
         types = sp.fence_type
-        pos = self.fleet.pos[self.index]
-        alt_over = self.rel_alt_m - sp.fence_alt_max_m
-        radius_over = float(np.hypot(*(pos[:2] - self.home_enu[:2]))) - sp.fence_radius_m
+        pos = h.position_enu
+        alt_over = h.rel_alt_m - sp.fence_alt_max_m
+        radius_over = float(np.hypot(*(pos[:2] - h.home_enu[:2]))) - sp.fence_radius_m
         breaches = (1 if types & 1 and alt_over > 0 else 0) | (2 if types & 2 and radius_over > 0 else 0)
-        previous = self._fence_breaches
-        self._fence_breaches = breaches
+        previous = self.fence_breaches
+        self.fence_breaches = breaches
         if previous and not breaches:
-            if not self.land_complete:
-                self.text(SEV_NOTICE, "Fence breach cleared")
+            if not h.land_complete:
+                h.text(SEV_NOTICE, "Fence breach cleared")
             return
         new = breaches & ~previous
-        if not new or not self.armed:
+        if not new or not h.armed:
             return
-        if not self.land_complete:
-            self.text(SEV_NOTICE, f"{fence_names(new)} breached")
+        if not h.land_complete:
+            h.text(SEV_NOTICE, f"{fence_names(new)} breached")
         action = sp.fence_action
         if action == 0:
             return
-        if self._should_disarm_on_failsafe() and not new & 1:
-            self.disarm(now)
+        if self._should_disarm() and not new & 1:
+            h.disarm(now)
         elif max(alt_over if new & 1 else 0.0, radius_over if new & 2 else 0.0) > _FENCE_GIVE_UP_M:
-            self.set_mode(Mode.LAND, now)
+            h.set_mode(Mode.LAND, now)
         elif action in (2, 5):
-            self.set_mode(Mode.LAND, now)
+            h.set_mode(Mode.LAND, now)
         elif action == 4:
-            if not self.set_mode(Mode.BRAKE, now):
-                self.set_mode(Mode.LAND, now)
-        elif not self.set_mode(Mode.RTL, now):
-            self.set_mode(Mode.LAND, now)
+            if not h.set_mode(Mode.BRAKE, now):
+                h.set_mode(Mode.LAND, now)
+        elif not h.set_mode(Mode.RTL, now):
+            h.set_mode(Mode.LAND, now)

@@ -64,3 +64,22 @@ class Geo:
     def to_lla(self, enu_m: NDArray[np.float64]) -> NDArray[np.float64]:
         """(..., 3) latitude deg, longitude deg, altitude AMSL m for (..., 3) ENU metres."""
         return enu_to_geodetic(enu_m, self.lat_deg, self.lon_deg, self.alt_m)
+
+    def target_to_enu(self, lat_e7: int, lon_e7: int, alt_m: float, frame: int, *, home_up_m: float,
+                      here_enu: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """ENU position of a global target in a MAV_FRAME (relative altitudes above ``home_up_m``, the
+        home's ENU height: terrain is flat at home altitude in the simulator; lat = lon = 0 keeps the
+        horizontal position ``here_enu``); None if the frame or values are invalid."""
+        if abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000 or not math.isfinite(alt_m):
+            return None
+        if frame in (0, 5, 2):
+            alt_amsl = alt_m
+        elif frame in (3, 6, 10, 11):
+            alt_amsl = float(self.alt_m + home_up_m + alt_m)
+        else:
+            return None
+        if lat_e7 == 0 and lon_e7 == 0:
+            enu = here_enu.copy()
+            enu[2] = alt_amsl - self.alt_m
+            return enu
+        return self.to_enu(lat_e7 / 1e7, lon_e7 / 1e7, alt_amsl)

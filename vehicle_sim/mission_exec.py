@@ -26,19 +26,18 @@ waypoint) as short blended legs; LOITER_TURNS flies to its location and stops (n
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from utm_gcs.protocol import MissionItem, mavlink
-from vehicle_sim.dynamics import leg_limit, stopping_distance, stopping_speed
+from utm_gcs.protocol import MissionItem, MissionServer, mavlink
+from vehicle_sim.dynamics import Fleet, leg_limit, stopping_distance, stopping_speed
 from vehicle_sim.modes import Mode
+from vehicle_sim.params import Speeds
 
-if TYPE_CHECKING:
-    from vehicle_sim.autopilot import Vehicle
-
-__all__ = ["AutoMixin", "NAV_COMMANDS"]
+__all__ = ["AutoHost", "AutoMission", "NAV_COMMANDS"]
 
 NAV_COMMANDS = frozenset({16, 17, 18, 19, 20, 21, 22, 31, 82, 92, 93, 94})
 _PASS_THROUGH_NEXT = frozenset({16, 82, 17, 19, 94})
@@ -86,10 +85,53 @@ def _alt_frame_class(frame: int) -> int:
     return {0: 0, 5: 0, 2: 0, 3: 1, 6: 1, 10: 2, 11: 2}.get(frame, -1)
 
 
-class AutoMixin:
-    """The AUTO-mode part of :class:`~vehicle_sim.autopilot.Vehicle`."""
+class AutoHost(Protocol):
+    """What AUTO reads of its vehicle and the vehicle-level actions a mission item starts."""
 
-    def _init_auto(self: Vehicle) -> None:
+    fleet: Fleet
+    index: int
+    mode: Mode
+    armed: bool
+    land_complete: bool
+    auto_armed: bool
+    rtl_speed: float
+    mission: MissionServer
+    outbox: list[Any]
+
+    def text(self, severity: int, text: str) -> None: ...
+
+    def param(self, name: str) -> float: ...
+
+    def speeds(self) -> Speeds: ...
+
+    def hold(self, now: float) -> None: ...
+
+    def start_takeoff(self, alt_enu: float, now: float) -> None: ...
+
+    def takeoff_done(self) -> bool: ...
+
+    def land_begin(self, now: float, delay_s: float) -> None: ...
+
+    def land_run(self, now: float) -> None: ...
+
+    def rtl_begin(self, now: float) -> None: ...
+
+    def rtl_run(self, now: float) -> None: ...
+
+    def disarm(self, now: float) -> None: ...
+
+    def change_speed(self, kind: int, speed_m_s: float, now: float) -> None: ...
+
+    def target_to_enu(self, lat_e7: int, lon_e7: int, alt_m: float, frame: int) -> NDArray[np.float64] | None: ...
+
+
+class AutoMission:
+    """AUTO mode of one vehicle: where it is in its stored mission and what the running item does."""
+
+    def __init__(self, host: AutoHost) -> None:
+        self._host = host
+        self.fleet, self.index, self.mission, self.outbox = host.fleet, host.index, host.mission, host.outbox
+        self.text: Callable[[int, str], None] = host.text
         self.nav_seq = 0
         self.mission_state = NOT_STARTED
         self._resume_seq = 1
@@ -109,28 +151,28 @@ class AutoMixin:
         self._paused = False
 
     @property
-    def mission_active(self: Vehicle) -> bool:
+    def active(self) -> bool:
         return self.mission_state == ACTIVE
 
-    def mission_state_code(self: Vehicle) -> int:
+    def state_code(self) -> int:
         if not self.mission.items:
             return 1
         return self.mission_state
 
-    def auto_landing(self: Vehicle) -> bool:
-        return self.mode is Mode.AUTO and self.mission_active and self._nav_stage in ("land", "rtl_land")
+    def landing(self) -> bool:
+        return self._host.mode is Mode.AUTO and self.active and self._nav_stage in ("land", "rtl_land")
 
-    def _auto_init_failure(self: Vehicle) -> str | None:
-        if not self.armed:
+    def init_failure(self) -> str | None:
+        if not self._host.armed:
             return None
         if not self.mission.items:
             return "init failed"
-        if self.land_complete and not self._starts_with_takeoff():
+        if self._host.land_complete and not self._starts_with_takeoff():
             self.text(2, "Auto: Missing Takeoff Cmd")
             return "init failed"
         return None
 
-    def _starts_with_takeoff(self: Vehicle) -> bool:
+    def _starts_with_takeoff(self) -> bool:
         for item in self.mission.items:
             if item.command == 22:
                 return True
@@ -138,40 +180,40 @@ class AutoMixin:
                 return False
         return False
 
-    def _enter_auto(self: Vehicle, now: float) -> None:
+    def enter(self, now: float) -> None:
         f, i = self.fleet, self.index
         self.speed_override = {}  # ModeAuto::init: desired_speed_override = {0, 0, 0}, WPNAV_SPEED in force
         self._pending_speed = {}
         self._paused = False
-        if not self.armed:
+        if not self._host.armed:
             return
-        if not self.land_complete:  # wp_and_spline_init: the controller restarts from the vehicle itself
+        if not self._host.land_complete:  # wp_and_spline_init: the controller restarts from the vehicle itself
             f.tpos[i], f.tvel[i], f.tacc[i] = f.pos[i], f.vel[i], 0.0
         else:
-            self.auto_armed = bool(int(self._p("AUTO_OPTIONS")) & 2)
-            if not self.auto_armed:
+            self._host.auto_armed = bool(int(self._host.param("AUTO_OPTIONS")) & 2)
+            if not self._host.auto_armed:
                 return  # armed on the ground: waits for MISSION_START (or pilot throttle)
-        self.start_or_resume_mission(now)
+        self.start_or_resume(now)
 
-    def _exit_auto(self: Vehicle) -> None:
+    def exit(self) -> None:
         if self.mission_state == ACTIVE:
             self._resume_seq = max(self.nav_seq, 1)
             self.mission_state = NOT_STARTED
         self.fleet.clear_next_leg(self.index)
 
-    def start_or_resume_mission(self: Vehicle, now: float) -> None:
+    def start_or_resume(self, now: float) -> None:
         if not self.mission.items:
             return
-        restart = int(self._p("MIS_RESTART")) == 1 or self.mission_state == COMPLETE
+        restart = int(self._host.param("MIS_RESTART")) == 1 or self.mission_state == COMPLETE
         seq = 1 if restart else min(max(self._resume_seq, 1), len(self.mission.items))
         self._jump_counts = {}
         self.mission_state = ACTIVE
         self._begin_at(seq, now)
 
-    def _item(self: Vehicle, seq: int) -> MissionItem:
+    def _item(self, seq: int) -> MissionItem:
         return self.mission.items[seq - 1]
 
-    def _begin_at(self: Vehicle, seq: int, now: float, *, after_nav: bool = False) -> None:
+    def _begin_at(self, seq: int, now: float, *, after_nav: bool = False) -> None:
         """Run DO items from ``seq`` up to the first NAV item, then start that NAV item. ``after_nav``:
         they follow a NAV item that just completed (their MISSION_ITEM_REACHED replaces its, and a
         leg preloaded for another item is dropped)."""
@@ -179,13 +221,13 @@ class AutoMixin:
         while seq <= n and self._item(seq).command not in NAV_COMMANDS:
             seq = self._run_do(seq, now, merge=after_nav)
         if seq > n:
-            self._complete(now)
+            self._finish(now)
             return
         if after_nav and self._preloaded_seq and self._preloaded_seq != seq:
             self._preloaded_seq = 0
         self._start_nav(seq, now)
 
-    def _run_do(self: Vehicle, seq: int, now: float, *, merge: bool = False) -> int:
+    def _run_do(self, seq: int, now: float, *, merge: bool = False) -> int:
         """Execute the DO/CONDITION item ``seq``; return the seq to look at next."""
         item = self._item(seq)
         if item.command == 177:  # DO_JUMP
@@ -198,11 +240,11 @@ class AutoMixin:
         self.text(6, f"Mission: {seq} {_NAMES.get(item.command, 'Cmd')}")
         if item.command == 178:
             if item.param2 > 0:
-                self.change_speed(int(item.param1), float(item.param2), now, from_mission=True)
+                self._host.change_speed(int(item.param1), float(item.param2), now)
         self._reached(seq, announce=False, merge=merge)
         return seq + 1
 
-    def _reached(self: Vehicle, seq: int, *, announce: bool = True, merge: bool = False) -> None:
+    def _reached(self, seq: int, *, announce: bool = True, merge: bool = False) -> None:
         if announce:
             self.text(6, f"Reached command #{seq}")
         if merge:  # one reached index per link: a DO item completing with its NAV item overwrites it
@@ -212,7 +254,7 @@ class AutoMixin:
                     break
         self.outbox.append(mavlink.MAVLink_mission_item_reached_message(seq))
 
-    def _next_nav(self: Vehicle, seq: int) -> int | None:
+    def _next_nav(self, seq: int) -> int | None:
         """The seq of the NAV item after ``seq`` (following DO_JUMPs, without counting them); DO items
         passed are not run."""
         n = len(self.mission.items)
@@ -232,24 +274,24 @@ class AutoMixin:
             j += 1
         return None
 
-    def _loc(self: Vehicle, item: MissionItem) -> NDArray[np.float64]:
+    def _loc(self, item: MissionItem) -> NDArray[np.float64]:
         """ENU destination of a positional item (lat = lon = 0: current/previous; alt = 0: previous alt)."""
         prev = self._nav_dest if self._nav_dest is not None else self.fleet.pos[self.index].copy()
         if item.x == 0 and item.y == 0:
             dest = prev.copy()
         else:
-            enu = self._global_to_enu(item.x, item.y, item.z if item.z != 0 else 0.0, item.frame)
+            enu = self._host.target_to_enu(item.x, item.y, item.z if item.z != 0 else 0.0, item.frame)
             dest = enu if enu is not None else prev.copy()
         if item.z == 0:
             dest[2] = prev[2]
         else:
-            enu = self._global_to_enu(0, 0, item.z, item.frame)
+            enu = self._host.target_to_enu(0, 0, item.z, item.frame)
             if enu is not None:
                 dest[2] = enu[2]
         return dest
 
-    def _limits_to(self: Vehicle, start: NDArray[np.float64], dest: NDArray[np.float64]) -> tuple[float, float, float]:
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+    def _limits_to(self, start: NDArray[np.float64], dest: NDArray[np.float64]) -> tuple[float, float, float]:
+        spd, up, dn, acc, acc_z, jerk, _ = self._host.speeds()
         spd = self.speed_override.get(0, spd)
         up = self.speed_override.get(2, up)
         dn = self.speed_override.get(3, dn)
@@ -258,7 +300,7 @@ class AutoMixin:
         u = u / n if n > 1e-9 else np.zeros(3)
         return leg_limit(u, spd, up, dn), leg_limit(u, acc, acc_z, acc_z), jerk
 
-    def _start_nav(self: Vehicle, seq: int, now: float) -> None:
+    def _start_nav(self, seq: int, now: float) -> None:
         f, i = self.fleet, self.index
         item = self._item(seq)
         self.nav_seq = seq
@@ -270,16 +312,16 @@ class AutoMixin:
         cmd = item.command
         if cmd == 22:  # TAKEOFF: vertical climb to the item's altitude (lat/lon ignored)
             alt = self._loc(MissionItem(16, frame=item.frame, z=item.z or 1.0))[2]
-            if self.land_complete:
+            if self._host.land_complete:
                 alt = max(alt, f.pos[i, 2] + 1.0)
             self._nav_stage = "takeoff"
             dest = f.pos[i].copy()
             dest[2] = alt
             self._nav_dest = dest
-            if f.pos[i, 2] >= alt - 0.1 and not self.land_complete:
+            if f.pos[i, 2] >= alt - 0.1 and not self._host.land_complete:
                 self._nav_done(now)
                 return
-            self._start_takeoff(alt, now)
+            self._host.start_takeoff(alt, now)
         elif cmd == 82:
             self._nav_stage = "wp"
             self._start_spline(seq, item)
@@ -288,7 +330,7 @@ class AutoMixin:
             self._nav_stage = "wp"
             if self._preloaded_seq != seq:
                 vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
-                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
             self._preloaded_seq = 0
             self._nav_dest = dest
             self._attach_next_leg(seq, item, dest)
@@ -298,24 +340,24 @@ class AutoMixin:
                 dest = self._nav_dest.copy()
                 dest[2] = f.tpos[i, 2]
                 vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
-                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
                 self._nav_stage = "land_approach"
             else:
                 self._nav_stage = "land"
-                self._land_begin(now, 0.0)
+                self._host.land_begin(now, 0.0)
         elif cmd == 20:
             self._nav_stage = "rtl"
-            self._rtl_begin(now)
+            self._host.rtl_begin(now)
         elif cmd == 93:  # NAV_DELAY: param1 seconds
             self._nav_stage = "delay"
             self._nav_arrived_s = now
-            self._hold(now)
+            self._host.hold(now)
         else:  # NAV_GUIDED_ENABLE and anything else: skipped
             self.text(4, f"Skipping invalid cmd #{cmd}")
             self._nav_done(now)
             return
 
-    def _attach_next_leg(self: Vehicle, seq: int, item: MissionItem, dest: NDArray[np.float64]) -> None:
+    def _attach_next_leg(self, seq: int, item: MissionItem, dest: NDArray[np.float64]) -> None:
         f, i = self.fleet, self.index
         nxt = self._next_nav(seq)
         if (item.command not in (16, 82) or int(item.param1) > 0 or nxt is None
@@ -334,12 +376,12 @@ class AutoMixin:
             nxt_dest = self._loc(self._item(nxt))
         self._nav_dest = saved
         vmax, amax, _ = self._limits_to(dest, nxt_dest)
-        f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self.speeds()[6])
+        f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self._host.speeds()[6])
         self._nav_pass_through = bool(f.has_next[i] or np.isfinite(f.pass_mark[i]))
 
     # ---------------------------------------------------------------- SPLINE_WAYPOINT
 
-    def _spline_chords(self: Vehicle, seq: int, start: NDArray[np.float64],
+    def _spline_chords(self, seq: int, start: NDArray[np.float64],
                        start_dir: NDArray[np.float64] | None) -> list[NDArray[np.float64]]:
         """Points along a cubic Hermite curve from ``start`` to item ``seq``, ending exactly at it.
 
@@ -372,7 +414,7 @@ class AutoMixin:
         pts[-1] = dest
         return list(pts)
 
-    def _start_spline(self: Vehicle, seq: int, item: MissionItem) -> None:
+    def _start_spline(self, seq: int, item: MissionItem) -> None:
         f, i = self.fleet, self.index
         pending = self._pending_spline
         if self._preloaded_seq == seq and pending is not None and pending[0] == seq:
@@ -382,7 +424,7 @@ class AutoMixin:
             direction = f.tvel[i] / speed if speed > 0.5 else None
             chords = self._spline_chords(seq, f.tpos[i].copy(), direction)
             vmax, amax, jerk = self._limits_to(f.tpos[i], chords[0])
-            f.start_leg(i, chords[0], vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
+            f.start_leg(i, chords[0], vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
             chords = chords[1:]
         self._pending_spline = None
         self._preloaded_seq = 0
@@ -390,7 +432,7 @@ class AutoMixin:
         self._spline_left = chords
         self._advance_spline(seq, item)
 
-    def _advance_spline(self: Vehicle, seq: int, item: MissionItem) -> None:
+    def _advance_spline(self, seq: int, item: MissionItem) -> None:
         """Attach the next chord; once the current leg ends at the waypoint, attach as for a WAYPOINT."""
         f, i = self.fleet, self.index
         assert self._nav_dest is not None
@@ -398,12 +440,12 @@ class AutoMixin:
         if self._spline_left:
             point = self._spline_left.pop(0)
             vmax, amax, _ = self._limits_to(end, point)
-            f.set_next_leg(i, point, vmax=vmax, amax=amax, radius_m=self.speeds()[6])
+            f.set_next_leg(i, point, vmax=vmax, amax=amax, radius_m=self._host.speeds()[6])
             self._nav_pass_through = True
             self._spline_active = True
             if f.has_next[i] or np.isfinite(f.pass_mark[i]):
                 return
-            f.start_leg(i, point, vmax=vmax, amax=amax, jerk=self.speeds()[5])  # degenerate chord
+            f.start_leg(i, point, vmax=vmax, amax=amax, jerk=self._host.speeds()[5])  # degenerate chord
             return
         self._spline_active = not np.allclose(end, self._nav_dest, atol=1e-3)
         if not self._spline_active:
@@ -411,16 +453,16 @@ class AutoMixin:
         else:
             self._nav_pass_through = True
 
-    def auto_run(self: Vehicle, now: float) -> None:
+    def run(self, now: float) -> None:
         """Check the current NAV item for completion (called every autopilot step while armed in AUTO)."""
-        if not self.mission_active or self._nav is None:
+        if not self.active or self._nav is None:
             return
         if self._slow_after_accel:
             self._speed_change_phase()
         f, i = self.fleet, self.index
         stage = self._nav_stage
         if stage == "takeoff":
-            if self._takeoff_done():
+            if self._host.takeoff_done():
                 self._nav_done(now)
         elif stage == "wp":
             if self._spline_active:
@@ -437,7 +479,7 @@ class AutoMixin:
             if not self._nav_pass_through and f.leg_finished(i):
                 if self._nav_arrived_s is None:
                     assert self._nav_dest is not None
-                    if np.linalg.norm(f.pos[i] - self._nav_dest) > self.speeds()[6]:
+                    if np.linalg.norm(f.pos[i] - self._nav_dest) > self._host.speeds()[6]:
                         return
                     self._nav_arrived_s = now
                 cmd = self._nav.command
@@ -449,46 +491,46 @@ class AutoMixin:
         elif stage == "land_approach":
             if f.leg_finished(i):
                 self._nav_stage = "land"
-                self._land_begin(now, 0.0)
+                self._host.land_begin(now, 0.0)
         elif stage == "land":
-            self._land_run(now)
+            self._host.land_run(now)
         elif stage == "rtl":
-            self._rtl_run(now)
+            self._host.rtl_run(now)
         elif stage == "delay":
             if now - (self._nav_arrived_s or now) >= self._nav.param1:
                 self._nav_done(now)
 
-    def _nav_done(self: Vehicle, now: float) -> None:
+    def _nav_done(self, now: float) -> None:
         self._reached(self.nav_seq)
         self._begin_at(self.nav_seq + 1, now, after_nav=True)  # its DO items run now, then the next NAV item
 
-    def _complete(self: Vehicle, now: float) -> None:
+    def _finish(self, now: float) -> None:
         self.mission_state = COMPLETE
         self._nav_stage = "complete"
         self.text(6, "Mission complete")  # *unverified* wording; ArduPilot logs the completion
-        if self.armed and self.land_complete:
-            self.disarm(now)
-        elif self.armed and self.fleet.kind[self.index] != 1:
-            self._hold(now)
+        if self._host.armed and self._host.land_complete:
+            self._host.disarm(now)
+        elif self._host.armed and self.fleet.kind[self.index] != 1:
+            self._host.hold(now)
 
-    def _mission_changed(self: Vehicle, now: float) -> None:
+    def mission_changed(self, now: float) -> None:
         if not self.mission.items:
             self.mission_state = NOT_STARTED
             self._resume_seq = 1
             return
-        if self.mode is Mode.AUTO and self.mission_active and self._nav_stage == "wp":
+        if self._host.mode is Mode.AUTO and self.active and self._nav_stage == "wp":
             self.text(6, "Auto mission changed, restarted command")
             self._preloaded_seq = 0
             self._begin_at(min(self.nav_seq, len(self.mission.items)), now)
         elif self.mission_state == COMPLETE:
             self.mission_state = NOT_STARTED
 
-    def set_current(self: Vehicle, seq: int, now: float, *, resume: bool = False) -> bool:
+    def set_current(self, seq: int, now: float, *, resume: bool = False) -> bool:
         n = len(self.mission.items)
         if seq < 0 or seq > n or n == 0:
             return False
         seq = max(seq, 1)
-        if self.mode is Mode.AUTO and self.mission_active:
+        if self._host.mode is Mode.AUTO and self.active:
             self._preloaded_seq = 0
             self._begin_at(seq, now)
             return True
@@ -499,72 +541,60 @@ class AutoMixin:
         self.nav_seq = seq if self._item(seq).command in NAV_COMMANDS else (self._next_nav(seq) or seq)
         if self.mission_state == COMPLETE:
             self.mission_state = NOT_STARTED
-        if resume and self.mode is Mode.AUTO and self.armed and not self.land_complete:
+        if resume and self._host.mode is Mode.AUTO and self._host.armed and not self._host.land_complete:
             self.mission_state = ACTIVE
             self._jump_counts = {}
             self._begin_at(seq, now)  # DO_SET_MISSION_CURRENT param2 = 1: reset and resume
         return True
 
-    def _on_mission_set_current(self: Vehicle, msg: Any, now: float) -> None:
+    def on_mission_set_current(self, msg: Any, now: float) -> None:
         seq = int(msg.seq)
         if self.set_current(seq, now):
             self.outbox.append(mavlink.MAVLink_mission_current_message(
-                seq, len(self.mission.items), self.mission_state_code(), 1 if self.mode is Mode.AUTO else 0))
+                seq, len(self.mission.items), self.state_code(), 1 if self._host.mode is Mode.AUTO else 0))
 
-    def pause_continue(self: Vehicle, resume: bool, now: float) -> bool:
+    def pause_continue(self, resume: bool, now: float) -> bool:
         f, i = self.fleet, self.index
         if not resume:
-            if self.mode is Mode.AUTO and self._nav_stage != "wp":
+            if self._host.mode is Mode.AUTO and self._nav_stage != "wp":
                 return False
             self._paused = True
             self._pause_dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
-            self._hold(now)
+            self._host.hold(now)
             return True
         if not self._paused:
             return True
         self._paused = False
-        if self.mode is Mode.AUTO and self._nav_dest is not None:
+        if self._host.mode is Mode.AUTO and self._nav_dest is not None:
             vmax, amax, jerk = self._limits_to(f.tpos[i], self._nav_dest)
-            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self.speeds()[3])
+            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
             self._attach_next_leg(self.nav_seq, self._nav, self._nav_dest)  # type: ignore[arg-type]
         return True
 
-    def change_speed(self: Vehicle, kind: int, speed_m_s: float, now: float, *, from_mission: bool) -> None:
-        """DO_CHANGE_SPEED: kind 0/1 horizontal, 2 climb, 3 descent (§4)."""
-        axis = 0 if kind in (0, 1) else kind
-        if self.mode is Mode.GUIDED:
-            g = self.guided
-            if axis == 0:
-                g.speed_xy = speed_m_s
-            elif axis == 2:
-                g.speed_up = speed_m_s
-            else:
-                g.speed_dn = speed_m_s
-            if g.submode == "pos" and g.pos_enu is not None:
-                self._guided_pos(g.pos_enu, now)
-                self.guided.speed_xy, self.guided.speed_up, self.guided.speed_dn = g.speed_xy, g.speed_up, g.speed_dn
-            return
-        if self.mode is Mode.RTL or (self.mode is Mode.AUTO and self._nav_stage == "rtl"):
-            if axis == 0 and speed_m_s >= 0.1:
-                self._rtl_speed = speed_m_s
-                self._retarget_current_leg(axis)
-            return
+    @property
+    def nav_stage(self) -> str:
+        return self._nav_stage
+
+    def override_speed(self, axis: int, speed_m_s: float) -> None:
+        """DO_CHANGE_SPEED in AUTO (axis 0 horizontal, 2 climb, 3 descent): kept until AUTO is entered
+        again, pushed into the legs at once (§4)."""
         self.speed_override[axis] = speed_m_s
         if axis == 0 and speed_m_s < 0.1:
             return  # accepted but not applied to the legs (§4 clamps)
-        self._retarget_current_leg(axis)
+        self.retarget_current_leg(axis)
 
-    def _retarget_current_leg(self: Vehicle, axis: int) -> None:
+    def retarget_current_leg(self, axis: int) -> None:
         """Push the new maximum into the current and next legs, unless braking into a stop (§4)."""
         f, i = self.fleet, self.index
         if f.kind[i] != 1 or self._nav_stage not in ("wp", "land_approach", "rtl"):
             return
         u = f.leg_u[i]
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
-        xy = self._rtl_speed if self._nav_stage == "rtl" or self.mode is Mode.RTL else self.speed_override.get(0, spd)
+        spd, up, dn, acc, acc_z, jerk, _ = self._host.speeds()
+        returning = self._nav_stage == "rtl" or self._host.mode is Mode.RTL
+        xy = self._host.rtl_speed if returning else self.speed_override.get(0, spd)
         vmax = leg_limit(u, xy, self.speed_override.get(2, up), self.speed_override.get(3, dn))
         stopping = not f.has_next[i]
-        tc = self._p("ATC_INPUT_TC")
+        tc = self._host.param("ATC_INPUT_TC")
         if not (stopping and f.braking(i)):
             later = None
             if f.s[i] > 0 or f.v[i] > 0:
@@ -587,14 +617,14 @@ class AutoMixin:
             if later is not None:
                 self._slow_after_accel[key] = later
 
-    def _leg_key(self: Vehicle, *, after: bool = False) -> tuple[bytes, float]:
+    def _leg_key(self, *, after: bool = False) -> tuple[bytes, float]:
         """The current leg (``after``: the next one, as it will be once promoted): its start and length."""
         f, i = self.fleet, self.index
         if after:
             return (f.leg_a[i] + f.leg_u[i] * f.leg_len[i]).tobytes(), float(f.nxt_len[i])
         return f.leg_a[i].tobytes(), float(f.leg_len[i])
 
-    def _speed_change_phase(self: Vehicle) -> None:
+    def _speed_change_phase(self) -> None:
         """A lower speed that waited for the end of the current leg's acceleration (SCurve's speed change)."""
         f, i = self.fleet, self.index
         pending, now_key = self._slow_after_accel, self._leg_key()
@@ -606,9 +636,9 @@ class AutoMixin:
         for key in [k for k in pending if k not in (now_key, nxt)]:
             del pending[key]  # the leg it was meant for is over
 
-    def wpnav_changed(self: Vehicle, name: str, now: float) -> None:
+    def wpnav_changed(self, name: str, now: float) -> None:
         """A live WPNAV_* change: SPEED applies when no override is active; SPEED_UP/DN always."""
         if name == "WPNAV_SPEED" and 0 in self.speed_override:
             return
-        if self.mode is Mode.AUTO and self.mission_active:
-            self._retarget_current_leg(0)
+        if self._host.mode is Mode.AUTO and self.active:
+            self.retarget_current_leg(0)

@@ -10,8 +10,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
-__all__ = ["ParamSpec", "ParamStore", "PARAM_INT8", "PARAM_INT16", "PARAM_INT32", "PARAM_REAL32"]
+__all__ = ["ParamSpec", "ParamStore", "PARAM_INT8", "PARAM_INT16", "PARAM_INT32", "PARAM_REAL32", "Speeds",
+           "StepParams", "decode_speeds", "decode_step_params"]
 
 PARAM_INT8, PARAM_INT16, PARAM_INT32, PARAM_REAL32 = 2, 4, 6, 9
 STREAM_GROUPS = ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3", "PARAMS",
@@ -145,3 +147,50 @@ class ParamStore:
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._order)
+
+
+class Speeds(NamedTuple):
+    """The position controllers' limits from WPNAV_* / WP_* (classic centimetres, 2026 metres)."""
+
+    xy_m_s: float
+    up_m_s: float
+    dn_m_s: float
+    acc_xy_m_s2: float
+    acc_z_m_s2: float
+    jerk_m_s3: float
+    radius_m: float
+
+
+def decode_speeds(p: ParamStore) -> Speeds:
+    acc = p["WPNAV_ACCEL"] / 100.0 if p["WPNAV_ACCEL"] > 0 else 2.5
+    jerk = p["WPNAV_JERK"] if p["WPNAV_JERK"] > 0 else acc
+    return Speeds(max(p["WPNAV_SPEED"], 10.0) / 100.0, p["WPNAV_SPEED_UP"] / 100.0,
+                  abs(p["WPNAV_SPEED_DN"]) / 100.0, acc, p["WPNAV_ACCEL_Z"] / 100.0, jerk,
+                  max(p["WPNAV_RADIUS"], 5.0) / 100.0)
+
+
+class StepParams(NamedTuple):
+    """What the failsafes and GUIDED read on every physics step (20 Hz per vehicle)."""
+
+    guid_timeout_s: float
+    psc_jerk_xy: float
+    fs_gcs_enable: int
+    fs_gcs_timeout_s: float
+    fs_options: int
+    batt_capacity_mah: float
+    batt_low_volt: float
+    batt_low_mah: float
+    batt_low_timer_s: float
+    batt_fs_low_act: int
+    fence_enable: int
+    fence_type: int
+    fence_alt_max_m: float
+    fence_radius_m: float
+    fence_action: int
+
+
+def decode_step_params(p: ParamStore) -> StepParams:
+    return StepParams(p["GUID_TIMEOUT"], p["PSC_JERK_XY"], int(p["FS_GCS_ENABLE"]), p["FS_GCS_TIMEOUT"],
+                      int(p["FS_OPTIONS"]), p["BATT_CAPACITY"], p["BATT_LOW_VOLT"], p["BATT_LOW_MAH"],
+                      p["BATT_LOW_TIMER"], int(p["BATT_FS_LOW_ACT"]), int(p["FENCE_ENABLE"]), int(p["FENCE_TYPE"]),
+                      p["FENCE_ALT_MAX"], p["FENCE_RADIUS"], int(p["FENCE_ACTION"]))

@@ -11,19 +11,21 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from utm_gcs.protocol import mavlink
+from utm_gcs.protocol import MissionServer, mavlink
+from vehicle_sim.dynamics import Fleet
+from vehicle_sim.failsafe import Failsafes
+from vehicle_sim.geo import Geo
+from vehicle_sim.mission_exec import AutoMission
+from vehicle_sim.modes import Mode
+from vehicle_sim.params import StepParams
 
-if TYPE_CHECKING:
-    from vehicle_sim.autopilot import Vehicle
-    from vehicle_sim.dynamics import Fleet
-    from vehicle_sim.geo import Geo
-
-__all__ = ["STREAM_GROUPS", "PackedMessage", "FleetPositions", "Streams", "build_message", "position_fields"]
+__all__ = ["STREAM_GROUPS", "PackedMessage", "FleetPositions", "Streams", "TelemetrySource", "build_message",
+           "position_fields"]
 
 # MAV_DATA_STREAM id -> (SRn suffix, message ids)
 STREAM_GROUPS: dict[int, tuple[str, tuple[int, ...]]] = {
@@ -36,6 +38,45 @@ STREAM_GROUPS: dict[int, tuple[str, tuple[int, ...]]] = {
     11: ("EXTRA2", (74,)),
     12: ("EXTRA3", (2, 147, 193)),
 }
+
+
+class TelemetrySource(Protocol):
+    """What the messages describe of a vehicle (read only)."""
+
+    index: int
+    sysid: int
+    fleet: Fleet
+    mode: Mode
+    armed: bool
+    ekf_ready: bool
+    home_enu: NDArray[np.float64]
+    origin_enu: NDArray[np.float64]
+    home_lla: NDArray[np.float64] | None
+    unix_epoch_s: float
+    mission: MissionServer
+    auto: AutoMission
+    failsafes: Failsafes
+    positions: FleetPositions
+
+    @property
+    def lla(self) -> NDArray[np.float64]: ...
+
+    @property
+    def battery_remaining_pct(self) -> int: ...
+
+    def step_params(self) -> StepParams: ...
+
+    def prearm_failure(self) -> str | None: ...
+
+    def attitude_rad(self) -> tuple[float, float, float]: ...
+
+    def nav_errors(self) -> tuple[float, float, float, float]: ...
+
+    def target_lla(self) -> NDArray[np.float64]: ...
+
+    def landed_state(self) -> int: ...
+
+
 _EXTRA_INTERVAL_IDS = (31, 242, 245, 85, 230, 148)  # accepted by SET_MESSAGE_INTERVAL only
 G = 9.80665
 
@@ -138,7 +179,7 @@ _FIELD_INDEX = {cls: {name: k for k, name in enumerate(cls.fieldnames)} for cls 
 assert all(cls.fieldnames[0] == "time_boot_ms" for cls in _PACKED)  # PackedMessage.time_boot_ms
 
 
-def build_message(v: Vehicle, msg_id: int, now: float) -> Any | None:
+def build_message(v: TelemetrySource, msg_id: int, now: float) -> Any | None:
     """The message ``msg_id`` describing vehicle ``v`` at ``now``, or None if it has none to give."""
     builder = _BUILDERS.get(msg_id)
     return None if builder is None else builder(v, now)
@@ -148,7 +189,8 @@ def _boot_ms(now: float) -> int:
     return int(now * 1000.0) & 0xFFFFFFFF
 
 
-def position_fields(vs: Sequence[Vehicle], lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
+def position_fields(vs: Sequence[TelemetrySource],
+                    lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
     """GLOBAL_POSITION_INT's and LOCAL_POSITION_NED's fields (all but time_boot_ms) of the vehicles
     ``vs`` of one fleet, whose geodetic positions are the rows of ``lla``: computed for all of them
     at once, as rounding and reading numpy rows one vehicle at a time cost several times the packing.
@@ -184,7 +226,7 @@ class FleetPositions:
     ``vehicles`` is the Simulation's list, filled after this is made (each vehicle is given it).
     """
 
-    def __init__(self, fleet: Fleet, geo: Geo, vehicles: Sequence[Vehicle]) -> None:
+    def __init__(self, fleet: Fleet, geo: Geo, vehicles: Sequence[TelemetrySource]) -> None:
         self.fleet = fleet
         self.geo = geo
         self.vehicles = vehicles
@@ -207,7 +249,7 @@ class FleetPositions:
     def close(self) -> None:
         self._at, self._rows = None, None
 
-    def rows(self, v: Vehicle, now: float) -> tuple[list[int], list[float]] | None:
+    def rows(self, v: TelemetrySource, now: float) -> tuple[list[int], list[float]] | None:
         """``v``'s fields, or None while closed (or asked at another time)."""
         if self._at != now:
             return None
@@ -216,7 +258,7 @@ class FleetPositions:
         return self._rows[0][v.index], self._rows[1][v.index]
 
 
-def _position_rows(v: Vehicle, now: float) -> tuple[list[int], list[float]]:
+def _position_rows(v: TelemetrySource, now: float) -> tuple[list[int], list[float]]:
     rows = v.positions.rows(v, now)
     if rows is not None:
         return rows
@@ -224,22 +266,22 @@ def _position_rows(v: Vehicle, now: float) -> tuple[list[int], list[float]]:
     return gpi[0], lpn[0]
 
 
-def _global_position_int(v: Vehicle, now: float) -> Any:
+def _global_position_int(v: TelemetrySource, now: float) -> Any:
     return PackedMessage(mavlink.MAVLink_global_position_int_message, _boot_ms(now), *_position_rows(v, now)[0])
 
 
-def _local_position_ned(v: Vehicle, now: float) -> Any | None:
+def _local_position_ned(v: TelemetrySource, now: float) -> Any | None:
     if not v.ekf_ready:
         return None
     return PackedMessage(mavlink.MAVLink_local_position_ned_message, _boot_ms(now), *_position_rows(v, now)[1])
 
 
-def _attitude(v: Vehicle, now: float) -> Any:
+def _attitude(v: TelemetrySource, now: float) -> Any:
     roll, pitch, yaw = v.attitude_rad()
     return mavlink.MAVLink_attitude_message(_boot_ms(now), roll, pitch, yaw, 0.0, 0.0, 0.0)
 
 
-def _attitude_quaternion(v: Vehicle, now: float) -> Any:
+def _attitude_quaternion(v: TelemetrySource, now: float) -> Any:
     roll, pitch, yaw = v.attitude_rad()
     cr, sr, cp, sp, cy, sy = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2),
                               math.cos(yaw / 2), math.sin(yaw / 2))
@@ -248,7 +290,7 @@ def _attitude_quaternion(v: Vehicle, now: float) -> Any:
         cr * cp * sy - sr * sp * cy, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
 
 
-def _vfr_hud(v: Vehicle, now: float) -> Any:
+def _vfr_hud(v: TelemetrySource, now: float) -> Any:
     vel = v.fleet.vel[v.index]
     gs = float(np.hypot(vel[0], vel[1]))
     hdg = int(math.degrees(v.fleet.yaw_rad[v.index])) % 360
@@ -262,25 +304,26 @@ _SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 6553
 _GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
-def _sys_status(v: Vehicle, now: float) -> Any:
+def _sys_status(v: TelemetrySource, now: float) -> Any:
     # The geofence bits as GCS_MAVLINK::update_sensor_status_flags sets them from AC_Fence: present
     # and enabled when FENCE_ENABLE is set, and *healthy* unless a present fence is breached
     # (AC_Fence::sys_status_failed: "not failed if not present"), so no fence reads healthy.
-    fence = _GEOFENCE if int(v._p("FENCE_ENABLE")) == 1 else 0
+    fence = _GEOFENCE if v.step_params().fence_enable == 1 else 0
     present = _SENSORS | fence
     health = _SENSORS | _GEOFENCE
-    if fence and v._fence_breaches:
+    if fence and v.failsafes.fence_breaches:
         health &= ~_GEOFENCE
     if not v.ekf_ready:
         health &= ~(32 | 0x200000)
     if v.prearm_failure() is not None:
         health &= ~0x10000000
+    battery = v.failsafes.battery
     return mavlink.MAVLink_sys_status_message(
-        present, present, health, 200, int(v.battery_voltage_v * 1000), int(v.battery_current_a * 100),
+        present, present, health, 200, int(battery.voltage_v * 1000), int(battery.current_a * 100),
         v.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def _gps_raw_int(v: Vehicle, now: float) -> Any:
+def _gps_raw_int(v: TelemetrySource, now: float) -> Any:
     lat, lon, alt = v.lla
     vel = v.fleet.vel[v.index]
     fix = 3 if v.ekf_ready else 1
@@ -290,12 +333,12 @@ def _gps_raw_int(v: Vehicle, now: float) -> Any:
         int(np.hypot(vel[0], vel[1]) * 100), cog, 10 if v.ekf_ready else 0, 0, 300, 500, 40, 0, 0)
 
 
-def _mission_current(v: Vehicle, now: float) -> Any:
-    return mavlink.MAVLink_mission_current_message(v.nav_seq, len(v.mission.items), v.mission_state_code(),
-                                                   1 if v.mode.name == "AUTO" else 0)
+def _mission_current(v: TelemetrySource, now: float) -> Any:
+    return mavlink.MAVLink_mission_current_message(v.auto.nav_seq, len(v.mission.items), v.auto.state_code(),
+                                                   1 if v.mode is Mode.AUTO else 0)
 
 
-def _nav_controller_output(v: Vehicle, now: float) -> Any:
+def _nav_controller_output(v: TelemetrySource, now: float) -> Any:
     dist, bearing, alt_err, xtrack = v.nav_errors()
     roll, pitch, yaw = v.attitude_rad()
     return mavlink.MAVLink_nav_controller_output_message(
@@ -303,30 +346,31 @@ def _nav_controller_output(v: Vehicle, now: float) -> Any:
         alt_err, 0.0, xtrack)
 
 
-def _position_target_global_int(v: Vehicle, now: float) -> Any:
+def _position_target_global_int(v: TelemetrySource, now: float) -> Any:
     lat, lon, alt = v.target_lla()
     return mavlink.MAVLink_position_target_global_int_message(
         _boot_ms(now), 0, 0xFF8, int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def _system_time(v: Vehicle, now: float) -> Any:
+def _system_time(v: TelemetrySource, now: float) -> Any:
     unix_us = int((v.unix_epoch_s + now) * 1e6) if v.ekf_ready else 0
     return mavlink.MAVLink_system_time_message(unix_us, _boot_ms(now))
 
 
-def _battery_status(v: Vehicle, now: float) -> Any:
-    cells = [int(v.battery_voltage_v * 1000)] + [65535] * 9
+def _battery_status(v: TelemetrySource, now: float) -> Any:
+    battery = v.failsafes.battery
+    cells = [int(battery.voltage_v * 1000)] + [65535] * 9
     return mavlink.MAVLink_battery_status_message(
-        0, 1, 3, 2500, cells, int(v.battery_current_a * 100), int(v.battery_consumed_mah), -1,
+        0, 1, 3, 2500, cells, int(battery.current_a * 100), int(battery.consumed_mah), -1,
         v.battery_remaining_pct, 0, 0, [0, 0, 0, 0], 0, 0)
 
 
-def _ekf_status_report(v: Vehicle, now: float) -> Any:
+def _ekf_status_report(v: TelemetrySource, now: float) -> Any:
     flags = 831 if v.ekf_ready else 1
     return mavlink.MAVLink_ekf_status_report_message(flags, 0.02, 0.03, 0.02, 0.01, 0.0, 0.0)
 
 
-def _home_position(v: Vehicle, now: float) -> Any | None:
+def _home_position(v: TelemetrySource, now: float) -> Any | None:
     if v.home_lla is None:
         return None
     lat, lon, alt = v.home_lla
@@ -334,11 +378,11 @@ def _home_position(v: Vehicle, now: float) -> Any | None:
                                                  0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
 
 
-def _extended_sys_state(v: Vehicle, now: float) -> Any:
+def _extended_sys_state(v: TelemetrySource, now: float) -> Any:
     return mavlink.MAVLink_extended_sys_state_message(0, v.landed_state())
 
 
-def _autopilot_version(v: Vehicle, now: float) -> Any:
+def _autopilot_version(v: TelemetrySource, now: float) -> Any:
     # MISSION_FLOAT, PARAM_FLOAT, MISSION_INT, COMMAND_INT, SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED,
     # SET_POSITION_TARGET_GLOBAL_INT, FLIGHT_TERMINATION, COMPASS_CALIBRATION, MAVLINK2. No FTP, TERRAIN,
     # MISSION_FENCE or MISSION_RALLY bits: the simulator does not implement those.

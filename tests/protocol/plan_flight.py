@@ -81,7 +81,7 @@ def fly(mission: PlannedMission, traj: Trajectory, *, params: dict[str, float] |
                 start = sim.time_s
         ts.append(sim.time_s)
         pos.append(grid.geodetic_to_enu(vehicle.lla))
-        seq.append(vehicle.nav_seq)
+        seq.append(vehicle.auto.nav_seq)
         if start is not None and sim.time_s > start + traj.end_s - traj.start_s + tail_s:
             break
     assert start is not None, "the vehicle never left waypoint 0"

@@ -132,7 +132,7 @@ def test_do_change_speed_has_no_effect_on_a_braking_leg_and_blends_otherwise() -
     _cmd(sim, 178, 1, 9.0)  # braking into the last waypoint: ignored until the next leg
     track = _fly(sim, 10.0)
     assert np.hypot(track[:, 4], track[:, 5]).max() <= 5.0 + 1e-6
-    assert sim.vehicle(1).speed_override[0] == 9.0
+    assert sim.vehicle(1).auto.speed_override[0] == 9.0
 
 
 def test_upload_while_flying_restarts_the_current_command() -> None:
@@ -279,10 +279,10 @@ def test_mission_start_while_disarmed_does_not_fly_and_set_current_moves_the_res
     start = sim2.fleet.pos[0, :2].copy()
     items = [_at(sim2, start[0], start[1] + 20), _at(sim2, start[0] + 20, start[1] + 20)]
     _run_mission(sim2, items, 30.0)
-    assert v2.mission_state_code() == 5
+    assert v2.auto.state_code() == 5
     _send(sim2, mavlink.MAVLink_mission_set_current_message(1, 1, 1))
     track = _fly(sim2, 5.0)
-    assert np.hypot(track[:, 4], track[:, 5]).max() < 0.01 and v2.mission_state_code() == 2
+    assert np.hypot(track[:, 4], track[:, 5]).max() < 0.01 and v2.auto.state_code() == 2
     _cmd(sim2, 224, 1, 1)  # DO_SET_MISSION_CURRENT with reset-and-resume
     track = _fly(sim2, 30.0)
     assert np.linalg.norm(track[-1, 1:3] - _enu(sim2, items[1])[:2]) < 0.06
@@ -416,14 +416,14 @@ def test_auto_resumed_at_a_waypoint_flies_the_next_leg_at_wpnav_speed_unless_a_s
         v = sim.vehicle(1)
         v.mission.items = items
         _cmd(sim, 224, current, 0)
-        assert v.nav_seq == 3  # a DO item made current: MISSION_CURRENT shows the NAV item after it
+        assert v.auto.nav_seq == 3  # a DO item made current: MISSION_CURRENT shows the NAV item after it
         _cmd(sim, 176, 1, 3)
         track = _fly(sim, 25.0)  # leg 0 (40 m) at 2 m/s takes 20 s
         msgs = _out(sim)
         assert [m.result for m in msgs if m.get_type() == "COMMAND_ACK"] == [0, 0]
         reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
         first = [4] if current == 3 else [2, 4]
-        assert reached[:len(first)] == first and v.speed_override[0] == 2.0
+        assert reached[:len(first)] == first and v.auto.speed_override[0] == 2.0
         peaks[current] = float(np.hypot(track[:, 4], track[:, 5]).max())
     assert peaks[3] > 5.0  # WPNAV_SPEED's S-curve: it can only be cut to A^2/J = 6.25 m/s on a 40 m leg
     assert peaks[2] <= 2.0 + 1e-6
