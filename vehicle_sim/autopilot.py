@@ -12,13 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import MethodType
 from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from utm_gcs.protocol import (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, CommandResult, MissionCleared, MissionItem,
-                              MissionServer, MissionStored, mavlink)
+from utm_gcs.protocol import (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, CommandRequest, CommandResult, CommandServer,
+                              MissionCleared, MissionItem, MissionServer, MissionStored, mavlink)
 from utm_gcs.protocol.mission_transfer import TransferState
 from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
 from vehicle_sim.geo import Geo
@@ -107,9 +108,10 @@ class Vehicle:
         self.hold_until_s = 0.0
         self._booted_texts = False
         self._apply_params()
+        self.commands = CommandServer({command: MethodType(run, self) for command, run in self._COMMANDS.items()})
         self._handlers: dict[str, Callable[[Any, float], None]] = {
-            "COMMAND_LONG": self._on_command_long,
-            "COMMAND_INT": self._on_command_int,
+            "COMMAND_LONG": self._on_command,
+            "COMMAND_INT": self._on_command,
             "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
@@ -255,32 +257,13 @@ class Vehicle:
 
     # ------------------------------------------------------------------ commands
 
-    def _ack(self, msg: Any, command: int, result: int) -> None:
-        self.outbox.append(mavlink.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
-                                                               msg.get_srcComponent()))
+    def _on_command(self, msg: Any, now: float) -> None:
+        ack = self.commands.answer(msg, now)  # every command is answered (CommandServer's rules)
+        if ack is not None:
+            self.outbox.append(ack)
 
-    def _on_command_long(self, msg: Any, now: float) -> None:
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        self._ack(msg, msg.command, self._command(msg.command, p, 3, False, msg, now))
-
-    def _on_command_int(self, msg: Any, now: float) -> None:
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-        self._ack(msg, msg.command, self._command(msg.command, p, msg.frame, True, msg, now))
-
-    def _command(self, command: int, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
-        handler: Callable[..., int] | None = self._COMMANDS.get(command)  # type: ignore[assignment]
-        if handler is None:
-            return UNSUPPORTED
-        try:
-            return handler(self, p, frame, is_int, msg, now)
-        except (ValueError, OverflowError):
-            # A NaN or infinite param where the command needs a number (int(nan) raises): ArduPilot
-            # answers every COMMAND_LONG/COMMAND_INT with the handler's MAV_RESULT (GCS_MAVLINK::
-            # handle_command_long / handle_command_int send the COMMAND_ACK unconditionally), so
-            # answer too, refusing what cannot be carried out.
-            return DENIED
-
-    def _cmd_arm(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_arm(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if p[0] == 1.0:
             return self.arm(now, force=int(p[1]) in (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC))
         if p[0] == 0.0:
@@ -292,12 +275,14 @@ class Vehicle:
             return ACCEPTED
         return DENIED
 
-    def _cmd_set_mode(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_set_mode(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if not int(p[0]) & 1:
             return DENIED
         return ACCEPTED if self.set_mode(int(p[1]), now) else FAILED
 
-    def _cmd_takeoff(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_takeoff(self, req: CommandRequest) -> int:
+        p, frame, is_int, now = req.params, req.frame, req.is_int, req.now
         if is_int and frame != 3:
             return DENIED
         alt_enu = self.home_enu[2] + float(p[6])
@@ -310,16 +295,20 @@ class Vehicle:
         self.auto_armed = True
         return ACCEPTED
 
-    def _cmd_rtl(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_rtl(self, req: CommandRequest) -> int:
+        now = req.now
         return ACCEPTED if self.set_mode(Mode.RTL, now) else FAILED
 
-    def _cmd_land(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_land(self, req: CommandRequest) -> int:
+        now = req.now
         return ACCEPTED if self.set_mode(Mode.LAND, now) else FAILED
 
-    def _cmd_loiter(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_loiter(self, req: CommandRequest) -> int:
+        now = req.now
         return ACCEPTED if self.set_mode(Mode.LOITER, now) else FAILED
 
-    def _cmd_mission_start(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_mission_start(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if p[0] != 0 or p[1] != 0:
             return DENIED
         if self.mode is not Mode.AUTO and not self.set_mode(Mode.AUTO, now):
@@ -329,7 +318,8 @@ class Vehicle:
             self.auto.start_or_resume(now)
         return ACCEPTED
 
-    def _cmd_change_speed(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_change_speed(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if self.mode not in (Mode.AUTO, Mode.GUIDED, Mode.RTL):
             return FAILED
         kind = int(p[0])
@@ -338,7 +328,8 @@ class Vehicle:
         self.change_speed(kind, float(p[1]), now)
         return ACCEPTED
 
-    def _cmd_reposition(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_reposition(self, req: CommandRequest) -> int:
+        p, frame, is_int, now = req.params, req.frame, req.is_int, req.now
         if not is_int:
             return UNSUPPORTED
         if self.mode is not Mode.GUIDED:
@@ -352,15 +343,18 @@ class Vehicle:
         self.guided.go_to(dest, now)
         return ACCEPTED
 
-    def _cmd_set_mission_current(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_set_mission_current(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         return ACCEPTED if self.auto.set_current(int(p[0]), now, resume=int(p[1]) == 1) else DENIED
 
-    def _cmd_pause_continue(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_pause_continue(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if self.mode not in (Mode.AUTO, Mode.GUIDED):
             return FAILED
         return ACCEPTED if self.auto.pause_continue(int(p[0]) == 1, now) else FAILED
 
-    def _cmd_set_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_set_message_interval(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
             return DENIED
         msg_id, interval_us = int(p[0]), p[1]
@@ -374,7 +368,8 @@ class Vehicle:
             self.streams.set_interval(msg_id, min(max(interval_us, 1000.0), 60e6) / 1e6, now)
         return ACCEPTED
 
-    def _cmd_get_message_interval(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_get_message_interval(self, req: CommandRequest) -> int:
+        p = req.params
         if not (math.isfinite(p[0]) and 0 <= p[0] <= 65535):
             return DENIED
         msg_id = int(p[0])
@@ -383,7 +378,8 @@ class Vehicle:
         self.outbox.append(mavlink.MAVLink_message_interval_message(msg_id, us))
         return ACCEPTED
 
-    def _cmd_request_message(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_request_message(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if not math.isfinite(p[0]):
             return FAILED
         msg_id = int(p[0])
@@ -401,19 +397,22 @@ class Vehicle:
         self._deferred.append(built)  # ArduPilot: the ACK usually arrives before the message
         return ACCEPTED
 
-    def _cmd_capabilities(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_capabilities(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if int(p[0]) != 1:
             return FAILED
         self._deferred.append(build_message(self, 148, now))
         return ACCEPTED
 
-    def _cmd_get_home(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_get_home(self, req: CommandRequest) -> int:
+        now = req.now
         if self.home_lla is None:
             return FAILED
         self._deferred.append(build_message(self, 242, now))
         return ACCEPTED
 
-    def _cmd_set_home(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_set_home(self, req: CommandRequest) -> int:
+        p, is_int, now = req.params, req.is_int, req.now
         if int(p[0]) == 1:
             self._set_home(self.fleet.pos[self.index].copy(), now)
             return ACCEPTED
@@ -425,13 +424,14 @@ class Vehicle:
         self._set_home(self.geo.to_enu(lat, lon, p[6]), now)
         return ACCEPTED
 
-    def _cmd_sim_hold(self, p: tuple[float, ...], frame: int, is_int: bool, msg: Any, now: float) -> int:
+    def _cmd_sim_hold(self, req: CommandRequest) -> int:
+        p, now = req.params, req.now
         if not math.isfinite(p[0]) or p[0] < 0:
             return DENIED
         self.inject_hold(float(p[0]), now)
         return ACCEPTED
 
-    _COMMANDS: dict[int, Callable[..., int]] = {
+    _COMMANDS: dict[int, Callable[[Vehicle, CommandRequest], int]] = {
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm, mavlink.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
         mavlink.MAV_CMD_NAV_TAKEOFF: _cmd_takeoff, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _cmd_rtl,
         mavlink.MAV_CMD_NAV_LAND: _cmd_land, mavlink.MAV_CMD_NAV_LOITER_UNLIM: _cmd_loiter,

@@ -1,12 +1,13 @@
 """Minimal vehicle-role counterparts for the GCS command and liveness machines (tests only).
 
 vehicle_sim's autopilot answers commands inside a whole simulated vehicle (fleet arrays, modes,
-parameters); these are the bare protocol behaviour, so a test can count executions and script
-IN_PROGRESS. ArduPilot converts COMMAND_LONG to COMMAND_INT, which has no ``confirmation`` field,
-and runs it again [libraries/GCS_MAVLink/GCS_Common.cpp handle_command_long, as summarised in
-docs/ardupilot.md §6]: a retry after a lost ACK is executed twice. ``dedupe=True`` models a
-vehicle that honours ``confirmation`` instead: a repeat (confirmation > 0) of the command it last
-ran, with the same params, gets the same result again without running it.
+parameters); :class:`CommandResponder` is the bare protocol behaviour on the same
+:class:`~utm_gcs.protocol.CommandServer`, so a test can count executions and script IN_PROGRESS.
+ArduPilot converts COMMAND_LONG to COMMAND_INT, which has no ``confirmation`` field, and runs it
+again [libraries/GCS_MAVLink/GCS_Common.cpp handle_command_long, as summarised in docs/ardupilot.md
+§6]: a retry after a lost ACK is executed twice. ``dedupe=True`` models a vehicle that honours
+``confirmation`` instead: a repeat (confirmation > 0) of the command it last ran, with the same
+params, gets the same result again without running it.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from utm_gcs.protocol import mavlink
+from utm_gcs.protocol import CommandRequest, CommandServer, mavlink
 
 ACCEPTED, IN_PROGRESS = 0, 5
 
@@ -34,40 +35,40 @@ class CommandResponder:
     progress_every_s: float = 0.5
     executed: list[tuple[int, int, float]] = field(default_factory=list)  # (command, confirmation, now)
     _out: list[Any] = field(default_factory=list)
-    _last: tuple[int, tuple[float, ...], int] | None = None  # (command, params, result)
-    _work: dict[int, tuple[float, float, Any]] = field(default_factory=dict)  # cmd -> (start, next report, msg)
+    _work: dict[int, tuple[float, float, CommandRequest]] = field(default_factory=dict)  # cmd -> (start, next, req)
+
+    def __post_init__(self) -> None:
+        self._server = CommandServer({}, fallback=self._run, honour_confirmation=self.dedupe)
 
     def receive(self, msg: Any, now: float) -> None:
         if msg.get_type() != "COMMAND_LONG" or msg.target_system not in (0, self.own_system):
             return
-        cmd = int(msg.command)
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        if self.dedupe and msg.confirmation > 0 and self._last is not None and self._last[:2] == (cmd, params):
-            self._ack(msg, cmd, self._last[2])
-            return
-        self.executed.append((cmd, int(msg.confirmation), now))
-        if cmd in self.slow:
-            if cmd not in self._work:
-                self._work[cmd] = (now, now + self.progress_every_s, msg)
-            self._ack(msg, cmd, IN_PROGRESS, self._progress(cmd, now))
-            return
-        result = self.results.get(cmd, ACCEPTED)
-        self._last = (cmd, params, result)
-        self._ack(msg, cmd, result)
+        ack = self._server.answer(msg, now)
+        if ack is not None:
+            self._out.append(ack)
+
+    def _run(self, req: CommandRequest) -> int | None:
+        self.executed.append((req.command, req.confirmation, req.now))
+        if req.command in self.slow:
+            if req.command not in self._work:
+                self._work[req.command] = (req.now, req.now + self.progress_every_s, req)
+            self._out.append(CommandServer.ack(req, IN_PROGRESS, self._progress(req.command, req.now)))
+            return None  # answered by handle_timeout when the work is done
+        return self.results.get(req.command, ACCEPTED)
 
     def next_deadline(self) -> float | None:
         return min((w[1] for w in self._work.values()), default=None)
 
     def handle_timeout(self, now: float) -> None:
-        for cmd, (start, due, msg) in list(self._work.items()):
+        for cmd, (start, due, req) in list(self._work.items()):
             if now < due:
                 continue
             if now >= start + self.slow[cmd]:
                 del self._work[cmd]
-                self._ack(msg, cmd, self.results.get(cmd, ACCEPTED), 100)
+                self._out.append(CommandServer.ack(req, self.results.get(cmd, ACCEPTED), 100))
             else:
-                self._work[cmd] = (start, due + self.progress_every_s, msg)
-                self._ack(msg, cmd, IN_PROGRESS, self._progress(cmd, now))
+                self._work[cmd] = (start, due + self.progress_every_s, req)
+                self._out.append(CommandServer.ack(req, IN_PROGRESS, self._progress(cmd, now)))
 
     def pop_outgoing(self) -> list[Any]:
         out, self._out = self._out, []
@@ -78,10 +79,6 @@ class CommandResponder:
 
     def _progress(self, cmd: int, now: float) -> int:
         return min(99, int(100 * (now - self._work[cmd][0]) / self.slow[cmd]))
-
-    def _ack(self, msg: Any, command: int, result: int, progress: int = 0) -> None:
-        self._out.append(mavlink.MAVLink_command_ack_message(command, result, progress, 0, msg.get_srcSystem(),
-                                                             msg.get_srcComponent()))
 
 
 @dataclass

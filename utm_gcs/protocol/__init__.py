@@ -22,6 +22,7 @@
 
 from utm_gcs.protocol.codec import LinkSigning, MavCodec, SigningCounts, mavlink, signing_timestamp
 from utm_gcs.protocol.command import CommandSender
+from utm_gcs.protocol.command_server import CommandRequest, CommandServer
 from utm_gcs.protocol.errors import (
     CommandDenied,
     CommandError,
@@ -72,6 +73,8 @@ from utm_gcs.protocol.mission_transfer import (
 
 __all__ = [
     "COPTER_MODES",
+    "CommandRequest",
+    "CommandServer",
     "FORCE_ARM_MAGIC",
     "FORCE_DISARM_MAGIC",
     "CopterMode",
