@@ -118,7 +118,7 @@ def moves(l: float) -> tuple[NDArray[np.int64], list[NDArray[np.int64]]]:
     --------
     >>> off, swept = moves(2)
     >>> len(off), [s.tolist() for o, s in zip(off.tolist(), swept) if o in ([2, 0], [1, 1])]
-    (13, [[[1, 0]], [[0, 1], [1, 0]]])
+    (13, [[[0, 1], [1, 0]], [[1, 0]]])
     """
     r = int(math.floor(l + 1e-12))
     offs = [(dx, dy) for dx in range(-r, r + 1) for dy in range(-r, r + 1) if dx * dx + dy * dy <= l * l + 1e-9]

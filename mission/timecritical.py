@@ -507,7 +507,7 @@ class TimeCriticalController:
     >>> from mission.trajectory import DesignLimits, TrajectoryBundle, build_trajectory
     >>> g = Grid(nx=5, ny=1, n_steps=6, cell_m=10.0, dt_s=10.0)
     >>> traj = build_trajectory([[0, 0, 0], [1, 1, 0], [2, 2, 0]], g, np.zeros(g.shape, bool),
-    ...                         limits=DesignLimits(speed_m_s=5.0, accel_m_s2=1.0))
+    ...                         limits=DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=1.0))
     >>> ctl = TimeCriticalController(TrajectoryBundle([traj]), [[False]], ControllerParams())
     >>> state = ctl.initial_state()
     >>> state, cmd = ctl.step(state, t_s=0.0, control_dt_s=0.5, positions_m=traj.position([0.0]))

@@ -83,20 +83,20 @@ class DesignLimits:
 
     Parameters
     ----------
-    speed_m_s : float
-        ``v_μ``, m/s.
-    accel_m_s2 : float
+    design_speed_m_s : float
+        ``v_μ``, m/s (a vehicle's own limit is :attr:`VehicleLimits.speed_m_s`).
+    design_accel_m_s2 : float
         ``a_μ``, m/s².
     jerk_m_s3 : float or None
         Jerk bound checked within pieces, m/s³; None leaves jerk unchecked.
     """
 
-    speed_m_s: float
-    accel_m_s2: float
+    design_speed_m_s: float
+    design_accel_m_s2: float
     jerk_m_s3: float | None = None
 
     def __post_init__(self) -> None:
-        check_fields(self, ("speed_m_s", "accel_m_s2"), TrajectoryError, positive=True)
+        check_fields(self, ("design_speed_m_s", "design_accel_m_s2"), TrajectoryError, positive=True)
         if self.jerk_m_s3 is not None and not (np.isfinite(self.jerk_m_s3) and self.jerk_m_s3 > 0):
             raise TrajectoryError(f"jerk_m_s3 must be None or positive finite, got {self.jerk_m_s3!r}")
 
@@ -119,7 +119,7 @@ class DesignLimits:
         Examples
         --------
         >>> d = DesignLimits.from_vehicle(VehicleLimits())
-        >>> d.speed_m_s, d.accel_m_s2, d.jerk_m_s3
+        >>> d.design_speed_m_s, d.design_accel_m_s2, d.jerk_m_s3
         (8.0, 1.25, None)
         """
         for name, value in (("speed_fraction", speed_fraction), ("accel_fraction", accel_fraction)):
@@ -326,7 +326,7 @@ class TrajectoryBundle:
     >>> g = Grid(nx=5, ny=5, n_steps=10, cell_m=10.0, dt_s=10.0)
     >>> plans = [[[0, 0, 0], [1, 1, 0]], [[2, 0, 4], [3, 0, 3], [4, 0, 2]]]
     >>> red = np.zeros(g.shape, dtype=bool)
-    >>> lim = DesignLimits(speed_m_s=5.0, accel_m_s2=2.0)
+    >>> lim = DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=2.0)
     >>> bundle = TrajectoryBundle([build_trajectory(p, g, red, limits=lim) for p in plans])
     >>> bundle.position([10.0, 30.0]).tolist()
     [[15.0, 5.0], [5.0, 35.0]]
@@ -486,8 +486,8 @@ def _stop_to_stop(
     best = None
     for weights in (lengths, np.sqrt(lengths)):  # equal peak speed, or equal peak acceleration
         share = (t1 - t0) * weights / weights.sum()
-        worst = max(1.5 * lengths / share / limits.speed_m_s) if lengths.size else 0.0
-        worst = max(worst, max(6.0 * lengths / share**2 / limits.accel_m_s2))
+        worst = max(1.5 * lengths / share / limits.design_speed_m_s) if lengths.size else 0.0
+        worst = max(worst, max(6.0 * lengths / share**2 / limits.design_accel_m_s2))
         if best is None or worst < best[0]:
             best = (worst, share)
     assert best is not None
@@ -621,7 +621,7 @@ def build_trajectory(
     >>> g = Grid(nx=4, ny=4, n_steps=6, cell_m=10.0, dt_s=10.0)
     >>> red = np.zeros(g.shape, dtype=bool)
     >>> traj = build_trajectory([[0, 0, 0], [1, 1, 0], [2, 2, 1]], g, red,
-    ...                         limits=DesignLimits(speed_m_s=5.0, accel_m_s2=1.0))
+    ...                         limits=DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=1.0))
     >>> traj.position([0.0, 10.0, 20.0]).tolist()
     [[5.0, 5.0], [15.0, 5.0], [25.0, 15.0]]
     >>> traj.velocity([0.0, 20.0]).tolist()
@@ -644,7 +644,8 @@ def build_trajectory(
     steps = plan[:, 0]
     centre = grid.cell_center_enu(plan[:, 1:])
     t = grid.step_time_s(steps)
-    cap = np.array([limits.speed_m_s, limits.accel_m_s2, np.inf if limits.jerk_m_s3 is None else limits.jerk_m_s3])
+    jerk = np.inf if limits.jerk_m_s3 is None else limits.jerk_m_s3
+    cap = np.array([limits.design_speed_m_s, limits.design_accel_m_s2, jerk])
     sats = [_forbidden_table(mask[steps[j]] | mask[steps[j + 1]]) for j in range(g)]
     stopped = np.zeros(g + 1, dtype=bool)
     stopped[[0, -1]] = True  # take off from and arrive at a hover

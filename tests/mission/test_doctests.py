@@ -7,11 +7,25 @@ import enum
 import importlib
 import inspect
 import re
+from pathlib import Path
 
 import pytest
 
 MODULES = ["mission.bezier", "mission.trajectory", "mission.timecritical", "mission.fleet_model", "mission.datasets",
            "mission.conformance"]
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _product_modules() -> list[str]:
+    """Every module of the product (mission, utm_gcs, vehicle_sim), by dotted name."""
+    found = []
+    for package in ("mission", "utm_gcs", "vehicle_sim"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            found.append(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
+    return found
 
 
 @pytest.mark.parametrize("name", MODULES)
@@ -20,6 +34,22 @@ def test_docstring_examples(name):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0, f"{name} has no examples"
     assert result.failed == 0
+
+
+def test_every_example_in_the_product_runs():
+    """A stale example (mission.planners.moves showed its moves in another order) fails here."""
+    names = _product_modules()
+    assert {"mission.planners", "utm_gcs.protocol.codec", "vehicle_sim.geo"} <= set(names)
+    failed, attempted = [], 0
+    for name in names:
+        if name.endswith("__main__"):
+            continue
+        flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
+        result = doctest.testmod(importlib.import_module(name), optionflags=flags, report=False)
+        attempted += result.attempted
+        if result.failed:
+            failed.append(name)
+    assert attempted > 100 and failed == []
 
 
 def _mentions(doc: str, name: str) -> bool:

@@ -25,7 +25,7 @@ from mission.trajectory import DesignLimits, TrajectoryBundle, build_trajectory
 from mission.vehicle import RATE_MAX, VehicleLimits
 
 GRID = Grid(nx=12, ny=12, n_steps=40, cell_m=10.0, dt_s=10.0)
-LIMITS = DesignLimits(speed_m_s=5.0, accel_m_s2=2.0)
+LIMITS = DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=2.0)
 RED = np.zeros(GRID.shape, dtype=bool)
 PLANS = [
     [[0, 0, 0], [1, 1, 0], [2, 2, 0], [3, 3, 0], [4, 4, 0], [5, 5, 0]],

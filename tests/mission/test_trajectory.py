@@ -19,7 +19,7 @@ from mission.trajectory import (
 from mission.vehicle import VehicleLimits
 
 GRID = Grid(nx=8, ny=8, n_steps=40, cell_m=10.0, dt_s=10.0)
-EASY = DesignLimits(speed_m_s=5.0, accel_m_s2=2.0)
+EASY = DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=2.0)
 
 
 def no_red(grid: Grid = GRID) -> np.ndarray:
@@ -65,7 +65,7 @@ def test_spline_velocity_by_hand_and_continuous_acceleration():
     traj = build_trajectory(plan, GRID, no_red(), limits=EASY)
     assert_allclose(traj.velocity([10.0]), [[1.5, 0.0]])
     wiggly = [[0, 0, 0], [1, 1, 1], [2, 3, 1], [3, 3, 3], [4, 2, 4], [5, 2, 4]]
-    lim = DesignLimits(speed_m_s=8.0, accel_m_s2=3.0)
+    lim = DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0)
     traj = build_trajectory(wiggly, GRID, no_red(), limits=lim)
     inner = traj.knots_s[1:-1]
     assert_allclose(traj.acceleration(inner - 1e-7), traj.acceleration(inner + 1e-7), atol=1e-5)
@@ -78,7 +78,7 @@ def test_spline_velocity_by_hand_and_continuous_acceleration():
 
 def test_velocity_is_continuous_across_knots():
     plan = [[0, 0, 0], [1, 1, 1], [2, 3, 1], [3, 3, 3], [4, 2, 4], [5, 2, 4]]
-    traj = build_trajectory(plan, GRID, no_red(), limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0))
+    traj = build_trajectory(plan, GRID, no_red(), limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0))
     inner = traj.knots_s[1:-1]
     eps = 1e-7
     assert_allclose(traj.velocity(inner - eps), traj.velocity(inner + eps), atol=1e-5)
@@ -97,7 +97,7 @@ def test_speed_limit_violation_names_the_segment_with_the_hand_computed_bound():
     grid = Grid(nx=8, ny=8, n_steps=10, cell_m=10.0, dt_s=2.0)
     plan = [[0, 0, 0], [1, 0, 0], [2, 2, 0], [3, 2, 0]]
     with pytest.raises(InfeasibleTrajectory) as info:
-        build_trajectory(plan, grid, no_red(grid), limits=DesignLimits(speed_m_s=8.0, accel_m_s2=100.0))
+        build_trajectory(plan, grid, no_red(grid), limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=100.0))
     err = info.value
     assert (err.segment, err.step, err.cause) == (1, 1, "speed")
     assert err.value == pytest.approx(15.0) and err.limit == 8.0
@@ -109,9 +109,9 @@ def test_acceleration_limit_violation_with_the_hand_computed_bound():
     # Rest to rest, L = 10 m, T = 10 s: acceleration 6 L / T² = 0.6 m/s² at both ends.
     plan = [[0, 0, 0], [1, 1, 0]]
     with pytest.raises(InfeasibleTrajectory) as info:
-        build_trajectory(plan, GRID, no_red(), limits=DesignLimits(speed_m_s=5.0, accel_m_s2=0.5))
+        build_trajectory(plan, GRID, no_red(), limits=DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=0.5))
     assert info.value.cause == "accel" and info.value.value == pytest.approx(0.6)
-    traj = build_trajectory(plan, GRID, no_red(), limits=DesignLimits(speed_m_s=5.0, accel_m_s2=0.6))
+    traj = build_trajectory(plan, GRID, no_red(), limits=DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=0.6))
     assert traj.accel_bound_m_s2 == pytest.approx(0.6)
     assert traj.speed_bound_m_s == pytest.approx(1.5)
 
@@ -121,7 +121,8 @@ def test_jerk_is_checked_only_when_asked():
     traj = build_trajectory(plan, GRID, no_red(), limits=EASY)
     assert traj.jerk_bound_m_s3 == pytest.approx(0.12)
     with pytest.raises(InfeasibleTrajectory, match="jerk"):
-        build_trajectory(plan, GRID, no_red(), limits=DesignLimits(speed_m_s=5.0, accel_m_s2=2.0, jerk_m_s3=0.1))
+        build_trajectory(plan, GRID, no_red(),
+                         limits=DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=2.0, jerk_m_s3=0.1))
 
 
 def test_jump_over_a_red_cell_is_rerouted_through_free_cells():
@@ -129,13 +130,13 @@ def test_jump_over_a_red_cell_is_rerouted_through_free_cells():
     red[:, 2, 1] = True
     plan = [[0, 1, 1], [1, 3, 1], [2, 4, 1]]  # l = 2 hop straight over the red cell (2, 1)
     slow = Grid(nx=8, ny=8, n_steps=40, cell_m=10.0, dt_s=20.0)
-    traj = build_trajectory(plan, slow, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0))
+    traj = build_trajectory(plan, slow, red, limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0))
     assert forbidden_hits(traj, red) == 0
     assert (traj.segment == 0).sum() == 3  # up, across, down: two intermediate destinations
     assert_allclose(traj.position([0.0, 20.0, 40.0]), [[15, 15], [35, 15], [45, 15]])
     # the 40 m detour, stopping at both turns, needs more than 3 m/s² in 10 s
     with pytest.raises(InfeasibleTrajectory, match="detour") as info:
-        build_trajectory(plan, GRID, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0))
+        build_trajectory(plan, GRID, red, limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0))
     assert (info.value.segment, info.value.cause) == (0, "accel")
 
 
@@ -143,7 +144,7 @@ def test_touching_a_red_corner_counts_as_entering_it():
     red = no_red()
     red[:, 1, 0] = True
     plan = [[0, 0, 0], [1, 1, 1]]  # the diagonal passes through the corner of red cell (1, 0)
-    traj = build_trajectory(plan, GRID, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0))
+    traj = build_trajectory(plan, GRID, red, limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0))
     assert (traj.segment == 0).sum() == 2  # via the free cell (0, 1)
     assert_allclose(traj.position([5.0]), [[5.0, 15.0]])
     assert forbidden_hits(traj, red) == 0
@@ -153,7 +154,7 @@ def test_red_at_the_next_step_only_is_also_avoided():
     red = no_red()
     red[1, 1, 0] = True  # red at step 1 only, and a curve from step 0 to step 1 could pass it
     plan = [[0, 0, 0], [1, 1, 1], [2, 2, 1]]
-    traj = build_trajectory(plan, GRID, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0))
+    traj = build_trajectory(plan, GRID, red, limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0))
     assert forbidden_hits(traj, red) == 0
 
 
@@ -174,14 +175,15 @@ def test_unroutable_red_fails_naming_the_segment():
     red[:, 2, :] = True  # a wall across the grid
     plan = [[0, 0, 3], [1, 1, 3], [2, 3, 3]]
     with pytest.raises(InfeasibleTrajectory) as info:
-        build_trajectory(plan, GRID, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0))
+        build_trajectory(plan, GRID, red, limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0))
     assert (info.value.segment, info.value.cause) == (1, "red")
     assert "segment 1" in str(info.value)
 
 
 def test_tension_zero_stays_on_the_lines_between_centres():
     plan = [[0, 0, 0], [1, 1, 1], [2, 2, 1], [3, 3, 3]]
-    traj = build_trajectory(plan, GRID, no_red(), limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0), tension=0.0)
+    traj = build_trajectory(plan, GRID, no_red(), limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0),
+                            tension=0.0)
     centres = GRID.cell_center_enu(np.array(plan)[:, 1:])
     z = dense(traj, 301)
     p = traj.position(z)
@@ -225,8 +227,8 @@ def test_plan_validation_red_and_l():
 
 def test_limits_from_ardupilot_parameters():
     d = DesignLimits.from_vehicle(VehicleLimits(speed_m_s=5.0, accel_m_s2=1.0), speed_fraction=0.9)
-    assert (d.speed_m_s, d.accel_m_s2) == (4.5, 0.5)
-    assert DesignLimits.from_vehicle(VehicleLimits(speed_m_s=5.0)).speed_m_s == 4.0  # DESIGN_FRACTION
+    assert (d.design_speed_m_s, d.design_accel_m_s2) == (4.5, 0.5)
+    assert DesignLimits.from_vehicle(VehicleLimits(speed_m_s=5.0)).design_speed_m_s == 4.0  # DESIGN_FRACTION
     with pytest.raises(TrajectoryError, match="strictly"):
         DesignLimits.from_vehicle(VehicleLimits(), speed_fraction=1.0)
     for bad in (0.0, -1.0, float("nan"), float("inf")):
@@ -273,15 +275,15 @@ def plans_and_red(draw, with_red: bool):
     return grid, np.array(rows), red
 
 
-LIMITS = DesignLimits(speed_m_s=8.0, accel_m_s2=3.0)
+LIMITS = DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0)
 
 
 def check_guarantees(traj, grid, plan, red, limits):
     z = dense(traj, 6001)
     speed = np.linalg.norm(traj.velocity(z), axis=1)
     accel = np.linalg.norm(traj.acceleration(z), axis=1)
-    assert speed.max() <= limits.speed_m_s * (1 + 1e-9)
-    assert accel.max() <= limits.accel_m_s2 * (1 + 1e-9)
+    assert speed.max() <= limits.design_speed_m_s * (1 + 1e-9)
+    assert accel.max() <= limits.design_accel_m_s2 * (1 + 1e-9)
     assert speed.max() <= traj.speed_bound_m_s * (1 + 1e-9)  # the certificate really bounds
     assert accel.max() <= traj.accel_bound_m_s2 * (1 + 1e-9)
     at_steps = grid.enu_to_cell(traj.position(grid.step_time_s(plan[:, 0])))

@@ -45,7 +45,7 @@ def fig1() -> tuple[object, list[Trajectory], np.ndarray]:
 
 
 def small_traj(plan: list[list[int]]) -> Trajectory:
-    return build_trajectory(plan, SMALL, SMALL_RED, limits=DesignLimits(speed_m_s=5.0, accel_m_s2=1.0))
+    return build_trajectory(plan, SMALL, SMALL_RED, limits=DesignLimits(design_speed_m_s=5.0, design_accel_m_s2=1.0))
 
 
 # -- conversions you can check by hand -----------------------------------------------------------
@@ -267,7 +267,7 @@ def _random_case(seed: int) -> tuple[Trajectory, np.ndarray]:
         k = int(rng.integers(0, 30))
         red[k : k + int(rng.integers(1, 30)), rng.integers(0, 10), rng.integers(0, 10)] = True
     red[plan[:, 0], plan[:, 1], plan[:, 2]] = False
-    return build_trajectory(plan, grid, red, limits=DesignLimits(speed_m_s=8.0, accel_m_s2=3.0)), red
+    return build_trajectory(plan, grid, red, limits=DesignLimits(design_speed_m_s=8.0, design_accel_m_s2=3.0)), red
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
