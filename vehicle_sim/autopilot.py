@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from utm_gcs.protocol import (FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, CommandRequest, CommandResult, CommandServer,
-                              MissionCleared, MissionItem, MissionServer, MissionStored, mavlink)
+                              MissionCleared, MissionItem, MissionServer, MissionStored, deg_e7, mavlink, milli)
 from utm_gcs.protocol.mission_transfer import TransferState
 from vehicle_sim.dynamics import Fleet, Guidance, leg_limit
 from vehicle_sim.geo import Geo
@@ -818,7 +818,7 @@ class Vehicle:
             self.text(SEV_INFO, "EKF3 IMU0 is using GPS")
             olat, olon, oalt = self.geo.to_lla(self.origin_enu)
             self.outbox.append(mavlink.MAVLink_gps_global_origin_message(
-                int(round(olat * 1e7)), int(round(olon * 1e7)), int(round(oalt * 1000)), int(now * 1e6)))
+                deg_e7(olat), deg_e7(olon), milli(oalt), int(now * 1e6)))
             self._set_home(self.fleet.pos[self.index].copy(), now)
 
     def _check_landing(self, now: float) -> None:

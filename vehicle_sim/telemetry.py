@@ -16,7 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from utm_gcs.protocol import MissionServer, mavlink
+from utm_gcs.protocol import MissionServer, deg_e7, mavlink, milli
 from vehicle_sim.dynamics import Fleet
 from vehicle_sim.failsafe import Failsafes
 from vehicle_sim.geo import Geo
@@ -329,7 +329,7 @@ def _gps_raw_int(v: TelemetrySource, now: float) -> Any:
     fix = 3 if v.ekf_ready else 1
     cog = int(math.degrees(math.atan2(vel[0], vel[1])) * 100) % 36000
     return mavlink.MAVLink_gps_raw_int_message(
-        int(now * 1e6), fix, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), 121, 200,
+        int(now * 1e6), fix, deg_e7(lat), deg_e7(lon), milli(alt), 121, 200,
         int(np.hypot(vel[0], vel[1]) * 100), cog, 10 if v.ekf_ready else 0, 0, 300, 500, 40, 0, 0)
 
 
@@ -349,7 +349,7 @@ def _nav_controller_output(v: TelemetrySource, now: float) -> Any:
 def _position_target_global_int(v: TelemetrySource, now: float) -> Any:
     lat, lon, alt = v.target_lla()
     return mavlink.MAVLink_position_target_global_int_message(
-        _boot_ms(now), 0, 0xFF8, int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0, 0, 0, 0, 0, 0, 0, 0)
+        _boot_ms(now), 0, 0xFF8, deg_e7(lat), deg_e7(lon), alt, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 def _system_time(v: TelemetrySource, now: float) -> Any:
@@ -374,7 +374,7 @@ def _home_position(v: TelemetrySource, now: float) -> Any | None:
     if v.home_lla is None:
         return None
     lat, lon, alt = v.home_lla
-    return mavlink.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+    return mavlink.MAVLink_home_position_message(deg_e7(lat), deg_e7(lon), milli(alt),
                                                  0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
 
 

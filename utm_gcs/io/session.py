@@ -37,6 +37,7 @@ from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.errors import IoError, IoTimeout, LinkClosed, NoHeartbeat, VehicleLost
 from utm_gcs.protocol import (
     COPTER_MODES,
+    deg_e7,
     FORCE_ARM_MAGIC,
     FORCE_DISARM_MAGIC,
     CommandDenied,
@@ -627,7 +628,7 @@ class VehicleSession:
         use of the field: the setpoint's transport delay); default: the latest position's."""
         if time_boot_ms is None:
             time_boot_ms = 0 if self.position is None else round(self.position.time_boot_s * 1e3)
-        msg = GuidedSetpoint(round(lat_deg * 1e7), round(lon_deg * 1e7), relative_alt_m, vn_m_s, ve_m_s,
+        msg = GuidedSetpoint(deg_e7(lat_deg), deg_e7(lon_deg), relative_alt_m, vn_m_s, ve_m_s,
                              vd_m_s).to_message(self.system_id, self.component_id, time_boot_ms=time_boot_ms)
         if not use_velocity:
             msg.type_mask |= 0b111000  # ignore vx, vy, vz as well: a plain position target

@@ -57,7 +57,7 @@ from utm_gcs.protocol.mission_items import MissionItem, frame_without_int
 from utm_gcs.protocol.plan_mission import (GUIDED_POS_VEL_MASK, GuidedSetpoint, PlannedMission, WaypointNav,
                                            build_mission, guided_setpoint)
 from utm_gcs.protocol.names import (COPTER_MODES, FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, CommandResult, CopterMode,
-                                   MissionResult, command_name, mode_name)
+                                   MissionResult, command_name, deg_e7, milli, mode_name)
 from utm_gcs.protocol.qgc import from_qgc_plan, from_wpl, to_qgc_plan, to_wpl
 from utm_gcs.protocol.vehicle_params import ParamExchange, VehicleParams, translate
 from utm_gcs.protocol.mission_transfer import (
@@ -79,6 +79,8 @@ __all__ = [
     "FORCE_DISARM_MAGIC",
     "CopterMode",
     "mode_name",
+    "deg_e7",
+    "milli",
     "GUIDED_POS_VEL_MASK",
     "GuidedSetpoint",
     "MissionBuildError",

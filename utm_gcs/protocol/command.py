@@ -27,7 +27,7 @@ from typing import Any
 from utm_gcs.protocol.codec import mavlink
 from utm_gcs.protocol.errors import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandTimeout,
                                      CommandUnsupported, ProtocolError)
-from utm_gcs.protocol.names import CommandResult, command_name
+from utm_gcs.protocol.names import CommandResult, command_name, deg_e7
 
 __all__ = ["CommandResult", "CommandError", "CommandRejected", "CommandDenied", "CommandUnsupported",
            "CommandFailed", "CommandTimeout", "CommandSender", "CommandState", "command_name"]
@@ -148,7 +148,7 @@ class CommandSender:
         p = s.params
         if s.use_int:
             msg = mavlink.MAVLink_command_int_message(ts, tc, s.frame, s.command, 0, 1, p[0], p[1], p[2], p[3],
-                                                      round(p[4] * 1e7), round(p[5] * 1e7), p[6])
+                                                      deg_e7(p[4]), deg_e7(p[5]), p[6])
         else:
             msg = mavlink.MAVLink_command_long_message(ts, tc, s.command, min(self._sent, 255), *p)
         self._sent += 1

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from utm_gcs.protocol.codec import mavlink
+from utm_gcs.protocol.names import deg_e7
 
 __all__ = ["MissionItem", "frame_without_int", "GLOBAL_FRAMES"]
 
@@ -70,7 +71,7 @@ class MissionItem:
     @classmethod
     def at(cls, command: int, lat_deg: float, lon_deg: float, alt_m: float, **fields: Any) -> MissionItem:
         """Build a positional item from degrees and metres."""
-        return cls(command, x=round(lat_deg * 1e7), y=round(lon_deg * 1e7), z=float(alt_m), **fields)
+        return cls(command, x=deg_e7(lat_deg), y=deg_e7(lon_deg), z=float(alt_m), **fields)
 
     @property
     def lat_deg(self) -> float:
@@ -119,4 +120,4 @@ class MissionItem:
 def _scaled(value: float) -> int:
     if not math.isfinite(value) or abs(value) > 214.0:
         return 2**31 - 1
-    return round(value * 1e7)
+    return deg_e7(value)

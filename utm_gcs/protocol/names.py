@@ -11,7 +11,25 @@ import enum
 from utm_gcs.protocol.codec import mavlink
 
 __all__ = ["COPTER_MODES", "FORCE_ARM_MAGIC", "FORCE_DISARM_MAGIC", "CommandResult", "CopterMode", "MissionResult",
-           "command_name", "mode_name"]
+           "command_name", "deg_e7", "milli", "mode_name"]
+
+
+def deg_e7(deg: float) -> int:
+    """Degrees as MAVLink's degE7 integer (latitude, longitude × 1e7), rounded half to even as ``round``.
+
+    >>> deg_e7(-35.3632621), deg_e7(149.1652374)
+    (-353632621, 1491652374)
+    """
+    return int(round(deg * 1e7))
+
+
+def milli(value: float) -> int:
+    """Metres (volts) as MAVLink's millimetres (millivolts), rounded as :func:`deg_e7`.
+
+    >>> milli(584.0905)
+    584090
+    """
+    return int(round(value * 1000.0))
 
 
 class MissionResult(enum.IntEnum):

@@ -70,6 +70,7 @@ from mission.trajectory import Trajectory
 from utm_gcs.protocol.codec import mavlink
 from utm_gcs.protocol.errors import MissionBuildError, MissionCapacityError, PlanSpeedError
 from utm_gcs.protocol.mission_items import MissionItem
+from utm_gcs.protocol.names import deg_e7
 from utm_gcs.protocol.qgc import to_qgc_plan, to_wpl
 
 __all__ = [
@@ -572,4 +573,4 @@ def guided_setpoint(traj: Trajectory, zeta_s: float, *, rate: float = 1.0, alt_m
     east, north = traj.position(zeta_s)
     ve, vn = traj.velocity(zeta_s) * rate
     lat, lon, _ = traj.grid.enu_to_geodetic(np.array([east, north, 0.0]))
-    return GuidedSetpoint(round(float(lat) * 1e7), round(float(lon) * 1e7), float(alt_m), float(vn), float(ve), 0.0)
+    return GuidedSetpoint(deg_e7(float(lat)), deg_e7(float(lon)), float(alt_m), float(vn), float(ve), 0.0)

@@ -24,6 +24,7 @@ from typing import Any
 
 from utm_gcs.protocol.errors import MissionFileError
 from utm_gcs.protocol.mission_items import GLOBAL_FRAMES, MissionItem
+from utm_gcs.protocol.names import deg_e7
 
 __all__ = ["MissionFileError", "to_qgc_plan", "from_qgc_plan", "to_wpl", "from_wpl"]
 
@@ -36,7 +37,7 @@ def _xy_out(item: MissionItem) -> tuple[float, float]:
 
 def _xy_in(frame: int, x: float, y: float) -> tuple[int, int]:
     if frame in GLOBAL_FRAMES:
-        return round(x * 1e7), round(y * 1e7)
+        return deg_e7(x), deg_e7(y)
     return int(round(x)), int(round(y))
 
 
