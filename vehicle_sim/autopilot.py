@@ -559,8 +559,9 @@ class Vehicle:
             f.set_ground(i)
 
     def hold(self, now: float) -> None:
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
-        self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=acc, amax_z=acc_z, jerk=self.step_params().psc_jerk_xy)
+        s = self.speeds()
+        self.fleet.set_velocity(self.index, np.zeros(3), amax_xy=s.acc_xy_m_s2, amax_z=s.acc_z_m_s2,
+                                jerk=self.step_params().psc_jerk_xy)
 
     # ------------------------------------------------------------------ takeoff / land / RTL
 
@@ -574,12 +575,13 @@ class Vehicle:
         self._landed_since_s = None
 
     def start_takeoff(self, alt_enu: float, now: float) -> None:
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        s = self.speeds()
         if self.land_complete:
             self._leave_ground()
         dest = self.fleet.pos[self.index].copy()
         dest[2] = alt_enu
-        self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=self.param("PSC_JERK_Z"), brake_accel=acc)
+        self.fleet.start_leg(self.index, dest, vmax=s.up_m_s, amax=s.acc_z_m_s2, jerk=self.param("PSC_JERK_Z"),
+                             brake_accel=s.acc_xy_m_s2)
 
     def takeoff_done(self) -> bool:
         return self.fleet.leg_finished(self.index) or (
@@ -592,11 +594,12 @@ class Vehicle:
     def land_run(self, now: float) -> None:
         if now < self._land_after_s or self.land_complete:
             return
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
-        high = self.param("LAND_SPEED_HIGH") / 100.0 or dn
+        s = self.speeds()
+        high = self.param("LAND_SPEED_HIGH") / 100.0 or s.dn_m_s
         low = max(self.param("LAND_SPEED"), 30) / 100.0
         speed = high if self.rel_alt_m > self.param("LAND_ALT_LOW") / 100.0 else low
-        self.fleet.set_velocity(self.index, np.array([0.0, 0.0, -speed]), amax_xy=acc, amax_z=acc_z, jerk=5.0)
+        self.fleet.set_velocity(self.index, np.array([0.0, 0.0, -speed]), amax_xy=s.acc_xy_m_s2, amax_z=s.acc_z_m_s2,
+                                jerk=5.0)
 
     def pause_landing(self, until_s: float) -> None:
         """LAND waits until ``until_s`` before it descends (a failsafe's LAND_WITH_DELAY_MS)."""
@@ -618,18 +621,19 @@ class Vehicle:
         climb_to = max(self.param("RTL_ALT") / 100.0, self.rel_alt_m + self.param("RTL_CLIMB_MIN") / 100.0)
         self._rtl_alt_enu = self.home_enu[2] + climb_to
         self.rtl_speed = (self.param("RTL_SPEED") or self.param("WPNAV_SPEED")) / 100.0
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        s = self.speeds()
         if self.fleet.pos[self.index, 2] < self._rtl_alt_enu - 0.5:
             self._rtl_stage = "climb"
             dest = self.fleet.tpos[self.index].copy()
             dest[2] = self._rtl_alt_enu
-            self.fleet.start_leg(self.index, dest, vmax=up, amax=acc_z, jerk=jerk, brake_accel=acc)
+            self.fleet.start_leg(self.index, dest, vmax=s.up_m_s, amax=s.acc_z_m_s2, jerk=s.jerk_m_s3,
+                                 brake_accel=s.acc_xy_m_s2)
         else:
             self._rtl_alt_enu = float(self.fleet.pos[self.index, 2])
             self._rtl_return(now)
 
     def _rtl_return(self, now: float) -> None:
-        spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+        _, up, dn, acc, acc_z, jerk, _ = self.speeds()
         self._rtl_stage = "return"
         dest = self.home_enu.copy()
         dest[2] = self._rtl_alt_enu
@@ -650,10 +654,10 @@ class Vehicle:
             final = self.param("RTL_ALT_FINAL") / 100.0
             if final > 0:
                 self._rtl_stage = "final"
-                spd, up, dn, acc, acc_z, jerk, _ = self.speeds()
+                s = self.speeds()
                 dest = f.tpos[i].copy()
                 dest[2] = self.home_enu[2] + final
-                f.start_leg(i, dest, vmax=dn, amax=acc_z, jerk=jerk, brake_accel=acc)
+                f.start_leg(i, dest, vmax=s.dn_m_s, amax=s.acc_z_m_s2, jerk=s.jerk_m_s3, brake_accel=s.acc_xy_m_s2)
             else:
                 self._rtl_stage = "land"
                 self.land_begin(now, 0.0)
@@ -882,7 +886,7 @@ class Vehicle:
             return
         if self.land_complete:
             return
-        acc = self.speeds()[3]
+        acc = self.speeds().acc_xy_m_s2
         self.fleet.set_velocity(self.index, np.array([0.0, 0.0, self.pilot_climb_rate_m_s(now)]), amax_xy=acc,
                                 amax_z=self.param("PILOT_ACCEL_Z") / 100.0, jerk=self.step_params().psc_jerk_xy)
 

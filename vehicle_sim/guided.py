@@ -85,9 +85,8 @@ class Guided:
         return h.mode is Mode.GUIDED and h.armed and not h.land_complete
 
     def _limits(self) -> tuple[float, float, float, float, float]:
-        spd, up, dn, acc, acc_z, jerk, _ = self._host.speeds()
-        g = self.state
-        return (g.speed_xy or spd, g.speed_up or up, g.speed_dn or dn, acc, acc_z)
+        s, g = self._host.speeds(), self.state
+        return (g.speed_xy or s.xy_m_s, g.speed_up or s.up_m_s, g.speed_dn or s.dn_m_s, s.acc_xy_m_s2, s.acc_z_m_s2)
 
     def _switch(self, submode: str) -> None:
         if self.state.submode != submode:

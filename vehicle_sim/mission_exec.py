@@ -330,7 +330,7 @@ class AutoMission:
             self._nav_stage = "wp"
             if self._preloaded_seq != seq:
                 vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
-                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds().acc_xy_m_s2)
             self._preloaded_seq = 0
             self._nav_dest = dest
             self._attach_next_leg(seq, item, dest)
@@ -340,7 +340,7 @@ class AutoMission:
                 dest = self._nav_dest.copy()
                 dest[2] = f.tpos[i, 2]
                 vmax, amax, jerk = self._limits_to(f.tpos[i], dest)
-                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
+                f.start_leg(i, dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds().acc_xy_m_s2)
                 self._nav_stage = "land_approach"
             else:
                 self._nav_stage = "land"
@@ -376,7 +376,7 @@ class AutoMission:
             nxt_dest = self._loc(self._item(nxt))
         self._nav_dest = saved
         vmax, amax, _ = self._limits_to(dest, nxt_dest)
-        f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self._host.speeds()[6])
+        f.set_next_leg(i, nxt_dest, vmax=vmax, amax=amax, radius_m=self._host.speeds().radius_m)
         self._nav_pass_through = bool(f.has_next[i] or np.isfinite(f.pass_mark[i]))
 
     # ---------------------------------------------------------------- SPLINE_WAYPOINT
@@ -424,7 +424,7 @@ class AutoMission:
             direction = f.tvel[i] / speed if speed > 0.5 else None
             chords = self._spline_chords(seq, f.tpos[i].copy(), direction)
             vmax, amax, jerk = self._limits_to(f.tpos[i], chords[0])
-            f.start_leg(i, chords[0], vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
+            f.start_leg(i, chords[0], vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds().acc_xy_m_s2)
             chords = chords[1:]
         self._pending_spline = None
         self._preloaded_seq = 0
@@ -440,12 +440,12 @@ class AutoMission:
         if self._spline_left:
             point = self._spline_left.pop(0)
             vmax, amax, _ = self._limits_to(end, point)
-            f.set_next_leg(i, point, vmax=vmax, amax=amax, radius_m=self._host.speeds()[6])
+            f.set_next_leg(i, point, vmax=vmax, amax=amax, radius_m=self._host.speeds().radius_m)
             self._nav_pass_through = True
             self._spline_active = True
             if f.has_next[i] or np.isfinite(f.pass_mark[i]):
                 return
-            f.start_leg(i, point, vmax=vmax, amax=amax, jerk=self._host.speeds()[5])  # degenerate chord
+            f.start_leg(i, point, vmax=vmax, amax=amax, jerk=self._host.speeds().jerk_m_s3)  # degenerate chord
             return
         self._spline_active = not np.allclose(end, self._nav_dest, atol=1e-3)
         if not self._spline_active:
@@ -479,7 +479,7 @@ class AutoMission:
             if not self._nav_pass_through and f.leg_finished(i):
                 if self._nav_arrived_s is None:
                     assert self._nav_dest is not None
-                    if np.linalg.norm(f.pos[i] - self._nav_dest) > self._host.speeds()[6]:
+                    if np.linalg.norm(f.pos[i] - self._nav_dest) > self._host.speeds().radius_m:
                         return
                     self._nav_arrived_s = now
                 cmd = self._nav.command
@@ -567,7 +567,7 @@ class AutoMission:
         self._paused = False
         if self._host.mode is Mode.AUTO and self._nav_dest is not None:
             vmax, amax, jerk = self._limits_to(f.tpos[i], self._nav_dest)
-            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds()[3])
+            f.start_leg(i, self._nav_dest, vmax=vmax, amax=amax, jerk=jerk, brake_accel=self._host.speeds().acc_xy_m_s2)
             self._attach_next_leg(self.nav_seq, self._nav, self._nav_dest)  # type: ignore[arg-type]
         return True
 
