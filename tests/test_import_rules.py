@@ -1,4 +1,5 @@
-"""The import direction of docs/architecture.md: mission/, utm_gcs/protocol/ and utm_gcs/ansp/ stay free of
+"""The import direction of docs/architecture.md (mission < protocol < ansp, io < the commands; vehicle_sim beside
+io): mission/, utm_gcs/protocol/ and utm_gcs/ansp/ stay free of
 I/O and clocks, asyncio lives in utm_gcs/io/ (and the three entry points that run its event loop)."""
 
 from __future__ import annotations
@@ -9,11 +10,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+COMMANDS = {"utm_gcs.cli", "utm_gcs.demo", "utm_gcs.fly", "utm_gcs.live"}  # the top layer
 FORBIDDEN = {
     "mission": {"asyncio", "socket", "pymavlink", "aiomqtt", "paho", "time", "random", "utm_gcs", "vehicle_sim"},
-    "utm_gcs/protocol": {"asyncio", "socket", "aiomqtt", "paho", "time", "utm_gcs.io"},
-    "utm_gcs/ansp": {"asyncio", "socket", "aiomqtt", "paho", "time", "utm_gcs.io"},
-    "vehicle_sim": {"utm_gcs.io", "utm_gcs.ansp", "utm_gcs.cli"},
+    "utm_gcs/protocol": {"asyncio", "socket", "aiomqtt", "paho", "time", "utm_gcs.io", "utm_gcs.ansp", "utm_gcs.web",
+                         "utm_gcs.monitor", "vehicle_sim", *COMMANDS},
+    "utm_gcs/ansp": {"asyncio", "socket", "aiomqtt", "paho", "time", "utm_gcs.io", "utm_gcs.web", "vehicle_sim",
+                     *COMMANDS},
+    "utm_gcs/io": {"vehicle_sim", *COMMANDS},
+    "vehicle_sim": {"utm_gcs.io", "utm_gcs.ansp", "utm_gcs.web", *COMMANDS},
 }
 
 
