@@ -31,7 +31,7 @@ def test_writes_summary_and_figures(summary):
     for name in ("conformance.png", "congestion.png", "max_lag.png", "aborts.png", "zeta_delayed.png"):
         assert (out / name).stat().st_size > 10_000
     assert on_disk["operations"] + len(on_disk["unflyable"]) + len(on_disk["unplanned"]) == 100
-    assert 0 < on_disk["peak_accel_m_s2"] <= on_disk["design_limits"]["accel_m_s2"]
+    assert 0 < on_disk["peak_accel_m_s2"] <= on_disk["design_limits"]["design_accel_m_s2"]
     assert 0 <= on_disk["flyable_with_default_wpnav"] <= on_disk["operations"]
     calls = summary["_calls"]
     assert calls[0][1] == 0 and calls[-1][1] == calls[-1][2] == len(ARMS) * len(DELAYS)
