@@ -280,3 +280,38 @@ def test_a_refusal_of_the_first_attempt_is_not_ambiguous() -> None:
     cmd = _arm()
     Link(cmd, vehicle).run(10.0)
     assert isinstance(cmd.error, CommandFailed) and cmd.error.attempts == 1 and not cmd.error.ambiguous
+
+
+@pytest.mark.parametrize("settle_s", [0.0, 0.3])
+def test_a_duplicated_takeoff_whose_refusal_overtakes_its_acceptance_settles_on_accepted(settle_s: float) -> None:
+    """Seen through a lossy relay (issue 18): TAKEOFF sent once, duplicated on the way; the vehicle runs the
+    first copy (ACCEPTED) and refuses the second (FAILED, "can't takeoff again"), and the ACCEPTED arrives
+    last. Waiting ``settle_s`` after a refusal for an ACCEPTED of the same command gets it right."""
+    vehicle = _TakeoffOnce()
+    cmd = CommandSender(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30, retry_s=1.0, retries=3,
+                        settle_s=settle_s)
+    cmd.start(0.0)
+    link = Link(cmd, vehicle, faults=(Fault("gcs", "COMMAND_LONG", 1, "duplicate"),
+                                      Fault("vehicle", "COMMAND_ACK", 1, "delay", 0.1)))  # the ACCEPTED, held
+    link.run(10.0)
+    assert [conf for _, conf, _ in vehicle.executed] == [0, 0]  # sent once, carried twice
+    if settle_s:
+        assert cmd.state is CommandState.DONE and cmd.result is CommandResult.ACCEPTED and cmd.error is None
+    else:  # the first final answer taken as it came: the refusal of the duplicate
+        assert cmd.state is CommandState.ERROR and isinstance(cmd.error, CommandFailed) and not cmd.error.ambiguous
+
+
+def test_a_refusal_stands_once_settled_and_nothing_is_resent_meanwhile() -> None:
+    vehicle = CommandResponder(results={ARM: FAILED})
+    cmd = CommandSender(1, 1, ARM, 1, retry_s=0.2, retries=5, settle_s=0.5)
+    cmd.start(0.0)
+    link = Link(cmd, vehicle)
+    link.run(10.0)
+    assert cmd.state is CommandState.ERROR and isinstance(cmd.error, CommandFailed) and cmd.error.attempts == 1
+    assert _sent(link) == 1 and vehicle.executions(ARM) == 1 and 0.5 <= link.now <= 0.7
+    late = CommandSender(1, 1, ARM, 1, retry_s=0.2, retries=5, settle_s=5.0)  # the caller's deadline comes first
+    late.start(0.0)
+    Link(late, CommandResponder(results={ARM: FAILED})).run(1.0)
+    assert late.settling and not late.finished
+    late.settle_now()
+    assert late.state is CommandState.ERROR and isinstance(late.error, CommandFailed)

@@ -75,6 +75,10 @@ def _deadline_s(timeout: float | None) -> float:
 #: attempts), and the least wall seconds between them.
 COMMAND_RETRY_S = 0.4
 _MIN_RETRY_S = 0.05
+#: Vehicle seconds a refusal waits for an ACCEPTED of the same command before it stands: a duplicated
+#: command's second copy is refused ("can't takeoff again") and its ack can overtake the first's
+#: (CommandSender's ``settle_s``).
+COMMAND_SETTLE_S = 0.3
 #: Vehicle seconds the session watches the vehicle to judge an ambiguous refusal (a refused retry).
 JUDGE_S = 3.0
 
@@ -402,6 +406,9 @@ class VehicleSession:
                     raise VehicleLost(f"system {self.system_id}: {what}: {self._lost_reason}")
                 now = loop.time()
                 if end is not None and now >= end:
+                    if getattr(machine, "settling", False):  # a refusal came in time: it is the answer
+                        machine.settle_now()
+                        break
                     raise IoTimeout(f"system {self.system_id}: {what} did not finish within {timeout:g} s")
                 deadline = machine.next_deadline()
                 waits = [d - now for d in (deadline, end) if d is not None]
@@ -420,15 +427,17 @@ class VehicleSession:
     async def command(self, command: int, *params: float, use_int: bool = False, frame: int = 6,
                       timeout: float | None = 5.0, explain: Sequence[str] = ()) -> None:
         """Send a command and wait for ACCEPTED, re-sending it every :data:`COMMAND_RETRY_S` of vehicle
-        time until ``timeout`` (wall); a refusal raises the typed CommandError, with the vehicle's latest STATUSTEXT
-        starting with one of ``explain`` appended to its message."""
+        time until ``timeout`` (wall); a refusal (final after :data:`COMMAND_SETTLE_S`) raises the typed
+        CommandError, with the vehicle's latest STATUSTEXT starting with one of ``explain`` appended to its
+        message."""
         # re-sent every COMMAND_RETRY_S until the deadline: at 30 % loss each way an attempt is answered
         # only half the time, so a fixed three retries lose one command in fifteen
         # (in vehicle seconds: a speed-up 8 simulator must not wait 3 of its seconds for a lost DO_CHANGE_SPEED)
         retry_s = max(_MIN_RETRY_S, self.wall_s(COMMAND_RETRY_S))
         retries = 3 if timeout is None else max(3, math.ceil(timeout / retry_s) - 1)
         sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame,
-                               retry_s=retry_s, retries=retries)
+                               retry_s=retry_s, retries=retries, settle_s=max(_MIN_RETRY_S,
+                                                                               self.wall_s(COMMAND_SETTLE_S)))
         mark = len(self.statustexts)
         try:
             await self._run(sender, timeout, f"command {command}")

@@ -16,6 +16,11 @@ Rules of this file:
   lost, and the vehicle then refuses the copy (ArduCopter's takeoff: "can't takeoff again" when no
   longer landed, Copter::do_user_takeoff). Such an error says so (``.ambiguous``); the caller judges
   the outcome by the vehicle's state (altitude, mode), as MAVProxy's users do.
+* A refusal is final only ``settle_s`` after it arrives: a link that duplicates datagrams can carry
+  the command twice, the vehicle runs the first copy and refuses the second ("can't takeoff again"),
+  and the two acks can arrive in either order. An ACCEPTED for the same command within that window
+  means a copy was executed, and wins (nothing is sent meanwhile). ``settle_s=0`` (the default) takes
+  the first final answer as it comes.
 """
 
 from __future__ import annotations
@@ -70,19 +75,24 @@ class CommandSender:
         COMMAND_INT frame (default 6, GLOBAL_RELATIVE_ALT_INT).
     retry_s, retries : float, int
         Resend after ``retry_s`` without an ack, at most ``retries`` times.
+    settle_s : float
+        How long a refusal waits for an ACCEPTED of a duplicated copy before it is final (module rules).
     """
 
     def __init__(self, target_system: int, target_component: int, command: int, *params: float,
-                 use_int: bool = False, frame: int = 6, retry_s: float = 1.0, retries: int = 3) -> None:
+                 use_int: bool = False, frame: int = 6, retry_s: float = 1.0, retries: int = 3,
+                 settle_s: float = 0.0) -> None:
         if len(params) > 7:
             raise ValueError(f"{command_name(command)}: at most 7 params, got {len(params)}")
-        if retry_s <= 0 or retries < 0:
-            raise ValueError("retry_s must be > 0 and retries >= 0")
+        if retry_s <= 0 or retries < 0 or not settle_s >= 0:
+            raise ValueError("retry_s must be > 0, retries >= 0 and settle_s >= 0")
         p = tuple(float(v) for v in params) + (0.0,) * (7 - len(params))
         self.target = (int(target_system), int(target_component))
         self.spec = _Spec(int(command), p, bool(use_int), int(frame))  # type: ignore[arg-type]
         self.retry_s = float(retry_s)
         self.retries = int(retries)
+        self.settle_s = float(settle_s)
+        self._refusal: CommandError | None = None  # a refusal waiting out settle_s
         self.state = CommandState.IDLE
         self.result: CommandResult | None = None
         self.error: CommandError | None = None
@@ -109,6 +119,16 @@ class CommandSender:
     def finished(self) -> bool:
         return self.state in (CommandState.DONE, CommandState.ERROR)
 
+    @property
+    def settling(self) -> bool:
+        """A refusal has come and waits out ``settle_s``."""
+        return self._refusal is not None and self.state is CommandState.WAITING
+
+    def settle_now(self) -> None:
+        """Let a settling refusal stand at once (the caller's own deadline has come)."""
+        if self.settling:
+            self._fail(self._refusal)  # type: ignore[arg-type]
+
     def receive(self, msg: Any, now: float) -> None:
         """Feed any message; only the matching COMMAND_ACK from the target changes the state."""
         if self.state is not CommandState.WAITING or msg.get_type() != "COMMAND_ACK":
@@ -116,19 +136,30 @@ class CommandSender:
         if int(msg.command) != self.spec.command or msg.get_srcSystem() != self.target[0]:
             return
         result = _result(int(msg.result))
+        if result is CommandResult.ACCEPTED:
+            self.result = result
+            self.state = CommandState.DONE
+            self._refusal = self._deadline = None
+            return
+        if self._refusal is not None:
+            return  # settling: only an ACCEPTED changes the outcome now
         if result is CommandResult.IN_PROGRESS:
             self.progress = int(getattr(msg, "progress", 0) or 0)
             self._deadline = now + self.retry_s * (self.retries + 1)
             return
         self.result = result
-        if result is CommandResult.ACCEPTED:
-            self.state = CommandState.DONE
+        refusal = _ERRORS.get(result, CommandFailed)(self.spec.command, result,  # type: ignore[arg-type]
+                                                      attempts=self._sent)
+        if self.settle_s > 0:
+            self._refusal, self._deadline = refusal, now + self.settle_s
         else:
-            self._fail(_ERRORS.get(result, CommandFailed)(self.spec.command, result,  # type: ignore[arg-type]
-                                                          attempts=self._sent))
+            self._fail(refusal)
 
     def handle_timeout(self, now: float) -> None:
         if self.state is not CommandState.WAITING or self._deadline is None or now < self._deadline:
+            return
+        if self._refusal is not None:
+            self._fail(self._refusal)
             return
         if self._sent > self.retries:
             self._fail(CommandTimeout(self.spec.command, None,
