@@ -353,3 +353,36 @@ def test_a_spoofed_position_from_the_future_aborts_one_operation_and_the_fleet_f
     for rep, plan in zip(mon.reports[1:], PLANS[1:]):
         assert rep.status == "completed", rep.reason
         assert (rep.steps_in_cell, rep.steps_total) == (plan.n_steps, plan.n_steps)
+
+
+@pytest.mark.parametrize("carry_s", [0.0, 0.5])
+def test_positions_late_by_the_link_are_carried_forward_by_their_velocity(carry_s: float) -> None:
+    """Every vehicle flies exactly on its trajectory, but only vehicle 1's positions are fresh: the others'
+    newest are 0.3 s of their own time older (lost and delayed telemetry). Used as they are, they show those
+    vehicles 0.3 s behind, and (9)-(10) slow them down and their schedule error grows; carried forward by
+    the velocity measured with them, the fleet keeps its schedule."""
+    mon = _anchored(carry_s=carry_s)
+    t0 = min(t.start_s for t in TRAJS) - 2.0
+    end = max(t.end_s for t in TRAJS)
+    lag_s = 0.3
+
+    def state(k: int, tau: float) -> tuple[float, float, float, float]:
+        traj = TRAJS[k]
+        z = min(max(tau, traj.start_s), traj.end_s)
+        (e, n), (ve, vn) = traj.position([z])[0][:2], traj.velocity([z])[0][:2]
+        if not traj.start_s < tau < traj.end_s:
+            ve = vn = 0.0
+        return float(e), float(n), float(ve), float(vn)
+
+    for step in range(int((end - t0) / 0.1)):
+        tau = t0 + 0.1 * step
+        for k in range(len(TRAJS)):
+            seen = tau if k == 0 else tau - lag_s
+            e, n, ve, vn = state(k, seen)
+            mon.observe(k, 100.0 + seen - t0, *_latlon(e, n), now_s=0.1 * step, ve_m_s=ve, vn_m_s=vn)
+        mon.tick(0.1 * step)
+    late = max(r.max_schedule_error_s for r in mon.reports[1:])
+    if carry_s:
+        assert late < 0.1
+    else:
+        assert late > 0.25  # the vehicles shown 0.3 s behind fell behind schedule with them

@@ -26,6 +26,11 @@ about the ground station itself: the link timeout (``position_timeout_s`` of sil
 of the data each step acts on, in vehicle seconds: ``(now − arrival) × time_scale`` (the vehicle's
 clock has run on for that long since the position was taken; see :attr:`FleetMonitor.ages_s`).
 
+Positions: each control step at plan time ``t`` acts on every vehicle's newest position carried
+forward from the time it was taken to ``t`` by the ground velocity measured with it (at most
+``carry_s``). Through a radio that delays and drops telemetry, a position is late by the link, and
+used as it is it shows the vehicle behind where it is, so that (9)-(10) slow the whole fleet down.
+
 GUIDED setpoints carry the vehicle time of the position they were computed from in their
 ``time_boot_ms`` field (MAVLink's purpose for it: the transport delay of the setpoint), which
 lets a simulator pace itself on its ground station (vehicle-sim ``--paced``).
@@ -42,6 +47,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mission.conformance import StepChecker
 from mission.grid import Grid
@@ -94,6 +100,9 @@ class FlightOptions:
     prepare_timeout_s: float = 120.0  # vehicle seconds for each preparation step (boot, arm, take-off, start cell)
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
     clock_jump_s: float = 5.0  # vehicle seconds a time_boot may differ from its expected advance (jump/reboot)
+    # a position older than the control step is carried forward by its own measured velocity to the step's
+    # time, for at most this many vehicle seconds (0: used as it is); see "Positions" in the module notes
+    carry_s: float = 0.5
     # link fades (see the executor's module notes, "Links"): the vehicle's own GCS failsafe for the flight
     # (FS_GCS_ENABLE: LAND 5, RTL 1; NONE leaves the user's value), restored afterwards
     link_loss_action: str = "LAND"
@@ -113,7 +122,7 @@ class FlightOptions:
         if self.mode not in ("guided", "auto"):
             raise ValueError(f"mode must be 'guided' or 'auto', got {self.mode!r}")
         for name in ("auto_start_lead_s", "speed_lookahead_s", "speed_deadband_m_s", "speed_min_interval_s",
-                     "speed_gain_1_s"):
+                     "speed_gain_1_s", "carry_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -267,8 +276,11 @@ class FleetMonitor:
         self._anchor_boot: np.ndarray | None = None
         self._boot = np.full(n, np.nan)  # vehicle time of the newest position
         self._rx = np.full(n, np.nan)  # when it arrived (ground-station time)
-        self._pending: list[tuple[int, float, float, float]] = []  # (k, plan t, lat, lon) not yet converted
+        self._pending: list[tuple[int, float, float, float, float, float]] = []  # (k, plan t, lat, lon, ve, vn)
         self._enu = np.full((n, 2), np.nan)
+        self._enu_t = np.full(n, np.nan)  # plan time of each newest position
+        self._vel = np.zeros((n, 2))  # its measured velocity, east and north
+        self._carried = self._enu  # the positions the latest control step used (_positions_at)
         self._t_last: float | None = None
         self._started = [False] * n
         self._finished = [False] * n
@@ -302,8 +314,10 @@ class FleetMonitor:
             raise RuntimeError("anchor() the plan clock first")
         return self._anchor_t + (float(time_boot_s) - float(self._anchor_boot[k]))
 
-    def observe(self, k: int, time_boot_s: float, lat_deg: float, lon_deg: float, now_s: float) -> None:
-        """The newest position of vehicle ``k`` (an older unread one is replaced).
+    def observe(self, k: int, time_boot_s: float, lat_deg: float, lon_deg: float, now_s: float, *,
+                ve_m_s: float = 0.0, vn_m_s: float = 0.0) -> None:
+        """The newest position of vehicle ``k`` (an older unread one is replaced), with the ground velocity
+        measured with it (``ve_m_s`` east, ``vn_m_s`` north: GLOBAL_POSITION_INT's vy, vx).
 
         Each vehicle's clock is its own: a ``time_boot_s`` more than ``clock_jump_s`` behind its newest
         (a reboot) or ahead of where that clock should be by now (its rate × the ground station's
@@ -325,7 +339,8 @@ class FleetMonitor:
         self._boot[k] = time_boot_s
         self._rx[k] = now_s
         self._last_heard[k] = now_s
-        self._pending.append((k, self.plan_time(k, time_boot_s), float(lat_deg), float(lon_deg)))
+        self._pending.append((k, self.plan_time(k, time_boot_s), float(lat_deg), float(lon_deg), float(ve_m_s),
+                              float(vn_m_s)))
 
     def lost(self, k: int, reason: str) -> None:
         """The link to vehicle ``k`` is gone (``reason`` names why); it is aborted at the next tick."""
@@ -385,7 +400,7 @@ class FleetMonitor:
         t = self.plan_now_s
         period = 1.0 / self.options.rate_hz
         step = t is not None and (self._t_last is None or t - self._t_last >= period - 1e-9)
-        if step or any(pt >= self._checkers[k].next_time_s - 1e-9 for k, pt, _, _ in self._pending):
+        if step or any(pt >= self._checkers[k].next_time_s - 1e-9 for k, pt, *_ in self._pending):
             self._convert()
         if not step:
             return out
@@ -402,11 +417,17 @@ class FleetMonitor:
         rows, self._pending = self._pending, []
         if not rows:
             return
-        lla = np.array([(lat, lon, 0.0) for _, _, lat, lon in rows])
+        lla = np.array([(lat, lon, 0.0) for _, _, lat, lon, _, _ in rows])
         enu = self.grid.geodetic_to_enu(lla)[:, :2]
-        for (k, t, _, _), e in zip(rows, enu):
-            self._enu[k] = e
+        for (k, t, _, _, ve, vn), e in zip(rows, enu):
+            self._enu[k], self._enu_t[k], self._vel[k] = e, t, (ve, vn)
             self._check(k, t, e)
+
+    def _positions_at(self, t: float) -> NDArray[np.float64]:
+        """Every vehicle's newest position carried forward to plan time ``t`` by its measured velocity (at
+        most ``carry_s``): a position taken before the step, late by the link, is where the vehicle *was*."""
+        age = np.clip(np.nan_to_num(t - self._enu_t, nan=0.0), 0.0, self.options.carry_s)
+        return self._enu + self._vel * age[:, None]
 
     def _links(self, now_s: float) -> None:
         timeout = self.options.position_timeout_s
@@ -455,7 +476,8 @@ class FleetMonitor:
     def _step(self, t: float, dt: float, now_s: float, time_scale: float) -> None:
         n = len(self.flights)
         o = self.options
-        self._state, cmd = self.controller.step(self._state, t_s=t, control_dt_s=dt, positions_m=self._enu)
+        self._carried = positions = self._positions_at(t)
+        self._state, cmd = self.controller.step(self._state, t_s=t, control_dt_s=dt, positions_m=positions)
         for a in cmd.aborts:  # the controller set their status; the abort action takes them out of AUTO too
             rep = self.reports[a.op]
             rep.max_schedule_error_s = max(rep.max_schedule_error_s, abs(a.zeta_s - a.t_s))
@@ -520,8 +542,9 @@ class FleetMonitor:
         # the gap to the virtual target p(ζ) along the path, positive when the vehicle is behind it
         tangent = traj.velocity([zeta])[0]
         norm = float(np.linalg.norm(tangent))
-        if norm > 1e-6 and np.all(np.isfinite(self._enu[i])):
-            want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - self._enu[i])) / norm
+        here = self._carried[i]
+        if norm > 1e-6 and np.all(np.isfinite(here)):
+            want += o.speed_gain_1_s * float(tangent @ (cmd.position_m[i] - here)) / norm
         want = min(max(want, _MIN_AUTO_SPEED_M_S), a.nav.speed_m_s)
         if a.busy or t - a.last_sent_t < o.speed_min_interval_s:
             return

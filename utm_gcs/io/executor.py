@@ -464,7 +464,8 @@ class FleetExecutor:
                 if v.position_seq != seen[j] and v.position is not None:
                     seen[j] = v.position_seq
                     p = v.position
-                    mon.observe(j, p.time_boot_s, p.lat_deg, p.lon_deg, v.position_rx_s or now)
+                    mon.observe(j, p.time_boot_s, p.lat_deg, p.lon_deg, v.position_rx_s or now, ve_m_s=p.ve_m_s,
+                                vn_m_s=p.vn_m_s)
                 while reached[j] < len(v.items_reached):
                     mon.item_reached(j, v.items_reached[reached[j]])
                     reached[j] += 1
