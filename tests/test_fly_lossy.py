@@ -90,38 +90,41 @@ def _log(tmp: Path) -> tuple[list[dict], list[dict]]:
     return [x for x in lines if "event" in x], [x["report"] for x in lines if "report" in x]
 
 
-# GUIDED is not here: with 0-100 ms of vehicle-time jitter at speed-up 8 it measured 88-98 % of the steps in
-# cell (99 % at speed-up 4, 100 % without jitter): setpoints that overtake each other set the target back, as
-# ArduCopter applies the SET_POSITION_TARGET that arrives last. Open in issue 18; bench/fly_lossy.py measures it.
-# AUTO failed 2 of 3 suite runs beside two CPU hogs while the preparation converted its 120 vehicle-s
-# budget to wall time at the rate measured before the takeoff (the paced simulator then slowed to 2.3x).
-# Judged on the vehicle's clock since, it completed 4/4 in every run beside two hogs (99, 100, 100 of 100
-# steps in cell alone; 96 inside the suite, with schedule errors up to 3.9 s): the flight itself, not
-# the preparation, is what a busy machine still breaks. Open in issue 18, so it runs on request
-# (UTM_GCS_LOSSY=1 python -m pytest tests/test_fly_lossy.py) and by bench/fly_lossy.py.
-@pytest.mark.skipif(not os.environ.get("UTM_GCS_LOSSY"),
-                    reason="96-100 % of steps in cell beside CPU hogs, 98 % asked (issue 18); UTM_GCS_LOSSY=1")
-@pytest.mark.parametrize("mode", ["auto"])
-def test_fig1_flies_through_30_percent_loss_each_way_with_duplication_and_jitter(plans: Path, tmp_path: Path,
-                                                                                  mode: str) -> None:
-    """Issue 18: every operation completes, >= 98 % of the run's plan steps in cell, every vehicle lands.
-    The jitter is 0-100 ms of vehicle time (0-50 ms of wall time at speed-up 2, as measured there)."""
-    radio = Radio(4, drop=0.3, dup=0.05, jitter_s=0.1 / SPEEDUP, seed=11)
+# Issue 18. Both modes fly at once, each through a radio of its own (one test instead of two: the suite's
+# time), so each flight also shares the machine with the other. GUIDED measured 88-98 % of the steps in cell
+# through this radio until each control step carried the vehicles' late positions forward by their
+# velocity (monitor.FlightOptions.carry_s: a position 0.1-0.3 s older than the fleet's freshest showed its
+# vehicle behind, and (9)-(10) slowed everyone); since, 100 % in 6 of 7 runs and 98 % in one, two of them
+# beside two CPU hogs. AUTO's preparation had failed beside hogs until it was judged on the vehicle's clock,
+# and a duplicated TAKEOFF whose refusal overtook its acceptance gave a vehicle up until refusals settle.
+def test_fig1_flies_through_30_percent_loss_each_way_with_duplication_and_jitter(plans: Path, tmp_path: Path) -> None:
+    """Issue 18: in GUIDED and in AUTO every operation completes, >= 98 % of the run's plan steps in cell,
+    every vehicle lands. The jitter is 0-100 ms of vehicle time (0-50 ms of wall time at speed-up 2, as
+    measured there)."""
+    radios, procs = {}, {}
     try:
-        proc = _fly(plans, radio.connect, tmp_path, mode)
-        out, err = proc.communicate(timeout=900)
+        for seed, mode in ((11, "guided"), (12, "auto")):
+            radios[mode] = Radio(4, drop=0.3, dup=0.05, jitter_s=0.1 / SPEEDUP, seed=seed)
+            (tmp_path / mode).mkdir()
+            procs[mode] = _fly(plans, radios[mode].connect, tmp_path / mode, mode)
+        outputs = {mode: proc.communicate(timeout=900) for mode, proc in procs.items()}
     finally:
-        counts = radio.close()
-    assert proc.returncode == ExitStatus.SUCCESS, out + err
-    _, reports = _log(tmp_path)
-    assert [r["id"] for r in reports] == ["a", "b", "c", "d"]
-    for r in reports:
-        assert r["status"] == "completed" and r["landed"] is True, r
-    # >= 98 % of the run's plan steps in cell (the issue's measure, per run)
-    assert sum(r["steps_in_cell"] for r in reports) >= 0.98 * sum(r["steps"] for r in reports), reports
-    for way in ("up", "down"):  # the radio really was that bad
-        assert 0.25 < counts[f"{way}_dropped"] / counts[f"{way}_in"] < 0.35, counts
-        assert counts[f"{way}_dup"] > 0, counts
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+        counts = {mode: radio.close() for mode, radio in radios.items()}
+    for mode, proc in procs.items():
+        assert proc.returncode == ExitStatus.SUCCESS, (mode, *outputs[mode])
+        _, reports = _log(tmp_path / mode)
+        assert [r["id"] for r in reports] == ["a", "b", "c", "d"], mode
+        for r in reports:
+            assert r["status"] == "completed" and r["landed"] is True, (mode, r)
+        # >= 98 % of the run's plan steps in cell (the issue's measure, per run)
+        assert sum(r["steps_in_cell"] for r in reports) >= 0.98 * sum(r["steps"] for r in reports), (mode, reports)
+        for way in ("up", "down"):  # the radio really was that bad
+            c = counts[mode]
+            assert 0.25 < c[f"{way}_dropped"] / c[f"{way}_in"] < 0.35, (mode, c)
+            assert c[f"{way}_dup"] > 0, (mode, c)
 
 
 def test_a_10_s_blackhole_mid_flight_ends_in_landed_vehicles_and_says_so(plans: Path, tmp_path: Path) -> None:
