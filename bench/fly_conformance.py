@@ -8,7 +8,7 @@ the AUTO loop sent. ``--open-loop`` flies AUTO with no speed commands (the missi
 WPNAV_JERK 5 (set on the vehicles through ``FlightOptions.wpnav_params``).
 
 Usage: ``python bench/fly_conformance.py [--mode auto|guided] [--open-loop] [--dt 10|5] [--seed 3]
-[--speedup 8] [--wind 3] [--noise 0.3]``; prints one JSON object per flight.
+[--speedup 8] [--wind 3] [--noise 0.3] [--carry-s 0.5]``; prints one JSON object per flight.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ async def fly(args: argparse.Namespace) -> list[dict[str, object]]:
     ]
     trajs = [build_trajectory(p.cells, g, red, limits=limits) for p in plans]
     options = FlightOptions(mode=args.mode, alt_m=sc.alt_m, speed_deadband_m_s=1e9 if args.open_loop else 0.15,
+                            carry_s=args.carry_s,
                             wpnav_params=(("WPNAV_ACCEL", 500.0), ("WPNAV_JERK", 5.0)) if fast else ())
     config = SimConfig(count=len(plans), home=(g.origin_lat_deg, g.origin_lon_deg, 10.0), seed=args.seed,
                        wind_m_s=args.wind, wind_from_deg=250.0, gust_m_s=args.wind / 4, noise_m_s2=args.noise,
@@ -65,6 +66,8 @@ def main() -> None:
     ap.add_argument("--speedup", type=float, default=8.0)
     ap.add_argument("--wind", type=float, default=3.0, help="m/s, gusts a quarter of it")
     ap.add_argument("--noise", type=float, default=0.3, help="control noise, m/s²")
+    ap.add_argument("--carry-s", type=float, default=FlightOptions.carry_s,
+                    help="late positions carried forward by their velocity, at most this long (0: off)")
     for r in asyncio.run(fly(ap.parse_args())):
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()}))
 
