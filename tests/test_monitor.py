@@ -386,3 +386,27 @@ def test_positions_late_by_the_link_are_carried_forward_by_their_velocity(carry_
         assert late < 0.1
     else:
         assert late > 0.25  # the vehicles shown 0.3 s behind fell behind schedule with them
+
+
+def test_a_vehicle_is_ready_at_its_start_only_once_its_hover_has_lasted() -> None:
+    """Issue 19 on SITL: one sample within 1 m and under 0.3 m/s made the last vehicle ready while it
+    came back from an overshoot or still climbed; AUTO then began early for it and it missed step 1.
+    The traces below are those vehicles' (10 Hz, time_boot s, distance m, speed m/s, climb m/s, alt error m)."""
+    from utm_gcs.monitor import StartHover
+
+    def first_ready(trace: list[tuple[float, float, float, float, float]]) -> float | None:
+        h = StartHover(tolerance_m=1.0, settle_s=2.0)
+        return next((t for t, *rest in trace if h.feed(t, *rest)), None)
+
+    # back from a 0.9 m overshoot: 0.85 m at 0.2 m/s (one sample would do), then 1 m/s back through
+    # the centre, 0.6 m beyond, and only then still
+    overshoot = [(100.0, 0.85, 0.2, 0.0, 0.0), (100.1, 0.8, 1.0, 0.0, 0.0), (100.5, 0.2, 1.1, 0.0, 0.0),
+                 (101.0, 0.6, 0.4, 0.0, 0.0)] + [(101.1 + 0.1 * i, 0.3, 0.1, 0.0, 0.0) for i in range(30)]
+    assert first_ready(overshoot) == pytest.approx(103.1)
+    # still climbing at 1.2 m/s, 1.3 m below the altitude, right above the cell
+    climb = [(50.0 + 0.1 * i, 0.1, 0.05, max(0.0, 1.2 - 0.12 * i), min(0.0, -1.3 + 0.13 * i)) for i in range(60)]
+    assert first_ready(climb) == pytest.approx(52.8)  # still from 50.8 s (0.24 m/s up, 0.26 m below); one sample: 50.0
+    # a reboot (time_boot going back) starts the count again
+    h = StartHover(tolerance_m=1.0, settle_s=2.0)
+    assert not h.feed(10.0, 0.1, 0.0, 0.0, 0.0) and not h.feed(5.0, 0.1, 0.0, 0.0, 0.0)
+    assert not h.feed(6.9, 0.1, 0.0, 0.0, 0.0) and h.feed(7.0, 0.1, 0.0, 0.0, 0.0)

@@ -56,7 +56,8 @@ from mission.trajectory import Trajectory, TrajectoryBundle
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav
 
 __all__ = ["ABORT_ACTIONS", "AbortVehicle", "ChangeSpeed", "EventKind", "ExecutorEvent", "FleetMonitor",
-           "FlightOptions", "FlightReport", "MonitoredFlight", "SetMode", "Setpoint"]
+           "FlightOptions", "FlightReport", "MonitoredFlight", "SetMode", "Setpoint",
+           "StartHover"]
 
 _DO_CHANGE_SPEED = 178
 _MIN_AUTO_SPEED_M_S = 0.2  # ArduCopter applies no horizontal speed below 0.1 m/s in AUTO (§4); keep moving
@@ -97,6 +98,7 @@ class FlightOptions:
     abort_action: str = "HOLD"  # see ABORT_ACTIONS
     final_action: str = "LAND"
     position_tolerance_m: float = 1.0  # how near its start cell's centre a vehicle hovers before its flight starts
+    start_settle_s: float = 2.0  # vehicle seconds that hover must last (StartHover)
     prepare_timeout_s: float = 120.0  # vehicle seconds for each preparation step (boot, arm, take-off, start cell)
     position_timeout_s: float = 5.0  # ground-station seconds without a position: the link is lost
     clock_jump_s: float = 5.0  # vehicle seconds a time_boot may differ from its expected advance (jump/reboot)
@@ -122,7 +124,7 @@ class FlightOptions:
         if self.mode not in ("guided", "auto"):
             raise ValueError(f"mode must be 'guided' or 'auto', got {self.mode!r}")
         for name in ("auto_start_lead_s", "speed_lookahead_s", "speed_deadband_m_s", "speed_min_interval_s",
-                     "speed_gain_1_s", "carry_s"):
+                     "speed_gain_1_s", "carry_s", "start_settle_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -231,6 +233,41 @@ class AbortVehicle:
 
 
 Output = Setpoint | ChangeSpeed | SetMode | AbortVehicle | ExecutorEvent
+
+
+@dataclass
+class StartHover:
+    """Whether a vehicle hovers at its start cell, settled: within ``tolerance_m`` of the cell centre
+    horizontally and of the flight altitude vertically, slower than ``speed_m_s`` both ways, for
+    ``settle_s`` of its own time without a break (``time_boot_s`` of the positions it is fed).
+
+    One sample is not enough (seen on ArduCopter SITL, issue 19): the last vehicle to arrive was taken
+    as ready while it came back from a 0.9 m overshoot at 0.2 m/s (then 1 m/s), or still climbing at
+    1.2 m/s 1.3 m below its altitude; AUTO began 1 s later, waypoint 0 completed 2.5 s instead of 0.5 s
+    after, and that vehicle missed its first plan step.
+
+    >>> h = StartHover(tolerance_m=1.0, settle_s=2.0)
+    >>> h.feed(10.0, 0.2, 0.1, 0.0, 0.1), h.feed(11.0, 0.3, 0.1, 0.0, 0.1), h.feed(12.0, 0.2, 0.0, 0.0, 0.0)
+    (False, False, True)
+    """
+
+    tolerance_m: float
+    settle_s: float
+    speed_m_s: float = 0.3
+    _since: float | None = None
+
+    def feed(self, time_boot_s: float, distance_m: float, speed_xy_m_s: float, climb_m_s: float,
+             alt_error_m: float) -> bool:
+        """One position: ``distance_m`` from the cell centre, ``speed_xy_m_s`` and ``climb_m_s`` (either
+        sign) its speeds, ``alt_error_m`` its height off the flight altitude. True once settled."""
+        still = (distance_m < self.tolerance_m and abs(alt_error_m) < self.tolerance_m
+                 and speed_xy_m_s < self.speed_m_s and abs(climb_m_s) < self.speed_m_s)
+        if not still:
+            self._since = None
+            return False
+        if self._since is None or time_boot_s < self._since:  # a reboot starts it again
+            self._since = time_boot_s
+        return time_boot_s - self._since >= self.settle_s
 
 
 @dataclass

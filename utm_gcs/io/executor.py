@@ -124,6 +124,7 @@ from utm_gcs.monitor import (
     Output,
     SetMode,
     Setpoint,
+    StartHover,
 )
 from utm_gcs.protocol import CommandError
 from utm_gcs.protocol.plan_mission import PlannedMission, WaypointNav, build_mission
@@ -233,14 +234,15 @@ class FleetExecutor:
         # keeps its seconds (wall_s would convert at the old rate); bounded as if at real time
         end_boot_s: float | None = None
         wall_end = loop.time() + o.prepare_timeout_s
+        # in gusts (and at 30 % loss, on a late setpoint) a hover wanders a few decimetres: 0.5 m
+        # with < 0.3 m/s was not met once in 120 vehicle seconds by one vehicle 0.6 m away
+        hover = StartHover(o.position_tolerance_m, o.start_settle_s)
         async for p in v.positions(timeout=5.0):
             if end_boot_s is None:
                 end_boot_s = p.time_boot_s + o.prepare_timeout_s
             v.send_position_target(lat, lon, o.alt_m, use_velocity=False)
             d = float(np.linalg.norm(self._enu(p) - start))
-            # in gusts (and at 30 % loss, on a late setpoint) a hover wanders a few decimetres: 0.5 m
-            # with < 0.3 m/s was not met once in 120 vehicle seconds by one vehicle 0.6 m away
-            if d < o.position_tolerance_m and math.hypot(p.vn_m_s, p.ve_m_s) < 0.3:
+            if hover.feed(p.time_boot_s, d, math.hypot(p.vn_m_s, p.ve_m_s), p.vd_m_s, p.relative_alt_m - o.alt_m):
                 if self.missions[k] is not None:  # AUTO will begin at waypoint 0, the start cell
                     await v.set_mission_current(self.missions[k].start_seq)  # type: ignore[union-attr]
                 return
