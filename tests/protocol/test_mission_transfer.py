@@ -282,12 +282,44 @@ def test_a_duplicated_last_request_whose_error_overtakes_the_accepted_does_not_f
 
 
 def test_an_error_for_an_upload_whose_last_item_went_once_still_fails() -> None:
-    """The rule above is narrow: an ERROR to a last item sent once is the vehicle's verdict."""
-    up = MissionUploader(1, _mission(3))
+    """The rule above is narrow: an ERROR to a last item sent once is the vehicle's verdict, once no
+    ACCEPTED has followed it within ``settle_s`` (the link may have carried that item twice: below)."""
+    def from_vehicle(msg):
+        msg._header = mavlink.MAVLink_header(msg.id, srcSystem=1, srcComponent=1)
+        return msg
+
+    items = _mission(3)
+    up = MissionUploader(1, items, settle_s=0.3)
     up.start(0.0)
-    for seq in range(3):
-        up.receive(mavlink.MAVLink_mission_request_int_message(255, 190, seq), 0.1 * seq)
-    ack = mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR))
-    ack._header = mavlink.MAVLink_header(ack.id, srcSystem=1, srcComponent=1)
+    for seq in range(len(items)):
+        up.receive(from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
+    assert up.all_sent
+    ack = from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR)))
     up.receive(ack, 1.0)
+    assert up.state is TransferState.SENDING and up.next_deadline() == pytest.approx(1.3)
+    up.handle_timeout(1.3)
     assert up.state is TransferState.FAILED and isinstance(up.error, MissionTransferError)
+    assert up.error.result is MissionResult.ERROR
+    now = MissionUploader(1, items, settle_s=0.0)  # no settling: at once
+    now.start(0.0)
+    for seq in range(len(items)):
+        now.receive(from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
+    now.receive(ack, 1.0)
+    assert now.state is TransferState.FAILED
+
+
+def test_a_last_item_the_link_carried_twice_whose_error_overtakes_the_accepted_does_not_fail_the_upload() -> None:
+    """Seen through the lossy relay (issue 18): the GCS sent the last item once, the link duplicated it,
+    the vehicle answered ACCEPTED and then ERROR for the copy, and the ERROR arrived first."""
+    from memlink import Fault
+
+    server, _ = _server()
+    items = _mission(5)
+    up = MissionUploader(1, items, settle_s=0.3)
+    up.start(0.0)
+    link = Link(up, server, faults=(Fault("gcs", "MISSION_ITEM_INT", nth=len(items), action="duplicate"),
+                                    Fault("vehicle", "MISSION_ACK", nth=1, action="delay", delay_s=0.1)))
+    link.run()
+    assert link.log.count(("gcs", "MISSION_ITEM_INT")) == len(items) + 1  # sent once each, the last carried twice
+    assert len([k for k in link.log if k == ("vehicle", "MISSION_ACK")]) == 2
+    assert up.state is TransferState.DONE and up.error is None and server.items == items[1:]

@@ -657,7 +657,8 @@ class VehicleSession:
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
         for attempt in range(1, attempts + 1):
-            machine = MissionUploader(self.system_id, list(items), self.component_id)
+            machine = MissionUploader(self.system_id, list(items), self.component_id,
+                                      settle_s=max(_MIN_RETRY_S, self.wall_s(COMMAND_SETTLE_S)))
             try:
                 await self._run(machine, None if end is None else max(0.1, end - loop.time()), "mission upload")
                 return

@@ -423,12 +423,14 @@ class MissionUploader(_GcsMachine):
         (TransferState.SENDING, "MISSION_ACK"): "_on_ack",
     }
 
-    def __init__(self, target_system: int, items: Sequence[MissionItem], target_component: int = 1,
-                 **options: Any) -> None:
+    def __init__(self, target_system: int, items: Sequence[MissionItem], target_component: int = 1, *,
+                 settle_s: float = 0.3, **options: Any) -> None:
         super().__init__(target_system, target_component, **options)
         self.items = tuple(items)
+        self.settle_s = float(settle_s)
         self._highest_sent = -1
         self._last_sends = 0  # times the last item went out (a duplicated MISSION_REQUEST sends it twice)
+        self._error_ack: MissionTransferError | None = None  # an ERROR after the last item, settling
 
     def start(self, now: float) -> None:
         self.state = TransferState.SENDING
@@ -462,7 +464,20 @@ class MissionUploader(_GcsMachine):
         # upload, so wait for the ACCEPTED (a timeout lets the caller upload afresh to learn the outcome).
         if msg.type == MissionResult.ERROR and self._last_sends > 1:
             return
+        # Sent once, the last item can still arrive twice (a link that duplicates datagrams): then too an
+        # ERROR may overtake the ACCEPTED. It stands only if no ACCEPTED follows within settle_s.
+        if msg.type == MissionResult.ERROR and self.all_sent and self.settle_s > 0:
+            if self._error_ack is None:
+                self._error_ack = error_for_result(MissionResult.ERROR, self.origin)
+                self._deadline = now + self.settle_s
+            return
         super()._on_ack(msg, now)
+
+    def handle_timeout(self, now: float) -> None:
+        if self._error_ack is not None and not self.finished and self._deadline is not None and now >= self._deadline:
+            self._fail(self._error_ack)
+            return
+        super().handle_timeout(now)
 
     def _on_accepted(self, now: float) -> None:
         if self._highest_sent == len(self.items) - 1 or not self.items:
