@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 
 import numpy as np
@@ -198,3 +199,76 @@ async def test_the_abort_action_holds_the_vehicle_where_it_is_in_guided() -> Non
         assert lowest > sc.alt_m - 1.0 and v.mode == "GUIDED" and v.armed
         now, then = g.geodetic_to_enu(np.array([[p.lat_deg, p.lon_deg, 0.0], [p0.lat_deg, p0.lon_deg, 0.0]]))[:, :2]
         assert np.hypot(*(now - then)) < 6.0  # held near where it aborted (braking from ~2-5 m/s)
+
+
+async def test_an_abort_that_comes_while_the_link_is_lost_is_carried_out_when_the_vehicle_is_heard_again() -> None:
+    """Seen on SITL (issue 19): the abort came after 2.9 s of silence, the link was declared lost 0.1 s
+    later, the mode change failed with VehicleLost and the hold was never sent, though the vehicle
+    answered a second later. The vehicle here is a plain UDP socket flying AUTO; it falls silent both
+    ways until the ground station has declared it lost, the abort is asked, and it speaks again."""
+    import socket
+
+    from utm_gcs.protocol import MavCodec, mavlink
+
+    sc, plans, trajs, vehicle_limits, red = _fig1()
+    loop = asyncio.get_running_loop()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    codec = MavCodec(1, 1)
+    state = {"mode": 3, "silent": False, "gcs": None}
+    got: list[tuple[str, float]] = []  # what reached the vehicle while it was listening
+
+    async def vehicle() -> None:
+        t0 = loop.time()
+        beat = 0.0
+        while True:
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    data, state["gcs"] = sock.recvfrom(4096)
+                    for m in codec.decode(data):
+                        if state["silent"]:
+                            continue
+                        if m.get_type() == "COMMAND_LONG" and int(m.command) == mavlink.MAV_CMD_DO_SET_MODE:
+                            state["mode"] = int(m.param2)
+                            got.append(("mode", m.param2))
+                            sock.sendto(codec.encode(mavlink.MAVLink_command_ack_message(m.command, 0, 0, 0, 255, 190)),
+                                        state["gcs"])
+                            beat = 0.0
+                        elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+                            got.append(("target", float(m.type_mask)))
+            now = loop.time() - t0
+            if state["gcs"] is not None and not state["silent"]:
+                if now >= beat:
+                    sock.sendto(codec.encode(mavlink.MAVLink_heartbeat_message(2, 3, 217, state["mode"], 4, 3)),
+                                state["gcs"])
+                    beat = now + 1.0
+                sock.sendto(codec.encode(mavlink.MAVLink_global_position_int_message(
+                    int(now * 1000), 475000000, 85000000, 614000, 30000, 200, 0, 0, 0)), state["gcs"])
+            await asyncio.sleep(0.05)
+
+    task = loop.create_task(vehicle())
+    try:
+        async with MavlinkConnection(f"udpout:127.0.0.1:{sock.getsockname()[1]}") as conn, MavRouter(conn) as router:
+            async with router.session(1) as v:
+                await v.wait_position(lambda p: True)
+                ex = FleetExecutor(sc.grid, [Flight(plans[0].op_id, plans[0].cells, trajs[0], v)],
+                                   ControllerParams.for_vehicle(vehicle_limits), [[False]],
+                                   FlightOptions(mode="auto", alt_m=sc.alt_m, link_retry_s=15.0))
+                state["silent"] = True
+                while not v.lost:
+                    await asyncio.sleep(0.1)
+                abort = loop.create_task(ex.abort_vehicle(v, timeout=2.0))
+                await asyncio.sleep(1.0)
+                assert not abort.done() and got == []  # waiting for the vehicle, not given up
+                state["silent"] = False
+                await asyncio.wait_for(abort, 10.0)
+                assert v.mode == "GUIDED" and not v.lost
+                for _ in range(40):  # the hold target is on its way
+                    if ("target", 0xDF8) in got:
+                        break
+                    await asyncio.sleep(0.05)
+                assert got[0] == ("mode", 4.0) and ("target", 0xDF8) in got[1:]  # GUIDED, then the hold here
+    finally:
+        task.cancel()
+        sock.close()

@@ -111,6 +111,7 @@ from mission.grid import Grid
 from mission.timecritical import ControllerParams
 from mission.trajectory import Trajectory
 from utm_gcs.io.connection import IoError, IoTimeout
+from utm_gcs.io.errors import VehicleLost
 from utm_gcs.io.session import JUDGE_S, Position, VehicleSession
 from utm_gcs.monitor import (
     AbortVehicle,
@@ -512,12 +513,25 @@ class FleetExecutor:
         HOLD (the default): GUIDED, then a position target at the vehicle's current point and altitude,
         which ArduCopter holds with no timeout (docs/ardupilot.md §5), sent twice against a lost datagram;
         the vehicle stays armed and hovering there for its operator. RTL, LAND, BRAKE, LOITER: that mode.
+        A vehicle whose link is lost when the abort comes gets it when it is heard again, within
+        ``link_retry_s`` (wall seconds).
         """
         action = self.options.abort_action.upper()
+        loop = asyncio.get_running_loop()
+        end = loop.time() + max(timeout, self.options.link_retry_s)
+        while True:
+            try:
+                await v.set_mode("GUIDED" if action == "HOLD" else action, timeout=timeout)
+                break
+            except VehicleLost:
+                # the link faded as the abort came (seen on SITL): the abort is kept for when the vehicle
+                # is heard again, for link_retry_s, instead of given up with the vehicle flying its plan
+                left = end - loop.time()
+                if left <= 0:
+                    raise
+                await v.wait_message(lambda m: m.get_type() == "HEARTBEAT", timeout=left)
         if action != "HOLD":
-            await v.set_mode(action, timeout=timeout)
             return
-        await v.set_mode("GUIDED", timeout=timeout)
         p = v.position
         if p is not None:
             for _ in range(2):
