@@ -323,3 +323,22 @@ def test_a_last_item_the_link_carried_twice_whose_error_overtakes_the_accepted_d
     assert link.log.count(("gcs", "MISSION_ITEM_INT")) == len(items) + 1  # sent once each, the last carried twice
     assert len([k for k in link.log if k == ("vehicle", "MISSION_ACK")]) == 2
     assert up.state is TransferState.DONE and up.error is None and server.items == items[1:]
+
+
+def test_a_settling_error_stands_at_once_when_the_callers_deadline_comes() -> None:
+    """The session lets a settling refusal be the answer at its own deadline (not a timeout): the
+    uploader offers the same ``settling`` / ``settle_now`` as CommandSender."""
+    def from_vehicle(msg):
+        msg._header = mavlink.MAVLink_header(msg.id, srcSystem=1, srcComponent=1)
+        return msg
+
+    items = _mission(2)
+    up = MissionUploader(1, items, settle_s=5.0)
+    up.start(0.0)
+    for seq in range(len(items)):
+        up.receive(from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
+    assert not up.settling
+    up.receive(from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR))), 1.0)
+    assert up.settling and not up.finished
+    up.settle_now()
+    assert up.state is TransferState.FAILED and up.error.result is MissionResult.ERROR and not up.settling

@@ -406,7 +406,7 @@ class VehicleSession:
                     raise VehicleLost(f"system {self.system_id}: {what}: {self._lost_reason}")
                 now = loop.time()
                 if end is not None and now >= end:
-                    if getattr(machine, "settling", False):  # a refusal came in time: it is the answer
+                    if getattr(machine, "settling", False):  # a refusal came in time (command, upload): the answer
                         machine.settle_now()
                         break
                     raise IoTimeout(f"system {self.system_id}: {what} did not finish within {timeout:g} s")
@@ -436,8 +436,7 @@ class VehicleSession:
         retry_s = max(_MIN_RETRY_S, self.wall_s(COMMAND_RETRY_S))
         retries = 3 if timeout is None else max(3, math.ceil(timeout / retry_s) - 1)
         sender = CommandSender(self.system_id, self.component_id, command, *params, use_int=use_int, frame=frame,
-                               retry_s=retry_s, retries=retries, settle_s=max(_MIN_RETRY_S,
-                                                                               self.wall_s(COMMAND_SETTLE_S)))
+                               retry_s=retry_s, retries=retries, settle_s=self._settle_s())
         mark = len(self.statustexts)
         try:
             await self._run(sender, timeout, f"command {command}")
@@ -447,6 +446,10 @@ class VehicleSession:
             if texts:
                 exc.args = (f"{exc.args[0]} ({'; '.join(texts[-3:])})",)
             raise
+
+    def _settle_s(self) -> float:
+        """Wall seconds a refusal (a command's, a mission upload's last ERROR) settles: COMMAND_SETTLE_S."""
+        return max(_MIN_RETRY_S, self.wall_s(COMMAND_SETTLE_S))
 
     def wall_s(self, vehicle_s: float) -> float:
         """Ground-station seconds for ``vehicle_s`` seconds of this vehicle's clock, at the rate the router
@@ -657,8 +660,7 @@ class VehicleSession:
         loop = asyncio.get_running_loop()
         end = None if timeout is None else loop.time() + timeout
         for attempt in range(1, attempts + 1):
-            machine = MissionUploader(self.system_id, list(items), self.component_id,
-                                      settle_s=max(_MIN_RETRY_S, self.wall_s(COMMAND_SETTLE_S)))
+            machine = MissionUploader(self.system_id, list(items), self.component_id, settle_s=self._settle_s())
             try:
                 await self._run(machine, None if end is None else max(0.1, end - loop.time()), "mission upload")
                 return

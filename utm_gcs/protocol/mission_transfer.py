@@ -458,24 +458,34 @@ class MissionUploader(_GcsMachine):
         return self._highest_sent == len(self.items) - 1
 
     def _on_ack(self, msg: Any, now: float) -> None:
-        # The last item sent twice (a duplicated MISSION_REQUEST) is answered ACCEPTED and then ERROR for
-        # the copy that came when the vehicle was no longer receiving (ArduPilot MissionItemProtocol::
-        # handle_mission_item); the two ACKs may arrive in either order: the ERROR says nothing of the
-        # upload, so wait for the ACCEPTED (a timeout lets the caller upload afresh to learn the outcome).
-        if msg.type == MissionResult.ERROR and self._last_sends > 1:
-            return
-        # Sent once, the last item can still arrive twice (a link that duplicates datagrams): then too an
-        # ERROR may overtake the ACCEPTED. It stands only if no ACCEPTED follows within settle_s.
-        if msg.type == MissionResult.ERROR and self.all_sent and self.settle_s > 0:
-            if self._error_ack is None:
-                self._error_ack = error_for_result(MissionResult.ERROR, self.origin)
-                self._deadline = now + self.settle_s
-            return
+        if msg.type == MissionResult.ERROR and self.all_sent:
+            # An ERROR after the last item may answer a second copy of it, sent when the vehicle was no
+            # longer receiving (ArduPilot MissionItemProtocol::handle_mission_item), and overtake the
+            # ACCEPTED. Sent twice by us (a duplicated MISSION_REQUEST): it says nothing of the upload, so
+            # wait for the ACCEPTED (a timeout lets the caller upload afresh to learn the outcome). Sent
+            # once (the link may still have carried it twice): it stands if no ACCEPTED follows in settle_s.
+            if self._last_sends > 1:
+                return
+            if self.settle_s > 0:
+                if self._error_ack is None:
+                    self._error_ack = error_for_result(MissionResult.ERROR, self.origin)
+                    self._deadline = now + self.settle_s
+                return
         super()._on_ack(msg, now)
 
+    @property
+    def settling(self) -> bool:
+        """An ERROR to the last item has come and waits out ``settle_s``."""
+        return self._error_ack is not None and not self.finished
+
+    def settle_now(self) -> None:
+        """Let a settling ERROR stand at once (the caller's own deadline has come)."""
+        if self.settling:
+            self._fail(self._error_ack)  # type: ignore[arg-type]
+
     def handle_timeout(self, now: float) -> None:
-        if self._error_ack is not None and not self.finished and self._deadline is not None and now >= self._deadline:
-            self._fail(self._error_ack)
+        if self.settling and self._deadline is not None and now >= self._deadline:
+            self.settle_now()
             return
         super().handle_timeout(now)
 
