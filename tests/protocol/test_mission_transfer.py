@@ -281,20 +281,22 @@ def test_a_duplicated_last_request_whose_error_overtakes_the_accepted_does_not_f
     assert server.items == items[1:]
 
 
+def _from_vehicle(msg):
+    """``msg`` as system 1 sent it."""
+    msg._header = mavlink.MAVLink_header(msg.id, srcSystem=1, srcComponent=1)
+    return msg
+
+
 def test_an_error_for_an_upload_whose_last_item_went_once_still_fails() -> None:
     """The rule above is narrow: an ERROR to a last item sent once is the vehicle's verdict, once no
     ACCEPTED has followed it within ``settle_s`` (the link may have carried that item twice: below)."""
-    def from_vehicle(msg):
-        msg._header = mavlink.MAVLink_header(msg.id, srcSystem=1, srcComponent=1)
-        return msg
-
     items = _mission(3)
     up = MissionUploader(1, items, settle_s=0.3)
     up.start(0.0)
     for seq in range(len(items)):
-        up.receive(from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
+        up.receive(_from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
     assert up.all_sent
-    ack = from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR)))
+    ack = _from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR)))
     up.receive(ack, 1.0)
     assert up.state is TransferState.SENDING and up.next_deadline() == pytest.approx(1.3)
     up.handle_timeout(1.3)
@@ -303,7 +305,7 @@ def test_an_error_for_an_upload_whose_last_item_went_once_still_fails() -> None:
     now = MissionUploader(1, items, settle_s=0.0)  # no settling: at once
     now.start(0.0)
     for seq in range(len(items)):
-        now.receive(from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
+        now.receive(_from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
     now.receive(ack, 1.0)
     assert now.state is TransferState.FAILED
 
@@ -328,17 +330,13 @@ def test_a_last_item_the_link_carried_twice_whose_error_overtakes_the_accepted_d
 def test_a_settling_error_stands_at_once_when_the_callers_deadline_comes() -> None:
     """The session lets a settling refusal be the answer at its own deadline (not a timeout): the
     uploader offers the same ``settling`` / ``settle_now`` as CommandSender."""
-    def from_vehicle(msg):
-        msg._header = mavlink.MAVLink_header(msg.id, srcSystem=1, srcComponent=1)
-        return msg
-
     items = _mission(2)
     up = MissionUploader(1, items, settle_s=5.0)
     up.start(0.0)
     for seq in range(len(items)):
-        up.receive(from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
+        up.receive(_from_vehicle(mavlink.MAVLink_mission_request_int_message(255, 190, seq)), 0.1 * seq)
     assert not up.settling
-    up.receive(from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR))), 1.0)
+    up.receive(_from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, int(MissionResult.ERROR))), 1.0)
     assert up.settling and not up.finished
     up.settle_now()
     assert up.state is TransferState.FAILED and up.error.result is MissionResult.ERROR and not up.settling
