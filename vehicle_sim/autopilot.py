@@ -93,13 +93,11 @@ class Vehicle:
         self._next_heartbeat_s = 0.0
         self._next_timesync_s = 10.0
         self._next_prearm_text_s = 0.0
-        self._armed_at_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._rtl_stage = ""
         self.rtl_speed = 0.0  # RTL's horizontal speed: RTL_SPEED (or WPNAV_SPEED) when it starts, DO_CHANGE_SPEED
         self._rtl_until_s = 0.0
         self._land_after_s = 0.0
-        self._land_target_alt = 0.0
         self._param_queue: list[int] = []
         # RC input as on SITL without a transmitter: present, throttle (RC3) at 1000 us, below RC3_MIN, so
         # the stick reads its minimum; RC_CHANNELS_OVERRIDE from the GCS replaces it for RC_OVERRIDE_TIME
@@ -291,7 +289,7 @@ class Vehicle:
                 or alt_enu <= self.fleet.pos[self.index, 2]):
             return FAILED
         self.start_takeoff(alt_enu, now)
-        self.guided.reset("takeoff", alt_enu)
+        self.guided.reset("takeoff")
         self.auto_armed = True
         return ACCEPTED
 
@@ -485,7 +483,6 @@ class Vehicle:
         self.armed = True
         # "auto-armed" needs pilot throttle, a takeoff command or MISSION_START (AUTO_OPTIONS bit 1 in AUTO)
         self.auto_armed = self.mode is Mode.AUTO and bool(int(self.param("AUTO_OPTIONS")) & 2)
-        self._armed_at_s = now
         self._landed_since_s = now
         self.land_complete = True
         self.failsafes.battery.set_load(armed=True, flying=False)

@@ -34,7 +34,6 @@ class GuidedState:
     speed_xy: float | None = None  # DO_CHANGE_SPEED in GUIDED, reset at every sub-mode switch
     speed_up: float | None = None
     speed_dn: float | None = None
-    takeoff_alt_enu: float = 0.0
     applied_to: NDArray[np.float64] | None = None  # the vel_enu _guided_apply_velocity last gave the fleet
     applied: tuple[Any, ...] = ()  # ... under these limits and fleet command count (_velaccel_key)
 
@@ -69,8 +68,8 @@ class Guided:
         self._host = host
         self.state = GuidedState()
 
-    def reset(self, submode: str = "none", takeoff_alt_enu: float = 0.0) -> None:
-        self.state = GuidedState(submode=submode, takeoff_alt_enu=takeoff_alt_enu)
+    def reset(self, submode: str = "none") -> None:
+        self.state = GuidedState(submode=submode)
 
     def takeoff_running(self) -> bool:
         """A takeoff command is still climbing (it ends the sub-mode once done)."""

@@ -146,7 +146,6 @@ class AutoMission:
         self._pending_spline: tuple[int, list[NDArray[np.float64]]] | None = None
         self._jump_counts: dict[int, int] = {}
         self.speed_override: dict[int, float] = {}
-        self._pending_speed: dict[int, float] = {}
         self._slow_after_accel: dict[tuple[bytes, float], float] = {}  # leg -> limit once its acceleration ends
         self._paused = False
 
@@ -183,7 +182,6 @@ class AutoMission:
     def enter(self, now: float) -> None:
         f, i = self.fleet, self.index
         self.speed_override = {}  # ModeAuto::init: desired_speed_override = {0, 0, 0}, WPNAV_SPEED in force
-        self._pending_speed = {}
         self._paused = False
         if not self._host.armed:
             return
@@ -559,7 +557,6 @@ class AutoMission:
             if self._host.mode is Mode.AUTO and self._nav_stage != "wp":
                 return False
             self._paused = True
-            self._pause_dest = f.leg_a[i] + f.leg_u[i] * f.leg_len[i]
             self._host.hold(now)
             return True
         if not self._paused:
