@@ -218,6 +218,7 @@ async def test_an_abort_that_comes_while_the_link_is_lost_is_carried_out_when_th
     codec = MavCodec(1, 1)
     state = {"mode": 3, "silent": False, "gcs": None}
     got: list[tuple[str, float]] = []  # what reached the vehicle while it was listening
+    held = asyncio.Event()  # a plain position target (the hold) reached it
 
     async def vehicle() -> None:
         t0 = loop.time()
@@ -237,6 +238,8 @@ async def test_an_abort_that_comes_while_the_link_is_lost_is_carried_out_when_th
                             beat = 0.0
                         elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
                             got.append(("target", float(m.type_mask)))
+                            if m.type_mask == 0xDF8:
+                                held.set()
             now = loop.time() - t0
             if state["gcs"] is not None and not state["silent"]:
                 if now >= beat:
@@ -264,10 +267,7 @@ async def test_an_abort_that_comes_while_the_link_is_lost_is_carried_out_when_th
                 state["silent"] = False
                 await asyncio.wait_for(abort, 10.0)
                 assert v.mode == "GUIDED" and not v.lost
-                for _ in range(40):  # the hold target is on its way
-                    if ("target", 0xDF8) in got:
-                        break
-                    await asyncio.sleep(0.05)
+                await asyncio.wait_for(held.wait(), 10.0)  # sent after the mode change, on its way
                 assert got[0] == ("mode", 4.0) and ("target", 0xDF8) in got[1:]  # GUIDED, then the hold here
     finally:
         task.cancel()
