@@ -190,14 +190,15 @@ class Guided:
         h = self._host
         mask, frame = int(msg.type_mask), int(msg.coordinate_frame)
         f, i = h.fleet, h.index
-        yaw = float(f.yaw_rad[i])
-        pos_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-        vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        acc_ned = np.array([msg.afx, msg.afy, msg.afz], dtype=float)
+        # NED to ENU as plain tuples: a ground station sends these several times a second per vehicle
+        pos, vel, acc = (msg.y, msg.x, -msg.z), (msg.vy, msg.vx, -msg.vz), (msg.afy, msg.afx, -msg.afz)
         if frame in (8, 9):  # BODY_NED, BODY_OFFSET_NED: rotate by heading, position relative to the vehicle
+            yaw = float(f.yaw_rad[i])
             c, s = math.cos(yaw), math.sin(yaw)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            pos_ned, vel_ned, acc_ned = rot @ pos_ned, rot @ vel_ned, rot @ acc_ned
+            ned = np.array([[msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz], [msg.afx, msg.afy, msg.afz]], dtype=float)
+            (pn, pe, pd), (vn, ve, vd), (an, ae, ad) = (rot @ row for row in ned)
+            pos, vel, acc = (pe, pn, -pd), (ve, vn, -vd), (ae, an, -ad)
         if frame == 1:
             base = h.origin_enu
         elif frame in (7, 8, 9):
@@ -205,8 +206,8 @@ class Guided:
         else:
             self.stop(now)
             return
-        ned_to_enu = lambda v: np.array([v[1], v[0], -v[2]])  # noqa: E731
-        self._target(mask, base + ned_to_enu(pos_ned), ned_to_enu(vel_ned), ned_to_enu(acc_ned), now)
+        self._target(mask, base + np.array(pos, dtype=float), np.array(vel, dtype=float), np.array(acc, dtype=float),
+                     now)
 
     def on_position_target_global(self, msg: Any, now: float) -> None:
         if not self.accepts_targets():
@@ -234,9 +235,9 @@ class Guided:
         if mask & 512 and use_acc:
             use_acc = False
             use_pos = use_vel = False  # force with accel: invalid
-        bad_vel = use_vel and (not np.all(np.isfinite(vel)) or np.any(np.abs(vel) > 1000.0))
-        bad_pos = use_pos and (pos is None or not np.all(np.isfinite(pos)))
-        bad_acc = use_acc and not np.all(np.isfinite(acc))
+        bad_vel = use_vel and not all(math.isfinite(x) and abs(x) <= 1000.0 for x in vel.tolist())
+        bad_pos = use_pos and (pos is None or not all(map(math.isfinite, pos.tolist())))
+        bad_acc = use_acc and not all(map(math.isfinite, acc.tolist()))
         if bad_vel or bad_pos or bad_acc:
             self.stop(now)
         elif use_pos and not use_vel and not use_acc:

@@ -184,6 +184,26 @@ def test_guided_pos_vel_target_settles_on_the_carried_forward_point() -> None:
     assert np.hypot(track[-1, 4], track[-1, 5]) < 0.01
 
 
+@pytest.mark.parametrize("frame", [8, 9])
+def test_guided_body_frame_targets_turn_with_the_heading(frame: int) -> None:
+    """BODY_NED (8) and BODY_OFFSET_NED (9) targets are forward/right/down of the vehicle: with the
+    vehicle facing east, 12 m forward and 5 m right is 12 m east and 5 m south of where it is; a
+    forward velocity of 2 m/s flies east."""
+    sim = _flying()
+    f = sim.fleet
+    f.yaw_rad[0] = math.pi / 2  # facing east (ArduPilot's yaw: clockwise from north)
+    p0 = f.pos[0].copy()
+    _send(sim, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, 0b110111111000, 12.0, 5.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    _fly(sim, 25.0)
+    assert np.allclose(f.pos[0], p0 + [12.0, -5.0, 0.0], atol=0.3)
+    f.yaw_rad[0] = math.pi / 2
+    _send(sim, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, 0b110111000111, 0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0))
+    track = _fly(sim, 2.5)
+    assert track[-1, 4] == pytest.approx(2.0, abs=0.05) and abs(track[-1, 5]) < 0.05  # east, not north
+
+
 def test_gcs_failsafe_on_the_ground_disarms_and_only_counts_the_gcs_sysid() -> None:
     sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
     v = sim.vehicle(1)
