@@ -75,10 +75,10 @@ class Battery:
     def drain(self, now: float, capacity_mah: float, *, armed: bool, flying: bool) -> None:
         dt = 0.0 if self._last_s is None else now - self._last_s
         self._last_s = now
-        self.set_load(armed=armed, flying=flying)
-        self.consumed_mah += self.current_a * dt / 3.6
+        self.current_a = current = 15.0 if flying else (1.5 if armed else 0.5)  # set_load, inlined: every step
+        self.consumed_mah += current * dt / 3.6
         frac = min(self.consumed_mah / max(capacity_mah, 1.0), 1.2)
-        self.voltage_v = 12.6 - 2.4 * frac - 0.01 * self.current_a
+        self.voltage_v = 12.6 - 2.4 * frac - 0.01 * current
 
     def remaining_pct(self, capacity_mah: float) -> int:
         return int(max(0.0, min(100.0, 100.0 * (1.0 - self.consumed_mah / max(capacity_mah, 1.0)))))
@@ -112,9 +112,13 @@ class Failsafes:
         self._gcs_last_s = now
 
     def check(self, now: float, sp: StepParams) -> None:
-        self._gcs(now, sp)
+        if self._gcs_last_s is not None and sp.fs_gcs_enable != 0:  # else off, or no GCS heard yet
+            self._gcs(now, sp)
         self._battery(now, sp)
-        self._fence(now, sp)
+        if sp.fence_enable == 1:
+            self._fence(now, sp)
+        else:
+            self.fence_breaches = 0
 
     def _announce(self, kind: str, action: str | None = None) -> None:
         self._host.text(SEV_WARNING, f"{kind} Failsafe - {action}" if action else f"{kind} Failsafe")
@@ -147,8 +151,7 @@ class Failsafes:
         """failsafe_gcs_check / failsafe_gcs_on_event: only HEARTBEATs from SYSID_MYGCS count."""
         h = self._host
         enabled = sp.fs_gcs_enable
-        if self._gcs_last_s is None or enabled == 0:
-            return
+        assert self._gcs_last_s is not None and enabled != 0  # check() calls this only then
         lost = now - self._gcs_last_s > sp.fs_gcs_timeout_s
         if not lost:
             if self.gcs_active:
@@ -217,9 +220,6 @@ class Failsafes:
     def _fence(self, now: float, sp: StepParams) -> None:
         """Copter::fence_check with the max-altitude (bit 0) and circle (bit 1) fences."""
         h = self._host
-        if sp.fence_enable != 1:
-            self.fence_breaches = 0
-            return
         types = sp.fence_type
         pos = h.position_enu
         alt_over = h.rel_alt_m - sp.fence_alt_max_m
