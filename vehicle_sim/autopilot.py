@@ -80,7 +80,7 @@ class Vehicle:
         self.positions = positions  # the Simulation's, shared by its vehicles
         self.home_enu = self.origin_enu.copy()
         self.home_lla: NDArray[np.float64] | None = None
-        self.ekf_ready = False
+        self._ekf_ready = False
         self.mode = Mode.STABILIZE
         self.armed = False
         self.land_complete = True
@@ -127,6 +127,26 @@ class Vehicle:
 
     def text(self, severity: int, text: str) -> None:
         self.outbox.append(mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    # home and EKF readiness are read into every position message: the fleet's copy of them is
+    # remade when they change (FleetPositions.references_changed)
+    @property
+    def home_enu(self) -> NDArray[np.float64]:
+        return self._home_enu
+
+    @home_enu.setter
+    def home_enu(self, enu: NDArray[np.float64]) -> None:
+        self._home_enu = enu
+        self.positions.references_changed()
+
+    @property
+    def ekf_ready(self) -> bool:
+        return self._ekf_ready
+
+    @ekf_ready.setter
+    def ekf_ready(self, ready: bool) -> None:
+        self._ekf_ready = ready
+        self.positions.references_changed()
 
     def param(self, name: str) -> float:
         return self.params[name]

@@ -189,6 +189,13 @@ def _boot_ms(now: float) -> int:
     return int(now * 1000.0) & 0xFFFFFFFF
 
 
+_GEO_SCALE = np.array([1e7, 1e7, 1000.0])  # GLOBAL_POSITION_INT's lat, lon (degE7) and alt (mm)
+
+# What the position messages take of each vehicle besides its fleet row: EKF ready (n x 1),
+# home's up coordinate (n) and the EKF origin (n x 3). They change at boot and when home is set.
+References = tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]
+
+
 def position_fields(vs: Sequence[TelemetrySource],
                     lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
     """GLOBAL_POSITION_INT's and LOCAL_POSITION_NED's fields (all but time_boot_ms) of the vehicles
@@ -196,18 +203,25 @@ def position_fields(vs: Sequence[TelemetrySource],
     at once, as rounding and reading numpy rows one vehicle at a time cost several times the packing.
     numpy's rint rounds half to even as Python's round() does and astype(int64) truncates as int()
     does: the fields are the ones the per-vehicle formulas give (tests/vehicle_sim/test_telemetry_frames.py)."""
-    f = vs[0].fleet
-    idx = [v.index for v in vs]
-    ekf = np.array([v.ekf_ready for v in vs])[:, None]
-    pos, vel = f.pos[idx], f.vel[idx]
-    home_z = np.array([v.home_enu.item(2) for v in vs])
-    origin = np.array([v.origin_enu.tolist() for v in vs])
+    return _fields(vs[0].fleet, [v.index for v in vs], references(vs), lla)
+
+
+def references(vs: Sequence[TelemetrySource]) -> References:
+    """The vehicles' :data:`References`, in the order of ``vs``."""
+    return (np.array([v.ekf_ready for v in vs])[:, None], np.array([v.home_enu.item(2) for v in vs]),
+            np.array([v.origin_enu.tolist() for v in vs]).reshape(-1, 3))
+
+
+def _fields(f: Fleet, idx: list[int] | slice, refs: References,
+            lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
+    ekf, home_z, origin = refs
+    pos, vel, yaw = f.pos[idx], f.vel[idx], f.yaw_rad[idx]
     # ArduPilot sends 0, 0 until the EKF has an origin
-    geo = np.where(ekf, np.rint(lla * (1e7, 1e7, 1000.0)), 0.0)
+    geo = np.where(ekf, np.rint(lla * _GEO_SCALE), 0.0)
     rel_alt = np.rint((pos[:, 2] - home_z) * 1000)  # Vehicle.rel_alt_m
     speed = np.clip(np.rint(vel[:, (1, 0)] * 100), -32768, 32767)  # north, east
     down = np.clip(np.rint(-vel[:, 2] * 100), -32768, 32767)
-    hdg = (np.degrees(f.yaw_rad[idx]) * 100).astype(np.int64) % 36000
+    hdg = (np.degrees(yaw) * 100).astype(np.int64) % 36000
     gpi = np.column_stack((geo, rel_alt, speed, down, hdg)).astype(np.int64).tolist()
     lpn = np.column_stack((pos[:, 1] - origin[:, 1], pos[:, 0] - origin[:, 0], origin[:, 2] - pos[:, 2],
                            vel[:, 1], vel[:, 0], -vel[:, 2])).tolist()
@@ -233,10 +247,15 @@ class FleetPositions:
         self._lla: NDArray[np.float64] | None = None
         self._at: float | None = None
         self._rows: tuple[list[list[int]], list[list[float]]] | None = None
+        self._refs: References | None = None
 
     def moved(self) -> None:
         """The fleet stepped: positions are stale."""
         self._lla = None
+
+    def references_changed(self) -> None:
+        """A vehicle's EKF became ready or its home was set (the vehicles tell: see Vehicle.home_enu)."""
+        self._refs = None
 
     def lla(self) -> NDArray[np.float64]:
         if self._lla is None:
@@ -254,7 +273,10 @@ class FleetPositions:
         if self._at != now:
             return None
         if self._rows is None:
-            self._rows = position_fields(self.vehicles, self.lla())
+            if self._refs is None:
+                self._refs = references(self.vehicles)
+            # the Simulation's vehicles are the fleet's rows in order: whole columns, no gather
+            self._rows = _fields(self.fleet, slice(None), self._refs, self.lla())
         return self._rows[0][v.index], self._rows[1][v.index]
 
 

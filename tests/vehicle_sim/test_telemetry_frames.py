@@ -123,3 +123,33 @@ def test_fleet_position_fields_equal_the_vehicle_by_vehicle_formulas() -> None:
             assert lpn[v.index] == want_lpn
             checked += 1
     assert checked == 1200
+
+
+def test_simulator_position_messages_follow_boot_and_home_changes() -> None:
+    """The fleet keeps a copy of each vehicle's EKF readiness and home for its position messages:
+    the messages it sends must still equal the per-vehicle formulas while the EKF comes up and after
+    a vehicle's home moves (DO_SET_HOME to a point 7 m up: its relative altitude drops by 7000 mm)."""
+    sim = Simulation(SimConfig(count=4, vehicle=VehicleConfig(boot_s=1.0)))
+    gcs = MavCodec(255, 190)
+    for sysid in (1, 2, 3, 4):
+        sim.deliver(sysid - 1, gcs.decode(gcs.encode(mavlink.MAVLink_request_data_stream_message(sysid, 1, 6, 10, 1))))
+    compared, booting = 0, 0
+    for step in range(60):
+        if step == 40:
+            lat, lon, alt = sim.vehicle(3).lla.tolist()
+            sim.deliver(2, gcs.decode(gcs.encode(mavlink.MAVLink_command_long_message(
+                3, 1, mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 0, lat, lon, alt + 7.0))))
+        sim.advance_to(sim.time_s + 0.05)
+        for index, data in sim.pop_datagrams():
+            v = sim.vehicles[index]
+            for msg in gcs.decode(data):
+                if msg.get_type() != "GLOBAL_POSITION_INT":
+                    continue
+                want, _ = _one_by_one(v, sim.time_s)
+                assert [msg.lat, msg.lon, msg.alt, msg.relative_alt, msg.vx, msg.vy, msg.vz, msg.hdg] == want
+                compared += 1
+                booting += msg.lat == 0
+                if step > 40 and index == 2:
+                    assert msg.relative_alt == -7000
+    assert compared == 4 * 30 and 0 < booting < compared
+    assert sim.errors == 0
