@@ -21,12 +21,11 @@ from utm_gcs.protocol import MavCodec
 from vehicle_sim.autopilot import Vehicle, VehicleConfig
 from vehicle_sim.dynamics import Fleet
 from vehicle_sim.geo import Geo
-from vehicle_sim.telemetry import FleetPositions
+from vehicle_sim.telemetry import FleetPositions, PackedMessage
 
 __all__ = ["SimConfig", "Simulation"]
 
 _MAX_DATAGRAM = 1400
-_POSITION_MESSAGES = frozenset(("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,21 +130,30 @@ class Simulation:
             v.outbox_deferred()
             if not v.outbox:
                 continue
-            chunk = bytearray()
             sent = self.sent_position_ms[v.index]
+            frames = []
             for msg in v.outbox:
-                if msg.get_type() in _POSITION_MESSAGES:
-                    sent.append(int(msg.time_boot_ms))
+                if type(msg) is PackedMessage:  # the position messages (only they are packed so)
+                    sent.append(msg.fields[0])  # time_boot_ms
                 try:
-                    frame = codec.encode(msg)
+                    frames.append(codec.encode(msg))
                 except (struct.error, ValueError, TypeError):
                     self.errors += 1  # a field out of range: drop the message, never the simulator
-                    continue
-                if len(chunk) + len(frame) > _MAX_DATAGRAM:
-                    out.append((v.index, bytes(chunk)))
-                    chunk = bytearray()
-                chunk += frame
             v.outbox.clear()
-            if chunk:
-                out.append((v.index, bytes(chunk)))
+            out.extend((v.index, data) for data in _datagrams(frames))
         return out
+
+
+def _datagrams(frames: list[bytes]) -> list[bytes]:
+    """``frames`` packed into datagrams of at most _MAX_DATAGRAM bytes (a frame larger goes alone)."""
+    if sum(map(len, frames)) <= _MAX_DATAGRAM:  # nearly always: one telemetry tick's few frames
+        return [b"".join(frames)] if frames else []
+    out, chunk = [], bytearray()
+    for frame in frames:
+        if chunk and len(chunk) + len(frame) > _MAX_DATAGRAM:
+            out.append(bytes(chunk))
+            chunk = bytearray()
+        chunk += frame
+    if chunk:
+        out.append(bytes(chunk))
+    return out
