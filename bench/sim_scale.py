@@ -5,7 +5,9 @@ every simulated second (its heading turning 30 degrees a second), well inside GU
 after which ArduCopter stops and hovers. Each streams POSITION (GLOBAL_POSITION_INT +
 LOCAL_POSITION_NED) at 10 Hz of simulated time plus HEARTBEAT at 1 Hz, and every datagram is
 really sent over loopback UDP after every physics step (as SimRunner flushes) to a sink in a process
-of its own (its CPU, the reading of the datagrams, is printed apart: it is the ground station's).
+of its own (its CPU, the reading of the datagrams, is printed apart: it is the ground station's;
+so is making the targets: they are encoded and decoded before the clock starts, and only their
+delivery to the vehicles is timed).
 The clock is free-running (as fast as possible), so the ratio simulated/wall seconds is the
 largest speed-up the machine sustains for that fleet size. Printed per fleet: CPU and wall time,
 CPU milliseconds per vehicle per simulated second (target <= 0.5), how many vehicles were
@@ -50,7 +52,7 @@ def _fleet(n: int) -> Simulation:
                     mavlink.MAVLink_request_data_stream_message(sysid, 1, 6, 10, 1)):
             sim.deliver(sysid - 1, gcs.decode(gcs.encode(msg)))
     sim.advance_to(12.0)
-    _targets(sim, gcs, 0)
+    _targets(sim, _target_messages(n, gcs, 0))
     sim.pop_datagrams()
     return sim
 
@@ -58,14 +60,18 @@ def _fleet(n: int) -> Simulation:
 _SPEED_M_S = 2.0
 
 
-def _targets(sim: Simulation, gcs: MavCodec, second: int) -> None:
-    """A GUIDED velocity target for every vehicle, its heading turned 30 degrees a second."""
+def _target_messages(n: int, gcs: MavCodec, second: int) -> list[list[object]]:
+    """A GUIDED velocity target for each of ``n`` vehicles, its heading turned 30 degrees a second,
+    as the simulator receives it (decoded). Made before the clock starts: it is the GCS's work."""
     heading = math.radians(30.0 * second)
     vn, ve = _SPEED_M_S * math.cos(heading), _SPEED_M_S * math.sin(heading)
-    for sysid in range(1, len(sim.vehicles) + 1):
-        msg = mavlink.MAVLink_set_position_target_local_ned_message(0, sysid, 1, 1, 3527, 0, 0, 0, vn, ve, 0, 0, 0,
-                                                                    0, 0, 0)
-        sim.deliver(sysid - 1, gcs.decode(gcs.encode(msg)))
+    return [gcs.decode(gcs.encode(mavlink.MAVLink_set_position_target_local_ned_message(
+        0, sysid, 1, 1, 3527, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0))) for sysid in range(1, n + 1)]
+
+
+def _targets(sim: Simulation, messages: list[list[object]]) -> None:
+    for index, decoded in enumerate(messages):
+        sim.deliver(index, decoded)
 
 
 def _flying(sim: Simulation) -> int:
@@ -100,6 +106,7 @@ print(n, cpu() - t0, flush=True)
 def measure(n: int, sim_seconds: float) -> dict[str, float]:
     sim = _fleet(n)
     gcs = MavCodec(255, 190)
+    targets = [_target_messages(n, gcs, second) for second in range(1, math.ceil(sim_seconds) + 2)]
     sink = subprocess.Popen([sys.executable, "-c", _SINK], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True)
     assert sink.stdout is not None
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -113,7 +120,7 @@ def measure(n: int, sim_seconds: float) -> dict[str, float]:
         if sim.time_s >= start + second:  # a new target every simulated second
             second += 1
             flying.append(_flying(sim))
-            _targets(sim, gcs, second)
+            _targets(sim, targets[second - 1])
         sim.advance_to(sim.time_s + sim.config.physics_dt_s)  # one step, then flush: what SimRunner does
         for _, data in sim.pop_datagrams():
             out.sendto(data, addr)
