@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import socket
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from utm_gcs.demo_data import DemoOp, DemoRun
 from utm_gcs.io.connection import MavlinkConnection
 from utm_gcs.io.executor import EventKind, FleetExecutor, Flight, FlightOptions
 from utm_gcs.io.session import MavRouter
+from utm_gcs.protocol import MavCodec, mavlink
 from utm_gcs.report import write_report
 from vehicle_sim import SimConfig, SimRunner, VehicleConfig
 
@@ -201,74 +203,115 @@ async def test_the_abort_action_holds_the_vehicle_where_it_is_in_guided() -> Non
         assert np.hypot(*(now - then)) < 6.0  # held near where it aborted (braking from ~2-5 m/s)
 
 
+class _SocketVehicle:
+    """A vehicle that is a bare UDP socket on 127.0.0.1, hovering armed 30 m up: HEARTBEAT at 1 Hz (and
+    at once after a mode change), GLOBAL_POSITION_INT at 20 Hz, DO_SET_MODE answered with
+    ``mode_result`` (the mode changes only when that is ACCEPTED). ``got`` keeps what reached it while
+    it listened; while ``silent`` it neither hears nor speaks. ``run()`` until cancelled."""
+
+    def __init__(self, *, mode: int = 3, mode_result: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.url = f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
+        self.mode, self.mode_result = mode, mode_result
+        self.silent = False
+        self.got: list[tuple[str, float]] = []
+        self.held = asyncio.Event()  # a plain position target (a hold) reached it
+        self._codec = MavCodec(1, 1)
+        self._gcs: tuple[str, int] | None = None
+        self._beat = 0.0
+
+    def _send(self, msg: object) -> None:
+        self.sock.sendto(self._codec.encode(msg), self._gcs)
+
+    def _hear(self, m: object) -> None:
+        if m.get_type() == "COMMAND_LONG" and int(m.command) == mavlink.MAV_CMD_DO_SET_MODE:
+            self.got.append(("mode", m.param2))
+            if self.mode_result == 0:
+                self.mode = int(m.param2)
+            self._send(mavlink.MAVLink_command_ack_message(m.command, self.mode_result, 0, 0, 255, 190))
+            self._beat = 0.0
+        elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+            self.got.append(("target", float(m.type_mask)))
+            if m.type_mask == 0xDF8:
+                self.held.set()
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        try:
+            while True:
+                with contextlib.suppress(BlockingIOError):
+                    while True:
+                        data, self._gcs = self.sock.recvfrom(4096)
+                        for m in self._codec.decode(data):
+                            if not self.silent:
+                                self._hear(m)
+                now = loop.time() - t0
+                if self._gcs is not None and not self.silent:
+                    if now >= self._beat:
+                        self._send(mavlink.MAVLink_heartbeat_message(2, 3, 217, self.mode, 4, 3))
+                        self._beat = now + 1.0
+                    self._send(mavlink.MAVLink_global_position_int_message(
+                        int(now * 1000), 475000000, 85000000, 614000, 30000, 200, 0, 0, 0))
+                await asyncio.sleep(0.05)
+        finally:
+            self.sock.close()
+
+
+@contextlib.asynccontextmanager
+async def _one_flight_on(vehicle: _SocketVehicle, **options: object):
+    """(session, FleetExecutor of fig1's first plan) on ``vehicle``, running, once its position came."""
+    sc, plans, trajs, vehicle_limits, red = _fig1()
+    task = asyncio.get_running_loop().create_task(vehicle.run())
+    try:
+        async with MavlinkConnection(vehicle.url) as conn, MavRouter(conn) as router, router.session(1) as v:
+            await v.wait_position(lambda p: True)
+            yield v, FleetExecutor(sc.grid, [Flight(plans[0].op_id, plans[0].cells, trajs[0], v)],
+                                   ControllerParams.for_vehicle(vehicle_limits), [[False]],
+                                   FlightOptions(alt_m=sc.alt_m, **options))  # type: ignore[arg-type]
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
 async def test_an_abort_that_comes_while_the_link_is_lost_is_carried_out_when_the_vehicle_is_heard_again() -> None:
     """Seen on SITL (issue 19): the abort came after 2.9 s of silence, the link was declared lost 0.1 s
     later, the mode change failed with VehicleLost and the hold was never sent, though the vehicle
     answered a second later. The vehicle here is a plain UDP socket flying AUTO; it falls silent both
     ways until the ground station has declared it lost, the abort is asked, and it speaks again."""
-    import socket
-
-    from utm_gcs.protocol import MavCodec, mavlink
-
-    sc, plans, trajs, vehicle_limits, red = _fig1()
     loop = asyncio.get_running_loop()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    sock.setblocking(False)
-    codec = MavCodec(1, 1)
-    state = {"mode": 3, "silent": False, "gcs": None}
-    got: list[tuple[str, float]] = []  # what reached the vehicle while it was listening
-    held = asyncio.Event()  # a plain position target (the hold) reached it
+    vehicle = _SocketVehicle(mode=3)
+    async with _one_flight_on(vehicle, mode="auto", link_retry_s=15.0) as (v, ex):
+        vehicle.silent = True
+        while not v.lost:
+            await asyncio.sleep(0.1)
+        abort = loop.create_task(ex.abort_vehicle(v, timeout=2.0))
+        await asyncio.sleep(1.0)
+        assert not abort.done() and vehicle.got == []  # waiting for the vehicle, not given up
+        vehicle.silent = False
+        await asyncio.wait_for(abort, 10.0)
+        assert v.mode == "GUIDED" and not v.lost
+        await asyncio.wait_for(vehicle.held.wait(), 10.0)  # sent after the mode change, on its way
+        # GUIDED, then the hold here
+        assert vehicle.got[0] == ("mode", 4.0) and ("target", 0xDF8) in vehicle.got[1:]
 
-    async def vehicle() -> None:
+
+async def test_a_vehicle_that_refuses_to_land_after_the_flight_is_reported_not_hidden() -> None:
+    """After the flights every vehicle still armed and not coming down is told to LAND, each in its own
+    task, so that one vehicle's failure stops no other. One that refuses (MAV_RESULT_DENIED) is asked
+    again at each HEARTBEAT, given up after land_timeout_s, reported as not landed, and every refusal
+    is kept in its report's command_failures with the vehicle's reason."""
+    loop = asyncio.get_running_loop()
+    vehicle = _SocketVehicle(mode=4, mode_result=mavlink.MAV_RESULT_DENIED)  # armed in GUIDED
+    async with _one_flight_on(vehicle, mode="guided", land_timeout_s=3.0) as (v, ex):
         t0 = loop.time()
-        beat = 0.0
-        while True:
-            with contextlib.suppress(BlockingIOError):
-                while True:
-                    data, state["gcs"] = sock.recvfrom(4096)
-                    for m in codec.decode(data):
-                        if state["silent"]:
-                            continue
-                        if m.get_type() == "COMMAND_LONG" and int(m.command) == mavlink.MAV_CMD_DO_SET_MODE:
-                            state["mode"] = int(m.param2)
-                            got.append(("mode", m.param2))
-                            sock.sendto(codec.encode(mavlink.MAVLink_command_ack_message(m.command, 0, 0, 0, 255, 190)),
-                                        state["gcs"])
-                            beat = 0.0
-                        elif m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
-                            got.append(("target", float(m.type_mask)))
-                            if m.type_mask == 0xDF8:
-                                held.set()
-            now = loop.time() - t0
-            if state["gcs"] is not None and not state["silent"]:
-                if now >= beat:
-                    sock.sendto(codec.encode(mavlink.MAVLink_heartbeat_message(2, 3, 217, state["mode"], 4, 3)),
-                                state["gcs"])
-                    beat = now + 1.0
-                sock.sendto(codec.encode(mavlink.MAVLink_global_position_int_message(
-                    int(now * 1000), 475000000, 85000000, 614000, 30000, 200, 0, 0, 0)), state["gcs"])
-            await asyncio.sleep(0.05)
-
-    task = loop.create_task(vehicle())
-    try:
-        async with MavlinkConnection(f"udpout:127.0.0.1:{sock.getsockname()[1]}") as conn, MavRouter(conn) as router:
-            async with router.session(1) as v:
-                await v.wait_position(lambda p: True)
-                ex = FleetExecutor(sc.grid, [Flight(plans[0].op_id, plans[0].cells, trajs[0], v)],
-                                   ControllerParams.for_vehicle(vehicle_limits), [[False]],
-                                   FlightOptions(mode="auto", alt_m=sc.alt_m, link_retry_s=15.0))
-                state["silent"] = True
-                while not v.lost:
-                    await asyncio.sleep(0.1)
-                abort = loop.create_task(ex.abort_vehicle(v, timeout=2.0))
-                await asyncio.sleep(1.0)
-                assert not abort.done() and got == []  # waiting for the vehicle, not given up
-                state["silent"] = False
-                await asyncio.wait_for(abort, 10.0)
-                assert v.mode == "GUIDED" and not v.lost
-                await asyncio.wait_for(held.wait(), 10.0)  # sent after the mode change, on its way
-                assert got[0] == ("mode", 4.0) and ("target", 0xDF8) in got[1:]  # GUIDED, then the hold here
-    finally:
-        task.cancel()
-        sock.close()
+        await asyncio.wait_for(ex._end(), 30.0)
+        rep = ex.reports[0]
+        assert rep.landed is False and v.armed and v.mode == "GUIDED"
+        assert loop.time() - t0 < 10.0  # given up after land_timeout_s (vehicle time = wall time here)
+        assert len(rep.command_failures) >= 2  # asked again, each refusal kept
+        assert all(f.startswith("LAND: ") and "denied" in f.lower() for f in rep.command_failures)
+        assert vehicle.got and set(vehicle.got) == {("mode", 9.0)}  # LAND and nothing else
