@@ -24,6 +24,16 @@ _FENCE_NAMES = ("Max Alt", "Circle", "Polygon", "Min Alt")
 _FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE: further outside than this, just land
 
 
+_GCS_PERIOD_S = 1.0 / 3.0
+_BATTERY_PERIOD_S = 0.1
+
+
+def _next_due(due: float, now: float, period: float) -> float:
+    """The next run of a periodic task due at ``due`` and run at ``now``: on its own beat, unless it fell
+    a whole period behind (as AP_Scheduler runs a task, it does not run it twice to catch up)."""
+    return due + period if now - due < period else now + period
+
+
 def fence_names(breaches: int) -> str:
     """AC_Fence::get_fence_names: "Max Alt fence", "Max Alt and Circle fences"."""
     names = [name for bit, name in enumerate(_FENCE_NAMES) if breaches & (1 << bit)]
@@ -102,6 +112,7 @@ class Failsafes:
         self.fence_breaches = 0  # the fence bits breached at the last check
         self._gcs_last_s: float | None = None
         self._low_since_s: float | None = None
+        self._due_s = [0.0, 0.0]  # when the GCS and the battery checks run next
 
     @property
     def active(self) -> bool:
@@ -112,9 +123,17 @@ class Failsafes:
         self._gcs_last_s = now
 
     def check(self, now: float, sp: StepParams) -> None:
-        if self._gcs_last_s is not None and sp.fs_gcs_enable != 0:  # else off, or no GCS heard yet
-            self._gcs(now, sp)
-        self._battery(now, sp)
+        """One autopilot step. Each check runs at ArduCopter's scheduler rate [ArduCopter/Copter.cpp]:
+        the GCS failsafe in three_hz_loop (3 Hz), the battery's reading and failsafe in
+        update_batt_compass (10 Hz), the fence in fence_check (25 Hz: every simulated step)."""
+        due = self._due_s
+        if now >= due[0]:
+            due[0] = _next_due(due[0], now, _GCS_PERIOD_S)
+            if self._gcs_last_s is not None and sp.fs_gcs_enable != 0:  # else off, or no GCS heard yet
+                self._gcs(now, sp)
+        if now >= due[1]:
+            due[1] = _next_due(due[1], now, _BATTERY_PERIOD_S)
+            self._battery(now, sp)
         if sp.fence_enable == 1:
             self._fence(now, sp)
         else:

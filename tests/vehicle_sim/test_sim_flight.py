@@ -285,6 +285,36 @@ def test_battery_failsafe_rtl_and_critical_status() -> None:
     assert [m.system_status for m in msgs if m.get_type() == "HEARTBEAT"][-1] == 5
 
 
+def test_failsafe_checks_run_at_arducopters_scheduler_rates() -> None:
+    """ArduCopter reads its battery at 10 Hz (update_batt_compass) and checks the GCS failsafe at 3 Hz
+    (three_hz_loop); vehicle-sim steps at 20 Hz and runs each check at its own rate: the consumed
+    charge changes every other step, and the GCS failsafe comes within one 1/3 s period after
+    FS_GCS_TIMEOUT, its delay past the timeout depending on where the check's beat falls."""
+    sim = _flying()
+    v = sim.vehicle(1)
+    consumed = []
+    for _ in range(40):
+        sim.advance_to(sim.time_s + 0.05)
+        consumed.append(v.failsafes.battery.consumed_mah)
+    changes = int(np.count_nonzero(np.diff(consumed)))
+    assert changes in (19, 20)  # 10 Hz of 20 Hz steps
+    assert v.failsafes.battery.consumed_mah == pytest.approx(consumed[0] + 15.0 * 1.95 / 3.6, rel=0.06)  # 15 A
+    delays = set()
+    for quiet_from in (0.0, 0.1, 0.2):
+        sim = _flying()
+        v = sim.vehicle(1)
+        v.params.set_exposed("FS_GCS_ENABLE", 1)
+        sim.advance_to(sim.time_s + quiet_from)
+        _send(sim, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))  # the last one
+        last = sim.time_s
+        while not v.failsafes.gcs_active:
+            sim.advance_to(sim.time_s + 0.05)
+            assert sim.time_s - last < 5.0 + 1 / 3 + 0.051
+        assert sim.time_s - last > 5.0
+        delays.add(round(sim.time_s - last - 5.0, 2))
+    assert len(delays) > 1  # the check's beat, not the step, decides when
+
+
 def test_mission_start_while_disarmed_does_not_fly_and_set_current_moves_the_resume_point() -> None:
     sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
     sim.advance_to(1.5)
