@@ -134,7 +134,7 @@ class Simulation:
             frames = []
             for msg in v.outbox:
                 if type(msg) is PackedMessage:  # the position messages (only they are packed so)
-                    sent.append(msg.fields[0])  # time_boot_ms
+                    sent.append(msg.time_boot_ms)
                 try:
                     frames.append(codec.encode(msg))
                 except (struct.error, ValueError, TypeError):

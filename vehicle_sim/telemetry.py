@@ -135,13 +135,30 @@ class PackedMessage:
     makes the frame. ``pack(mav)`` gives the bytes pymavlink's ``cls(*fields).pack(mav)`` gives
     (tests/vehicle_sim/test_telemetry_frames.py); signed or MAVLink 1 frames are left to pymavlink.
     Values are checked when packed, as pymavlink checks them (``struct.error``).
+    :meth:`from_payload` makes one from its payload already packed (the whole fleet's position
+    messages are packed at once by numpy); its fields are then read from the payload when asked.
     """
 
-    __slots__ = ("cls", "fields")
+    __slots__ = ("cls", "_fields", "_payload", "time_boot_ms")
 
     def __init__(self, cls: type, *fields: Any) -> None:
         self.cls = cls
-        self.fields = fields
+        self._fields: tuple[Any, ...] | None = fields
+        self._payload: bytes | None = None
+        self.time_boot_ms: int = fields[0]  # both packed messages have it first; read per datagram
+
+    @classmethod
+    def from_payload(cls, msg_cls: type, time_boot_ms: int, payload: bytes) -> PackedMessage:
+        """``payload``: the message's fields as ``msg_cls.unpacker`` packs them (untruncated)."""
+        self = cls.__new__(cls)
+        self.cls, self._fields, self._payload, self.time_boot_ms = msg_cls, None, payload, time_boot_ms
+        return self
+
+    @property
+    def fields(self) -> tuple[Any, ...]:
+        if self._fields is None:
+            self._fields = self.cls.unpacker.unpack(self._payload)
+        return self._fields
 
     def get_type(self) -> str:
         return self.cls.msgname
@@ -154,10 +171,6 @@ class PackedMessage:
         except KeyError:
             raise AttributeError(name) from None
 
-    @property
-    def time_boot_ms(self) -> int:  # both packed messages have it first; read per datagram (__getattr__ is slow)
-        return self.fields[0]  # type: ignore[no-any-return]
-
     def message(self) -> Any:
         """The pymavlink message object with these fields."""
         return self.cls(*self.fields)
@@ -166,17 +179,24 @@ class PackedMessage:
         if force_mavlink1 or mav.signing.sign_outgoing or _CRC16 is None:
             return self.message().pack(mav, force_mavlink1=force_mavlink1)
         cls = self.cls
+        payload = self._payload if self._payload is not None else cls.unpacker.pack(*self._fields)
         # MAVLink 2 drops the payload's trailing zero bytes, keeping at least one (pymavlink's _pack)
-        payload = cls.unpacker.pack(*self.fields).rstrip(b"\0") or b"\0"
+        payload = payload.rstrip(b"\0") or b"\0"
         frame = _V2_HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, cls.id & 0xFFFF,
                                 cls.id >> 16) + payload
-        return frame + struct.pack("<H", _CRC16(frame[1:] + _CRC_EXTRA[cls.id], 0xFFFF))
+        return frame + _CRC.pack(_CRC16(frame[1:] + _CRC_EXTRA[cls.id], 0xFFFF))
 
 
+_CRC = struct.Struct("<H")
 _PACKED = (mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_local_position_ned_message)
 _CRC_EXTRA = {cls.id: bytes((cls.crc_extra,)) for cls in _PACKED}
 _FIELD_INDEX = {cls: {name: k for k, name in enumerate(cls.fieldnames)} for cls in _PACKED}
 assert all(cls.fieldnames[0] == "time_boot_ms" for cls in _PACKED)  # PackedMessage.time_boot_ms
+# the payloads as numpy lays them out: MAVLink's wire order is the declared order for both
+_GPI_DTYPE = np.dtype([("t", "<u4"), ("i32", "<i4", 4), ("i16", "<i2", 3), ("hdg", "<u2")])
+_LPN_DTYPE = np.dtype([("t", "<u4"), ("f32", "<f4", 6)])
+assert all(cls.ordered_fieldnames == cls.fieldnames and cls.unpacker.size == d.itemsize == _GPI_DTYPE.itemsize
+           for cls, d in zip(_PACKED, (_GPI_DTYPE, _LPN_DTYPE)))
 
 
 def build_message(v: TelemetrySource, msg_id: int, now: float) -> Any | None:
@@ -212,8 +232,9 @@ def references(vs: Sequence[TelemetrySource]) -> References:
             np.array([v.origin_enu.tolist() for v in vs]).reshape(-1, 3))
 
 
-def _fields(f: Fleet, idx: list[int] | slice, refs: References,
-            lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
+def _columns(f: Fleet, idx: list[int] | slice, refs: References,
+             lla: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The rows of :func:`position_fields` as arrays: int64 (n x 8) and float64 (n x 6)."""
     ekf, home_z, origin = refs
     pos, vel, yaw = f.pos[idx], f.vel[idx], f.yaw_rad[idx]
     # ArduPilot sends 0, 0 until the EKF has an origin
@@ -222,10 +243,34 @@ def _fields(f: Fleet, idx: list[int] | slice, refs: References,
     speed = np.clip(np.rint(vel[:, (1, 0)] * 100), -32768, 32767)  # north, east
     down = np.clip(np.rint(-vel[:, 2] * 100), -32768, 32767)
     hdg = (np.degrees(yaw) * 100).astype(np.int64) % 36000
-    gpi = np.column_stack((geo, rel_alt, speed, down, hdg)).astype(np.int64).tolist()
+    gpi = np.column_stack((geo, rel_alt, speed, down, hdg)).astype(np.int64)
     lpn = np.column_stack((pos[:, 1] - origin[:, 1], pos[:, 0] - origin[:, 0], origin[:, 2] - pos[:, 2],
-                           vel[:, 1], vel[:, 0], -vel[:, 2])).tolist()
+                           vel[:, 1], vel[:, 0], -vel[:, 2]))
     return gpi, lpn
+
+
+def _fields(f: Fleet, idx: list[int] | slice, refs: References,
+            lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
+    gpi, lpn = _columns(f, idx, refs, lla)
+    return gpi.tolist(), lpn.tolist()
+
+
+_I32 = 2**31
+
+
+def _payloads(f: Fleet, refs: References, lla: NDArray[np.float64],
+              boot_ms: int) -> tuple[bytes, bytes, NDArray[np.bool_]]:
+    """Every vehicle's GLOBAL_POSITION_INT and LOCAL_POSITION_NED payload at ``boot_ms``, packed, and
+    which rows are good: a row with a value that is not finite or does not fit its field (which
+    struct would refuse) must be packed alone, so that it fails as it should."""
+    gpi, lpn = _columns(f, slice(None), refs, lla)
+    good = np.isfinite(f.pos).all(1) & np.isfinite(f.vel).all(1) & np.isfinite(lla).all(1) & np.isfinite(f.yaw_rad)
+    good &= (np.abs(gpi[:, :4]) < _I32).all(1) & (np.abs(lpn) < 3.4e38).all(1)
+    g = np.empty(f.n, _GPI_DTYPE)
+    g["t"], g["i32"], g["i16"], g["hdg"] = boot_ms, gpi[:, :4], gpi[:, 4:7], gpi[:, 7]
+    loc = np.empty(f.n, _LPN_DTYPE)
+    loc["t"], loc["f32"] = boot_ms, lpn
+    return g.tobytes(), loc.tobytes(), good
 
 
 class FleetPositions:
@@ -233,10 +278,11 @@ class FleetPositions:
 
     ``lla()``: every vehicle's latitude, longitude and altitude, from the fleet's ENU rows once per
     physics step, when first asked (only the position messages need it, at 10 Hz of the 20 Hz
-    physics). ``rows(v, now)``: :func:`position_fields` of every vehicle while the periodic messages
-    of one step are built: the Simulation opens it after the step and every vehicle's update (an
-    update may move its row: a landing zeroes the velocity) and closes it after the last vehicle's
-    messages; closed, it gives None and a message is computed for its vehicle alone.
+    physics). ``message(v, now, which)``: vehicle ``v``'s GLOBAL_POSITION_INT (``which`` 0) or
+    LOCAL_POSITION_NED (1), cut from payloads packed for every vehicle at once while the periodic
+    messages of one step are built: the Simulation opens it after the step and every vehicle's update
+    (an update may move its row: a landing zeroes the velocity) and closes it after the last
+    vehicle's messages; closed, it gives None and a message is computed for its vehicle alone.
     ``vehicles`` is the Simulation's list, filled after this is made (each vehicle is given it).
     """
 
@@ -246,7 +292,7 @@ class FleetPositions:
         self.vehicles = vehicles
         self._lla: NDArray[np.float64] | None = None
         self._at: float | None = None
-        self._rows: tuple[list[list[int]], list[list[float]]] | None = None
+        self._tick: tuple[int, tuple[bytes, bytes], NDArray[np.bool_]] | None = None
         self._refs: References | None = None
 
     def moved(self) -> None:
@@ -263,39 +309,49 @@ class FleetPositions:
         return self._lla
 
     def open(self, now: float) -> None:
-        self._at, self._rows = now, None
+        self._at, self._tick = now, None
 
     def close(self) -> None:
-        self._at, self._rows = None, None
+        self._at, self._tick = None, None
 
-    def rows(self, v: TelemetrySource, now: float) -> tuple[list[int], list[float]] | None:
-        """``v``'s fields, or None while closed (or asked at another time)."""
+    def message(self, v: TelemetrySource, now: float, which: int) -> PackedMessage | None:
+        """``v``'s position message ``which``, or None while closed (or asked at another time)."""
         if self._at != now:
             return None
-        if self._rows is None:
+        if self._tick is None:
             if self._refs is None:
                 self._refs = references(self.vehicles)
             # the Simulation's vehicles are the fleet's rows in order: whole columns, no gather
-            self._rows = _fields(self.fleet, slice(None), self._refs, self.lla())
-        return self._rows[0][v.index], self._rows[1][v.index]
+            boot_ms = _boot_ms(now)
+            gpi, lpn, good = _payloads(self.fleet, self._refs, self.lla(), boot_ms)
+            self._tick = boot_ms, (gpi, lpn), good
+        boot_ms, payloads, good = self._tick
+        i = v.index
+        if not good[i]:
+            return None
+        size = _PAYLOAD_SIZE
+        return PackedMessage.from_payload(_PACKED[which], boot_ms, payloads[which][i * size:(i + 1) * size])
 
 
-def _position_rows(v: TelemetrySource, now: float) -> tuple[list[int], list[float]]:
-    rows = v.positions.rows(v, now)
-    if rows is not None:
-        return rows
+_PAYLOAD_SIZE = _GPI_DTYPE.itemsize
+
+
+def _position_message(v: TelemetrySource, now: float, which: int) -> PackedMessage:
+    msg = v.positions.message(v, now, which)
+    if msg is not None:
+        return msg
     gpi, lpn = position_fields([v], v.lla[None, :])
-    return gpi[0], lpn[0]
+    return PackedMessage(_PACKED[which], _boot_ms(now), *(lpn if which else gpi)[0])
 
 
 def _global_position_int(v: TelemetrySource, now: float) -> Any:
-    return PackedMessage(mavlink.MAVLink_global_position_int_message, _boot_ms(now), *_position_rows(v, now)[0])
+    return _position_message(v, now, 0)
 
 
 def _local_position_ned(v: TelemetrySource, now: float) -> Any | None:
     if not v.ekf_ready:
         return None
-    return PackedMessage(mavlink.MAVLink_local_position_ned_message, _boot_ms(now), *_position_rows(v, now)[1])
+    return _position_message(v, now, 1)
 
 
 def _attitude(v: TelemetrySource, now: float) -> Any:

@@ -153,3 +153,30 @@ def test_simulator_position_messages_follow_boot_and_home_changes() -> None:
                     assert msg.relative_alt == -7000
     assert compared == 4 * 30 and 0 < booting < compared
     assert sim.errors == 0
+
+
+def test_a_position_that_does_not_fit_its_field_drops_that_message_alone() -> None:
+    """The fleet's position payloads are packed by numpy, which would wrap a value struct refuses: a
+    vehicle 3,000 km up (its altitude in mm past GLOBAL_POSITION_INT's int32) must lose that message
+    alone, counted in ``errors`` as pymavlink's refusal is, and keep its LOCAL_POSITION_NED (a float);
+    the other vehicles' messages are unchanged."""
+    sim = Simulation(SimConfig(count=3, vehicle=VehicleConfig(boot_s=1.0)))
+    gcs = MavCodec(255, 190)
+    for sysid in (1, 2, 3):
+        sim.deliver(sysid - 1, gcs.decode(gcs.encode(mavlink.MAVLink_request_data_stream_message(sysid, 1, 6, 10, 1))))
+    sim.advance_to(2.0)
+    sim.pop_datagrams()
+    sim.fleet.pos[1, 2] = 3.0e6
+    sim.advance_to(3.0)
+    got: dict[int, list[str]] = {0: [], 1: [], 2: []}
+    for index, data in sim.pop_datagrams():
+        for msg in gcs.decode(data):
+            got[index].append(msg.get_type())
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                want, _ = _one_by_one(sim.vehicles[index], sim.time_s)
+                assert [msg.lat, msg.lon, msg.alt, msg.relative_alt, msg.vx, msg.vy, msg.vz, msg.hdg] == want
+            elif msg.get_type() == "LOCAL_POSITION_NED" and index == 1:
+                assert msg.z == pytest.approx(-3.0e6)
+    assert got[0].count("GLOBAL_POSITION_INT") == got[2].count("GLOBAL_POSITION_INT") == 10
+    assert got[1].count("GLOBAL_POSITION_INT") == 0 and got[1].count("LOCAL_POSITION_NED") == 10
+    assert sim.errors == 10
