@@ -114,12 +114,15 @@ class Streams:
         if now < self.earliest_s:
             return ()  # most steps (20 Hz physics, 10 Hz streams): no new list
         out = []
-        for msg_id, t in self.next_due_s.items():
+        due, earliest = self.next_due_s, math.inf
+        for msg_id, t in due.items():
             if now >= t:
                 out.append(msg_id)
                 interval = self.interval_s[msg_id]
-                self.next_due_s[msg_id] = t + interval if now - t < interval else now + interval
-        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
+                due[msg_id] = t = t + interval if now - t < interval else now + interval
+            if t < earliest:
+                earliest = t
+        self.earliest_s = earliest
         return out
 
 
