@@ -26,10 +26,11 @@ of the ground station. Two things hold the clock back, once a ground station has
 - the *echo*: a GUIDED setpoint (SET_POSITION_TARGET_*) carries in ``time_boot_ms`` the vehicle
   time of the position it was computed from (it counts only if it is the time of a position the
   vehicle did send); while setpoints come, simulated time may run at most ``pace_slack_s`` ahead
-  of the newest echo (all vehicles share one clock). 0.15 s here, where the ground station shares
-  the process and a round trip costs nothing; the ``vehicle-sim`` command takes 0.3 s, because a
-  ground station in another process costs a wake-up per round trip (beside two CPU hogs the city
-  demo flew at 4× with 0.15 s and at 8.9× with 0.3 s, all steps in cell either way);
+  of the newest echo (all vehicles share one clock). 0.3 s, here as in the ``vehicle-sim``
+  command: a round trip costs the ground station a wake-up even in this process (the fig1 fleet
+  of tests/io/test_executor_flight.py at 8× was held 11.5 s of its 56 s with 0.15 s and 0.5 s of
+  45 s with 0.3 s, idle and beside two CPU hogs alike, every step in cell with a ≥ 2.5 m margin
+  both ways; beside two CPU hogs the city demo flew at 4× with 0.15 s and at 8.9× with 0.3 s);
 - the *dead man*: at most ``pace_deadman_s`` of simulated time past the last message of any kind
   from the ground station (its 1 Hz heartbeat keeps AUTO flights and idle vehicles going).
 
@@ -150,7 +151,7 @@ class SimRunner:
 
     def __init__(self, config: SimConfig, *, speedup: float = 1.0, udp: tuple[str, int] | None = ("127.0.0.1", 0),
                  tcp: tuple[str, int] | None = None, shared: bool = False, udp_out: bool = False,
-                 paced: bool = True, pace_slack_s: float = 0.15, pace_deadman_s: float = 2.0,
+                 paced: bool = True, pace_slack_s: float = 0.3, pace_deadman_s: float = 2.0,
                  pace_release_s: float = 3.0, forward: tuple[tuple[str, str, int], ...] = ()) -> None:
         if not speedup > 0:
             raise ValueError(f"speedup must be positive, got {speedup}")
