@@ -13,6 +13,7 @@ Conventions (used everywhere in the project):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -173,6 +174,18 @@ def _enu_basis(lat0_rad: float, lon0_rad: float) -> NDArray[np.float64]:
     return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
 
 
+@lru_cache(maxsize=64)
+def _origin_frame(lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The ENU basis and the ECEF position of an origin (read-only): computed once per origin, as a
+    ground station or a simulator converts every position about the same one, and these scalar numpy
+    operations were half the cost of converting one point."""
+    basis = _enu_basis(np.radians(lat0_deg), np.radians(lon0_deg))
+    ecef0 = _geodetic_to_ecef(np.radians(np.float64(lat0_deg)), np.radians(np.float64(lon0_deg)), np.float64(alt0_m))
+    basis.setflags(write=False)
+    ecef0.setflags(write=False)
+    return basis, ecef0
+
+
 def geodetic_to_enu(lla: ArrayLike, lat0_deg: float, lon0_deg: float, alt0_m: float = 0.0) -> NDArray[np.float64]:
     """Local ENU metres of WGS84 points.
 
@@ -197,8 +210,7 @@ def geodetic_to_enu(lla: ArrayLike, lat0_deg: float, lon0_deg: float, alt0_m: fl
         raise GridError("latitude beyond ±90°")
     alt = p[..., 2] if p.shape[-1] == 3 else np.zeros(p.shape[:-1])
     ecef = _geodetic_to_ecef(np.radians(p[..., 0]), np.radians(p[..., 1]), alt)
-    ecef0 = _geodetic_to_ecef(np.radians(np.float64(lat0_deg)), np.radians(np.float64(lon0_deg)), np.float64(alt0_m))
-    basis = _enu_basis(np.radians(lat0_deg), np.radians(lon0_deg))
+    basis, ecef0 = _origin_frame(float(lat0_deg), float(lon0_deg), float(alt0_m))
     return (ecef - ecef0) @ basis.T
 
 
@@ -213,8 +225,7 @@ def enu_to_geodetic(enu_m: ArrayLike, lat0_deg: float, lon0_deg: float, alt0_m: 
         raise GridError(f"enu_m must have shape (..., 2) or (..., 3), got {p.shape}")
     if p.shape[-1] == 2:
         p = np.concatenate([p, np.zeros(p.shape[:-1] + (1,))], axis=-1)
-    basis = _enu_basis(np.radians(lat0_deg), np.radians(lon0_deg))
-    ecef0 = _geodetic_to_ecef(np.radians(np.float64(lat0_deg)), np.radians(np.float64(lon0_deg)), np.float64(alt0_m))
+    basis, ecef0 = _origin_frame(float(lat0_deg), float(lon0_deg), float(alt0_m))
     ecef = p @ basis + ecef0
     x, y, z = ecef[..., 0], ecef[..., 1], ecef[..., 2]
     lon = np.arctan2(y, x)
