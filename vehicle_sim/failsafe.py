@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from vehicle_sim.modes import Mode
 from vehicle_sim.params import StepParams
+from vehicle_sim.schedule import next_due
 
 __all__ = ["Battery", "FailsafeHost", "Failsafes", "fence_names"]
 
@@ -26,12 +27,6 @@ _FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE: further outside than this
 
 _GCS_PERIOD_S = 1.0 / 3.0
 _BATTERY_PERIOD_S = 0.1
-
-
-def _next_due(due: float, now: float, period: float) -> float:
-    """The next run of a periodic task due at ``due`` and run at ``now``: on its own beat, unless it fell
-    a whole period behind (as AP_Scheduler runs a task, it does not run it twice to catch up)."""
-    return due + period if now - due < period else now + period
 
 
 def fence_names(breaches: int) -> str:
@@ -128,11 +123,11 @@ class Failsafes:
         update_batt_compass (10 Hz), the fence in fence_check (25 Hz: every simulated step)."""
         due = self._due_s
         if now >= due[0]:
-            due[0] = _next_due(due[0], now, _GCS_PERIOD_S)
+            due[0] = next_due(due[0], now, _GCS_PERIOD_S)
             if self._gcs_last_s is not None and sp.fs_gcs_enable != 0:  # else off, or no GCS heard yet
                 self._gcs(now, sp)
         if now >= due[1]:
-            due[1] = _next_due(due[1], now, _BATTERY_PERIOD_S)
+            due[1] = next_due(due[1], now, _BATTERY_PERIOD_S)
             self._battery(now, sp)
         if sp.fence_enable == 1:
             self._fence(now, sp)

@@ -23,6 +23,7 @@ from vehicle_sim.geo import Geo
 from vehicle_sim.mission_exec import AutoMission
 from vehicle_sim.modes import Mode
 from vehicle_sim.params import StepParams
+from vehicle_sim.schedule import next_due
 
 __all__ = ["STREAM_GROUPS", "PackedMessage", "FleetPositions", "Streams", "TelemetrySource", "build_message",
            "position_fields"]
@@ -119,7 +120,7 @@ class Streams:
             if now >= t:
                 out.append(msg_id)
                 interval = self.interval_s[msg_id]
-                due[msg_id] = t = t + interval if now - t < interval else now + interval
+                due[msg_id] = t = next_due(t, now, interval)
             if t < earliest:
                 earliest = t
         self.earliest_s = earliest
@@ -245,8 +246,9 @@ def _columns(f: Fleet, idx: list[int] | slice, refs: References,
     rel_alt = np.rint((pos[:, 2] - home_z) * 1000)  # Vehicle.rel_alt_m
     speed = np.clip(np.rint(vel[:, (1, 0)] * 100), -32768, 32767)  # north, east
     down = np.clip(np.rint(-vel[:, 2] * 100), -32768, 32767)
-    hdg = (np.degrees(yaw) * 100).astype(np.int64) % 36000
-    gpi = np.column_stack((geo, rel_alt, speed, down, hdg)).astype(np.int64)
+    with np.errstate(invalid="ignore"):  # a value past int64 becomes INT64_MIN: refused when packed, not here
+        hdg = (np.degrees(yaw) * 100).astype(np.int64) % 36000
+        gpi = np.column_stack((geo, rel_alt, speed, down, hdg)).astype(np.int64)
     lpn = np.column_stack((pos[:, 1] - origin[:, 1], pos[:, 0] - origin[:, 0], origin[:, 2] - pos[:, 2],
                            vel[:, 1], vel[:, 0], -vel[:, 2]))
     return gpi, lpn
@@ -268,7 +270,8 @@ def _payloads(f: Fleet, refs: References, lla: NDArray[np.float64],
     struct would refuse) must be packed alone, so that it fails as it should."""
     gpi, lpn = _columns(f, slice(None), refs, lla)
     good = np.isfinite(f.pos).all(1) & np.isfinite(f.vel).all(1) & np.isfinite(lla).all(1) & np.isfinite(f.yaw_rad)
-    good &= (np.abs(gpi[:, :4]) < _I32).all(1) & (np.abs(lpn) < 3.4e38).all(1)
+    i32 = gpi[:, :4]  # not abs(): a float past int64 became INT64_MIN, whose abs() is itself, negative
+    good &= ((i32 >= -_I32) & (i32 < _I32)).all(1) & (np.abs(lpn) < 3.4e38).all(1)
     g = np.empty(f.n, _GPI_DTYPE)
     g["t"], g["i32"], g["i16"], g["hdg"] = boot_ms, gpi[:, :4], gpi[:, 4:7], gpi[:, 7]
     loc = np.empty(f.n, _LPN_DTYPE)

@@ -315,6 +315,32 @@ def test_failsafe_checks_run_at_arducopters_scheduler_rates() -> None:
     assert len(delays) > 1  # the check's beat, not the step, decides when
 
 
+def test_periodic_tasks_keep_their_beat_over_hours_of_simulated_time() -> None:
+    """Due times summed unrounded drift by 1e-9 s in about 5,000 simulated seconds of 0.1 s periods,
+    and a 10 Hz stream then misses a 20 Hz physics step (a 0.15 s gap, then 0.05 s). Kept on the
+    simulated clock's nanosecond grid, a 10 Hz stream, a 3 Hz task and a 1 Hz stream keep their beat
+    over 8 simulated hours."""
+    from vehicle_sim.schedule import next_due
+    from vehicle_sim.telemetry import Streams
+
+    streams = Streams()
+    streams.set_interval(33, 0.1, 0.0)
+    streams.set_interval(2, 1.0, 0.0)
+    sent: dict[int, list[float]] = {33: [], 2: []}
+    task_due, task_runs = 0.0, []
+    for k in range(8 * 3600 * 20):
+        now = round(k * 0.05, 9)  # as Simulation.advance_to keeps it
+        for msg_id in streams.due(now):
+            sent[msg_id].append(now)
+        if now >= task_due:
+            task_due = next_due(task_due, now, 1 / 3)
+            task_runs.append(now)
+    assert set(np.round(np.diff(sent[33]), 6)) == {0.1}
+    assert set(np.round(np.diff(sent[2]), 6)) == {1.0}
+    assert set(np.round(np.diff(task_runs), 6)) <= {0.3, 0.35}  # 1/3 s on a 0.05 s step
+    assert len(task_runs) == pytest.approx(3 * 8 * 3600, abs=2)
+
+
 def test_mission_start_while_disarmed_does_not_fly_and_set_current_moves_the_resume_point() -> None:
     sim = Simulation(SimConfig(count=1, vehicle=VehicleConfig(boot_s=1.0)))
     sim.advance_to(1.5)

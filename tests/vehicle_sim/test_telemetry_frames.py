@@ -151,22 +151,24 @@ def test_simulator_position_messages_follow_boot_and_home_changes() -> None:
                 booting += msg.lat == 0
                 if step > 40 and index == 2:
                     assert msg.relative_alt == -7000
-    assert compared == 4 * 30 and 0 < booting < compared
+    # at 0.05 s (the first step after the request), then every 0.1 s to 3.0
+    assert compared == 4 * 31 and 0 < booting < compared
     assert sim.errors == 0
 
 
-def test_a_position_that_does_not_fit_its_field_drops_that_message_alone() -> None:
+@pytest.mark.parametrize("up_m", [3.0e6, 1.0e17])
+def test_a_position_that_does_not_fit_its_field_drops_that_message_alone(up_m: float) -> None:
     """The fleet's position payloads are packed by numpy, which would wrap a value struct refuses: a
-    vehicle 3,000 km up (its altitude in mm past GLOBAL_POSITION_INT's int32) must lose that message
-    alone, counted in ``errors`` as pymavlink's refusal is, and keep its LOCAL_POSITION_NED (a float);
-    the other vehicles' messages are unchanged."""
+    vehicle 3,000 km up (its altitude in mm past GLOBAL_POSITION_INT's int32), or 1e17 m (past int64,
+    which numpy turns into INT64_MIN), must lose that message alone, counted in ``errors`` as
+    pymavlink's refusal is, and keep its LOCAL_POSITION_NED (a float); the others are unchanged."""
     sim = Simulation(SimConfig(count=3, vehicle=VehicleConfig(boot_s=1.0)))
     gcs = MavCodec(255, 190)
     for sysid in (1, 2, 3):
         sim.deliver(sysid - 1, gcs.decode(gcs.encode(mavlink.MAVLink_request_data_stream_message(sysid, 1, 6, 10, 1))))
     sim.advance_to(2.0)
     sim.pop_datagrams()
-    sim.fleet.pos[1, 2] = 3.0e6
+    sim.fleet.pos[1, 2] = up_m
     sim.advance_to(3.0)
     got: dict[int, list[str]] = {0: [], 1: [], 2: []}
     for index, data in sim.pop_datagrams():
@@ -176,7 +178,42 @@ def test_a_position_that_does_not_fit_its_field_drops_that_message_alone() -> No
                 want, _ = _one_by_one(sim.vehicles[index], sim.time_s)
                 assert [msg.lat, msg.lon, msg.alt, msg.relative_alt, msg.vx, msg.vy, msg.vz, msg.hdg] == want
             elif msg.get_type() == "LOCAL_POSITION_NED" and index == 1:
-                assert msg.z == pytest.approx(-3.0e6)
+                assert msg.z == pytest.approx(-up_m)
     assert got[0].count("GLOBAL_POSITION_INT") == got[2].count("GLOBAL_POSITION_INT") == 10
     assert got[1].count("GLOBAL_POSITION_INT") == 0 and got[1].count("LOCAL_POSITION_NED") == 10
     assert sim.errors == 10
+
+
+def test_the_fleets_packed_position_frames_equal_pymavlinks() -> None:
+    """The frames the simulator sends are cut from payloads numpy packs for the whole fleet: for random
+    states (negative and clipped speeds, headings either side of zero, booting vehicles, a moved home)
+    every GLOBAL_POSITION_INT and LOCAL_POSITION_NED frame must be byte for byte the frame pymavlink
+    packs from the per-vehicle fields."""
+    sim = Simulation(SimConfig(count=30, seed=5, vehicle=VehicleConfig(boot_s=1.0)))
+    rng = np.random.default_rng(23)
+    sim.advance_to(1.5)
+    f = sim.fleet
+    ours, theirs = MavCodec(9, 1), MavCodec(9, 1)
+    compared = 0
+    for trial in range(20):
+        f.pos[:] = rng.normal(0, 500, f.pos.shape)
+        f.vel[:] = rng.normal(0, 20 if trial % 4 else 400, f.vel.shape)
+        f.yaw_rad[:] = rng.uniform(-2 * math.pi, 2 * math.pi, f.n)
+        for v in sim.vehicles:
+            v.ekf_ready = bool(rng.random() < 0.8)
+            if rng.random() < 0.2:
+                v.home_enu = f.pos[v.index] + rng.normal(0, 30, 3)
+        positions = sim.vehicles[0].positions
+        positions.moved()
+        now = 3.0 + trial
+        positions.open(now)
+        for v in sim.vehicles:
+            gpi, lpn = position_fields([v], positions.lla()[v.index][None, :])
+            boot_ms = int(now * 1000)
+            for which, cls, fields in ((0, GPI, gpi[0]), (1, LPN, lpn[0])):
+                packed = positions.message(v, now, which)
+                assert packed is not None
+                assert ours.encode(packed) == theirs.encode(cls(boot_ms, *fields))
+                compared += 1
+        positions.close()
+    assert compared == 2 * 30 * 20
