@@ -68,7 +68,6 @@ class Vehicle:
         self.config = config or VehicleConfig()
         self.params = ParamStore(self.config.naming)
         self._decoded: dict[Callable[[ParamStore], Any], tuple[int, Any]] = {}  # from_params: (version, value)
-        self._step_params: tuple[int, StepParams] = (-1, decode_step_params(self.params))
         self.params.set_internal("SYSID_THISMAV", self.sysid)
         self.unix_epoch_s = self.config.unix_epoch_s
         self.outbox: list[Any] = []
@@ -183,10 +182,7 @@ class Vehicle:
 
     def step_params(self) -> StepParams:
         """The parameters read on every physics step, decoded again only after a parameter changed."""
-        sp = self._step_params  # read several times a step by every vehicle: no cache look-up
-        if sp[0] != self.params.version:
-            sp = self._step_params = (self.params.version, decode_step_params(self.params))
-        return sp[1]
+        return self.from_params(decode_step_params)
 
     def from_params(self, decode: Callable[[ParamStore], _T]) -> _T:
         """``decode(self.params)``, cached on ``ParamStore.version`` (one cache entry per decoder)."""

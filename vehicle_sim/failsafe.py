@@ -80,10 +80,10 @@ class Battery:
     def drain(self, now: float, capacity_mah: float, *, armed: bool, flying: bool) -> None:
         dt = 0.0 if self._last_s is None else now - self._last_s
         self._last_s = now
-        self.current_a = current = 15.0 if flying else (1.5 if armed else 0.5)  # set_load, inlined: every step
-        self.consumed_mah += current * dt / 3.6
+        self.set_load(armed=armed, flying=flying)
+        self.consumed_mah += self.current_a * dt / 3.6
         frac = min(self.consumed_mah / max(capacity_mah, 1.0), 1.2)
-        self.voltage_v = 12.6 - 2.4 * frac - 0.01 * current
+        self.voltage_v = 12.6 - 2.4 * frac - 0.01 * self.current_a
 
     def remaining_pct(self, capacity_mah: float) -> int:
         return int(max(0.0, min(100.0, 100.0 * (1.0 - self.consumed_mah / max(capacity_mah, 1.0)))))

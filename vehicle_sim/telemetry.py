@@ -227,7 +227,8 @@ def position_fields(vs: Sequence[TelemetrySource],
     at once, as rounding and reading numpy rows one vehicle at a time cost several times the packing.
     numpy's rint rounds half to even as Python's round() does and astype(int64) truncates as int()
     does: the fields are the ones the per-vehicle formulas give (tests/vehicle_sim/test_telemetry_frames.py)."""
-    return _fields(vs[0].fleet, [v.index for v in vs], references(vs), lla)
+    gpi, lpn = _columns(vs[0].fleet, [v.index for v in vs], references(vs), lla)
+    return gpi.tolist(), lpn.tolist()
 
 
 def references(vs: Sequence[TelemetrySource]) -> References:
@@ -254,12 +255,6 @@ def _columns(f: Fleet, idx: list[int] | slice, refs: References,
     return gpi, lpn
 
 
-def _fields(f: Fleet, idx: list[int] | slice, refs: References,
-            lla: NDArray[np.float64]) -> tuple[list[list[int]], list[list[float]]]:
-    gpi, lpn = _columns(f, idx, refs, lla)
-    return gpi.tolist(), lpn.tolist()
-
-
 _I32 = 2**31
 
 
@@ -269,9 +264,10 @@ def _payloads(f: Fleet, refs: References, lla: NDArray[np.float64],
     which rows are good: a row with a value that is not finite or does not fit its field (which
     struct would refuse) must be packed alone, so that it fails as it should."""
     gpi, lpn = _columns(f, slice(None), refs, lla)
-    good = np.isfinite(f.pos).all(1) & np.isfinite(f.vel).all(1) & np.isfinite(lla).all(1) & np.isfinite(f.yaw_rad)
+    # LOCAL_POSITION_NED's floats are the position and velocity (NaN fails the comparison), and the
+    # geodetic fields come from the position; only the heading is in neither
     i32 = gpi[:, :4]  # not abs(): a float past int64 became INT64_MIN, whose abs() is itself, negative
-    good &= ((i32 >= -_I32) & (i32 < _I32)).all(1) & (np.abs(lpn) < 3.4e38).all(1)
+    good = ((i32 >= -_I32) & (i32 < _I32)).all(1) & (np.abs(lpn) < 3.4e38).all(1) & np.isfinite(f.yaw_rad)
     g = np.empty(f.n, _GPI_DTYPE)
     g["t"], g["i32"], g["i16"], g["hdg"] = boot_ms, gpi[:, :4], gpi[:, 4:7], gpi[:, 7]
     loc = np.empty(f.n, _LPN_DTYPE)

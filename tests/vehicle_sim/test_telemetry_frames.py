@@ -156,11 +156,11 @@ def test_simulator_position_messages_follow_boot_and_home_changes() -> None:
     assert sim.errors == 0
 
 
-@pytest.mark.parametrize("up_m", [3.0e6, 1.0e17])
+@pytest.mark.parametrize("up_m", [3.0e6, 1.0e17, math.nan])
 def test_a_position_that_does_not_fit_its_field_drops_that_message_alone(up_m: float) -> None:
     """The fleet's position payloads are packed by numpy, which would wrap a value struct refuses: a
-    vehicle 3,000 km up (its altitude in mm past GLOBAL_POSITION_INT's int32), or 1e17 m (past int64,
-    which numpy turns into INT64_MIN), must lose that message alone, counted in ``errors`` as
+    vehicle 3,000 km up (its altitude in mm past GLOBAL_POSITION_INT's int32), 1e17 m (past int64,
+    which numpy turns into INT64_MIN) or at NaN must lose that message alone, counted in ``errors`` as
     pymavlink's refusal is, and keep its LOCAL_POSITION_NED (a float); the others are unchanged."""
     sim = Simulation(SimConfig(count=3, vehicle=VehicleConfig(boot_s=1.0)))
     gcs = MavCodec(255, 190)
@@ -178,7 +178,7 @@ def test_a_position_that_does_not_fit_its_field_drops_that_message_alone(up_m: f
                 want, _ = _one_by_one(sim.vehicles[index], sim.time_s)
                 assert [msg.lat, msg.lon, msg.alt, msg.relative_alt, msg.vx, msg.vy, msg.vz, msg.hdg] == want
             elif msg.get_type() == "LOCAL_POSITION_NED" and index == 1:
-                assert msg.z == pytest.approx(-up_m)
+                assert (math.isnan(msg.z) and math.isnan(up_m)) or msg.z == pytest.approx(-up_m)
     assert got[0].count("GLOBAL_POSITION_INT") == got[2].count("GLOBAL_POSITION_INT") == 10
     assert got[1].count("GLOBAL_POSITION_INT") == 0 and got[1].count("LOCAL_POSITION_NED") == 10
     assert sim.errors == 10
