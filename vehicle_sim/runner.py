@@ -27,10 +27,8 @@ of the ground station. Two things hold the clock back, once a ground station has
   time of the position it was computed from (it counts only if it is the time of a position the
   vehicle did send); while setpoints come, simulated time may run at most ``pace_slack_s`` ahead
   of the newest echo (all vehicles share one clock). 0.3 s, here as in the ``vehicle-sim``
-  command: a round trip costs the ground station a wake-up even in this process (the fig1 fleet
-  of tests/io/test_executor_flight.py at 8× was held 11.5 s of its 56 s with 0.15 s and 0.5 s of
-  45 s with 0.3 s, idle and beside two CPU hogs alike, every step in cell with a ≥ 2.5 m margin
-  both ways; beside two CPU hogs the city demo flew at 4× with 0.15 s and at 8.9× with 0.3 s);
+  command: a round trip costs the ground station a wake-up even in this process, and 0.15 s held
+  the clock for a fifth of a fig1 flight (docs/benchmarks.md, "The test suite");
 - the *dead man*: at most ``pace_deadman_s`` of simulated time past the last message of any kind
   from the ground station (its 1 Hz heartbeat keeps AUTO flights and idle vehicles going).
 
