@@ -60,6 +60,7 @@ from utm_gcs.protocol import (
     mode_name,
 )
 from utm_gcs.protocol.plan_mission import GuidedSetpoint
+from utm_gcs.protocol.settle import Settling
 from utm_gcs.protocol.vehicle_params import (NAMINGS, ParamExchange, VehicleParams, limit_names, naming_of,
                                              translate)
 
@@ -406,7 +407,7 @@ class VehicleSession:
                     raise VehicleLost(f"system {self.system_id}: {what}: {self._lost_reason}")
                 now = loop.time()
                 if end is not None and now >= end:
-                    if getattr(machine, "settling", False):  # a refusal came in time (command, upload): the answer
+                    if isinstance(machine, Settling) and machine.settling:  # a refusal came in time: the answer
                         machine.settle_now()
                         break
                     raise IoTimeout(f"system {self.system_id}: {what} did not finish within {timeout:g} s")

@@ -20,7 +20,8 @@ Rules of this file:
   the command twice, the vehicle runs the first copy and refuses the second ("can't takeoff again"),
   and the two acks can arrive in either order. An ACCEPTED for the same command within that window
   means a copy was executed, and wins (nothing is sent meanwhile). ``settle_s=0`` (the default) takes
-  the first final answer as it comes.
+  the first final answer as it comes. (:class:`~utm_gcs.protocol.settle.Settling`, shared with the
+  mission upload's last ERROR.)
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from utm_gcs.protocol.codec import mavlink
 from utm_gcs.protocol.errors import (CommandDenied, CommandError, CommandFailed, CommandRejected, CommandTimeout,
                                      CommandUnsupported, ProtocolError)
 from utm_gcs.protocol.names import CommandResult, command_name, deg_e7
+from utm_gcs.protocol.settle import Settling
 
 __all__ = ["CommandResult", "CommandError", "CommandRejected", "CommandDenied", "CommandUnsupported",
            "CommandFailed", "CommandTimeout", "CommandSender", "CommandState", "command_name"]
@@ -58,7 +60,7 @@ class _Spec:
     frame: int
 
 
-class CommandSender:
+class CommandSender(Settling):
     """One command with ack, retries and deadline (see the module rules).
 
     Parameters
@@ -92,7 +94,7 @@ class CommandSender:
         self.retry_s = float(retry_s)
         self.retries = int(retries)
         self.settle_s = float(settle_s)
-        self._refusal: CommandError | None = None  # a refusal waiting out settle_s
+        self._refusal: CommandError | None = None  # a refusal waiting out settle_s (Settling)
         self.state = CommandState.IDLE
         self.result: CommandResult | None = None
         self.error: CommandError | None = None
@@ -119,16 +121,6 @@ class CommandSender:
     def finished(self) -> bool:
         return self.state in (CommandState.DONE, CommandState.ERROR)
 
-    @property
-    def settling(self) -> bool:
-        """A refusal has come and waits out ``settle_s``."""
-        return self._refusal is not None and self.state is CommandState.WAITING
-
-    def settle_now(self) -> None:
-        """Let a settling refusal stand at once (the caller's own deadline has come)."""
-        if self.settling:
-            self._fail(self._refusal)  # type: ignore[arg-type]
-
     def receive(self, msg: Any, now: float) -> None:
         """Feed any message; only the matching COMMAND_ACK from the target changes the state."""
         if self.state is not CommandState.WAITING or msg.get_type() != "COMMAND_ACK":
@@ -150,16 +142,12 @@ class CommandSender:
         self.result = result
         refusal = _ERRORS.get(result, CommandFailed)(self.spec.command, result,  # type: ignore[arg-type]
                                                       attempts=self._sent)
-        if self.settle_s > 0:
-            self._refusal, self._deadline = refusal, now + self.settle_s
-        else:
-            self._fail(refusal)
+        self._refuse(refusal, now)
 
     def handle_timeout(self, now: float) -> None:
         if self.state is not CommandState.WAITING or self._deadline is None or now < self._deadline:
             return
-        if self._refusal is not None:
-            self._fail(self._refusal)
+        if self._settled(now):
             return
         if self._sent > self.retries:
             self._fail(CommandTimeout(self.spec.command, None,

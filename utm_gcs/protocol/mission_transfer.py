@@ -28,6 +28,7 @@ from typing import Any
 from utm_gcs.protocol.codec import mavlink
 from utm_gcs.protocol.errors import MissionTimeout, MissionTransferError, error_for_result
 from utm_gcs.protocol.names import MissionResult
+from utm_gcs.protocol.settle import Settling
 from utm_gcs.protocol.mission_items import GLOBAL_FRAMES, MissionItem
 
 __all__ = [
@@ -413,7 +414,7 @@ class _GcsMachine(_Machine):
         self._send(self._last_sent, now, fresh=False)
 
 
-class MissionUploader(_GcsMachine):
+class MissionUploader(_GcsMachine, Settling):
     """Upload ``items`` (the full wire list: item 0 is the home slot, any placeholder)."""
 
     origin = "upload"
@@ -430,7 +431,7 @@ class MissionUploader(_GcsMachine):
         self.settle_s = float(settle_s)
         self._highest_sent = -1
         self._last_sends = 0  # times the last item went out (a duplicated MISSION_REQUEST sends it twice)
-        self._error_ack: MissionTransferError | None = None  # an ERROR after the last item, settling
+        self._refusal: MissionTransferError | None = None  # an ERROR after the last item, settling (Settling)
 
     def start(self, now: float) -> None:
         self.state = TransferState.SENDING
@@ -464,30 +465,14 @@ class MissionUploader(_GcsMachine):
             # ACCEPTED. Sent twice by us (a duplicated MISSION_REQUEST): it says nothing of the upload, so
             # wait for the ACCEPTED (a timeout lets the caller upload afresh to learn the outcome). Sent
             # once (the link may still have carried it twice): it stands if no ACCEPTED follows in settle_s.
-            if self._last_sends > 1:
-                return
-            if self.settle_s > 0:
-                if self._error_ack is None:
-                    self._error_ack = error_for_result(MissionResult.ERROR, self.origin)
-                    self._deadline = now + self.settle_s
-                return
+            if self._last_sends == 1:
+                self._refuse(error_for_result(MissionResult.ERROR, self.origin), now)
+            return
         super()._on_ack(msg, now)
 
-    @property
-    def settling(self) -> bool:
-        """An ERROR to the last item has come and waits out ``settle_s``."""
-        return self._error_ack is not None and not self.finished
-
-    def settle_now(self) -> None:
-        """Let a settling ERROR stand at once (the caller's own deadline has come)."""
-        if self.settling:
-            self._fail(self._error_ack)  # type: ignore[arg-type]
-
     def handle_timeout(self, now: float) -> None:
-        if self.settling and self._deadline is not None and now >= self._deadline:
-            self.settle_now()
-            return
-        super().handle_timeout(now)
+        if not self._settled(now):
+            super().handle_timeout(now)
 
     def _on_accepted(self, now: float) -> None:
         if self._highest_sent == len(self.items) - 1 or not self.items:
